@@ -58,7 +58,6 @@ import math
 import warnings
 
 import numpy as np
-from scipy.signal import filtfilt
 
 from .errors import MdhInputError
 
@@ -239,6 +238,8 @@ def cfc_filter(x, fs_hz, cfc, axis=0, method="sae_j211"):
         raise MdhInputError(f"CFC filter: {n} samples, at least {MIN_RUN_SAMPLES} are needed")
     if not np.all(np.isfinite(x)):
         raise MdhInputError("CFC filter: the series contains NaN or infinite samples (fill or split gaps first)")
+    from scipy.signal import filtfilt  # imported here: scipy.signal costs ~0.4 s to import
+
     b, a = cfc_coefficients(fs_hz, cfc, method)
     return filtfilt(b, a, x, axis=axis, padtype="odd", padlen=end_pad_samples(n, fs_hz))
 

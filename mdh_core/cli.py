@@ -68,11 +68,16 @@ def cmd_solve(args):
 
 
 def cmd_distance(args):
-    from .distance import distance_command
-
     from .cfc import parse_cfc
+    from .plotproc import PlotProcess
 
-    rows = distance_command(args.case, args.poses, args.out, mode=args.mode, cfc=parse_cfc(args.cfc))
+    cfc = parse_cfc(args.cfc)
+    # the graph process starts before the heavy imports (trimesh, scipy, coal), so that
+    # matplotlib's import runs on the other core in the meantime
+    with PlotProcess() as plotter:
+        from .distance import distance_command
+
+        rows = distance_command(args.case, args.poses, args.out, mode=args.mode, cfc=cfc, plotter=plotter)
     import numpy as np
     for body in dict.fromkeys(rows.body):
         for obj in dict.fromkeys(rows.object):

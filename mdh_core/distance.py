@@ -23,7 +23,6 @@ import os
 import tempfile
 
 import numpy as np
-import trimesh
 
 from .errors import MdhGeometryError, MdhInputError
 from .transforms import check_transform
@@ -191,6 +190,36 @@ def _mesh_arrays(mesh, what):
     return v, f.astype(np.int64)
 
 
+def _spread_bits_10(x):
+    """Spread the low 10 bits of each integer in ``x`` so that two zero bits follow each bit."""
+    x = np.asarray(x, dtype=np.uint32) & 0x3FF
+    x = (x | (x << 16)) & 0x30000FF
+    x = (x | (x << 8)) & 0x300F00F
+    x = (x | (x << 4)) & 0x30C30C3
+    return (x | (x << 2)) & 0x9249249
+
+
+_MORTON_LUT = _spread_bits_10(np.arange(1024))
+
+
+def _faces_in_morton_order(vertices, faces):
+    """``faces`` sorted by the Morton (Z-order) code of their first vertex on a 1024^3 grid.
+
+    Neighbouring leaves of the BVH then sit close together in memory, which makes the
+    traversal 5-15 % faster (measured on the benchmark meshes; more on a scan whose faces
+    are shuffled). Costs about 20 ms per 300k faces. Hand-written because it is ten lines of
+    bit arithmetic, not worth a dependency.
+    """
+    p = np.ascontiguousarray(vertices[faces[:, 0]].T)  # (3, F): row reductions are fast
+    lo, hi = p.min(axis=1), p.max(axis=1)
+    span = float(np.max(hi - lo))
+    if not np.isfinite(span) or span <= 0:
+        return faces
+    q = ((p - lo[:, None]) * (1023.0 / span)).astype(np.int32)
+    code = _MORTON_LUT[q[0]] | (_MORTON_LUT[q[1]] << 1) | (_MORTON_LUT[q[2]] << 2)
+    return faces[np.argsort(code, kind="stable")]
+
+
 def _build_and_save(backend_name, meshes, paths):
     """Forked child: build BVHs and save them in binary form (then the parent loads them)."""
     backend = _make_backend(backend_name)
@@ -205,6 +234,23 @@ def _start(process):
     except (AssertionError, OSError):
         return False
     return True
+
+
+#: Size of a saved coal OBBRSS BVH per triangle (measured: 608 bytes), with a margin.
+_BVH_BYTES_PER_TRIANGLE = 800
+_SHM = "/dev/shm"
+
+
+def _scratch_dir(n_triangles):
+    """Folder for handing BVHs between processes: RAM-backed /dev/shm when it has room
+    (saving there is 3x faster than on disk), else the default temporary folder."""
+    try:
+        st = os.statvfs(_SHM)
+    except (AttributeError, OSError):
+        return None
+    if not os.access(_SHM, os.W_OK) or st.f_bavail * st.f_frsize < 2 * _BVH_BYTES_PER_TRIANGLE * n_triangles:
+        return None
+    return _SHM
 
 
 def _build_all(backend, meshes, workers):
@@ -224,7 +270,7 @@ def _build_all(backend, meshes, workers):
         (mine if load[0] <= load[1] else theirs).append(i)
         load[0 if load[0] <= load[1] else 1] += sizes[i]
     models = [None] * len(meshes)
-    with tempfile.TemporaryDirectory(prefix="mdh_bvh_") as tmp:
+    with tempfile.TemporaryDirectory(prefix="mdh_bvh_", dir=_scratch_dir(sum(sizes[i] for i in theirs))) as tmp:
         paths = [os.path.join(tmp, f"{i}.bvh") for i in theirs]
         child = ctx.Process(target=_build_and_save, args=(backend.name, [meshes[i] for i in theirs], paths))
         started = _start(child)
@@ -272,10 +318,12 @@ class DistanceEngine:
             # point-to-triangle distances, i.e. exactly the paper's per-vertex distance
             idx = np.arange(len(v), dtype=np.int64)
             f = np.column_stack([idx, idx, idx])
-        self._body_vf = (v, f)
+        # faces in Morton order: the triangle ids returned by contact queries index these
+        self._body_vf = (v, _faces_in_morton_order(v, f))
         self._objects_vf = {}
         for name, mesh in object_meshes.items():
-            self._objects_vf[str(name)] = _mesh_arrays(mesh, f"object {name!r} mesh")
+            ov, of = _mesh_arrays(mesh, f"object {name!r} mesh")
+            self._objects_vf[str(name)] = (ov, _faces_in_morton_order(ov, of))
         models = _build_all(self._backend, [self._body_vf, *self._objects_vf.values()],
                             default_workers() if workers is None else int(workers))
         self._body = models[0]
@@ -300,7 +348,10 @@ class DistanceEngine:
             ``distance_mm`` >= 0 (0 where the surfaces intersect); the closest point on the
             body and on the object, both in ``car``, shape (3,), ``distance_mm`` apart.
         """
-        T = check_transform(T_car_from_body, "T_car_from_body")
+        return self._query(check_transform(T_car_from_body, "T_car_from_body"))
+
+    def _query(self, T):
+        """:meth:`query` for a transform already checked (float64, (4, 4))."""
         pose = self._backend.pose(T[:3, :3], T[:3, 3])
         out = {}
         for name, obj in self._objects.items():
@@ -361,6 +412,7 @@ def compute_distances(body_mesh, object_meshes, frames, T_car_from_body, mode="e
     T = np.asarray(T_car_from_body, dtype=float)
     if T.shape != (len(frames), 4, 4):
         raise MdhInputError(f"T_car_from_body: expected shape ({len(frames)}, 4, 4), got {T.shape}")
+    _check_transforms(T, frames)
     time_ms = np.full(len(frames), np.nan) if time_ms is None else np.asarray(time_ms, dtype=float)
     workers = default_workers() if workers is None else max(1, int(workers))
     engine = DistanceEngine(body_mesh, object_meshes, mode=mode, backend=backend, workers=workers)
@@ -374,6 +426,16 @@ def compute_distances(body_mesh, object_meshes, frames, T_car_from_body, mode="e
         d_mm, p_body, p_obj)
 
 
+def _check_transforms(T, frames):
+    """Check every pose at once (cheap); on failure, name the first bad frame."""
+    try:
+        check_transform(T, "T_car_from_body")
+    except MdhInputError:
+        for f, Ti in zip(frames, T):
+            check_transform(Ti, f"T_car_from_body of frame {f}")
+        raise
+
+
 def _query_chunk(engine, T, idx):
     """Distances (k, O) and closest points (k, O, 3) of frames ``idx``."""
     names = engine.object_names
@@ -381,7 +443,7 @@ def _query_chunk(engine, T, idx):
     pb = np.empty((len(idx), len(names), 3))
     po = np.empty((len(idx), len(names), 3))
     for r, i in enumerate(idx):
-        res = engine.query(T[i])
+        res = engine._query(T[i])  # checked by compute_distances
         for j, name in enumerate(names):
             d[r, j], pb[r, j], po[r, j] = res[name]
     return d, pb, po
@@ -464,7 +526,7 @@ def _curves(rows, several_bodies):
     return curves
 
 
-def distance_command(case_path, poses_path, out_dir, mode="exact", progress=None, cfc=None):
+def distance_command(case_path, poses_path, out_dir, mode="exact", progress=None, cfc=None, plotter=None):
     """The ``mdh distance CASE --poses POSES --out DIR`` pipeline.
 
     Loads the case's body and object meshes (mm), computes every (body, object) distance for
@@ -482,6 +544,9 @@ def distance_command(case_path, poses_path, out_dir, mode="exact", progress=None
     cfc : float, optional
         Also write ``distances_cfc<CLASS>.csv`` and ``min_distance_cfc<CLASS>.png`` with the
         distance series CFC-filtered (``mdh_core.cfc``); the unfiltered outputs are always written.
+    plotter : mdh_core.plotproc.PlotProcess, optional
+        Draws the graphs; default: one started here. The CLI starts it before importing
+        anything heavy, so that matplotlib's import runs on the other core.
 
     Returns
     -------
@@ -493,15 +558,25 @@ def distance_command(case_path, poses_path, out_dir, mode="exact", progress=None
     MdhInputError
         Bad case, meshes or poses; no body with a mesh and a pose; no objects.
     """
+    from .plotproc import PlotProcess
+
+    if mode not in MODES:
+        raise MdhInputError(f"distance mode {mode!r}; use one of {', '.join(MODES)}")
+    if plotter is not None:
+        return _distance_command(case_path, poses_path, out_dir, mode, progress, cfc, plotter)
+    # started first, while this process is small: it imports matplotlib on the other core
+    # while the meshes load and the BVHs are built
+    with PlotProcess() as plotter:
+        return _distance_command(case_path, poses_path, out_dir, mode, progress, cfc, plotter)
+
+
+def _distance_command(case_path, poses_path, out_dir, mode, progress, cfc, plotter):
     from pathlib import Path
 
     from .case import load_case
     from .mesh import load_mesh_mm
-    from .plots import plot_min_distance
     from .tables import DistanceRows, read_poses, write_distances
 
-    if mode not in MODES:
-        raise MdhInputError(f"distance mode {mode!r}; use one of {', '.join(MODES)}")
     case = load_case(case_path, need_meshes=True)
     if not case.objects:
         raise MdhInputError(f"{case.path}: no [objects.*] table: nothing to measure the distance to")
@@ -528,13 +603,13 @@ def distance_command(case_path, poses_path, out_dir, mode="exact", progress=None
     write_distances(out_dir / "distances.csv", rows)
     curves = _curves(rows, len(bodies) > 1)
     title = f"Minimum distance ({'exact mesh-mesh' if mode == 'exact' else 'vertex method'})"
-    plot_min_distance(curves, out_dir / "min_distance.png", title=title)
+    plotter.plot_min_distance(curves, out_dir / "min_distance.png", title=title)
     if cfc is not None:
         from .cfc import filter_distance_rows, filtered_name
         frows = filter_distance_rows(rows, case.fps, cfc)
         write_distances(out_dir / filtered_name("distances.csv", cfc), frows)
-        plot_min_distance(_curves(frows, len(bodies) > 1), out_dir / filtered_name("min_distance.png", cfc),
-                          title=f"{title}, CFC {cfc:g}")
+        plotter.plot_min_distance(_curves(frows, len(bodies) > 1), out_dir / filtered_name("min_distance.png", cfc),
+                                  title=f"{title}, CFC {cfc:g}")
     return rows
 
 
@@ -593,6 +668,8 @@ def _segment_triangle_hits(p, q, tri):
 
 def _tri_tri_closest(ta, tb):
     """Closest points of triangle pairs ta (N,3,3), tb (N,3,3): (d (N,), pa (N,3), pb (N,3))."""
+    import trimesh  # lazily: importing mdh_core.distance stays light (trimesh costs ~0.4 s)
+
     cand_a, cand_b = [], []
     for k in range(3):  # vertex of A to triangle B, vertex of B to triangle A
         cand_a.append(ta[:, k]); cand_b.append(trimesh.triangles.closest_point(tb, ta[:, k]))
@@ -671,6 +748,8 @@ def vertex_distance_brute_force(points, vertices_b, faces_b):
     pt_b_mm : ndarray (3,)
         Its closest point on mesh B.
     """
+    import trimesh
+
     pts = np.asarray(points, float).reshape(-1, 3)
     tb = np.asarray(vertices_b, float)[np.asarray(faces_b)]
     rows = max(1, _BRUTE_CHUNK_PAIRS // len(tb))

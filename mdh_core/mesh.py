@@ -68,6 +68,29 @@ def _drop_degenerate(path, vertices, faces):
     return faces
 
 
+def _read_single_mesh(path):
+    """(vertices, faces) of a one-part STL or PLY file through trimesh's format parser, or
+    (None, None) for anything else (OBJ, several parts, no faces).
+
+    ``trimesh.load`` wraps the same parser in a scene, then merges and copies it: 0.12 s of
+    overhead for a 250k-triangle STL whose parsing takes 4 ms.
+    """
+    ext = path.suffix.lower().lstrip(".")
+    if ext not in ("stl", "ply"):
+        return None, None
+    loader = trimesh.exchange.load.mesh_loaders.get(ext)
+    if loader is None:
+        return None, None
+    with open(path, "rb") as fh:
+        kwargs = loader(fh, file_type=ext)
+    if not isinstance(kwargs, dict) or kwargs.get("faces") is None or kwargs.get("vertices") is None:
+        return None, None
+    faces = np.asarray(kwargs["faces"])
+    if faces.ndim != 2 or len(faces) == 0:
+        return None, None
+    return kwargs["vertices"], faces
+
+
 def load_mesh_mm(path, name=None):
     """Load a triangle mesh (STL, PLY or OBJ) whose coordinates are in mm.
 
@@ -103,12 +126,18 @@ def load_mesh_mm(path, name=None):
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise MdhInputError(f"{path}: unsupported mesh type {path.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}")
     try:
-        loaded = trimesh.load(str(path), force="mesh", process=False)
+        vertices, faces = _read_single_mesh(path)
+        if vertices is None:
+            loaded = trimesh.load(str(path), force="mesh", process=False)
+            is_mesh = isinstance(loaded, trimesh.Trimesh)
+            vertices, faces = getattr(loaded, "vertices", None), getattr(loaded, "faces", None)
+        else:
+            is_mesh = True
     except Exception as exc:  # trimesh raises many types for broken files
         raise MdhInputError(f"{path}: cannot read mesh ({type(exc).__name__}: {exc})")
-    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
-    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
-    if not isinstance(loaded, trimesh.Trimesh) or len(faces) == 0:
+    faces = np.asarray(faces if faces is not None else np.zeros((0, 3)), dtype=np.int64)
+    vertices = np.asarray(vertices if vertices is not None else np.zeros((0, 3)), dtype=np.float64)
+    if not is_mesh or len(faces) == 0:
         raise MdhInputError(f"{path}: no triangles in the file ({len(vertices)} vertices, 0 faces): "
                             f"a triangle mesh is needed, not a point cloud or lines")
     if faces.ndim != 2 or faces.shape[1] != 3:

@@ -266,6 +266,46 @@ def test_bad_inputs():
         DistanceEngine(box, {"a": box}).query(np.eye(3))
     with pytest.raises(MdhInputError, match="shape"):
         compute_distances(box, {"a": box}, [0, 1], np.stack([np.eye(4)]))
+    bad = np.stack([np.eye(4)] * 3)
+    bad[2, :3, :3] *= 2.0  # not a rotation
+    with pytest.raises(MdhInputError, match="frame 12"):
+        compute_distances(box, {"a": box}, [10, 11, 12], bad)
+
+
+def test_morton_order_is_a_permutation_and_changes_no_distance():
+    from mdh_core.distance import _faces_in_morton_order, _spread_bits_10
+
+    x = np.arange(1024)
+    y = _spread_bits_10(x).astype(np.int64)
+    for i in range(10):  # bit i of x lands on bit 3i
+        np.testing.assert_array_equal((y >> (3 * i)) & 1, (x >> i) & 1)
+    rng = np.random.default_rng(0)
+    body = trimesh.creation.icosphere(subdivisions=2, radius=30.0)
+    shuffled = trimesh.Trimesh(body.vertices, body.faces[rng.permutation(len(body.faces))], process=False)
+    f = _faces_in_morton_order(np.asarray(shuffled.vertices), np.asarray(shuffled.faces))
+    assert sorted(map(tuple, f)) == sorted(map(tuple, shuffled.faces))
+    p = np.asarray(shuffled.vertices)[f[:, 0]]
+    jumps_sorted = np.linalg.norm(np.diff(p, axis=0), axis=1).mean()
+    jumps_shuffled = np.linalg.norm(np.diff(np.asarray(shuffled.vertices)[shuffled.faces[:, 0]], axis=0), axis=1).mean()
+    assert jumps_sorted < 0.3 * jumps_shuffled  # consecutive faces are neighbours in space
+    obj = trimesh.creation.box((80.0, 80.0, 10.0))
+    engine = DistanceEngine(shuffled, {"box": obj})
+    for z in (60.0, 45.0, 20.0):
+        T = transform_from_rotvec_xyz([0.3, -0.2, 0.1], [3.0, 4.0, z])
+        d_ref = distance_brute_force(_moved(shuffled, T), shuffled.faces, obj.vertices, obj.faces)[0]
+        _check_result(engine.query(T)["box"], shuffled, T, obj, d_ref)
+
+
+def test_distance_path_imports_stay_light():
+    """``mdh distance`` starts its graph process before the heavy imports; importing the CLI,
+    the engine and the CFC module must not pull in trimesh, matplotlib or scipy.signal."""
+    import subprocess
+    import sys
+    code = ("import sys, mdh_core.cli, mdh_core.distance, mdh_core.cfc, mdh_core.plotproc\n"
+            "heavy = [m for m in ('trimesh', 'matplotlib', 'scipy.signal') if m in sys.modules]\n"
+            "print(','.join(heavy))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == ""
 
 
 def _write_case(tmp_path, body, obj):

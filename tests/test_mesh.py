@@ -81,3 +81,32 @@ def test_all_degenerate_is_an_error(tmp_path):
     path.write_text("v 0 0 0\nv 100 0 0\nv 200 0 0\nf 1 2 3\n")
     with pytest.raises(MdhInputError, match="degenerate"):
         load_mesh_mm(path)
+
+
+@pytest.mark.parametrize("suffix, encoding", [(".stl", "binary"), (".stl", "ascii"), (".ply", "binary"), (".ply", "ascii")])
+def test_fast_single_part_reader_matches_trimesh_load(tmp_path, suffix, encoding):
+    """load_mesh_mm parses one-part STL/PLY with trimesh's format parser directly (no scene):
+    the vertices and faces must be exactly those of ``trimesh.load``."""
+    m = trimesh.creation.icosphere(subdivisions=3, radius=90.0)
+    m.apply_translation([5.0, -7.0, 11.0])
+    path = tmp_path / f"head{suffix}"
+    m.export(path, encoding=encoding) if suffix == ".ply" else path.write_bytes(
+        trimesh.exchange.stl.export_stl_ascii(m).encode() if encoding == "ascii" else trimesh.exchange.stl.export_stl(m))
+    ref = trimesh.load(str(path), force="mesh", process=False)
+    got = _no_warnings_load(path)
+    np.testing.assert_array_equal(got.vertices, ref.vertices)
+    np.testing.assert_array_equal(got.faces, ref.faces)
+
+
+def test_multi_solid_ascii_stl_is_merged(tmp_path):
+    """Several solids in one ASCII STL take the general path and are merged into one mesh."""
+    a = trimesh.creation.box((100.0, 100.0, 100.0))
+    b = trimesh.creation.box((100.0, 100.0, 100.0))
+    b.apply_translation([300.0, 0.0, 0.0])
+    text = "".join(trimesh.exchange.stl.export_stl_ascii(m).replace("solid \n", f"solid s{i}\n", 1)
+                   for i, m in enumerate((a, b)))
+    path = tmp_path / "two.stl"
+    path.write_text(text)
+    mesh = _no_warnings_load(path)
+    assert len(mesh.faces) == 24
+    assert mesh_extent_mm(mesh) == pytest.approx(400.0, abs=1e-4)

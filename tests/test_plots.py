@@ -40,3 +40,38 @@ def test_plot_with_zero_and_all_nan_curve(tmp_path):
     minima = plot_min_distance(curves, tmp_path / "p.png")
     assert minima == {"part": (0.0, 1.0)}
     assert (tmp_path / "p.png").stat().st_size > 5000
+
+
+def _curves():
+    frame = np.arange(0, 120)
+    return {"steering_wheel": (frame, frame * 0.5, 20 + 0.01 * (frame - 60.0) ** 2)}
+
+
+@pytest.mark.parametrize("start", [True, False])
+def test_plot_process_draws_the_same_png_as_in_process(tmp_path, start):
+    import matplotlib.image as mpimg
+
+    from mdh_core.plotproc import PlotProcess
+
+    ref = tmp_path / "ref.png"
+    plot_min_distance(_curves(), ref, title="t")
+    out = tmp_path / "out.png"
+    with PlotProcess(start=start) as plotter:
+        assert (plotter._proc is not None) == start
+        minima = plotter.plot_min_distance(_curves(), out, title="t")
+    assert minima["steering_wheel"] == pytest.approx((20.0, 30.0))
+    np.testing.assert_array_equal(mpimg.imread(out), mpimg.imread(ref))
+    assert plotter._proc is None  # stopped on leaving the block
+
+
+def test_plot_process_reraises_errors_and_survives_a_dead_process(tmp_path):
+    from mdh_core.plotproc import PlotProcess
+
+    with PlotProcess() as plotter:
+        with pytest.raises(TypeError):  # a bad argument fails in the process, raised here
+            plotter.plot_min_distance({"x": (1, 2, 3)}, tmp_path / "bad.png")
+        plotter._proc.kill()
+        plotter._proc.join()
+        out = tmp_path / "after_kill.png"
+        plotter.plot_min_distance(_curves(), out)  # drawn in this process instead
+        assert out.is_file()

@@ -1,0 +1,132 @@
+"""A plotting process started before the heavy work of a command.
+
+Importing matplotlib and loading its fonts costs about 0.4 s, a tenth of a whole
+``mdh distance`` run. :class:`PlotProcess` forks a small process at the start of the
+command; it imports matplotlib and draws a throw-away figure while the main process loads
+meshes and builds BVHs, then draws the real graphs when asked. The second core, idle while
+the meshes load, does the import.
+
+Where ``fork`` is unavailable (Windows, inside some worker pools) or the process dies, the
+graphs are drawn in the calling process instead: the same files, only later.
+"""
+
+import multiprocessing
+import signal
+
+__all__ = ["PlotProcess"]
+
+
+def _warm_up():
+    """Import matplotlib's object API and render one tiny figure (loads the fonts)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(1.0, 1.0), dpi=20)
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.plot([0.0, 1.0], [0.0, 1.0], label="x")
+    ax.set_xlabel("time (ms)")
+    ax.set_title("t", fontweight="bold")
+    ax.legend()
+    canvas.draw()
+
+
+def _serve(conn):
+    """Forked process: warm up, then draw ``plot_min_distance(**kwargs)`` per message."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's; it stops us
+    from . import plots
+
+    try:
+        _warm_up()
+    except Exception:  # noqa: BLE001 - a failed warm-up only costs time; the real call reports
+        pass
+    while True:
+        try:
+            kwargs = conn.recv()
+        except (EOFError, OSError):
+            return
+        if kwargs is None:
+            return
+        try:
+            reply = ("ok", plots.plot_min_distance(**kwargs))
+        except Exception as exc:  # noqa: BLE001 - sent back and raised in the parent
+            reply = ("error", exc)
+        try:
+            conn.send(reply)
+        except Exception:  # noqa: BLE001 - an exception that does not pickle
+            conn.send(("error", RuntimeError(f"{type(reply[1]).__name__}: {reply[1]}")))
+
+
+class PlotProcess:
+    """Draw ``min_distance.png`` graphs in a process warmed up in advance.
+
+    Use as a context manager around the command's work::
+
+        with PlotProcess() as plotter:
+            ...                                   # load, build, query
+            plotter.plot_min_distance(curves, out_png, title=...)
+
+    Parameters
+    ----------
+    start : bool
+        False draws in the calling process (no fork), e.g. for very small jobs.
+    """
+
+    def __init__(self, start=True):
+        self._proc = self._conn = None
+        if not start:
+            return
+        try:
+            ctx = multiprocessing.get_context("fork")
+        except ValueError:
+            return
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=_serve, args=(child,), daemon=True, name="mdh-plot")
+        try:
+            proc.start()
+        except (AssertionError, OSError):  # e.g. inside a daemonic worker
+            parent.close()
+            return
+        finally:
+            child.close()
+        self._proc, self._conn = proc, parent
+
+    def plot_min_distance(self, curves, out_png, title=None):
+        """Same as :func:`mdh_core.plots.plot_min_distance`; exceptions are re-raised here."""
+        kwargs = {"curves": curves, "out_png": str(out_png), "title": title}
+        if self._conn is not None:
+            try:
+                self._conn.send(kwargs)
+                status, value = self._conn.recv()
+            except (EOFError, OSError, BrokenPipeError):
+                self.close()  # the process died: draw here
+            else:
+                if status == "error":
+                    raise value
+                return value
+        from .plots import plot_min_distance
+
+        return plot_min_distance(**kwargs)
+
+    def close(self):
+        """Stop the process (idempotent)."""
+        if self._conn is not None:
+            try:
+                self._conn.send(None)
+            except (OSError, BrokenPipeError):
+                pass
+            self._conn.close()
+            self._conn = None
+        if self._proc is not None:
+            self._proc.join(timeout=5)
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self._proc.join()
+            self._proc = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
