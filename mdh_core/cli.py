@@ -5,6 +5,7 @@ one-line ``mdh: internal error: ...`` on a bug (``--debug`` shows the traceback)
 """
 
 import argparse
+import os
 import sys
 import time
 import warnings
@@ -271,5 +272,26 @@ def main(argv=None):
         return EXIT_BUG
 
 
+#: Verbs that end with ``os._exit`` in :func:`console_main` (see there).
+_FAST_EXIT_VERBS = ("distance",)
+
+
+def console_main():
+    """Entry point of the ``mdh`` command.
+
+    ``mdh distance`` leaves through ``os._exit`` once its output is flushed: freeing half a
+    gigabyte of BVHs at interpreter shutdown costs about 0.1 s, and there is nothing left to
+    clean up (its processes are joined, its temporary folders removed, its files renamed into
+    place). Every other verb exits normally.
+    """
+    argv = sys.argv[1:]
+    rc = main(argv)
+    if _verb_of(argv) in _FAST_EXIT_VERBS:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    sys.exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

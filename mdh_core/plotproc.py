@@ -17,18 +17,19 @@ __all__ = ["PlotProcess"]
 
 
 def _warm_up():
-    """Import matplotlib's object API and render one tiny figure (loads the fonts)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    """Draw one throw-away graph through the real code path (imports matplotlib and Pillow,
+    loads the fonts, runs the layout and the PNG writer once)."""
+    import os
+    import tempfile
 
-    fig = Figure(figsize=(1.0, 1.0), dpi=20)
-    canvas = FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    ax.plot([0.0, 1.0], [0.0, 1.0], label="x")
-    ax.set_xlabel("time (ms)")
-    ax.set_title("t", fontweight="bold")
-    ax.legend()
-    canvas.draw()
+    import numpy as np
+
+    from .plots import plot_min_distance
+
+    frame = np.arange(3)
+    with tempfile.TemporaryDirectory(prefix="mdh_plot_") as tmp:
+        plot_min_distance({"a": (frame, frame * 1.0, frame + 1.0)}, os.path.join(tmp, "warm_up.png"),
+                          title="warm-up")
 
 
 def _serve(conn):

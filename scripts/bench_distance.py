@@ -139,6 +139,16 @@ def bench_parallel(head, rim, T):
     return time.perf_counter() - t0, rows.distance_mm, default_workers()
 
 
+def bench_query_phase(head, rim, T):
+    """Wall time of the query phase alone (BVHs built), with the default worker processes:
+    what a frame costs in ``mdh distance``. Returns seconds for all frames and the workers."""
+    from mdh_core.distance import DistanceEngine, _query_all, default_workers
+    eng = DistanceEngine(head, {"rim": rim})
+    t0 = time.perf_counter()
+    _query_all(eng, np.asarray(T, float), default_workers(), None)
+    return time.perf_counter() - t0, default_workers()
+
+
 def bench_open3d(o3d, head, rim, T, idx):
     t0 = time.perf_counter()
     scene = o3d.t.geometry.RaycastingScene()
@@ -206,6 +216,8 @@ def main():
     ap.add_argument("--quick", action="store_true", help="smaller meshes (smoke test of the script)")
     ap.add_argument("--core-only", action="store_true",
                     help="skip the slow vertex-method baselines (Open3D, trimesh) and the 1M-triangle run")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="runs of the command, the fcl baseline and the query phase (medians reported)")
     args = ap.parse_args()
     sub, nmaj, nmin = (5, 250, 50) if args.quick else (7, 1000, 125)
     head, rim = make_head(sub), make_torus(nmaj, nmin)
@@ -226,16 +238,27 @@ def main():
         write_case(tmp, head, rim, frames, T)
         cmd = [sys.executable, "-m", "mdh_core.cli", "distance", str(tmp / "case.toml"),
                "--poses", str(tmp / "poses.csv"), "--out", str(tmp / "out")]
-        t0 = time.perf_counter()
-        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-        t_cmd = time.perf_counter() - t0
+        # the command and the fcl baseline alternate, so that both see the same machine load
+        t_cmds, fcl_runs = [], []
+        for rep in range(args.repeat):
+            t0 = time.perf_counter()
+            proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+            t_cmds.append(time.perf_counter() - t0)
+            if proc.returncode != 0:
+                print(proc.stdout, proc.stderr)
+                raise SystemExit("mdh distance failed")
+            fcl_runs.append(bench_fcl(head, rim, T))
+            print(f"run {rep + 1}/{args.repeat}: mdh distance {t_cmds[-1]:.2f} s, fcl build+queries "
+                  f"{fcl_runs[-1][0] + fcl_runs[-1][1]:.2f} s (ratio {t_cmds[-1] / (fcl_runs[-1][0] + fcl_runs[-1][1]):.2f})")
         rss_cmd = child_peak_rss_mb()
-        if proc.returncode != 0:
-            print(proc.stdout, proc.stderr)
-            raise SystemExit("mdh distance failed")
         d_cmd = read_distances(tmp / "out" / "distances.csv").distance_mm
 
-    tb_fcl, tq_fcl, d_fcl = bench_fcl(head, rim, T)
+    k_med = int(np.argsort([a + b for a, b, _ in fcl_runs])[len(fcl_runs) // 2])
+    tb_fcl, tq_fcl, d_fcl = fcl_runs[k_med]  # the median run
+    t_cmd = float(np.median(t_cmds))
+    ratios = [t / (a + b) for t, (a, b, _) in zip(t_cmds, fcl_runs)]
+    t_qphase = [bench_query_phase(head, rim, T) for _ in range(args.repeat)]
+    t_q, n_q_workers = float(np.median([t for t, _ in t_qphase])), t_qphase[0][1]
     tb_coal, per_coal, d_coal = bench_engine(head, rim, T, "coal")
     tb_eng_fcl, per_eng_fcl, d_eng_fcl = bench_engine(head, rim, T, "fcl")
     t_par, d_par, n_workers = bench_parallel(head, rim, T)
@@ -246,9 +269,12 @@ def main():
           % (np.max(np.abs(d_cmd - d_fcl)), np.max(np.abs(d_coal - d_fcl)), np.max(np.abs(d_par - d_coal)),
              exact_min, int(np.argmin(d_coal))))
 
-    rows.append(("mdh distance (whole command: start-up, load PLY+STL, build, queries, CSV, PNG)",
+    rows.append((f"mdh distance (whole command: start-up, load PLY+STL, build, queries, CSV, PNG; median of {args.repeat})",
                  t_cmd, None, None, rss_cmd))
-    rows.append(("python-fcl direct: build + queries (baseline)", fcl_total, tb_fcl, tq_fcl / len(T) * 1e3, None))
+    rows.append((f"python-fcl direct: build + queries (baseline; median of {args.repeat})", fcl_total, tb_fcl,
+                 tq_fcl / len(T) * 1e3, None))
+    rows.append((f"mdh query phase alone, {n_q_workers} processes (wall; median of {args.repeat})", t_q, None,
+                 t_q / len(T) * 1e3, None))
     rows.append((f"compute_distances, {n_workers} processes (coal; parallel build + queries)", t_par, None,
                  None, None))
     rows.append(("DistanceEngine, 1 process, coal: build + queries", tb_coal + per_coal.sum(), tb_coal,
@@ -289,6 +315,10 @@ def main():
     for name, total, tb, per, _ in rows:
         print(f"| {name} | {total:.2f} | {'' if tb is None else f'{tb:.2f}'} | "
               f"{'' if per is None else f'{per:.3f}'} | {total / fcl_total:.2f} |")
+    print("\nmdh distance / fcl build+queries, run by run: %s (median %.2f)"
+          % (", ".join(f"{r:.2f}" for r in ratios), float(np.median(ratios))))
+    print("query phase in mdh distance (%d processes): %.3f ms wall per frame (median of %d)"
+          % (n_q_workers, t_q / len(T) * 1e3, args.repeat))
     p = np.percentile(per_coal * 1e3, [50, 95, 99])
     print("\nDistanceEngine (coal) per-frame query, ms: mean %.3f, p50 %.3f, p95 %.3f, p99 %.3f, max %.3f"
           % (per_coal.mean() * 1e3, *p, per_coal.max() * 1e3))

@@ -348,6 +348,26 @@ def test_distance_command_writes_contract_files(tmp_path):
     assert np.all(vrows.distance_mm >= rows.distance_mm - 1e-9)
 
 
+def test_mdh_distance_console_command_flushes_before_its_fast_exit(tmp_path):
+    """The ``mdh`` console entry ends ``mdh distance`` with os._exit: piped output must still
+    arrive whole, the exit codes must stay 0 (done) and 2 (bad input)."""
+    import subprocess
+    import sys
+    body = trimesh.creation.icosphere(subdivisions=1, radius=60.0)
+    frames, _ = _write_case(tmp_path, body, trimesh.creation.torus(150.0, 15.0, major_sections=24, minor_sections=8))
+    run = [sys.executable, "-c", "import mdh_core.cli as c; c.console_main()", "distance", str(tmp_path / "case.toml")]
+    ok = subprocess.run(run + ["--poses", str(tmp_path / "poses.csv"), "--out", str(tmp_path / "out")],
+                        capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    assert "head - wheel: minimum" in ok.stdout and ok.stdout.rstrip().endswith("min_distance.png")
+    assert {p.name for p in (tmp_path / "out").iterdir()} == {"distances.csv", "min_distance.png"}
+    bad = subprocess.run(run + ["--poses", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "out2")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2
+    assert bad.stderr.strip().splitlines() == [f"mdh: error: {tmp_path / 'nope.csv'}: poses file not found"]
+    assert not (tmp_path / "out2").exists()
+
+
 def test_distance_command_errors(tmp_path):
     body = trimesh.creation.icosphere(subdivisions=1, radius=60.0)
     _write_case(tmp_path, body, trimesh.creation.box((10.0, 10.0, 10.0)))
