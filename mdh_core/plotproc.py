@@ -15,6 +15,10 @@ import signal
 
 __all__ = ["PlotProcess"]
 
+#: Longest wait for one graph from the process (s); then it is stopped and the graph drawn here.
+#: A graph takes about 0.15 s; this only guards against a process stuck after fork.
+PLOT_TIMEOUT_S = 120.0
+
 
 def _warm_up():
     """Draw one throw-away graph through the real code path (imports matplotlib and Pillow,
@@ -98,9 +102,11 @@ class PlotProcess:
         if self._conn is not None:
             try:
                 self._conn.send(kwargs)
+                if not self._conn.poll(PLOT_TIMEOUT_S):
+                    raise TimeoutError
                 status, value = self._conn.recv()
-            except (EOFError, OSError, BrokenPipeError):
-                self.close()  # the process died: draw here
+            except (EOFError, OSError, TimeoutError):
+                self._kill()  # the process died or hangs: draw here
             else:
                 if status == "error":
                     raise value
@@ -109,12 +115,17 @@ class PlotProcess:
 
         return plot_min_distance(**kwargs)
 
+    def _kill(self):
+        if self._proc is not None:
+            self._proc.kill()
+        self.close()
+
     def close(self):
         """Stop the process (idempotent)."""
         if self._conn is not None:
             try:
                 self._conn.send(None)
-            except (OSError, BrokenPipeError):
+            except OSError:  # BrokenPipeError included
                 pass
             self._conn.close()
             self._conn = None

@@ -75,3 +75,18 @@ def test_plot_process_reraises_errors_and_survives_a_dead_process(tmp_path):
         out = tmp_path / "after_kill.png"
         plotter.plot_min_distance(_curves(), out)  # drawn in this process instead
         assert out.is_file()
+
+
+def test_plot_process_that_hangs_is_stopped_and_the_graph_drawn_here(tmp_path, monkeypatch):
+    import os
+    import signal
+
+    from mdh_core import plotproc
+
+    monkeypatch.setattr(plotproc, "PLOT_TIMEOUT_S", 0.5)
+    with plotproc.PlotProcess() as plotter:
+        os.kill(plotter._proc.pid, signal.SIGSTOP)  # stuck: never answers
+        proc = plotter._proc
+        out = tmp_path / "p.png"
+        plotter.plot_min_distance(_curves(), out)
+        assert out.is_file() and plotter._proc is None and not proc.is_alive()
