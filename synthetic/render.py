@@ -97,7 +97,8 @@ def _mesh_object(bpy, name, vertices, faces, uvs=None, smooth=False):
 def _shader(bpy, mat, colour_socket_from=None, value=None, ambient=0.0):
     """Diffuse BSDF (lit by the key sun) + emission ``ambient * albedo`` (the lab's diffuse fill
     light, noise-free: an emission term needs no light sampling; its sampling as a light is off)."""
-    mat.use_nodes = True
+    if mat.node_tree is None:  # Blender < 5.0 (5.0 deprecates use_nodes: always on)
+        mat.use_nodes = True
     nt = mat.node_tree
     nodes = nt.nodes
     nodes.clear()
@@ -272,7 +273,8 @@ def _setup_scene(bpy, world):
         scene.display.shading.color_type = "TEXTURE"
         scene.display.render_aa = "32"
     wd = bpy.data.worlds.new("world")
-    wd.use_nodes = True
+    if wd.node_tree is None:  # Blender < 5.0
+        wd.use_nodes = True
     bg = wd.node_tree.nodes.get("Background")
     amb = sc.lighting.ambient
     bg.inputs["Color"].default_value = (amb, amb, amb, 1.0)

@@ -125,7 +125,8 @@ def setup_scene(scene, case, frame_start, frame_end):
 def _material(name, colour, emission=False):
     mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
     mat.diffuse_color = colour  # Workbench / viewport solid colour
-    mat.use_nodes = True
+    if mat.node_tree is None:  # Blender < 5.0 (5.0 deprecates use_nodes: always on)
+        mat.use_nodes = True
     nt = mat.node_tree
     nt.nodes.clear()
     out = nt.nodes.new("ShaderNodeOutputMaterial")
@@ -532,7 +533,8 @@ def ensure_light(scene):
     if scene.world is None:
         scene.world = bpy.data.worlds.new("MDH world")
     scene.world.color = (0.35, 0.35, 0.35)
-    scene.world.use_nodes = True
+    if scene.world.node_tree is None:  # Blender < 5.0
+        scene.world.use_nodes = True
     bg = scene.world.node_tree.nodes.get("Background")
     if bg is not None:
         bg.inputs["Color"].default_value = (0.35, 0.35, 0.35, 1.0)
