@@ -298,7 +298,11 @@ def _captured(log_path):
 
 
 def _limit_threads(n_cpus):
-    """Keep OpenCV's thread pool inside the task's declared CPUs."""
+    """Keep OpenCV's thread pool, and the worker processes of the tracker and the distance
+    engine (``MDH_MAX_WORKERS``), inside the task's declared CPUs."""
+    from .cpus import MAX_WORKERS_ENV
+
+    os.environ[MAX_WORKERS_ENV] = str(max(1, int(n_cpus)))
     with contextlib.suppress(Exception):
         import cv2
         cv2.setNumThreads(max(1, int(n_cpus)))

@@ -49,12 +49,11 @@ _FRAMES_PER_CHUNK = 25
 
 
 def default_workers():
-    """Number of processes for building and querying: the usable CPU cores (at most 8)."""
-    try:
-        n = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        n = os.cpu_count() or 1
-    return max(1, min(n, 8))
+    """Number of processes for building and querying: the usable CPU cores (at most 8),
+    capped by ``MDH_MAX_WORKERS`` (:func:`mdh_core.cpus.usable_cpus`)."""
+    from .cpus import usable_cpus
+
+    return min(usable_cpus(), 8)
 
 
 def _fork_context():

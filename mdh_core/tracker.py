@@ -77,7 +77,8 @@ Options (case file ``[tracking]`` table, all optional)
 ``lost_search_radius_px`` Search radius around the prediction while lost, px (default 6).
 ``coast_frames``          Frames a lost target's prediction keeps moving (default 25).
 ``prediction``            ``"velocity"`` (default) or ``"acceleration"``.
-``workers``               Processes for large jobs (default ``min(2, cpu count)``).
+``workers``               Processes for large jobs (default ``min(2, cpu count)``; never more than
+                          the usable cores, capped by ``MDH_MAX_WORKERS``).
 ``on_seed_failure``       ``"skip"`` (default: a seed that cannot be measured leaves that target
                           untracked in that camera, with a one-line warning) or ``"error"``.
 ``[tracking.targets.<id>]`` Per-target overrides of ``target_kind``, ``target_radius_px``,
@@ -1105,6 +1106,11 @@ def run_jobs(jobs, algorithm, options, progress=None):
         One per job group (a camera's targets may be split over several groups).
     """
     opts = resolve_options(options)
+    from .cpus import usable_cpus
+
+    # never more processes than the cores this process may use (MDH_MAX_WORKERS: mdh batch's
+    # --task-cpus), whatever the case asks for
+    opts = replace(opts, workers=min(opts.workers, usable_cpus()))
     work = sum(n * len(s) for _, _, n, s in jobs)
     total_frames = 0
     tasks = []

@@ -380,6 +380,11 @@ def test_parallel_jobs_equal_serial(sequence, tmp_path, monkeypatch):
     par = tracker.concat_tracks(parts)
     key = lambda tr: sorted((int(f), t, round(u, 9), round(v, 9)) for f, t, (u, v) in zip(tr.frame, tr.target, tr.uv_px))
     assert key(par) == key(serial) and len(serial) > 0
+    # MDH_MAX_WORKERS (mdh batch --task-cpus) caps the case's workers: one process, one part
+    monkeypatch.setenv("MDH_MAX_WORKERS", "1")
+    capped = tracker.run_jobs([("cam_0", partial(open_video, folder), len(reader), seeded)],
+                              "correlation_advanced", opts)
+    assert len(capped) == 1 and key(capped[0]) == key(serial)
 
 
 # ----------------------------------------------------------------------------- errors
