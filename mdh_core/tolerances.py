@@ -259,6 +259,12 @@ WAND_BA_XTOL = 1e-10
 #: least_squares: at most this many residual evaluations per bundle round.
 WAND_BA_MAX_NFEV = 100
 
+# --- mdh_core.validate --------------------------------------------------------------------
+#: True distances within this of their minimum count as "at the minimum": where they span
+#: several frames (a part the head rests against, a flat approach) the time of the minimum is
+#: a window, and the estimated time is scored against that window (mm).
+MIN_TIME_TIE_MM = 0.05
+
 # --- synthetic.check ----------------------------------------------------------------------
 #: Rows whose apparent radius is below this are skipped (detectors need a few px), px.
 MIN_RADIUS_PX = 2.5

@@ -14,6 +14,7 @@ from .case import load_case
 from .errors import MdhInputError
 from .metrics import pose_errors, surface_error_mm
 from .tables import atomic_write, read_camera_poses, read_distances, read_poses, read_tracks
+from .tolerances import MIN_TIME_TIE_MM
 
 
 def _stats(x):
@@ -65,7 +66,13 @@ def compare_poses(truth, result, mesh_vertices=None):
 
 
 def compare_distances(truth, result, fps):
-    """Distance errors per (body, object): per frame, minimum value and its time."""
+    """Distance errors per (body, object): per frame, minimum value and its time.
+
+    The time error of the minimum is measured to the nearest true frame within
+    ``MIN_TIME_TIE_MM`` of the true minimum: where the truth stays at its minimum over several
+    frames (``min_time_unique`` false; the span is ``min_time_window_true_ms``), an estimate
+    anywhere in that window is on time.
+    """
     out = {}
     for body in sorted(set(truth.body)):
         for obj in sorted(set(truth.object[truth.body == body])):
@@ -78,16 +85,23 @@ def compare_distances(truth, result, fps):
             rf, rd = result.frame[mr], result.distance_mm[mr]
             common = np.array([f in td for f in rf])
             err = rd[common] - np.array([td[f] for f in rf[common]])
-            i_t = int(np.argmin(truth.distance_mm[mt]))
+            d_true, t_true_all = truth.distance_mm[mt], truth.time_ms[mt]
+            i_t = int(np.argmin(d_true))
             i_r = int(np.argmin(rd))
-            t_true, t_est = truth.time_ms[mt][i_t], result.time_ms[mr][i_r]
+            t_true, t_est = t_true_all[i_t], result.time_ms[mr][i_r]
+            # every true frame within MIN_TIME_TIE_MM of the minimum is "at the minimum"
+            t_tie = t_true_all[d_true <= d_true[i_t] + MIN_TIME_TIE_MM]
+            unique = bool(np.ptp(t_tie) <= 1000.0 / fps * 1.5)
+            dt = float(t_est - t_true) if unique else float(t_est - t_tie[np.argmin(np.abs(t_tie - t_est))])
             out[f"{body}/{obj}"] = {
                 "distance_mm": _stats(err),
-                "min_true_mm": float(truth.distance_mm[mt][i_t]), "min_est_mm": float(rd[i_r]),
-                "min_error_mm": float(rd[i_r] - truth.distance_mm[mt][i_t]),
+                "min_true_mm": float(d_true[i_t]), "min_est_mm": float(rd[i_r]),
+                "min_error_mm": float(rd[i_r] - d_true[i_t]),
                 "min_time_true_ms": float(t_true), "min_time_est_ms": float(t_est),
-                "min_time_error_ms": float(t_est - t_true),
-                "min_time_error_frames": float((t_est - t_true) * fps / 1000.0),
+                "min_time_unique": unique,
+                "min_time_window_true_ms": [float(t_tie.min()), float(t_tie.max())],
+                "min_time_error_ms": dt,
+                "min_time_error_frames": dt * fps / 1000.0,
             }
     return out
 
@@ -177,7 +191,10 @@ def format_report(rep):
             lines.append(f"  {k:<24}per-frame RMS {_fmt(v['distance_mm'].get('rms'))} mm; minimum "
                          f"{_fmt(v['min_est_mm'])} mm (truth {_fmt(v['min_true_mm'])}, error "
                          f"{_fmt(v['min_error_mm'])} mm) at {_fmt(v['min_time_est_ms'], 1)} ms "
-                         f"(truth {_fmt(v['min_time_true_ms'], 1)}, {v['min_time_error_frames']:+.0f} frames)")
+                         + (f"(truth {_fmt(v['min_time_true_ms'], 1)}, {v['min_time_error_frames']:+.0f} frames)"
+                            if v.get("min_time_unique", True) else
+                            f"(truth at its minimum from {_fmt(v['min_time_window_true_ms'][0], 1)} to "
+                            f"{_fmt(v['min_time_window_true_ms'][1], 1)} ms, {v['min_time_error_frames']:+.0f} frames)"))
     if rep.get("missing"):
         lines.append(f"not compared (file missing in results or truth): {', '.join(rep['missing'])}")
     return "\n".join(lines)
