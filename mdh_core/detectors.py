@@ -34,6 +34,7 @@ Algorithms (names in :data:`ALGORITHMS`):
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
@@ -50,7 +51,7 @@ POLARITIES = ("dark", "bright")
 #: Default search radius around the guess, px (a person's click or a poor prediction).
 DEFAULT_SEARCH_RADIUS_PX = 3.0
 from mdh_core.tolerances import (  # noqa: F401 (re-exported)
-    COARSE_SEARCH_MIN_RADIUS_PX, TEMPLATE_RADIUS_FACTOR, TEMPLATE_MARGIN_PX, LK_MAX_ITER,
+    COARSE_SEARCH_MIN_RADIUS_PX, COARSE_MASK_RADII, TEMPLATE_RADIUS_FACTOR, TEMPLATE_MARGIN_PX, LK_MAX_ITER,
     LK_STEP_TOL_PX, LK_STEP_TOL_AFFINE, LK_DAMPING, LK_GRADIENT_FRACTION, LK_MAX_AFFINE_CHANGE,
     COG_WINDOW_FACTOR, COG_WINDOW_MARGIN_PX, SYM_WINDOW_FACTOR, SYM_WINDOW_MARGIN_PX,
     COG_THRESHOLD_FRACTION, ITER_MAX, ITER_STEP_TOL_PX, MIN_CONTRAST_DN,
@@ -304,9 +305,24 @@ def _warp_template(t: np.ndarray, affine: np.ndarray) -> np.ndarray:
                           borderMode=cv2.BORDER_REPLICATE)
 
 
-def _ncc_search(img, u, v, tmpl, search_radius_px):
+@lru_cache(maxsize=256)
+def affine_disc_mask(size_px: int, radius_px: float, affine: tuple) -> np.ndarray:
+    """float32 mask (size, size): 1 on the disc of ``radius_px`` seen through the 2x2 ``affine``
+    (row-major tuple) about the centre pixel, else 0 (read-only, cached)."""
+    h = size_px // 2
+    yy, xx = np.mgrid[-h:h + 1, -h:h + 1].astype(np.float64)
+    inv = np.linalg.inv(np.asarray(affine, dtype=np.float64).reshape(2, 2))
+    x = inv[0, 0] * xx + inv[0, 1] * yy
+    y = inv[1, 0] * xx + inv[1, 1] * yy
+    m = (x * x + y * y <= radius_px * radius_px).astype(np.float32)
+    m.setflags(write=False)
+    return m
+
+
+def _ncc_search(img, u, v, tmpl, search_radius_px, mask=None):
     """Best NCC position of ``tmpl`` (centre pixel = target centre) within the search radius.
 
+    ``mask`` (same shape as ``tmpl``, float32 0/1): correlate over the masked pixels only.
     Returns ``(u, v, peak_ncc)`` with a parabola-refined position, or None when the window
     leaves the image or the peak lies on the border of the search area.
     """
@@ -316,7 +332,11 @@ def _ncc_search(img, u, v, tmpl, search_radius_px):
     win = _cut(img, iu, iv, h + r + 1)
     if win is None:
         return None
-    res = cv2.matchTemplate(win, tmpl, cv2.TM_CCOEFF_NORMED)
+    if mask is None:
+        res = cv2.matchTemplate(win, tmpl, cv2.TM_CCOEFF_NORMED)
+    else:
+        res = cv2.matchTemplate(win, tmpl, cv2.TM_CCOEFF_NORMED, mask=mask)
+        res[~np.isfinite(res)] = -1.0     # constant image under the mask
     _, peak, _, (j, i) = cv2.minMaxLoc(res)
     if i == 0 or j == 0 or i == res.shape[0] - 1 or j == res.shape[1] - 1 or not math.isfinite(peak):
         return None
@@ -622,7 +642,14 @@ def detect_correlation_advanced(image, uv_guess_px, model, search_radius_px=DEFA
         return None
     cu, cv = u, v
     if search_radius_px >= COARSE_SEARCH_MIN_RADIUS_PX:
-        found = _ncc_search(img, u, v, _warp_template(tmpl, a0), search_radius_px)
+        warped = _warp_template(tmpl, a0)
+        found = _ncc_search(img, u, v, warped, search_radius_px)
+        if found is None:
+            # The whole square template fails where the target's surround is not the card's
+            # white (a dark background close to the disc): correlate over the disc only.
+            mask = affine_disc_mask(warped.shape[0], COARSE_MASK_RADII * model.radius_px,
+                                    tuple(a0.ravel().tolist()))
+            found = _ncc_search(img, u, v, warped, search_radius_px, mask=mask)
         if found is None:
             return None
         cu, cv = found[0], found[1]

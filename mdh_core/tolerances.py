@@ -40,6 +40,9 @@ UNDISTORT_MAX_HALVINGS = 12
 # --- mdh_core.detectors -------------------------------------------------------------------
 #: A coarse NCC search runs first when the search radius is at least this, px.
 COARSE_SEARCH_MIN_RADIUS_PX = 1.0
+#: When the coarse NCC search of correlation_advanced finds no peak with the whole square
+#: template, it is retried over the target's disc only, of this many radii (as the seed search).
+COARSE_MASK_RADII = 1.2
 #: Template half-size = ceil(TEMPLATE_RADIUS_FACTOR * radius + TEMPLATE_MARGIN_PX), px.
 TEMPLATE_RADIUS_FACTOR = 1.25
 TEMPLATE_MARGIN_PX = 2.0

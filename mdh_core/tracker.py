@@ -103,8 +103,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .detectors import (ALGORITHMS, Detection, TargetModel, _parabola_peak, _warp_template, detect, make_template,
-                        template_size_px)
+from .detectors import (ALGORITHMS, Detection, TargetModel, _parabola_peak, _warp_template, affine_disc_mask, detect,
+                        make_template, template_size_px)
 from .errors import MdhInputError
 from .tables import Tracks, read_tracks, write_tracks
 from .targets import KINDS, render_target, tilt_affine
@@ -362,20 +362,6 @@ def estimate_target_shape(image, uv_px, kind="quadrant", polarity="dark", radius
     return best
 
 
-@lru_cache(maxsize=256)
-def _disc_mask(size_px: int, radius_px: float, affine: tuple) -> np.ndarray:
-    """float32 mask (size, size): 1 on the disc of ``radius_px`` seen through the 2x2 ``affine``
-    (row-major tuple) about the centre pixel, else 0."""
-    h = size_px // 2
-    yy, xx = np.mgrid[-h:h + 1, -h:h + 1].astype(np.float64)
-    inv = np.linalg.inv(np.asarray(affine, dtype=np.float64).reshape(2, 2))
-    x = inv[0, 0] * xx + inv[0, 1] * yy
-    y = inv[1, 0] * xx + inv[1, 1] * yy
-    m = (x * x + y * y <= radius_px * radius_px).astype(np.float32)
-    m.setflags(write=False)
-    return m
-
-
 def _seed_affines():
     """The foreshortening hypotheses: list of 2x2 affines (identity first)."""
     out = [np.eye(2)]
@@ -447,7 +433,7 @@ def _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity
         for a in angles:
             base = _search_template(kind, r, a, polarity)
             for aff in affines:
-                mask = _disc_mask(s, SEED_MASK_RADII * r, tuple(aff.ravel().tolist()))
+                mask = affine_disc_mask(s, SEED_MASK_RADII * r, tuple(aff.ravel().tolist()))
                 res = cv2.matchTemplate(win, _warp_template(base, aff), cv2.TM_CCOEFF_NORMED, mask=mask)
                 res[~np.isfinite(res)] = -1.0     # constant image under the mask
                 inner = res[1:-1, 1:-1]           # a peak on the edge lies outside the search area

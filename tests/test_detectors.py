@@ -203,6 +203,43 @@ def test_flat_or_noise_image_gives_none_or_low_quality(algorithm):
     assert d is None or d.quality < 0.5
 
 
+def _card_on_dark_background(rng, edge_radii=1.5, r=6.0):
+    """A quadrant target whose white card ends ``edge_radii`` radii from its centre on one
+    side, dark beyond (a card against the black car interior); exact centre and a guess."""
+    c = np.array([40.0, 40.0]) + rng.uniform(-0.5, 0.5, 2)
+    img = render_target("quadrant", (80, 80), c, r, blur_sigma_px=0.7, black=20, white=220,
+                        dtype=np.float32, angle_deg=rng.uniform(-10, 10))
+    yy, xx = np.mgrid[0:80, 0:80]
+    beyond = [xx - c[0], c[0] - xx, yy - c[1], c[1] - yy][rng.integers(4)]
+    img[beyond > edge_radii * r] = 10.0
+    return img, c, c + rng.uniform(-3, 3, 2)
+
+
+def test_correlation_advanced_next_to_a_dark_background(monkeypatch):
+    """The coarse search with the whole square template loses some targets whose card ends
+    half a radius outside the disc; the retry over the disc only finds every one of them."""
+    from mdh_core import detectors
+
+    model = TargetModel("quadrant", 6.0)
+
+    def run():
+        rng = np.random.default_rng(1)
+        found, errs = 0, []
+        for _ in range(200):
+            img, c, guess = _card_on_dark_background(rng)
+            d = detect_correlation_advanced(img, guess, model, search_radius_px=4.0)
+            if d is not None:
+                found += 1
+                errs.append(math.hypot(d.u - c[0], d.v - c[1]))
+        return found, np.sqrt(np.mean(np.square(errs)))
+
+    found, rms = run()
+    assert found == 200 and rms < 0.02                      # px
+    monkeypatch.setattr(detectors, "affine_disc_mask", lambda *a: None)   # no masked retry
+    found_unmasked, _ = run()
+    assert found_unmasked < 200                             # the case the retry exists for
+
+
 def test_quality_is_near_one_for_a_clean_match(cases):
     img, c, m, r = cases[("quadrant", "noisy")][0]
     for alg in ALGORITHMS:
