@@ -22,7 +22,9 @@ In front of the camera; the centre at least ``apparent radius + IMAGE_MARGIN_PX`
 image; the normal within ``MAX_VIEW_ANGLE_DEG`` of the direction to the camera; and the segments
 from the camera centre to the centre and to ``N_RIM_RAYS`` points on a circle of
 ``RIM_RAY_FACTOR`` x the pattern radius hit no mesh (bodies at their pose, car parts) and not the
-deployed occluder.
+deployed occluder. A target crossed by a shadow edge (some of those points lit by a sun, some
+not, :func:`partly_shadowed`) has no row either: the edge moves its apparent centre (1.2 px for
+the B-pillar's shadow on car target C03 of ``sled_6dof``). Cards cast no shadows in this test.
 """
 
 from __future__ import annotations
@@ -656,8 +658,76 @@ def _hide_behind_cards(per_owner):
         k += m
 
 
+#: A shadow ray starts this far from the target towards the sun (outside every mesh), mm.
+SHADOW_RAY_LENGTH_MM = 20000.0
+#: A sun this close to a target's card plane (deg above it) lights it not at all.
+SHADOW_MIN_ELEVATION_DEG = 1.0
+
+
+def _suns(sc):
+    """Unit directions (car) towards the suns the renderer places: the key, and the fill if
+    it has any strength."""
+    lit = sc.lighting
+    suns = [np.asarray(lit.key_from_car, float)]
+    if lit.fill_strength > 0:
+        suns.append(np.asarray(lit.fill_from_car, float))
+    return [d / np.linalg.norm(d) for d in suns]
+
+
+def partly_shadowed(world, parts, candidates):
+    """Targets that a shadow edge crosses: some of their points lit by a sun, some not.
+
+    For each sun, segments from ``SHADOW_RAY_LENGTH_MM`` towards the sun to the centre and
+    the ``N_RIM_RAYS`` rim points (as for visibility) are tested against every mesh and the
+    occluder. A target whose points disagree has a shadow edge across its pattern, which moves
+    its apparent centre: it gets no truth row. A target wholly in a sun's shadow (or facing away
+    from it) is evenly lit by what remains, and keeps its row.
+
+    Parameters
+    ----------
+    world : World
+    parts : _Occluders
+    candidates : dict owner -> ndarray of bool, shape (F, N)
+        The (frame, target) pairs to test (those visible in some camera).
+
+    Returns
+    -------
+    dict owner -> ndarray of bool, shape (F, N)
+    """
+    out = {}
+    for owner, cand in candidates.items():
+        ts = world.targets[owner]
+        P, N = world.target_points_car(owner)
+        if owner == "car":
+            EX, EY = np.broadcast_to(ts.ex, P.shape), np.broadcast_to(ts.ey, P.shape)
+        else:
+            R = world.T_car_from_body[owner][:, :3, :3]
+            EX, EY = np.einsum("fij,nj->fni", R, ts.ex), np.einsum("fij,nj->fni", R, ts.ey)
+        part = np.zeros(cand.shape, bool)
+        for sun in _suns(world.scenario):
+            lit_side = cand & (np.einsum("fnj,j->fn", N, sun) > math.sin(math.radians(SHADOW_MIN_ELEVATION_DEG)))
+            f_i, n_i = np.nonzero(lit_side)
+            if not len(f_i):
+                continue
+            rim = _rim_offsets(EX[f_i, n_i], EY[f_i, n_i], ts.radius_mm)            # (K, M, 3)
+            pts = np.concatenate([P[f_i, n_i][None], P[f_i, n_i][None] + rim])      # (K+1, M, 3)
+            flat = pts.reshape(-1, 3)
+            origins = flat + SHADOW_RAY_LENGTH_MM * sun
+            frames_rep = np.broadcast_to(f_i[None], pts.shape[:2]).reshape(-1)
+            dark = parts.blocked(frames_rep, origins, flat)
+            if world.scenario.occluder is not None:
+                dark |= _occluder_blocks(world.scenario.occluder, world.occluder_scale[frames_rep], origins, flat)
+            dark = dark.reshape(pts.shape[:2])
+            mixed = dark.any(axis=0) & ~dark.all(axis=0)
+            part[f_i[mixed], n_i[mixed]] = True
+        out[owner] = part
+    return out
+
+
 def truth_tracks(world):
     """Exact projections of every visible target centre, all cameras.
+
+    A target crossed by a shadow edge (:func:`partly_shadowed`) has no row in any camera.
 
     Returns
     -------
@@ -669,6 +739,7 @@ def truth_tracks(world):
     """
     parts = occluders(world)
     fr, cam, tgt, uv_all, rad, kinds = [], [], [], [], [], []
+    per_camera = []
     for cid, camera in world.cameras.items():
         per_owner = []
         for owner, ts in world.targets.items():
@@ -686,7 +757,15 @@ def truth_tracks(world):
                               P - world.T_car_from_cam[cid][:, None, :3, 3])
             per_owner.append((owner, ts, uv, vis, r_px, depth))
         _hide_behind_cards(per_owner)
+        per_camera.append((cid, per_owner))
+    seen = {}
+    for _, per_owner in per_camera:
+        for owner, _, _, vis, _, _ in per_owner:
+            seen[owner] = seen.get(owner, np.zeros(vis.shape, bool)) | vis
+    shadowed = partly_shadowed(world, parts, seen)
+    for cid, per_owner in per_camera:
         for owner, ts, uv, vis, r_px, _ in per_owner:
+            vis = vis & ~shadowed[owner]
             f_i, n_i = np.nonzero(vis)
             fr.append(world.frames[f_i])
             cam.append(np.full(len(f_i), cid, dtype=object))

@@ -327,3 +327,33 @@ def test_known_gap_is_exact(tmp_path):
     assert _write_distances(w, tmp_path / "d.csv")
     d = read_distances(tmp_path / "d.csv")
     assert np.allclose(d.distance_mm, 14.9, atol=1e-6)
+
+
+def test_targets_crossed_by_a_shadow_edge_have_no_truth_rows():
+    """sled_6dof: the B-pillar's shadow crosses car target C03 in every frame (seen in
+    the renders: its lower part is dark; detected 1.2 px off). The shadow test flags exactly the
+    targets whose centre and rim points trimesh's ray casting finds partly lit by some sun."""
+    from synthetic.scene import N_RIM_RAYS, _rim_offsets, _suns, occluders, partly_shadowed
+
+    w = build_world(load_scenario(SCENARIO_DIR / "sled_6dof.toml"))
+    cand = {o: np.ones((len(w.frames), len(w.targets[o].ids)), bool) for o in w.targets}
+    flagged = partly_shadowed(w, occluders(w), cand)
+    ids = list(w.targets["car"].ids)
+    assert flagged["car"][:, ids.index("C03")].all()
+    f = 0
+    head = w.body_meshes["head"].copy()
+    head.apply_transform(w.T_car_from_body["head"][f])
+    inter = trimesh.ray.ray_triangle.RayMeshIntersector(trimesh.util.concatenate([*w.object_meshes.values(), head]))
+    ts = w.targets["car"]
+    for n, tid in enumerate(ids):
+        pts = np.vstack([ts.centres_mm[n], ts.centres_mm[n] + _rim_offsets(ts.ex[n][None], ts.ey[n][None], ts.radius_mm)[:, 0]])
+        assert len(pts) == N_RIM_RAYS + 1
+        mixed = False
+        for sun in _suns(w.scenario):
+            if ts.normals[n] @ sun <= math.sin(math.radians(1.0)):
+                continue  # faces away from this sun: wholly unlit by it
+            hit = inter.intersects_any(pts + 0.05 * sun, np.tile(sun, (len(pts), 1)))
+            mixed |= bool(hit.any() and not hit.all())
+        assert flagged["car"][f, n] == mixed, tid
+    truth, _, _ = truth_tracks(w)
+    assert "C03" not in set(truth.target)
