@@ -86,8 +86,8 @@ def _read_single_mesh(path):
     if not isinstance(kwargs, dict) or kwargs.get("faces") is None or kwargs.get("vertices") is None:
         return None, None
     faces = np.asarray(kwargs["faces"])
-    if faces.ndim != 2 or len(faces) == 0:
-        return None, None
+    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0 or faces.dtype.kind not in "iu":
+        return None, None  # quads, polygons, nothing: trimesh.load triangulates or reports
     return kwargs["vertices"], faces
 
 

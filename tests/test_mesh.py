@@ -110,3 +110,18 @@ def test_multi_solid_ascii_stl_is_merged(tmp_path):
     mesh = _no_warnings_load(path)
     assert len(mesh.faces) == 24
     assert mesh_extent_mm(mesh) == pytest.approx(400.0, abs=1e-4)
+
+
+def test_quad_ply_is_triangulated_as_by_trimesh_load(tmp_path):
+    """A PLY of quads takes the general path (trimesh.load triangulates), not the fast one."""
+    v = np.array([[0, 0, 0], [100, 0, 0], [100, 100, 0], [0, 100, 0], [0, 0, 100], [100, 0, 100]], float)
+    quads = [[0, 1, 2, 3], [0, 1, 5, 4]]
+    text = ("ply\nformat ascii 1.0\nelement vertex 6\nproperty float x\nproperty float y\nproperty float z\n"
+            "element face 2\nproperty list uchar int vertex_indices\nend_header\n"
+            + "".join(f"{a} {b} {c}\n" for a, b, c in v) + "".join("4 " + " ".join(map(str, q)) + "\n" for q in quads))
+    path = tmp_path / "quads.ply"
+    path.write_text(text)
+    mesh = _no_warnings_load(path)
+    ref = trimesh.load(str(path), force="mesh", process=False)
+    assert len(mesh.faces) == 4
+    np.testing.assert_array_equal(mesh.faces, ref.faces)
