@@ -195,7 +195,7 @@ def main(argv=None):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="mdh_shots_prefs_"))
-    from mdh_blender_overlay import blender_addon_command
+    from synthetic.overlay import blender_addon_command
 
     with tempfile.TemporaryDirectory(prefix="mdh_shots_") as tmp:
         tmp = Path(tmp)

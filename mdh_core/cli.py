@@ -126,17 +126,11 @@ def cmd_synth(args):
 
 
 def cmd_blender(args):
-    import importlib.util
+    from synthetic.overlay import blender_addon_command
 
-    script = Path(__file__).resolve().parents[1] / "scripts" / "mdh_blender_overlay.py"
-    if not script.is_file():
-        raise MdhError(f"{script}: the Blender overlay script is missing (use a source checkout of mdh)")
-    spec = importlib.util.spec_from_file_location("mdh_blender_overlay", script)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    res = mod.blender_addon_command(args.case, args.results, args.out, camera=args.camera,
-                                    frames=tuple(args.frames) if args.frames else None,
-                                    engine=args.engine, samples=args.samples, opacity=args.opacity)
+    res = blender_addon_command(args.case, args.results, args.out, camera=args.camera,
+                                frames=tuple(args.frames) if args.frames else None,
+                                engine=args.engine, samples=args.samples, opacity=args.opacity)
     print(f"wrote {res['out']} (camera {res['camera']}; minimum {res['mdh_min_distance_mm']:.2f} mm "
           f"at frame {res['mdh_min_frame']})")
     return EXIT_OK

@@ -334,7 +334,7 @@ def test_holdout_car_part_hides_the_head(scene, built, tmp_path):
 
 
 def test_headless_command_writes_mp4(built, tmp_path):
-    from mdh_blender_overlay import blender_addon_command
+    from synthetic.overlay import blender_addon_command
 
     out = tmp_path / "overlay.mp4"
     summary = blender_addon_command(built["case"], built["results"], out, camera="cam_0", frames=(2, 4),
@@ -357,7 +357,7 @@ def test_headless_command_writes_mp4(built, tmp_path):
 
 
 def test_headless_command_bad_input_is_one_line(built, tmp_path):
-    from mdh_blender_overlay import blender_addon_command
+    from synthetic.overlay import blender_addon_command
 
     from mdh_core.errors import MdhInputError
 
@@ -366,6 +366,21 @@ def test_headless_command_bad_input_is_one_line(built, tmp_path):
     assert "\n" not in str(exc.value)
     with pytest.raises(MdhInputError, match="camera 'cam_9' is not in the scene"):
         blender_addon_command(built["case"], built["results"], tmp_path / "o.mp4", camera="cam_9")
+
+
+def test_mdh_blender_verb(built, tmp_path, capsys):
+    """``mdh blender`` through the CLI: the add-on package is found as installed (``mdh_blender``
+    is part of the mdh distribution), PNG frames are written, bad input is one line, exit 2."""
+    from mdh_core import cli
+
+    out = tmp_path / "png"
+    assert cli.main(["blender", str(built["case"]), "--results", str(built["results"]), "--out", str(out),
+                     "--frames", "2", "3", "--engine", "WORKBENCH"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["frame_000002.png", "frame_000003.png"]
+    assert "wrote" in capsys.readouterr().out
+    assert cli.main(["blender", str(built["case"]), "--results", str(tmp_path / "nope"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "results folder not found" in err[0]
 
 
 def test_zip_addon_runs_without_scipy_cv2_trimesh(built, tmp_path):

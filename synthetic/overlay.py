@@ -1,0 +1,154 @@
+"""Headless Blender overlay: ``mdh blender CASE --results DIR --out overlay.mp4``.
+
+Runs the MDH add-on's operators (``blender_addon/mdh_blender``) through the ``bpy`` module:
+Import case (meshes, head animation, cameras with video, distance display), then Render
+overlay from one camera. Importing this module does not import bpy (only calling does), so the
+CLI can import it without the ``blender`` extra installed.
+
+Usage::
+
+    mdh blender CASE.toml --results DIR --out overlay.mp4 \
+        [--camera cam_0] [--frames 0 199] [--engine CYCLES] [--samples 8] [--opacity 0.8]
+
+``--out`` ending in ``.mp4`` writes a movie, anything else a folder of ``frame_<n>.png``.
+Blender reads image folders and AVI/MP4/MOV/MKV; a camera whose video is a Phantom ``.cine`` or
+Photron ``.mraw`` gets no background (export it to an image folder first).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+#: Where the add-on's package lies in a source checkout (an installed mdh has ``mdh_blender``).
+ADDON_PARENT = Path(__file__).resolve().parent.parent / "blender_addon"
+
+ENGINES = ("CYCLES", "EEVEE", "WORKBENCH")
+
+
+def _mdh_error(msg):
+    from mdh_core.errors import MdhInputError
+
+    return MdhInputError(msg)
+
+
+def ensure_addon():
+    """Register the add-on from the repository (idempotent); return the ``bpy`` module."""
+    try:
+        from synthetic.render import import_bpy
+        bpy = import_bpy()
+    except ImportError:
+        raise _mdh_error("mdh blender needs the bpy module: pip install 'mdh[blender]' (bpy==5.0.*)") from None
+    if not hasattr(bpy.types, "MDH_OT_import_case"):
+        try:
+            import mdh_blender  # installed with mdh (pyproject maps it from blender_addon/)
+        except ImportError:
+            if str(ADDON_PARENT) not in sys.path:
+                sys.path.insert(0, str(ADDON_PARENT))
+            import mdh_blender
+
+        mdh_blender.register()
+    return bpy
+
+
+def _call(op, **kwargs):
+    """Run an operator; its error report (RuntimeError in background mode) -> MdhInputError."""
+    try:
+        res = op(**kwargs)
+    except RuntimeError as exc:
+        msg = " ".join(str(exc).split())
+        raise _mdh_error(msg.removeprefix("Error: ")) from None
+    if "FINISHED" not in res:
+        raise _mdh_error(f"Blender operator {op.idname_py()} did not finish ({', '.join(sorted(res))})")
+
+
+def blender_addon_command(case, results, out, camera=None, frames=None, engine="CYCLES", samples=8,
+                          opacity=0.8):
+    """Build the Blender scene of an analysed case and render the overlay, headless.
+
+    Parameters
+    ----------
+    case : path-like
+        ``case.toml``.
+    results : path-like
+        Folder with ``poses.csv`` (required), ``cameras.csv`` and ``distances.csv``.
+    out : path-like
+        ``*.mp4``: H.264 movie; otherwise a folder of ``frame_<n>.png``. Written atomically.
+    camera : str, optional
+        Case camera id to render from (default: the first camera with a video, else the first).
+    frames : (int, int), optional
+        First and last frame (inclusive); default every frame with a pose.
+    engine : {"CYCLES", "EEVEE", "WORKBENCH"}
+        CYCLES (default) and EEVEE honour the car parts' holdouts; WORKBENCH is a fast preview
+        that draws the head in front of everything.
+    samples : int
+        Render samples per pixel (Cycles/EEVEE).
+    opacity : float
+        Opacity of the rendered head over the video, 0..1.
+
+    Returns
+    -------
+    dict
+        The import summary plus ``out`` (Path) and ``camera``.
+
+    Raises
+    ------
+    MdhInputError
+        Bad case, results or arguments (one line).
+    """
+    if engine not in ENGINES:
+        raise _mdh_error(f"engine {engine!r}: use one of {', '.join(ENGINES)}")
+    if frames is not None and (len(frames) != 2 or int(frames[0]) > int(frames[1]) or int(frames[0]) < 0):
+        raise _mdh_error(f"frames {frames!r}: give first and last frame, 0 <= first <= last")
+    out = Path(out).resolve()
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="mdh_blender_prefs_"))
+    case_path = Path(case).resolve()
+    bpy = ensure_addon()
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    _call(bpy.ops.mdh.import_case, case_path=str(case_path), results_dir=str(Path(results).resolve()))
+    cams = {ob["mdh_camera"]: ob for ob in scene.objects if ob.type == "CAMERA" and "mdh_camera" in ob}
+    if not cams:
+        raise _mdh_error(f"{case}: no camera has a pose (cameras.csv or T_car_from_cam in the calibration)")
+    if camera is None:
+        with_video = [c for c in sorted(cams) if "mdh_video_clip" in cams[c]]
+        camera = (with_video or sorted(cams))[0]
+    elif camera not in cams:
+        raise _mdh_error(f"camera {camera!r} is not in the scene (have {', '.join(sorted(cams))})")
+    fmt = "MP4" if out.suffix.lower() == ".mp4" else "PNG"
+    fs, fe = (-1, -1) if frames is None else (int(frames[0]), int(frames[1]))
+    _call(bpy.ops.mdh.render_overlay, camera=camera, filepath=str(out), file_format=fmt, engine=engine,
+          samples=int(samples), opacity=float(opacity), frame_start=fs, frame_end=fe)
+    summary = {k: scene.get(k) for k in ("mdh_min_frame", "mdh_min_distance_mm")}
+    summary.update(out=out, camera=camera)
+    return summary
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description="Render the MDH Blender overlay headless (bpy module).")
+    ap.add_argument("case")
+    ap.add_argument("--results", required=True)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--camera")
+    ap.add_argument("--frames", nargs=2, type=int, metavar=("FIRST", "LAST"))
+    ap.add_argument("--engine", default="CYCLES", choices=ENGINES)
+    ap.add_argument("--samples", type=int, default=8)
+    ap.add_argument("--opacity", type=float, default=0.8)
+    args = ap.parse_args(argv)
+    from mdh_core.errors import MdhError
+
+    try:
+        res = blender_addon_command(args.case, args.results, args.out, args.camera, args.frames,
+                                    args.engine, args.samples, args.opacity)
+    except MdhError as exc:
+        print(f"mdh: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"mdh blender: wrote {res['out']} (camera {res['camera']})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
