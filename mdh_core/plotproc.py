@@ -21,19 +21,18 @@ PLOT_TIMEOUT_S = 120.0
 
 
 def _warm_up():
-    """Draw one throw-away graph through the real code path (imports matplotlib and Pillow,
-    loads the fonts, runs the layout and the PNG writer once)."""
-    import os
-    import tempfile
+    """Draw one throw-away graph through the real code path into memory (imports matplotlib
+    and Pillow, loads the fonts, runs the layout and the PNG writer once; writes no file)."""
+    import io
 
     import numpy as np
 
-    from .plots import plot_min_distance
+    from . import tables  # noqa: F401 - plot_min_distance writes through tables.atomic_output_path
+    from .plots import min_distance_figure
 
     frame = np.arange(3)
-    with tempfile.TemporaryDirectory(prefix="mdh_plot_") as tmp:
-        plot_min_distance({"a": (frame, frame * 1.0, frame + 1.0)}, os.path.join(tmp, "warm_up.png"),
-                          title="warm-up")
+    fig, _ = min_distance_figure({"a": (frame, frame * 1.0, frame + 1.0)}, title="warm-up")
+    fig.savefig(io.BytesIO(), format="png")
 
 
 def _serve(conn):

@@ -5,7 +5,7 @@ Uses matplotlib's object API (``Figure`` + Agg canvas, no pyplot state), so it w
 
 import numpy as np
 
-__all__ = ["curve_with_gaps", "plot_min_distance"]
+__all__ = ["curve_with_gaps", "plot_min_distance", "min_distance_figure"]
 
 #: Figure size (inches) and resolution (dots per inch) of min_distance.png.
 FIGSIZE_IN = (9.0, 5.0)
@@ -53,10 +53,18 @@ def plot_min_distance(curves, out_png, title=None):
     dict str -> (min_distance_mm, time_ms_at_min)
         The minimum of every curve, as annotated.
     """
+    from .tables import atomic_output_path
+
+    fig, minima = min_distance_figure(curves, title)
+    with atomic_output_path(out_png) as tmp:
+        fig.savefig(tmp, format="png")
+    return minima
+
+
+def min_distance_figure(curves, title=None):
+    """The figure of :func:`plot_min_distance`, not saved: ``(matplotlib Figure, minima)``."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-
-    from .tables import atomic_output_path
 
     fig = Figure(figsize=FIGSIZE_IN, dpi=DPI)
     FigureCanvasAgg(fig)
@@ -91,6 +99,4 @@ def plot_min_distance(curves, out_png, title=None):
     if minima:
         ax.legend(loc="best")
     fig.tight_layout()
-    with atomic_output_path(out_png) as tmp:
-        fig.savefig(tmp, format="png")
-    return minima
+    return fig, minima
