@@ -1,7 +1,7 @@
 """A plotting process started before the heavy work of a command.
 
-Importing matplotlib and loading its fonts costs about 0.4 s, a tenth of a whole
-``mdh distance`` run. :class:`PlotProcess` forks a small process at the start of the
+Importing matplotlib, loading its fonts and drawing the first graph costs about 0.5 s, a sixth
+of a whole ``mdh distance`` run. :class:`PlotProcess` forks a small process at the start of the
 command; it imports matplotlib and draws a throw-away figure while the main process loads
 meshes and builds BVHs, then draws the real graphs when asked. The second core, idle while
 the meshes load, does the import.
