@@ -31,6 +31,34 @@ def _progress():
     return wrap
 
 
+def _counter_progress(desc, force=False):
+    """``callable(n_done, n_total)`` drawing a tqdm bar of frames on a terminal, else None.
+
+    For the engines that report progress as counts (``mdh distance``). tqdm's monitor thread is
+    turned off: the distance engine forks processes while the bar is shown.
+    """
+    if not (force or sys.stderr.isatty()):
+        return None
+    from tqdm import tqdm
+
+    tqdm.monitor_interval = 0
+    bars = {}
+
+    def update(done, total):
+        bar = bars.get(total)
+        if bar is None or bar.n > done:  # first call, or the next body's frames
+            if bar is not None:
+                bar.close()
+            bar = bars[total] = tqdm(total=total, desc=desc, leave=False, file=sys.stderr,
+                                     mininterval=0.5, unit="frame")
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
+            bars.pop(total, None)
+
+    return update
+
+
 def _warn_one_line(message, category, filename, lineno, file=None, line=None):
     print(f"mdh: warning: {message}", file=sys.stderr)
 
@@ -78,7 +106,8 @@ def cmd_distance(args):
     with PlotProcess() as plotter:
         from .distance import distance_command
 
-        rows = distance_command(args.case, args.poses, args.out, mode=args.mode, cfc=cfc, plotter=plotter)
+        rows = distance_command(args.case, args.poses, args.out, mode=args.mode, cfc=cfc, plotter=plotter,
+                                progress=_counter_progress("distances"))
     import numpy as np
     for body in dict.fromkeys(rows.body):
         for obj in dict.fromkeys(rows.object):

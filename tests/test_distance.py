@@ -377,3 +377,36 @@ def test_distance_command_errors(tmp_path):
     with pytest.raises(MdhInputError, match="mode"):
         distance_command(tmp_path / "case.toml", tmp_path / "poses.csv", tmp_path / "out", mode="fast")
     assert not (tmp_path / "out" / "distances.csv").exists()
+
+
+def test_distance_progress_bar_counts_frames(monkeypatch):
+    """``mdh distance`` shows a bar of frames on a terminal only; the counter adaptor follows
+    the engine's (done, total) calls, body after body, and closes each bar when it is full."""
+    import tqdm as tqdm_module
+
+    from mdh_core.cli import _counter_progress
+
+    assert _counter_progress("distances") is None  # pytest's stderr is not a terminal
+    bars = []
+
+    class Bar:
+        monitor_interval = 10
+
+        def __init__(self, total, **kw):
+            self.total, self.n, self.closed = total, 0, False
+            bars.append(self)
+
+        def update(self, k):
+            self.n += k
+
+        def close(self):
+            self.closed = True
+
+    monkeypatch.setattr(tqdm_module, "tqdm", Bar)
+    update = _counter_progress("distances", force=True)
+    for done in (25, 50, 60):
+        update(done, 60)
+    for done in (10, 20):  # a second body
+        update(done, 20)
+    assert [(b.total, b.n, b.closed) for b in bars] == [(60, 60, True), (20, 20, True)]
+    assert Bar.monitor_interval == 0  # no monitor thread while the engine forks
