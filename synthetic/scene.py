@@ -658,6 +658,15 @@ def _hide_behind_cards(per_owner):
         k += m
 
 
+def _pattern_axes_car(world, owner, shape):
+    """Pattern axes ``ex``, ``ey`` of ``owner``'s targets in ``car`` per frame, each ``shape`` (F, N, 3)."""
+    ts = world.targets[owner]
+    if owner == "car":
+        return np.broadcast_to(ts.ex, shape), np.broadcast_to(ts.ey, shape)
+    R = world.T_car_from_body[owner][:, :3, :3]
+    return np.einsum("fij,nj->fni", R, ts.ex), np.einsum("fij,nj->fni", R, ts.ey)
+
+
 #: A shadow ray starts this far from the target towards the sun (outside every mesh), mm.
 SHADOW_RAY_LENGTH_MM = 20000.0
 #: A sun this close to a target's card plane (deg above it) lights it not at all.
@@ -698,11 +707,7 @@ def partly_shadowed(world, parts, candidates):
     for owner, cand in candidates.items():
         ts = world.targets[owner]
         P, N = world.target_points_car(owner)
-        if owner == "car":
-            EX, EY = np.broadcast_to(ts.ex, P.shape), np.broadcast_to(ts.ey, P.shape)
-        else:
-            R = world.T_car_from_body[owner][:, :3, :3]
-            EX, EY = np.einsum("fij,nj->fni", R, ts.ex), np.einsum("fij,nj->fni", R, ts.ey)
+        EX, EY = _pattern_axes_car(world, owner, P.shape)
         part = np.zeros(cand.shape, bool)
         for sun in _suns(world.scenario):
             lit_side = cand & (np.einsum("fnj,j->fn", N, sun) > math.sin(math.radians(SHADOW_MIN_ELEVATION_DEG)))
@@ -744,13 +749,7 @@ def truth_tracks(world):
         per_owner = []
         for owner, ts in world.targets.items():
             P, N = world.target_points_car(owner)
-            if owner == "car":
-                EX = np.broadcast_to(ts.ex, P.shape)
-                EY = np.broadcast_to(ts.ey, P.shape)
-            else:
-                R = world.T_car_from_body[owner][:, :3, :3]
-                EX = np.einsum("fij,nj->fni", R, ts.ex)
-                EY = np.einsum("fij,nj->fni", R, ts.ey)
+            EX, EY = _pattern_axes_car(world, owner, P.shape)
             uv, vis, r_px = visibility(parts, world.scenario.occluder, world.occluder_scale, camera,
                                        world.T_car_from_cam[cid], P, N, EX, EY, ts.radius_mm)
             depth = np.einsum("fj,fnj->fn", world.T_car_from_cam[cid][:, :3, 2],
