@@ -238,6 +238,31 @@ def test_parallel_build_and_queries_equal_serial(backend, monkeypatch):
     assert par.distance_mm[2 * k] == pytest.approx(d_ref, abs=EXACT_TOL_MM)
 
 
+def test_bvh_hand_over_folder(monkeypatch, tmp_path):
+    """BVHs go through /dev/shm when it has room, else through the default temporary folder;
+    the parallel build gives the same distances either way."""
+    import tempfile
+
+    import mdh_core.distance as dist
+    if dist.os.access("/dev/shm", dist.os.W_OK):
+        assert dist._scratch_dir(1000) == "/dev/shm"
+        assert dist._scratch_dir(10**15) is None          # more than it can hold
+    monkeypatch.setattr(dist, "_SHM", str(tmp_path / "no_such_folder"))
+    assert dist._scratch_dir(1000) is None
+    monkeypatch.setattr(dist, "PARALLEL_BUILD_MIN_TRIANGLES", 0)
+    used = []
+    real = tempfile.TemporaryDirectory
+    monkeypatch.setattr(dist.tempfile, "TemporaryDirectory", lambda **kw: (used.append(kw.get("dir")), real(**kw))[1])
+    body = trimesh.creation.icosphere(subdivisions=2, radius=30.0)
+    objs = {"box": trimesh.creation.box((20.0, 30.0, 40.0)), "rim": trimesh.creation.torus(60.0, 15.0)}
+    T = transform_from_rotvec_xyz([0.2, 0.1, 0.0], [0.0, 0.0, 70.0])
+    par = DistanceEngine(body, objs, workers=2).query(T)
+    ser = DistanceEngine(body, objs, workers=1).query(T)
+    assert used == [None]                                  # built in parallel, handed over via /tmp
+    for name in objs:
+        assert par[name][0] == ser[name][0]
+
+
 @pytest.mark.parametrize("failure", ["cannot_start", "worker_dies"])
 def test_parallel_falls_back_when_workers_fail(failure, monkeypatch):
     import mdh_core.distance as dist
