@@ -6,7 +6,7 @@ Usage: ``.venv/bin/python blender_addon/make_screenshots.py [--out docs/img] [--
   1024 x 1024 px, OpenCV distortion) with a synthetic "video" for ``cam_0`` drawn here with
   numpy/OpenCV: a grey gradient and every visible target at its exact (distorted) projection
   from ``truth/tracks.csv`` (car targets white, head targets black). Results = the truth poses
-  and camera poses; distances from ``mdh_core.distance``. The frame of minimum distance is
+  and camera poses; distances from ``mdh_core.distance.engine``. The frame of minimum distance is
   rendered through ``blender_addon_command`` (Cycles), so the black head-target dots must lie
   on the rendered head.
 * Panel: the bpy module has no windows, so no real screenshot can be taken. The panel's own
@@ -34,9 +34,10 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 
 def make_case(out):
-    from mdh_core import tables, transforms
-    from mdh_core.camera import load_camera_json
-    from mdh_core.distance import distance_command
+    from mdh_core.io import tables
+    from mdh_core.geometry import transforms
+    from mdh_core.geometry.camera import load_camera_json
+    from mdh_core.distance.engine import distance_command
     from mdh_core.synthcase import SynthSpec, make_case as synth, steering_wheel_mesh
 
     case = synth(SynthSpec(), out / "case")

@@ -96,9 +96,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .camera import Camera, project_car_points, save_camera_json
-from .errors import MdhInputError
-from .tables import (
+from mdh_core.geometry.camera import Camera, project_car_points, save_camera_json
+from mdh_core.errors import MdhInputError
+from mdh_core.io.tables import (
     PointSet,
     PoseTrack,
     Tracks,
@@ -109,7 +109,7 @@ from .tables import (
     write_poses,
     write_tracks,
 )
-from .transforms import invert_transform, transform_from
+from mdh_core.geometry.transforms import invert_transform, transform_from
 
 __all__ = [
     "SynthSpec",
@@ -126,12 +126,19 @@ __all__ = [
     "visibility",
 ]
 
-# --- named tolerances / thresholds (tolerances: defined in mdh_core.tolerances) -------------------
-from .tolerances import (  # noqa: F401 (re-exported)
-    SYNTHCASE_IMAGE_MARGIN_PX as IMAGE_MARGIN_PX,
-    SYNTHCASE_MAX_VIEW_ANGLE_DEG as MAX_VIEW_ANGLE_DEG, SEED_OFFSET_MAX_PX,
-    HEAD_OCCLUSION_INFLATE, IDEAL_EXTENT_FACTOR,
-)
+# --- named tolerances and tuning constants, with their units ---------------------------------
+#: A target is visible only this far inside the image border (px).
+IMAGE_MARGIN_PX = 10.0
+#: A target is visible when its normal is within this of the direction to the camera (deg).
+MAX_VIEW_ANGLE_DEG = 75.0
+#: Seeds are moved from the true first position by a random offset of at most this (px).
+SEED_OFFSET_MAX_PX = 1.5
+#: The head ellipsoid is inflated by this factor when testing whether it hides a car target
+#: (conservative: a target grazing the head outline would not be trackable either).
+HEAD_OCCLUSION_INFLATE = 1.10
+#: Ideal (undistorted) normalised coordinates beyond this multiple of the image half-size are
+#: treated as outside: guards against polynomial distortion folding far points into the image.
+IDEAL_EXTENT_FACTOR = 1.5
 
 # --- geometry constants (car frame mm, deg) ---------------------------------------------------
 HEAD_START_CAR_MM = (0.0, 0.0, -700.0)
@@ -764,7 +771,7 @@ def generate(spec):
 
     drawn = None
     if spec.video:
-        from .synthvideo import covered_targets
+        from mdh_core.synthvideo import covered_targets
 
         nc = len(car_ids)
         drawn_vis = {c: np.concatenate([p[1], p[3]], axis=1) for c, p in proj.items()}
@@ -890,7 +897,7 @@ def _case_toml(sc):
               "[objects.steering_wheel]", 'mesh = "meshes/steering_wheel.stl"', "",
               "[tracking]", 'algorithm = "correlation_advanced"', 'seeds = "seeds.csv"']
     if spec.video:
-        from .synthvideo import tracking_radius_px
+        from mdh_core.synthvideo import tracking_radius_px
 
         lines.append(f"target_kind = {_toml_value(spec.target_kind)}")
         for tid, r in sorted(tracking_radius_px(sc).items()):
@@ -959,12 +966,12 @@ def make_case(spec, out_dir, truth_distances=True):
     write_tracks(out / "truth" / "tracks.csv", sc.truth_tracks)
     write_tracks(out / "truth" / "outliers.csv", sc.outliers)
     if spec.video:
-        from .synthvideo import write_videos
+        from mdh_core.synthvideo import write_videos
 
         write_videos(sc, out)
     if truth_distances:
-        from .distance import compute_distances
-        from .tables import write_distances
+        from mdh_core.distance.engine import compute_distances
+        from mdh_core.io.tables import write_distances
         rows = compute_distances(head_mesh(), {"steering_wheel": steering_wheel_mesh()}, sc.frames,
                                  sc.T_car_from_head, mode="exact", time_ms=sc.time_ms, body_name="head")
         write_distances(out / "truth" / "distances.csv", rows)

@@ -16,7 +16,7 @@ What a frame shows (painter's order, far to near)
    ``cam_0`` and the front of the head, inflating during ``OCCLUDER_WINDOW`` of the sequence.
 
 Every target is a flat printed sticker in its tangent plane: the ``kind`` pattern
-(``mdh_core.targets``: quadrant or dot) of radius ``target_radius_mm`` on a white carrier disc of
+(``mdh_core.track.targets``: quadrant or dot) of radius ``target_radius_mm`` on a white carrier disc of
 ``CARRIER_RADIUS_FACTOR`` times that radius. In-plane axes ``e1, e2`` (perpendicular to the
 target normal, random twist per target) define the pattern's x and y.
 
@@ -69,8 +69,8 @@ import cv2
 import numpy as np
 from scipy.special import ndtr
 
-from .camera import project_car_points, project_points_jacobian
-from .targets import render_coverage
+from mdh_core.geometry.camera import project_car_points, project_points_jacobian
+from mdh_core.track.targets import render_coverage
 
 __all__ = [
     "CameraViews",
@@ -88,15 +88,23 @@ __all__ = [
     "tracking_radius_px",
 ]
 
-# --- named tolerances / thresholds (tolerances: defined in mdh_core.tolerances) -------------------
+# --- named tolerances / thresholds, with their units ---------------------------------
 #: Radius of a target's white carrier disc over the pattern radius (dimensionless). With 10 mm
 #: targets the head layout's ~37 mm spacing keeps the 15 mm carriers apart.
 CARRIER_RADIUS_FACTOR = 1.5
 #: Variance of the unit pixel box (px^2), added to the PSF variance by the analytic renderer.
 PIXEL_BOX_VARIANCE_PX2 = 1.0 / 12.0
-from .tolerances import (  # noqa: F401 (re-exported)
-    PATCH_REACH_SIGMAS, COVER_MARGIN_PX, TRACK_WINDOW_FACTOR, TRACK_WINDOW_MARGIN_PX,
-)
+#: A target patch reaches this many PSF sigmas beyond the carrier (dimensionless).
+PATCH_REACH_SIGMAS = 4.0
+#: A target is absent from the truth when the image border comes within its carrier radius +
+#: this + 3 blur sigmas of its centre, or something drawn after it (the head, the occluder, a
+#: nearer target's carrier) within its pattern radius + this + 3 blur sigmas (px).
+COVER_MARGIN_PX = 2.0
+#: A target is also absent from the truth when a template matcher's window cannot fit in the
+#: image: radius TRACK_WINDOW_FACTOR * pattern radius + TRACK_WINDOW_MARGIN_PX around the centre
+#: (the tracker's correlation_advanced window is ~1.77 r + 6.8 px, plus a seed search of 4 px).
+TRACK_WINDOW_FACTOR = 1.8
+TRACK_WINDOW_MARGIN_PX = 11.0
 #: The exact plane-from-pixel map of a target is fitted by a cubic polynomial (no constant term,
 #: so the centre maps exactly to the pattern centre) to the projections of a grid of this many
 #: points per axis over the carrier square.
@@ -312,7 +320,7 @@ def occluder_sphere(spec, frames, T_car_from_cam0_nominal, head_origin_mid_car_m
 
 
 def _occluder_for(spec, frames, T_head):
-    from .synthcase import head_pose_truth, nominal_T_car_from_cam
+    from mdh_core.synthcase import head_pose_truth, nominal_T_car_from_cam
 
     n = spec.n_frames
     mid = 0.5 * (OCCLUDER_WINDOW[0] + OCCLUDER_WINDOW[1]) * (n - 1)
@@ -321,7 +329,7 @@ def _occluder_for(spec, frames, T_head):
 
 
 def _head_axes_mm():
-    from .synthcase import HEAD_OCCLUSION_INFLATE, HEAD_SEMI_AXES_MM
+    from mdh_core.synthcase import HEAD_OCCLUSION_INFLATE, HEAD_SEMI_AXES_MM
 
     return HEAD_OCCLUSION_INFLATE * np.asarray(HEAD_SEMI_AXES_MM)
 
@@ -522,7 +530,7 @@ def _cubic(du, dv, c):
 
 
 def _project_cam(pts_cam, camera):
-    from .camera import project_points
+    from mdh_core.geometry.camera import project_points
 
     return project_points(pts_cam, camera.K, camera.dist)
 
@@ -696,7 +704,7 @@ def write_videos(sc, out_dir, workers=2):
     """
     from concurrent.futures import ThreadPoolExecutor
 
-    from .tables import atomic_write
+    from mdh_core.io.tables import atomic_write
 
     params = [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION]
     out = {}

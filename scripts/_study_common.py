@@ -9,13 +9,13 @@ Error measures (all against the case's exact truth in ``truth/``)
 -----------------------------------------------------------------
 * tracking: ``|uv_tracked - uv_true|`` per row (px), RMS over all rows;
 * pose: origin and rotation error, head-surface error = largest displacement of the head mesh
-  between estimated and true pose (:func:`mdh_core.metrics.surface_error_mm`);
+  between estimated and true pose (:func:`mdh_core.pipeline.metrics.surface_error_mm`);
 * distance curve: per-frame error ``d_est - d_true`` (mm): RMS, bias, the high-frequency noise
   ``RMS(second difference of the error) / sqrt(6)`` (the standard deviation of white noise that
   gives the same second-difference RMS: for white noise of sigma s, ``Var(e[i+1] - 2 e[i] +
   e[i-1]) = 6 s^2``; a slowly varying bias does not contribute; also a robust version from the
   median absolute second difference, which a few bad frames do not dominate), and the minimum distance's
-  value and time errors (:func:`mdh_core.validate.compare_distances`).
+  value and time errors (:func:`mdh_core.pipeline.validate.compare_distances`).
 """
 
 from __future__ import annotations
@@ -32,10 +32,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without install
 
-from mdh_core.case import load_case  # noqa: E402
-from mdh_core.metrics import pose_errors, surface_error_mm  # noqa: E402
+from mdh_core.io.case import load_case  # noqa: E402
+from mdh_core.pipeline.metrics import pose_errors, surface_error_mm  # noqa: E402
 from mdh_core.synthcase import make_case  # noqa: E402
-from mdh_core.tables import read_distances, read_poses, read_tracks  # noqa: E402
+from mdh_core.io.tables import read_distances, read_poses, read_tracks  # noqa: E402
 
 DEFAULT_WORKDIR = Path("/tmp/mdh_studies")
 #: Figure size of the study plots: 8 x 4.5 in at 100 dpi = 800 x 450 px.
@@ -105,7 +105,7 @@ def run_dropping_bad_seeds(case_path, algorithm, out_dir, force=False, max_drops
     the run is retried. Returns ``(summary, dropped)`` with ``dropped`` a list of
     ``(camera, target)``; the list is cached in ``out_dir/dropped_seeds.json``."""
     from mdh_core.errors import MdhError
-    from mdh_core.tables import write_tracks
+    from mdh_core.io.tables import write_tracks
 
     case_path = Path(case_path)
     out_dir = Path(out_dir)
@@ -135,7 +135,7 @@ def run_dropping_bad_seeds(case_path, algorithm, out_dir, force=False, max_drops
 def run_pipeline(case_path, out_dir, smooth=False, force=False):
     """``mdh run`` (track, solve, distance; no pictures) into ``out_dir``, cached by
     ``summary.json``; returns the summary dict."""
-    from mdh_core.run import run_case
+    from mdh_core.pipeline.run import run_case
 
     out_dir = Path(out_dir)
     summ = out_dir / "summary.json"

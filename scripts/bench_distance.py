@@ -34,8 +34,8 @@ import trimesh
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from mdh_core.tables import PoseTrack, read_distances, write_poses  # noqa: E402
-from mdh_core.transforms import transform_from_rotvec_xyz  # noqa: E402
+from mdh_core.io.tables import PoseTrack, read_distances, write_poses  # noqa: E402
+from mdh_core.geometry.transforms import transform_from_rotvec_xyz  # noqa: E402
 
 
 # ----------------------------------------------------------------------------- synthetic scene
@@ -118,7 +118,7 @@ def bench_fcl(head, rim, T):
 
 def bench_engine(head, rim, T, backend):
     """DistanceEngine in one process (workers=1): build, then per-frame query latency."""
-    from mdh_core.distance import DistanceEngine
+    from mdh_core.distance.engine import DistanceEngine
     t0 = time.perf_counter()
     eng = DistanceEngine(head, {"rim": rim}, backend=backend, workers=1)
     t_build = time.perf_counter() - t0
@@ -133,7 +133,7 @@ def bench_engine(head, rim, T, backend):
 
 def bench_parallel(head, rim, T):
     """compute_distances with the default workers (parallel build and queries)."""
-    from mdh_core.distance import compute_distances, default_workers
+    from mdh_core.distance.engine import compute_distances, default_workers
     t0 = time.perf_counter()
     rows = compute_distances(head, {"rim": rim}, np.arange(len(T)), T)
     return time.perf_counter() - t0, rows.distance_mm, default_workers()
@@ -142,7 +142,7 @@ def bench_parallel(head, rim, T):
 def bench_query_phase(head, rim, T):
     """Wall time of the query phase alone (BVHs built), with the default worker processes:
     what a frame costs in ``mdh distance``. Returns seconds for all frames and the workers."""
-    from mdh_core.distance import DistanceEngine, _query_all, default_workers
+    from mdh_core.distance.engine import DistanceEngine, _query_all, default_workers
     eng = DistanceEngine(head, {"rim": rim})
     t0 = time.perf_counter()
     _query_all(eng, np.asarray(T, float), default_workers(), None)
@@ -201,7 +201,7 @@ import resource, sys, time
 sys.path.insert(0, {root!r}); sys.path.insert(0, {here!r})
 import numpy as np
 from bench_distance import make_head, make_torus, trajectory
-from mdh_core.distance import DistanceEngine
+from mdh_core.distance.engine import DistanceEngine
 head = make_head(); part = make_torus(2000, 250, R=400.0, r=30.0)   # 1,000,000 triangles
 t0 = time.perf_counter(); eng = DistanceEngine(head, {{"part": part}}); tb = time.perf_counter() - t0
 T = trajectory(50, 450.0)
@@ -225,7 +225,7 @@ def main():
           f" {args.frames} frames; cpu cores: {os.cpu_count()}")
 
     # closest approach 4 mm: place the head from one exact query at the nominal pose
-    from mdh_core.distance import DistanceEngine
+    from mdh_core.distance.engine import DistanceEngine
     probe = DistanceEngine(head, {"rim": rim})
     d0 = probe.query(trajectory(3, 160.0)[1])["rim"][0]
     T = trajectory(args.frames, 160.0 - d0 + 4.0)

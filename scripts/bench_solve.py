@@ -20,12 +20,12 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from mdh_core.baseline import opencv_baseline
-from mdh_core.case import load_case
-from mdh_core.metrics import pose_errors, surface_error_mm
-from mdh_core.solve import solve_case
+from mdh_core.solve.baseline import opencv_baseline
+from mdh_core.io.case import load_case
+from mdh_core.pipeline.metrics import pose_errors, surface_error_mm
+from mdh_core.solve.solver import solve_case
 from mdh_core.synthcase import SynthSpec, make_case
-from mdh_core.tables import read_poses, read_tracks
+from mdh_core.io.tables import read_poses, read_tracks
 
 
 def errors_vs_truth(case_dir, frames, T_est):

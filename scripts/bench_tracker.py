@@ -16,9 +16,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from mdh_core import tracker
-from mdh_core.detectors import detect
-from mdh_core.targets import add_sensor_noise, render_coverage, tilt_affine
+from mdh_core.track import tracker
+from mdh_core.track.detectors import detect
+from mdh_core.track.targets import add_sensor_noise, render_coverage, tilt_affine
 
 
 def gaussian_blur(image, sigma_px):

@@ -1,7 +1,7 @@
 """Benchmark of the subpixel target centre detectors (the paper's Table 1, measured).
 
 Part 1, accuracy: crash-like targets rendered with exact subpixel centres
-(mdh_core.targets: supersampled area integration), quadrant discs and dots of radius
+(mdh_core.track.targets: supersampled area integration), quadrant discs and dots of radius
 8-15 px, any rotation, tilted up to 60 degrees about a random axis, 12-bit data. Three
 conditions: ideal (no blur, no noise; 12-bit quantisation only), blurred (Gaussian PSF
 sigma 0.7 px), and blurred with realistic sensor noise (photon shot noise at 4 e-/DN and
@@ -32,8 +32,8 @@ import time
 import cv2
 import numpy as np
 
-from mdh_core.detectors import ALGORITHMS, TargetModel, detect, make_template, model_template, template_size_px
-from mdh_core.targets import add_sensor_noise, render_coverage, tilt_affine, view_matrix
+from mdh_core.track.detectors import ALGORITHMS, TargetModel, detect, make_template, model_template, template_size_px
+from mdh_core.track.targets import add_sensor_noise, render_coverage, tilt_affine, view_matrix
 
 PAPER_PCT = {"correlation": "50", "centre_of_gravity": "20", "quadrant_symmetry": "10",
              "correlation_advanced": "1", "cornerSubPix (at truth)": "-"}
@@ -46,7 +46,7 @@ SEARCH_RADIUS_PX = 3.0
 
 
 def render_patch(kind, size, centre, radius, angle, affine, blur, noisy, rng, supersample=8):
-    """12-bit uint16 image of one target (see mdh_core.targets)."""
+    """12-bit uint16 image of one target (see mdh_core.track.targets)."""
     cov = render_coverage(kind, (size, size), centre, radius, angle, affine, supersample, blur)
     sig = WHITE_DN + (BLACK_DN - WHITE_DN) * cov.astype(np.float64)
     return add_sensor_noise(sig, READ_DN if noisy else 0.0, E_PER_DN if noisy else None, np.uint16, rng)

@@ -1,4 +1,4 @@
-"""Read speed of mdh_core.video on the real ball_12bit.mraw (15 frames, 384x384, 12-bit packed).
+"""Read speed of mdh_core.io.video on the real ball_12bit.mraw (15 frames, 384x384, 12-bit packed).
 
 Compares random access to single frames (``MrawReader.read``) with pyMRAW's own full load
 (``pyMRAW.load_video``, numba unpacking of the whole file), both measured in this run, and
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mdh_core.video import open_video
+from mdh_core.io.video import open_video
 
 DATA = Path(os.environ.get("MDH_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 

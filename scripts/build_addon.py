@@ -4,7 +4,8 @@ Usage: ``python scripts/build_addon.py [--out dist/]`` -> ``dist/mdh_blender-<ve
 
 The zip holds the extension folder's files at its top level (as ``blender --command extension
 build`` makes them) plus ``_vendor/mdh_core/`` with the mdh_core modules the add-on imports
-(``VENDORED``), their ``from mdh_core.x import`` lines rewritten to ``from .x import``. The
+(``VENDORED``, dotted names below mdh_core), their ``from mdh_core.x.y import`` lines rewritten
+to relative imports (``from .y import`` or ``from ..x.y import``). The
 build fails if a vendored module imports, at module level, anything outside the standard
 library, numpy and the other vendored modules: Blender's Python has numpy but not scipy, cv2
 or trimesh.
@@ -24,7 +25,7 @@ ROOT = Path(__file__).resolve().parent.parent
 ADDON_DIR = ROOT / "blender_addon" / "mdh_blender"
 CORE_DIR = ROOT / "mdh_core"
 #: mdh_core modules the add-on imports (see blender_addon/mdh_blender/_deps.py).
-VENDORED = ("errors", "frames", "blender_camera")
+VENDORED = ("errors", "geometry.frames", "geometry.blender_camera")
 #: Third-party modules a vendored module may import at module level (bundled with Blender).
 ALLOWED_THIRD_PARTY = {"numpy"}
 EXCLUDE = re.compile(r"(__pycache__|\.pyc$|\.pyo$|~$)")
@@ -43,21 +44,29 @@ def _module_level_imports(tree):
     return names
 
 
+def _relative(name, target):
+    """``from mdh_core.<target> import`` seen from vendored module ``name``, as a relative module."""
+    depth = name.count(".")  # 0 for mdh_core/errors.py, 1 for mdh_core/geometry/frames.py
+    return "." * (depth + 1) + target
+
+
 def vendored_source(name):
-    """Source of ``mdh_core/<name>.py`` with its mdh_core imports made relative; checked."""
-    path = CORE_DIR / f"{name}.py"
+    """Source of ``mdh_core/<name>.py`` (``name`` dotted) with its mdh_core imports made relative; checked."""
+    rel_path = name.replace(".", "/") + ".py"
+    path = CORE_DIR / rel_path
     src = path.read_text(encoding="utf-8")
     tree = ast.parse(src)
     for mod in _module_level_imports(tree):
         if mod.startswith("mdh_core"):
             sub = mod.split(".", 1)[1] if "." in mod else ""
             if sub not in VENDORED:
-                raise SystemExit(f"build_addon: mdh_core/{name}.py imports {mod} at module level; vendor it too")
+                raise SystemExit(f"build_addon: mdh_core/{rel_path} imports {mod} at module level; vendor it too")
         elif mod not in sys.stdlib_module_names and mod not in ALLOWED_THIRD_PARTY and mod != "__future__":
-            raise SystemExit(f"build_addon: mdh_core/{name}.py imports {mod!r}, which Blender's Python lacks")
-    src = re.sub(r"^(\s*)from mdh_core\.(\w+) import", r"\1from .\2 import", src, flags=re.M)
+            raise SystemExit(f"build_addon: mdh_core/{rel_path} imports {mod!r}, which Blender's Python lacks")
+    src = re.sub(r"^(\s*)from mdh_core\.([\w.]+) import",
+                 lambda m: f"{m.group(1)}from {_relative(name, m.group(2))} import", src, flags=re.M)
     if re.search(r"^\s*(import mdh_core|from mdh_core)", src, flags=re.M):
-        raise SystemExit(f"build_addon: mdh_core/{name}.py has an import form this script cannot rewrite")
+        raise SystemExit(f"build_addon: mdh_core/{rel_path} has an import form this script cannot rewrite")
     return src
 
 
@@ -78,8 +87,11 @@ def build(out_dir):
                 z.write(f, rel)
         z.writestr("_vendor/__init__.py", '"""Vendored pure-numpy mdh_core modules (built by scripts/build_addon.py)."""\n')
         z.writestr("_vendor/mdh_core/__init__.py", '"""Subset of mdh_core: ' + ", ".join(VENDORED) + '."""\n')
+        packages = sorted({name.rsplit(".", 1)[0] for name in VENDORED if "." in name})
+        for pkg in packages:
+            z.writestr(f"_vendor/mdh_core/{pkg.replace('.', '/')}/__init__.py", f'"""Vendored mdh_core.{pkg}."""\n')
         for name in VENDORED:
-            z.writestr(f"_vendor/mdh_core/{name}.py", vendored_source(name))
+            z.writestr(f"_vendor/mdh_core/{name.replace('.', '/')}.py", vendored_source(name))
     tmp.replace(zpath)
     return zpath
 

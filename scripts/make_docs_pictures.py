@@ -10,9 +10,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from mdh_core.case import load_case
-from mdh_core.pictures import write_animation
-from mdh_core.tables import read_distances, read_poses
+from mdh_core.io.case import load_case
+from mdh_core.show.pictures import write_animation
+from mdh_core.io.tables import read_distances, read_poses
 
 ROOT = Path(__file__).resolve().parents[1]
 

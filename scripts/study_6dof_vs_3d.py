@@ -30,12 +30,12 @@ import json
 import numpy as np
 
 import _study_common as sc
-from mdh_core.distance import compute_distances
+from mdh_core.distance.engine import compute_distances
 from mdh_core.errors import MdhError
-from mdh_core.solve import solve_case
+from mdh_core.solve.solver import solve_case
 from mdh_core.synthcase import SynthSpec
-from mdh_core.tables import read_tracks
-from mdh_core.tracker import track_command
+from mdh_core.io.tables import read_tracks
+from mdh_core.track.tracker import track_command
 
 SEEDS = (0, 1, 2)
 N_FRAMES = 200

@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from mdh_core.case import load_case
-from mdh_core.kinematics import G0_M_S2, kinematics_table
-from mdh_core.solve import solve_case
+from mdh_core.io.case import load_case
+from mdh_core.crashlab.kinematics import G0_M_S2, kinematics_table
+from mdh_core.solve.solver import solve_case
 from mdh_core.synthcase import SynthSpec, head_acceleration_truth_m_s2, head_pose_truth, make_case
-from mdh_core.tables import read_tracks
-from mdh_core.tracker import track_command
+from mdh_core.io.tables import read_tracks
+from mdh_core.track.tracker import track_command
 
 
 def accel_errors(T, time_ms, frames, n, fps, cfc):

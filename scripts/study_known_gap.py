@@ -7,7 +7,7 @@ is 13.51 mm (9.3 % low). Issue 7's target: within 0.2 mm of 14.9 mm.
 
 1. Render the Blender scenario ``synthetic/scenarios/known_gap.toml`` (two cameras 30 degrees
    apart, 512x512 px, 6 static frames; ~1 min) with ``synthetic.synth_command`` (cached).
-2. ``mdh run`` on it as it is (``mdh_core.run.run_case``, correlation_advanced); the measured
+2. ``mdh run`` on it as it is (``mdh_core.pipeline.run.run_case``, correlation_advanced); the measured
    minimum distance (the smallest over the frames, as ``summary.json`` reports it) and the mean
    over the frames are compared with 14.9 mm.
 3. If the tracker stops at a seed (an open problem on Blender footage until the tracker learnt
@@ -29,11 +29,11 @@ from pathlib import Path
 import numpy as np
 
 import _study_common as sc
-from mdh_core.case import load_case
-from mdh_core.distance import compute_distances
+from mdh_core.io.case import load_case
+from mdh_core.distance.engine import compute_distances
 from mdh_core.errors import MdhError
-from mdh_core.solve import solve_case
-from mdh_core.tables import Tracks, read_distances, read_tracks
+from mdh_core.solve.solver import solve_case
+from mdh_core.io.tables import Tracks, read_distances, read_tracks
 
 GAP_MM = 14.9
 TARGET_MM = 0.2

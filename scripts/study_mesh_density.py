@@ -37,7 +37,7 @@ import trimesh
 
 import _study_common as sc
 from mdh_core import synthcase
-from mdh_core.distance import compute_distances
+from mdh_core.distance.engine import compute_distances
 from mdh_core.synthcase import head_pose_truth, steering_wheel_mesh
 
 DECIMATE_PCT = (25, 5, 1)

@@ -1,6 +1,6 @@
 """Measure rendered target centres against ``truth/tracks.csv`` (no bpy).
 
-Each truth row is measured in its image by a subpixel detector of :mod:`mdh_core.detectors`
+Each truth row is measured in its image by a subpixel detector of :mod:`mdh_core.track.detectors`
 started from the truth position (``correlation_advanced`` by default: least-squares matching of a
 rendered model template through an affine warp, started from the pattern's true local affine;
 ``quadrant_symmetry`` is template-free but its window reaches past the white card on oblique
@@ -16,15 +16,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from mdh_core.case import load_case
-from mdh_core.detectors import TargetModel, detect
-from mdh_core.tables import read_tracks
+from mdh_core.io.case import load_case
+from mdh_core.track.detectors import TargetModel, detect
+from mdh_core.io.tables import read_tracks
 
 __all__ = ["measure_case"]
 
-from mdh_core.tolerances import (  # noqa: F401 (re-exported)
-    MIN_RADIUS_PX,
-)
+# --- named tolerances and tuning constants, with their units ---------------------------------
+#: Rows whose apparent radius is below this are skipped (detectors need a few px), px.
+MIN_RADIUS_PX = 2.5
 
 
 def measure_case(case_path, algorithm="correlation_advanced", frames=None, search_radius_px=1.0,
@@ -36,7 +36,7 @@ def measure_case(case_path, algorithm="correlation_advanced", frames=None, searc
     case_path : path-like
         A case written by :func:`synthetic.synth_command` (with videos).
     algorithm : str
-        A detector name of :data:`mdh_core.detectors.ALGORITHMS`.
+        A detector name of :data:`mdh_core.track.detectors.ALGORITHMS`.
     frames : collection of int, optional
         Only these frames.
     search_radius_px : float

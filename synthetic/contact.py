@@ -7,9 +7,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from mdh_core.case import load_case
-from mdh_core.tables import atomic_output_path
-from mdh_core.video import open_video
+from mdh_core.io.case import load_case
+from mdh_core.io.tables import atomic_output_path
+from mdh_core.io.video import open_video
 
 __all__ = ["contact_sheet"]
 

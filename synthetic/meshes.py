@@ -43,9 +43,9 @@ EAR_BUMPS = (
     ((-0.18, -1.0, 0.30), 13.0, 0.10),
     ((-0.18, 1.0, 0.30), 13.0, 0.10),
 )
-from mdh_core.tolerances import (  # noqa: F401 (re-exported)
-    NORMAL_FD_STEP_MM,
-)
+# --- named tolerances and tuning constants, with their units ---------------------------------
+#: Finite-difference step for surface normals of the radial head function (mm).
+NORMAL_FD_STEP_MM = 1e-3
 
 
 def _unit(v):

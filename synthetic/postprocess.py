@@ -7,7 +7,7 @@ Blender renders an undistorted pinhole image; lens distortion is applied afterwa
    image sees, plus ``margin_px``.
 2. :func:`distortion_maps` gives, for every (supersampled) pixel of the distorted image, the
    position in the render that it sees (exact inverse distortion by
-   :func:`mdh_core.camera.undistort_points`).
+   :func:`mdh_core.geometry.camera.undistort_points`).
 3. :func:`sensor_image` remaps (bilinear), averages ``supersample x supersample`` blocks (a box
    filter: the pixel's area integral), scales to digital numbers, adds shot and read noise and
    quantises to the bit depth.
@@ -22,9 +22,9 @@ import math
 import cv2
 import numpy as np
 
-from mdh_core.camera import project_points, undistort_points
+from mdh_core.geometry.camera import project_points, undistort_points
 from mdh_core.errors import MdhInputError
-from mdh_core.targets import add_sensor_noise
+from mdh_core.track.targets import add_sensor_noise
 
 __all__ = ["render_camera", "distortion_maps", "sensor_image", "pattern_texture", "full_scale_dn",
            "BORDER_SAMPLES"]
@@ -45,7 +45,7 @@ def render_camera(camera, margin_px=6, supersample=1):
 
     Parameters
     ----------
-    camera : mdh_core.camera.Camera
+    camera : mdh_core.geometry.camera.Camera
     margin_px : int
         Extra border around the needed ideal extent (output px).
     supersample : int

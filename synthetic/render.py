@@ -23,8 +23,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from mdh_core.blender_camera import apply_blender_camera_params, blender_camera_params, blender_matrix_world
-from mdh_core.transforms import quat_from_matrix
+from mdh_core.geometry.blender_camera import apply_blender_camera_params, blender_camera_params, blender_matrix_world
+from mdh_core.geometry.transforms import quat_from_matrix
 
 from .postprocess import distortion_maps, pattern_texture, render_camera, sensor_image
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mdh_core.errors import MdhInputError
-from mdh_core.targets import KINDS
+from mdh_core.track.targets import KINDS
 
 __all__ = [
     "Scenario", "RenderSpec", "CameraSpec", "TargetSpec", "BodySpec", "ObjectSpec", "OccluderSpec",

@@ -37,28 +37,35 @@ import trimesh
 from scipy.spatial.transform import Rotation, Slerp
 
 from mdh_core import synthcase
-from mdh_core.camera import Camera, project_car_points
+from mdh_core.geometry.camera import Camera, project_car_points
 from mdh_core.errors import MdhInputError
-from mdh_core.mesh import load_mesh_mm
-from mdh_core.tables import Tracks
-from mdh_core.transforms import transform_from
+from mdh_core.io.mesh import load_mesh_mm
+from mdh_core.io.tables import Tracks
+from mdh_core.geometry.transforms import transform_from
 
 from . import meshes as _meshes
 
 __all__ = ["World", "TargetSet", "build_world", "visibility", "truth_tracks", "seeds_from_truth",
            "ramp", "target_card_corners"]
 
-# --- named tolerances / thresholds (tolerances: defined in mdh_core.tolerances) -------------------
+# --- named tolerances / thresholds, with their units ---------------------------------
 #: Target cards sit this far above the surface along its normal (mm).
 TARGET_STANDOFF_MM = 0.3
 #: White margin of a card around the pattern: card radius (disc) or half side (square) over the
 #: pattern radius (dimensionless).
 CARD_FACTOR_BODY = 1.35
 CARD_FACTOR_CAR = 1.6
-from mdh_core.tolerances import (  # noqa: F401 (re-exported)
-    SCENE_IMAGE_MARGIN_PX as IMAGE_MARGIN_PX, SCENE_MAX_VIEW_ANGLE_DEG as MAX_VIEW_ANGLE_DEG,
-    OCCLUSION_EPS_MM, BUMP_CLEARANCE_DEG, CARD_GAP_MM,
-)
+#: A target counts as visible only with its centre this far inside the image beyond its
+#: apparent radius (px).
+IMAGE_MARGIN_PX = 4.0
+#: ... and its normal within this of the direction to the camera (deg).
+MAX_VIEW_ANGLE_DEG = 60.0
+#: A mesh hit counts as occluding when it is this much nearer than the target point (mm).
+OCCLUSION_EPS_MM = 0.05
+#: Head targets keep this angular distance from the nose, chin and ear bumps (deg).
+BUMP_CLEARANCE_DEG = 8.0
+#: Smallest gap between neighbouring head target cards (mm).
+CARD_GAP_MM = 3.0
 #: Occlusion is tested along the rays to the centre and to this many rim points ...
 N_RIM_RAYS = 12
 #: ... on a circle of this many pattern radii (slightly outside the printed pattern).
@@ -119,7 +126,7 @@ class World:
     scenario : Scenario
     frames : ndarray of int, shape (F,)
     time_ms : ndarray, shape (F,)
-    cameras : dict str -> mdh_core.camera.Camera   (no pose)
+    cameras : dict str -> mdh_core.geometry.camera.Camera   (no pose)
     T_car_from_cam : dict str -> ndarray (F, 4, 4)
     body_meshes : dict str -> trimesh.Trimesh  (own frame)
     T_car_from_body : dict str -> ndarray (F, 4, 4)
@@ -458,7 +465,7 @@ def visibility(world_parts, occluder, occluder_scale, camera, T_car_from_cam, pt
         prepared BVHs of :func:`occluders`.
     occluder : OccluderSpec or None
     occluder_scale : ndarray, shape (F,)
-    camera : mdh_core.camera.Camera
+    camera : mdh_core.geometry.camera.Camera
     T_car_from_cam : ndarray, shape (F, 4, 4)
     pts_car, nrm_car, ex_car, ey_car : ndarray, shape (F, N, 3)
         Target centres (mm), normals, pattern axes in ``car``.
@@ -736,7 +743,7 @@ def truth_tracks(world):
 
     Returns
     -------
-    tracks : mdh_core.tables.Tracks
+    tracks : mdh_core.io.tables.Tracks
         Quality 1, sorted by frame, camera, target.
     radius_px : ndarray, shape (N,)
         Apparent pattern radius of each row (px).

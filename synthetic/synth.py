@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mdh_core.camera import Camera, save_camera_json
+from mdh_core.geometry.camera import Camera, save_camera_json
 from mdh_core.errors import MdhInputError
-from mdh_core.tables import (PointSet, PoseTrack, atomic_output_path, atomic_write, write_camera_poses,
+from mdh_core.io.tables import (PointSet, PoseTrack, atomic_output_path, atomic_write, write_camera_poses,
                              write_points, write_poses, write_tracks)
 
 from .scenario import load_scenario
@@ -128,8 +128,8 @@ def write_case(world, out_dir):
 def _write_distances(world, path):
     """Distances of every body to every object flagged ``distance`` (mdh's own engine)."""
     try:
-        from mdh_core.distance import compute_distances
-        from mdh_core.tables import DistanceRows, write_distances
+        from mdh_core.distance.engine import compute_distances
+        from mdh_core.io.tables import DistanceRows, write_distances
     except ImportError:       # the engine is an optional part of the build
         return False
     objects = {o.name: world.object_meshes[o.name] for o in world.scenario.objects if o.distance}

@@ -1,4 +1,4 @@
-"""Tests of mdh_core.batch: ``mdh batch run`` / ``mdh batch synth`` on Ray.
+"""Tests of mdh_core.batch.core: ``mdh batch run`` / ``mdh batch synth`` on Ray.
 
 References: ``mdh run`` / ``mdh solve`` / ``mdh distance`` on the same case (per-case outputs
 must be byte-identical), numpy minima over ``distances.csv`` and the mean of ``tracks.csv``'s
@@ -29,7 +29,7 @@ import pytest
 ray = pytest.importorskip("ray")
 
 from mdh_core import cli  # noqa: E402
-from mdh_core.batch import (  # noqa: E402
+from mdh_core.batch.core import (  # noqa: E402
     STAMP_NAME,
     _case_with_algorithm,
     batch_run,
@@ -41,7 +41,7 @@ from mdh_core.batch import (  # noqa: E402
 )
 from mdh_core.errors import MdhInputError  # noqa: E402
 from mdh_core.synthcase import SynthSpec, make_case  # noqa: E402
-from mdh_core.tables import read_distances, read_tracks  # noqa: E402
+from mdh_core.io.tables import read_distances, read_tracks  # noqa: E402
 
 #: Tiny video cases: one camera (6DoF), 40 frames of 640 x 512 px (~2 s per mdh run).
 TINY = dict(video=True, image_size=(640, 512), focal_px=1000.0, n_frames=40, n_cameras=1)

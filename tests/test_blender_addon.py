@@ -1,6 +1,6 @@
 """The Blender add-on through the bpy module: zip install, import, animation, cameras, render.
 
-Independent references: ``mdh_core.tables.read_poses`` (the file's poses), ``cv2.projectPoints``
+Independent references: ``mdh_core.io.tables.read_poses`` (the file's poses), ``cv2.projectPoints``
 (the OpenCV camera), polygons of the head mesh filled with ``cv2.fillPoly`` (the expected
 silhouette), and the background frames this test writes itself.
 
@@ -29,9 +29,11 @@ os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="mdh_tes
 bpy = pytest.importorskip("bpy")
 cv2 = pytest.importorskip("cv2")
 
-from mdh_core import tables, transforms  # noqa: E402
-from mdh_core.case import load_case  # noqa: E402
-from mdh_core.distance import distance_command  # noqa: E402
+from mdh_core.io import tables  # noqa: E402
+
+from mdh_core.geometry import transforms
+from mdh_core.io.case import load_case  # noqa: E402
+from mdh_core.distance.engine import distance_command  # noqa: E402
 from mdh_core.synthcase import SynthSpec, head_mesh, make_case, steering_wheel_mesh  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -133,7 +135,7 @@ def test_zip_installs_registers_and_uses_vendored_core(addon):
         assert hasattr(bpy.ops.mdh, op)
     deps = sys.modules["bl_ext.user_default.mdh_blender._deps"]
     assert deps.VENDORED
-    assert deps.blender_camera.__name__ == "bl_ext.user_default.mdh_blender._vendor.mdh_core.blender_camera"
+    assert deps.blender_camera.__name__ == "bl_ext.user_default.mdh_blender._vendor.mdh_core.geometry.blender_camera"
 
 
 def test_scene_units_fps_range_and_meshes(scene, built):

@@ -1,6 +1,6 @@
 """The Blender add-on's bpy-free layer and its zip build (no bpy needed).
 
-References: ``mdh_core.case`` / ``mdh_core.tables`` / ``mdh_core.transforms`` (scipy) read the
+References: ``mdh_core.io.case`` / ``mdh_core.io.tables`` / ``mdh_core.geometry.transforms`` (scipy) read the
 same files; the add-on's stdlib+numpy readers must agree with them. Tolerances: 1e-12 for
 values parsed from the same text (both are float64), 1e-12 for quaternion formulas.
 """
@@ -16,9 +16,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mdh_core import tables, transforms
-from mdh_core.case import load_case as core_load_case
-from mdh_core.distance import distance_command
+from mdh_core.io import tables
+
+from mdh_core.geometry import transforms
+from mdh_core.io.case import load_case as core_load_case
+from mdh_core.distance.engine import distance_command
 from mdh_core.errors import MdhInputError
 from mdh_core.synthcase import SynthSpec, make_case
 
@@ -147,13 +149,14 @@ def test_build_zip_vendors_numpy_only_modules(tmp_path):
         assert {"blender_manifest.toml", "__init__.py", "operators.py", "panel.py", "scene.py", "data.py"} <= names
         assert not any("__pycache__" in n for n in names)
         for mod in build_addon.VENDORED:
-            src = zf.read(f"_vendor/mdh_core/{mod}.py").decode()
+            src = zf.read(f"_vendor/mdh_core/{mod.replace('.', '/')}.py").decode()
             tree = ast.parse(src)
             for node in tree.body:  # module-level imports: stdlib, numpy or a vendored sibling
                 if isinstance(node, ast.ImportFrom) and node.level == 0:
                     assert node.module.split(".")[0] in sys.stdlib_module_names | {"numpy", "__future__"}, node.module
-                if isinstance(node, ast.ImportFrom) and node.level == 1:
-                    assert node.module in build_addon.VENDORED
+                if isinstance(node, ast.ImportFrom) and node.level >= 1:  # relative: resolve to mdh_core.<dotted>
+                    base = mod.split(".")[: len(mod.split(".")) - node.level]
+                    assert ".".join(base + [node.module]) in build_addon.VENDORED, (mod, node.module)
         # the add-on's own modules never import scipy, cv2, trimesh or mdh_core.<non-vendored>
         for n in names - {"blender_manifest.toml"}:
             if n.endswith(".py"):

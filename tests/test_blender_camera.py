@@ -1,4 +1,4 @@
-"""mdh_core.blender_camera: OpenCV K <-> Blender camera data, and matrix_world.
+"""mdh_core.geometry.blender_camera: OpenCV K <-> Blender camera data, and matrix_world.
 
 Independent reference: a direct transcription of Blender's view-plane construction
 (``BKE_camera_params_compute_viewplane`` + ``window_translate``/``perspective_m4`` of the
@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from mdh_core.blender_camera import (
+from mdh_core.geometry.blender_camera import (
     K_from_blender_camera_params,
     T_car_from_cam_from_blender_matrix_world,
     apply_blender_camera_params,
@@ -19,7 +19,7 @@ from mdh_core.blender_camera import (
     blender_matrix_world,
 )
 from mdh_core.errors import MdhInputError
-from mdh_core.transforms import transform_from
+from mdh_core.geometry.transforms import transform_from
 from scipy.spatial.transform import Rotation
 
 TOL_PX = 1e-9

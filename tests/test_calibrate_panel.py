@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mdh_core import calibrate_panel as cp
-from mdh_core.calibrate import add_calibrate_parser
-from mdh_core.camera import load_camera_json, project_points, undistort_points
+from mdh_core.calibrate import panel as cp
+from mdh_core.calibrate.command import add_calibrate_parser
+from mdh_core.geometry.camera import load_camera_json, project_points, undistort_points
 from mdh_core.errors import MdhError
-from mdh_core.transforms import apply_transform, invert_transform, rotation_angle_deg, transform_from
+from mdh_core.geometry.transforms import apply_transform, invert_transform, rotation_angle_deg, transform_from
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "chessboard_stereo"
 if not DATA.is_dir():  # the checkout may live elsewhere; the shared data does not move

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mdh_core import calibrate_wand as cw
-from mdh_core.camera import Camera, load_camera_json, project_car_points, save_camera_json
-from mdh_core.transforms import invert_transform, rotation_angle_deg, transform_from
+from mdh_core.calibrate import wand as cw
+from mdh_core.geometry.camera import Camera, load_camera_json, project_car_points, save_camera_json
+from mdh_core.geometry.transforms import invert_transform, rotation_angle_deg, transform_from
 from test_calibrate_panel import run_cli
 
 SIZE = (640, 480)

@@ -1,4 +1,4 @@
-"""Tests for mdh_core.camera against independent references.
+"""Tests for mdh_core.geometry.camera against independent references.
 
 References: cv2.projectPoints (projection, distortion), central finite differences
 (Jacobians), cv2.undistortPointsIter (undistortion), exact ideal coordinates X/Z, Y/Z of
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mdh_core.camera import (
+from mdh_core.geometry.camera import (
     Camera,
     check_camera_matrix,
     check_dist,

@@ -8,7 +8,7 @@ import pytest
 from scipy.integrate import quad
 from scipy.signal import freqz
 
-from mdh_core.cfc import (
+from mdh_core.crashlab.cfc import (
     CFC_CLASSES,
     cfc_coefficients,
     cfc_design_frequency_hz,
@@ -23,8 +23,8 @@ from mdh_core.cfc import (
     parse_cfc,
 )
 from mdh_core.errors import MdhInputError
-from mdh_core.tables import DistanceRows
-from mdh_core.transforms import transform_from
+from mdh_core.io.tables import DistanceRows
+from mdh_core.geometry.transforms import transform_from
 
 
 def _measured_gain(fs, cfc, f_hz):

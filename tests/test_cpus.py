@@ -23,7 +23,7 @@ def test_usable_cpus_is_capped_by_the_variable(monkeypatch, value, expected):
 
 
 def test_distance_default_workers_follow_the_cap(monkeypatch):
-    from mdh_core.distance import default_workers
+    from mdh_core.distance.engine import default_workers
 
     monkeypatch.delenv(MAX_WORKERS_ENV, raising=False)
     assert default_workers() == min(_cores(), 8)
@@ -32,7 +32,7 @@ def test_distance_default_workers_follow_the_cap(monkeypatch):
 
 
 def test_batch_task_sets_the_cap_from_its_cpus(monkeypatch):
-    from mdh_core.batch import _limit_threads
+    from mdh_core.batch.core import _limit_threads
 
     monkeypatch.setenv(MAX_WORKERS_ENV, "")  # restored by monkeypatch after the test
     _limit_threads(0.5)

@@ -1,4 +1,4 @@
-"""Tests of mdh_core.targets (synthetic targets) and mdh_core.detectors (subpixel centres).
+"""Tests of mdh_core.track.targets (synthetic targets) and mdh_core.track.detectors (subpixel centres).
 
 References: analytic pixel coverage and moments for the renderer; the exact centres the
 renderer was given for the detectors; OpenCV cornerSubPix (started at the truth) as the
@@ -11,10 +11,10 @@ import cv2
 import numpy as np
 import pytest
 
-from mdh_core.detectors import (ALGORITHMS, Detection, TargetModel, detect, detect_correlation_advanced,
+from mdh_core.track.detectors import (ALGORITHMS, Detection, TargetModel, detect, detect_correlation_advanced,
                                 make_template, model_template, template_size_px)
 from mdh_core.errors import MdhInputError
-from mdh_core.targets import add_sensor_noise, render_coverage, render_target, tilt_affine, view_matrix
+from mdh_core.track.targets import add_sensor_noise, render_coverage, render_target, tilt_affine, view_matrix
 
 SIZE = 81
 BLACK, WHITE = 240.0, 3000.0                  # 12-bit levels, DN
@@ -218,7 +218,7 @@ def _card_on_dark_background(rng, edge_radii=1.5, r=6.0):
 def test_correlation_advanced_next_to_a_dark_background(monkeypatch):
     """The coarse search with the whole square template loses some targets whose card ends
     half a radius outside the disc; the retry over the disc only finds every one of them."""
-    from mdh_core import detectors
+    from mdh_core.track import detectors
 
     model = TargetModel("quadrant", 6.0)
 

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from mdh_core.distance import (
+from mdh_core.distance.engine import (
     DistanceEngine, available_backends, closest_points_segments, compute_distances,
     distance_brute_force, distance_command, vertex_distance_brute_force,
 )
 from mdh_core.errors import MdhInputError
-from mdh_core.transforms import transform_from_rotvec_xyz
+from mdh_core.geometry.transforms import transform_from_rotvec_xyz
 
 BACKENDS = available_backends()
 #: engine vs brute force on the same triangles: both exact, only round-off differs (mm)
@@ -217,7 +217,7 @@ def test_compute_distances_rows_and_progress():
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_parallel_build_and_queries_equal_serial(backend, monkeypatch):
-    import mdh_core.distance as dist
+    import mdh_core.distance.engine as dist
     monkeypatch.setattr(dist, "PARALLEL_BUILD_MIN_TRIANGLES", 0)
     rng = np.random.default_rng(5)
     body = trimesh.creation.icosphere(subdivisions=2, radius=30.0)
@@ -243,7 +243,7 @@ def test_bvh_hand_over_folder(monkeypatch, tmp_path):
     the parallel build gives the same distances either way."""
     import tempfile
 
-    import mdh_core.distance as dist
+    import mdh_core.distance.engine as dist
     if dist.os.access("/dev/shm", dist.os.W_OK):
         assert dist._scratch_dir(1000) == "/dev/shm"
         assert dist._scratch_dir(10**15) is None          # more than it can hold
@@ -265,7 +265,7 @@ def test_bvh_hand_over_folder(monkeypatch, tmp_path):
 
 @pytest.mark.parametrize("failure", ["cannot_start", "worker_dies"])
 def test_parallel_falls_back_when_workers_fail(failure, monkeypatch):
-    import mdh_core.distance as dist
+    import mdh_core.distance.engine as dist
     if failure == "cannot_start":
         monkeypatch.setattr(dist, "_start", lambda process: False)
     else:
@@ -298,7 +298,7 @@ def test_bad_inputs():
 
 
 def test_morton_order_is_a_permutation_and_changes_no_distance():
-    from mdh_core.distance import _faces_in_morton_order, _spread_bits_10
+    from mdh_core.distance.engine import _faces_in_morton_order, _spread_bits_10
 
     x = np.arange(1024)
     y = _spread_bits_10(x).astype(np.int64)
@@ -326,7 +326,7 @@ def test_distance_path_imports_stay_light():
     the engine and the CFC module must not pull in trimesh, matplotlib or scipy.signal."""
     import subprocess
     import sys
-    code = ("import sys, mdh_core.cli, mdh_core.distance, mdh_core.cfc, mdh_core.plotproc\n"
+    code = ("import sys, mdh_core.cli, mdh_core.distance.engine, mdh_core.crashlab.cfc, mdh_core.show.plotproc\n"
             "heavy = [m for m in ('trimesh', 'matplotlib', 'scipy.signal') if m in sys.modules]\n"
             "print(','.join(heavy))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
@@ -334,7 +334,7 @@ def test_distance_path_imports_stay_light():
 
 
 def _write_case(tmp_path, body, obj):
-    from mdh_core.tables import PoseTrack, write_poses
+    from mdh_core.io.tables import PoseTrack, write_poses
     (tmp_path / "meshes").mkdir()
     body.export(tmp_path / "meshes" / "head.ply")
     obj.export(tmp_path / "meshes" / "wheel.stl")
@@ -354,7 +354,7 @@ def _write_case(tmp_path, body, obj):
 
 
 def test_distance_command_writes_contract_files(tmp_path):
-    from mdh_core.tables import read_distances
+    from mdh_core.io.tables import read_distances
     body = trimesh.creation.icosphere(subdivisions=1, radius=60.0)
     obj = trimesh.creation.torus(150.0, 15.0, major_sections=24, minor_sections=8)
     frames, T = _write_case(tmp_path, body, obj)
@@ -409,9 +409,9 @@ def test_distance_progress_bar_counts_frames(monkeypatch):
     the engine's (done, total) calls, body after body, and closes each bar when it is full."""
     import tqdm as tqdm_module
 
-    from mdh_core.cli import _counter_progress
+    from mdh_core.cli.progress import counter_progress
 
-    assert _counter_progress("distances") is None  # pytest's stderr is not a terminal
+    assert counter_progress("distances") is None  # pytest's stderr is not a terminal
     bars = []
 
     class Bar:
@@ -428,7 +428,7 @@ def test_distance_progress_bar_counts_frames(monkeypatch):
             self.closed = True
 
     monkeypatch.setattr(tqdm_module, "tqdm", Bar)
-    update = _counter_progress("distances", force=True)
+    update = counter_progress("distances", force=True)
     for done in (25, 50, 60):
         update(done, 60)
     for done in (10, 20):  # a second body

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from mdh_core import synthcase as sc
-from mdh_core.cfc import cfc_filter
+from mdh_core.crashlab.cfc import cfc_filter
 from mdh_core.errors import MdhInputError
-from mdh_core.isomme import (
+from mdh_core.crashlab.isomme import (
     IsoChannel,
     add_compare_parser,
     align_by_xcorr,
@@ -22,8 +22,8 @@ from mdh_core.isomme import (
     read_isomme_channels,
     to_m_s2,
 )
-from mdh_core.kinematics import G0_M_S2, kinematics_table
-from mdh_core.tables import DistanceRows
+from mdh_core.crashlab.kinematics import G0_M_S2, kinematics_table
+from mdh_core.io.tables import DistanceRows
 
 
 def _independent_parse(test_dir):
@@ -150,7 +150,7 @@ def test_compare_command_end_to_end(tmp_path):
     n, fps = 200, 1000.0
     fr = np.arange(n)
     tab = kinematics_table(sc.head_pose_truth(fr, n), fr * 1000 / fps, fr, cfc=180)
-    from mdh_core.kinematics import write_kinematics_csv
+    from mdh_core.crashlab.kinematics import write_kinematics_csv
 
     kin_path = tmp_path / "kinematics_cfc180.csv"
     write_kinematics_csv(kin_path, tab)

@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from mdh_core import synthcase as sc
 from mdh_core.errors import MdhInputError
-from mdh_core.kinematics import (
+from mdh_core.crashlab.kinematics import (
     G0_M_S2,
     KINEMATICS_COLUMNS,
     axes_matrix,
@@ -18,7 +18,7 @@ from mdh_core.kinematics import (
     to_sae_frames,
     write_kinematics_csv,
 )
-from mdh_core.transforms import transform_from
+from mdh_core.geometry.transforms import transform_from
 
 
 def _vec(tab, fmt):
@@ -138,9 +138,9 @@ def test_synthetic_case_truth_poses_cfc180_vs_analytic():
 
 def test_synthetic_case_solved_poses_noise_figures(tmp_path):
     """Film-derived (solved from noisy tracks) head CG acceleration against the analytic one."""
-    from mdh_core.case import load_case
-    from mdh_core.solve import solve_case
-    from mdh_core.tables import read_tracks
+    from mdh_core.io.case import load_case
+    from mdh_core.solve.solver import solve_case
+    from mdh_core.io.tables import read_tracks
 
     n, fps = 200, 1000.0
     case_path = sc.make_case(sc.SynthSpec(n_frames=n, fps=fps), tmp_path / "case")

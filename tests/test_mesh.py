@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 from mdh_core.errors import MdhInputError
-from mdh_core.mesh import MdhMeshWarning, MdhUnitsWarning, load_mesh_mm, mesh_extent_mm
+from mdh_core.io.mesh import MdhMeshWarning, MdhUnitsWarning, load_mesh_mm, mesh_extent_mm
 
 
 def _no_warnings_load(path, **kw):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from mdh_core.plots import curve_with_gaps, plot_min_distance
+from mdh_core.show.plots import curve_with_gaps, plot_min_distance
 
 
 def test_missing_frames_become_nan_breaks_not_zeros():
@@ -51,7 +51,7 @@ def _curves():
 def test_plot_process_draws_the_same_png_as_in_process(tmp_path, start):
     import matplotlib.image as mpimg
 
-    from mdh_core.plotproc import PlotProcess
+    from mdh_core.show.plotproc import PlotProcess
 
     ref = tmp_path / "ref.png"
     plot_min_distance(_curves(), ref, title="t")
@@ -65,7 +65,7 @@ def test_plot_process_draws_the_same_png_as_in_process(tmp_path, start):
 
 
 def test_plot_process_reraises_errors_and_survives_a_dead_process(tmp_path):
-    from mdh_core.plotproc import PlotProcess
+    from mdh_core.show.plotproc import PlotProcess
 
     with PlotProcess() as plotter:
         with pytest.raises(TypeError):  # a bad argument fails in the process, raised here
@@ -81,7 +81,7 @@ def test_plot_process_that_hangs_is_stopped_and_the_graph_drawn_here(tmp_path, m
     import os
     import signal
 
-    from mdh_core import plotproc
+    from mdh_core.show import plotproc
 
     monkeypatch.setattr(plotproc, "PLOT_TIMEOUT_S", 0.5)
     with plotproc.PlotProcess() as plotter:

@@ -4,15 +4,15 @@ import cv2
 import numpy as np
 import pytest
 
-from mdh_core.camera import Camera, project_car_points
-from mdh_core.case import BodySpec, CameraSpec, Case, TrackingSpec
+from mdh_core.geometry.camera import Camera, project_car_points
+from mdh_core.io.case import BodySpec, CameraSpec, Case, TrackingSpec
 from mdh_core.errors import MdhGeometryError
-from mdh_core.pose import Observations, _Problem, _residuals_jacobians, enough_observations
-from mdh_core.solve import solve_case
-from mdh_core.tables import PointSet, Tracks
-from mdh_core.transforms import (apply_transform, invert_transform, rotation_angle_deg, transform_from,
+from mdh_core.solve.pose import Observations, _Problem, _residuals_jacobians, enough_observations
+from mdh_core.solve.solver import solve_case
+from mdh_core.io.tables import PointSet, Tracks
+from mdh_core.geometry.transforms import (apply_transform, invert_transform, rotation_angle_deg, transform_from,
                                  transform_from_rotvec_xyz)
-from mdh_core.triangulate import triangulate_points, two_step_body_pose
+from mdh_core.geometry.triangulate import triangulate_points, two_step_body_pose
 
 K = np.array([[1400.0, 0, 511.5], [0, 1400.0, 515.0], [0, 0, 1]])
 DIST = np.array([-0.12, 0.05, 0.0005, -0.0003, 0.0])
@@ -95,14 +95,14 @@ def test_camera_pose_matches_opencv_lm():
 
 def test_jacobians_against_finite_differences():
     case, tracks, T_head, T_cams, car, head = scene(n_frames=2)
-    from mdh_core.solve import build_observations
+    from mdh_core.solve.solver import build_observations
     frames = np.unique(tracks.frame)
     obs, _, _ = build_observations(case, tracks, frames)
     prob = _Problem(obs, 2, 2, 1, np.array([True, True]))
     Tc = invert_transform(np.stack(T_cams, axis=1))
     Tb = T_head[:, None]
     r0, Jc, Jb = _residuals_jacobians(prob, Tc, Tb, [K, K], [DIST, DIST])
-    from mdh_core.pose import _apply_step
+    from mdh_core.solve.pose import _apply_step
     eps = 1e-6
     for k in range(prob.P):
         d = np.zeros((2, prob.P))

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from mdh_core.camera import project_points
-from mdh_core.render import (Mp4Writer, draw_head_overlay, draw_meshes, facing_camera, is_closed,
+from mdh_core.geometry.camera import project_points
+from mdh_core.show.render import (Mp4Writer, draw_head_overlay, draw_meshes, facing_camera, is_closed,
                              simplify_for_display, write_gif)
-from mdh_core.transforms import transform_from
+from mdh_core.geometry.transforms import transform_from
 
 K = np.array([[500.0, 0, 159.5], [0, 500.0, 119.5], [0, 0, 1]])
 

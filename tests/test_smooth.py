@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mdh_core.smooth import inverse_left_jacobian, smooth_poses
-from mdh_core.transforms import rotation_angle_deg, transform_from_rotvec_xyz
+from mdh_core.solve.smooth import inverse_left_jacobian, smooth_poses
+from mdh_core.geometry.transforms import rotation_angle_deg, transform_from_rotvec_xyz
 
 
 def test_inverse_left_jacobian_against_finite_differences():

@@ -14,8 +14,8 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from mdh_core.camera import load_camera_json
-from mdh_core.case import load_case
+from mdh_core.geometry.camera import load_camera_json
+from mdh_core.io.case import load_case
 from mdh_core.errors import MdhInputError
 from mdh_core.synthcase import (
     HEAD_OCCLUSION_INFLATE,
@@ -31,7 +31,7 @@ from mdh_core.synthcase import (
     make_case,
     nominal_T_car_from_cam,
 )
-from mdh_core.tables import read_camera_poses, read_points, read_poses, read_tracks
+from mdh_core.io.tables import read_camera_poses, read_points, read_poses, read_tracks
 
 #: Exact projections must agree with cv2.projectPoints to this (px).
 PROJ_TOL_PX = 1e-9

@@ -18,9 +18,9 @@ import trimesh
 # `synthetic` is a top-level package of the repository, not (yet) part of the installed `mdh`
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mdh_core.case import load_case  # noqa: E402
+from mdh_core.io.case import load_case  # noqa: E402
 from mdh_core.errors import MdhInputError
-from mdh_core.tables import read_distances, read_poses, read_tracks
+from mdh_core.io.tables import read_distances, read_poses, read_tracks
 from synthetic import SCENARIO_DIR, load_scenario, parse_scenario
 from synthetic import meshes as M
 from synthetic.postprocess import distortion_maps, pattern_texture, render_camera, sensor_image
@@ -211,7 +211,7 @@ def test_occluder_hides_head_targets():
 
 # ----------------------------------------------------------------------------- post-processing
 def test_distortion_maps_against_opencv():
-    from mdh_core.camera import Camera
+    from mdh_core.geometry.camera import Camera
     cam = Camera("c", (200, 150), np.array([[260.0, 0, 103.0], [0, 255.0, 71.0], [0, 0, 1]]),
                  np.array([-0.2, 0.08, 0.001, -0.0005, 0.0]))
     for s in (1, 2):
@@ -232,7 +232,7 @@ def test_distortion_maps_against_opencv():
 def test_sensor_image_moves_a_blob_to_its_distorted_position():
     """A Gaussian blob rendered at the ideal (render) projection of a point ends up, after remap
     and 2x2 averaging, with its intensity centroid at cv2.projectPoints of that point."""
-    from mdh_core.camera import Camera
+    from mdh_core.geometry.camera import Camera
     cam = Camera("c", (120, 100), np.array([[150.0, 0, 61.0], [0, 150.0, 48.0], [0, 0, 1]]),
                  np.array([-0.25, 0.05, 0.0, 0.0, 0.0]))
     s = 2

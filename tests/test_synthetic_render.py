@@ -2,7 +2,7 @@
 
 One Blender run (module-scoped fixture): 2 cameras 128 x 96, 3 frames, Cycles 8 spp, lens
 distortion by remap. Checks: the case loads with videos and meshes, the image folders open,
-and the target centres detected in the rendered images (mdh_core.detectors'
+and the target centres detected in the rendered images (mdh_core.track.detectors'
 ``correlation_advanced`` with a rendered model template, started from the truth and the
 pattern's true local affine) match ``truth/tracks.csv`` (exact projections). The reference is
 independent of the renderer: OpenCV-model projection of the 3-D centres vs Cycles' image of
@@ -22,8 +22,8 @@ bpy = pytest.importorskip("bpy")
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mdh_core.case import load_case  # noqa: E402
-from mdh_core.video import open_video  # noqa: E402
+from mdh_core.io.case import load_case  # noqa: E402
+from mdh_core.io.video import open_video  # noqa: E402
 from synthetic import synth_command  # noqa: E402
 from synthetic.check import measure_case  # noqa: E402
 

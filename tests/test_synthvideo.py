@@ -15,15 +15,15 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from mdh_core import synthvideo as sv
-from mdh_core.case import load_case
+from mdh_core.io.case import load_case
 from mdh_core.cli import main
-from mdh_core.detectors import TargetModel, detect
+from mdh_core.track.detectors import TargetModel, detect
 from mdh_core.errors import MdhInputError
 from mdh_core.synthcase import SynthSpec, generate, make_case
-from mdh_core.tables import read_poses, read_tracks
-from mdh_core.targets import render_coverage, tilt_affine
-from mdh_core.tracker import resolve_options, seed_target, TargetOptions
-from mdh_core.video import open_video
+from mdh_core.io.tables import read_poses, read_tracks
+from mdh_core.track.targets import render_coverage, tilt_affine
+from mdh_core.track.tracker import resolve_options, seed_target, TargetOptions
+from mdh_core.io.video import open_video
 
 #: Tracked centres vs exact projections, RMS over the matched rows (px) (measured 0.014).
 TRACK_RMS_PX = 0.05

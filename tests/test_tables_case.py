@@ -5,11 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from mdh_core.case import load_case
+from mdh_core.io.case import load_case
 from mdh_core.errors import MdhInputError
-from mdh_core.tables import (PointSet, PoseTrack, Tracks, read_camera_poses, read_points, read_poses,
+from mdh_core.io.tables import (PointSet, PoseTrack, Tracks, read_camera_poses, read_points, read_poses,
                              read_tracks, write_camera_poses, write_points, write_poses, write_tracks)
-from mdh_core.transforms import transform_from_rotvec_xyz
+from mdh_core.geometry.transforms import transform_from_rotvec_xyz
 
 
 def write(p, text):
@@ -88,7 +88,7 @@ def test_pose_bad_quaternion(tmp_path):
 
 
 def test_atomic_write_leaves_nothing_on_failure(tmp_path):
-    from mdh_core.tables import atomic_write
+    from mdh_core.io.tables import atomic_write
     with pytest.raises(RuntimeError):
         with atomic_write(tmp_path / "out.csv") as f:
             f.write("partial")

@@ -1,4 +1,4 @@
-"""Tests of mdh_core.tracker and ``mdh track``, on rendered image sequences with exact truth.
+"""Tests of mdh_core.track.tracker and ``mdh track``, on rendered image sequences with exact truth.
 
 The sequence: six quadrant targets on a 320x240 image, each on a known subpixel trajectory
 with in-plane rotation (up to 30 degrees over the sequence) and changing foreshortening
@@ -16,12 +16,12 @@ import cv2
 import numpy as np
 import pytest
 
-from mdh_core import tracker
+from mdh_core.track import tracker
 from mdh_core.cli import main
-from mdh_core.detectors import ALGORITHMS, template_size_px
+from mdh_core.track.detectors import ALGORITHMS, template_size_px
 from mdh_core.errors import MdhInputError
-from mdh_core.tables import read_tracks
-from mdh_core.targets import add_sensor_noise, render_coverage, tilt_affine
+from mdh_core.io.tables import read_tracks
+from mdh_core.track.targets import add_sensor_noise, render_coverage, tilt_affine
 
 
 def gaussian_blur(image, sigma_px):
@@ -359,7 +359,7 @@ def test_parallel_jobs_equal_serial(sequence, tmp_path, monkeypatch):
     """Splitting the targets over two worker processes gives the same rows as one process."""
     from functools import partial
 
-    from mdh_core.video import open_video
+    from mdh_core.io.video import open_video
 
     truth, frames = sequence
     folder = tmp_path / "v"
@@ -558,7 +558,7 @@ def crash_cases(tmp_path_factory):
 
 def _crash_figures(spec, case_path, out_dir, capsys):
     """Track a synthetic crash case through the CLI and compare with its exact truth."""
-    from mdh_core.case import load_case
+    from mdh_core.io.case import load_case
     from mdh_core.synthcase import generate
     from mdh_core.synthvideo import OCCLUDER_WINDOW
 
@@ -698,7 +698,7 @@ def test_seed_foreshortened_light_card_next_to_black(radius):
     fitted = s.seed.affine @ tracker._rot(s.model.angle_deg) * s.model.radius_px / 5.6
     assert min(np.abs(fitted - H02_AFFINE).max(), np.abs(fitted + H02_AFFINE).max()) < 0.1, fitted
     # control: the untilted model with the coarse (unmasked) search from the click fails
-    from mdh_core.detectors import TargetModel, detect
+    from mdh_core.track.detectors import TargetModel, detect
     old = detect(img, click, TargetModel("quadrant", 5.6), "correlation_advanced", 4.0)
     assert old is None or math.hypot(old.u - centre[0], old.v - centre[1]) > 0.5
 

@@ -5,8 +5,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from mdh_core.errors import MdhGeometryError, MdhInputError
-from mdh_core.frames import T_CVCAM_FROM_BLCAM, blender_matrix_world_from_T_world_from_cvcam
-from mdh_core import transforms as tf
+from mdh_core.geometry.frames import T_CVCAM_FROM_BLCAM, blender_matrix_world_from_T_world_from_cvcam
+from mdh_core.geometry import transforms as tf
 
 TOL = 1e-12  # dimensionless / mm on unit-scale data
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from mdh_core.tables import DistanceRows
-from mdh_core.tolerances import MIN_TIME_TIE_MM
-from mdh_core.validate import compare_distances, format_report
+from mdh_core.io.tables import DistanceRows
+from mdh_core.pipeline.validate import MIN_TIME_TIE_MM
+from mdh_core.pipeline.validate import compare_distances, format_report
 
 
 def _rows(frames, d_mm, fps=1000.0, obj="steering_wheel"):

@@ -1,4 +1,4 @@
-"""Tests of mdh_core.video against independent reads (pyMRAW, pycine, struct parses, numpy
+"""Tests of mdh_core.io.video against independent reads (pyMRAW, pycine, struct parses, numpy
 bit unpacking) on the real camera files in shared/data and on synthetic files made here."""
 
 import os
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mdh_core.errors import MdhInputError
-from mdh_core.video import (
+from mdh_core.io.video import (
     CineReader,
     ImageFolderReader,
     MrawReader,
@@ -44,7 +44,7 @@ def _raw(name):
 
 def _unpack_bits_msb(buf, bits):
     """Samples of ``bits`` bits, most significant bit first, via np.unpackbits (independent
-    of the shift-and-mask code in mdh_core.video)."""
+    of the shift-and-mask code in mdh_core.io.video)."""
     b = np.unpackbits(np.frombuffer(bytes(buf), dtype=np.uint8)).reshape(-1, bits)
     weights = (1 << np.arange(bits - 1, -1, -1)).astype(np.uint32)
     return (b.astype(np.uint32) @ weights).astype(np.uint16)

@@ -9,10 +9,12 @@ repository (``mdh blender`` in the project's venv), the installed ``mdh_core`` i
 import importlib.util
 
 if importlib.util.find_spec(__package__ + "._vendor") is not None:
-    from ._vendor.mdh_core import blender_camera, errors, frames  # noqa: F401
+    from ._vendor.mdh_core import errors  # noqa: F401
+    from ._vendor.mdh_core.geometry import blender_camera, frames  # noqa: F401
     VENDORED = True
 else:
-    from mdh_core import blender_camera, errors, frames  # noqa: F401
+    from mdh_core import errors  # noqa: F401
+    from mdh_core.geometry import blender_camera, frames  # noqa: F401
     VENDORED = False
 
 MdhInputError = errors.MdhInputError

@@ -1,12 +1,12 @@
 """The add-on's bpy-free data layer: contract files -> numpy arrays (stdlib + numpy only).
 
-Why not ``mdh_core.case`` / ``mdh_core.tables``: they import ``mdh_core.transforms``, which
+Why not ``mdh_core.io.case`` / ``mdh_core.io.tables``: they import ``mdh_core.geometry.transforms``, which
 imports scipy at module level, and Blender's bundled Python has no scipy (nor OpenCV or
 trimesh). Shipping scipy wheels for every platform would add ~40 MB per platform to the zip for
 two quaternion formulas. So this module reads exactly the parts of the contract formats the
 add-on needs (case TOML, camera JSON, poses/cameras/distances CSV), with the same checks and
 one-line :class:`MdhInputError` messages; ``tests/test_blender_addon_data.py`` checks it against
-``mdh_core.case`` / ``mdh_core.tables`` / ``mdh_core.transforms`` on the same files.
+``mdh_core.io.case`` / ``mdh_core.io.tables`` / ``mdh_core.geometry.transforms`` on the same files.
 
 Frames and units: ``car`` is Blender's world frame; lengths in mm (one Blender unit = 1 mm);
 time in ms; ``T_a_from_b`` 4x4 as in CONTRACT.md.
@@ -25,8 +25,8 @@ import numpy as np
 
 from ._deps import MdhInputError
 
-# --- named tolerances (to be moved to mdh_core.tolerances) ---------------------------------
-#: Quaternion norms in files must be within this of 1 (same as mdh_core.tables:
+# --- named tolerances, with their units ---------------------------------
+#: Quaternion norms in files must be within this of 1 (same as mdh_core.io.tables:
 #: ``QUATERNION_NORM_TOL * 100``; dimensionless).
 QUAT_NORM_FILE_TOL = 1e-4
 #: A 4x4 from a calibration file is rigid when ||R^T R - I||_max is below this (as
@@ -346,7 +346,7 @@ def matrix_from_quat(q):
     """Rotation matrices from scalar-first quaternions ``(qw, qx, qy, qz)`` (normalised here).
 
     Closed form (hand-written because scipy is not available in Blender's Python);
-    checked against ``mdh_core.transforms.matrix_from_quat`` in the tests.
+    checked against ``mdh_core.geometry.transforms.matrix_from_quat`` in the tests.
 
     Parameters
     ----------

@@ -8,8 +8,8 @@ Blender conventions used (works in Blender 4.2 LTS to 5.0):
 * Poses are keyframed on every frame that has one, LINEAR between frames, quaternions
   sign-continuous; frames without a pose hide the head (``hide_render``/``hide_viewport`` keyed
   CONSTANT) and set its custom property ``mdh_pose_valid`` to 0.
-* Camera intrinsics via :func:`mdh_core.blender_camera.blender_camera_params`, matrix_world via
-  :func:`mdh_core.blender_camera.blender_matrix_world` (``T_car_from_cam @ diag(1, -1, -1, 1)``).
+* Camera intrinsics via :func:`mdh_core.geometry.blender_camera.blender_camera_params`, matrix_world via
+  :func:`mdh_core.geometry.blender_camera.blender_matrix_world` (``T_car_from_cam @ diag(1, -1, -1, 1)``).
 """
 
 from __future__ import annotations

@@ -1,0 +1,1 @@
+"""Camera calibration: panel (chessboard, circles, ChArUco), stereo, wand."""

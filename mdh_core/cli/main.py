@@ -1,0 +1,279 @@
+"""The ``mdh`` command line (verbs of CONTRACT.md, plus extensions).
+
+Every verb exits 0 on success, 2 with a one-line ``mdh: error: ...`` on bad input, and 1 with a
+one-line ``mdh: internal error: ...`` on a bug (``--debug`` shows the traceback).
+"""
+
+import argparse
+import os
+import sys
+import time
+import warnings
+from pathlib import Path
+
+from mdh_core import __version__
+from mdh_core.cli.progress import counter_progress, frame_progress
+from mdh_core.errors import MdhError
+
+EXIT_OK, EXIT_BUG, EXIT_INPUT, EXIT_UNAVAILABLE = 0, 1, 2, 3
+
+
+def _warn_one_line(message, category, filename, lineno, file=None, line=None):
+    print(f"mdh: warning: {message}", file=sys.stderr)
+
+
+# ----------------------------------------------------------------------------- verbs
+def cmd_solve(args):
+    from mdh_core.io.case import load_case
+    from mdh_core.crashlab.cfc import parse_cfc
+    from mdh_core.solve.solver import solve_case, write_solve_outputs
+    from mdh_core.io.tables import read_tracks
+
+    case = load_case(args.case)
+    cam_ids = list(case.cameras)
+    tracks = read_tracks(args.tracks, cameras=cam_ids, targets=case.all_target_ids())
+    t0 = time.perf_counter()
+    res = solve_case(case, tracks, method=args.method, estimator=args.estimator,
+                     static_frames=args.static_frames, progress=frame_progress(), smooth=args.smooth)
+    out = Path(args.out)
+    cfc = parse_cfc(args.cfc)
+    names = write_solve_outputs(out, res, cfc)
+    dt = time.perf_counter() - t0
+    print(f"solved {len(res.bodies)} bodies and {len(res.cameras)} cameras in {dt:.2f} s "
+          f"({res.n_outliers} outlier observations rejected)")
+    print(f"{'body':<14}{'frames':>8}{'rms px':>9}{'sigma mm':>10}{'sigma deg':>11}")
+    import numpy as np
+    for b in res.bodies:
+        if len(b):
+            print(f"{b.name:<14}{len(b):>8}{np.nanmedian(b.extra['rms_px']):>9.3f}"
+                  f"{np.nanmedian(b.extra['sigma_mm']):>10.3f}{np.nanmedian(b.extra['sigma_deg']):>11.4f}")
+        else:
+            print(f"{b.name:<14}{0:>8}  (no frame solved)")
+    print(f"wrote {out / 'poses.csv'} and {out / 'cameras.csv'}")
+    if cfc is not None:
+        print(f"wrote {out / names[-1]} (CFC {cfc:g} filtered; poses.csv stays unfiltered)")
+    return EXIT_OK
+
+
+def cmd_distance(args):
+    from mdh_core.crashlab.cfc import parse_cfc
+    from mdh_core.show.plotproc import PlotProcess
+
+    cfc = parse_cfc(args.cfc)
+    # the graph process starts before the heavy imports (trimesh, scipy, coal), so that
+    # matplotlib's import runs on the other core in the meantime
+    with PlotProcess() as plotter:
+        from mdh_core.distance.engine import distance_command
+
+        rows = distance_command(args.case, args.poses, args.out, mode=args.mode, cfc=cfc, plotter=plotter,
+                                progress=counter_progress("distances"))
+    import numpy as np
+    for body in dict.fromkeys(rows.body):
+        for obj in dict.fromkeys(rows.object):
+            m = np.flatnonzero((rows.body == body) & (rows.object == obj))
+            i = m[np.argmin(rows.distance_mm[m])]
+            print(f"{body} - {obj}: minimum {rows.distance_mm[i]:.2f} mm at {rows.time_ms[i]:.1f} ms (frame {rows.frame[i]})")
+    print(f"wrote {Path(args.out) / 'distances.csv'} and {Path(args.out) / 'min_distance.png'}")
+    return EXIT_OK
+
+
+def cmd_track(args):
+    from mdh_core.track.tracker import track_command
+
+    track_command(args.case, args.out, algorithm=args.algorithm, progress=frame_progress())
+    return EXIT_OK
+
+
+def cmd_validate(args):
+    from mdh_core.pipeline.validate import validate_command
+
+    print(validate_command(args.case_dir, args.results))
+    print(f"wrote {Path(args.results) / 'validation.json'}")
+    return EXIT_OK
+
+
+def cmd_run(args):
+    from mdh_core.crashlab.cfc import parse_cfc
+    from mdh_core.pipeline.run import format_summary, run_case
+
+    summary = run_case(args.case, args.out, cfc=parse_cfc(args.cfc), smooth=args.smooth,
+                       progress=frame_progress(), log=lambda m: print(m, flush=True), isomme_test=args.isomme)
+    print(format_summary(summary, args.out))
+    return EXIT_OK
+
+
+def cmd_synth(args):
+    try:
+        from synthetic import synth_command
+    except ImportError as exc:
+        raise MdhError(f"the synthetic-footage package is not installed ({exc})")
+    case = synth_command(args.scenario, args.out, progress=frame_progress(), render=not args.no_render,
+                         frames=None if args.frames is None else range(args.frames))
+    print(f"wrote the case {case} (truth in {Path(case).parent / 'truth'})")
+    return EXIT_OK
+
+
+def cmd_blender(args):
+    from synthetic.overlay import blender_addon_command
+
+    res = blender_addon_command(args.case, args.results, args.out, camera=args.camera,
+                                frames=tuple(args.frames) if args.frames else None,
+                                engine=args.engine, samples=args.samples, opacity=args.opacity)
+    print(f"wrote {res['out']} (camera {res['camera']}; minimum {res['mdh_min_distance_mm']:.2f} mm "
+          f"at frame {res['mdh_min_frame']})")
+    return EXIT_OK
+
+
+def _unavailable(verb, issue):
+    def run(args):
+        print(f"mdh: error: 'mdh {verb}' is not available in this version yet (see issue {issue})",
+              file=sys.stderr)
+        return EXIT_UNAVAILABLE
+    return run
+
+
+def _verb_of(argv):
+    """The verb a command line names (first non-option word), or None."""
+    for a in argv:
+        if not a.startswith("-"):
+            return a
+    return None
+
+
+def build_parser(verb=None):
+    """The argument parser. ``verb``: the verb being run; verbs whose parsers import heavy modules
+    (``calibrate``: OpenCV calibration and SciPy's optimisers) are only built in full when run,
+    so that every other command starts fast; ``--help`` still lists them."""
+    p = argparse.ArgumentParser(
+        prog="mdh",
+        description="Minimum Distance of the Head: photogrammetry for crash and sled tests. "
+                    "Units: mm, ms, px; see the README and CONTRACT.md.")
+    p.add_argument("--version", action="version", version=f"mdh {__version__}")
+    p.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
+    sub = p.add_subparsers(dest="verb", metavar="VERB")
+
+    s = sub.add_parser("track", help="track the targets of a case's videos -> tracks.csv")
+    s.add_argument("case", help="case TOML")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--algorithm", default=None, help="override the case's tracking algorithm")
+    s.set_defaults(func=cmd_track)
+
+    s = sub.add_parser("solve", help="camera orientations and body poses per frame -> poses.csv, cameras.csv")
+    s.add_argument("case", help="case TOML")
+    s.add_argument("--tracks", required=True, help="2-D tracks CSV (frame,camera,target,u,v)")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--method", choices=("auto", "3d", "6dof"), default=None,
+                   help="override every body's method: 3d (two or more cameras) or 6dof (one camera)")
+    s.add_argument("--estimator", choices=("joint", "two_step"), default="joint",
+                   help="joint reprojection minimisation (default) or triangulation + rigid fit")
+    s.add_argument("--static-frames", type=int, default=None, metavar="N",
+                   help="static cameras without T_car_from_cam: orient from the first N frames (default all)")
+    s.add_argument("--cfc", default=None, metavar="CLASS",
+                   help="also write CFC-filtered poses (poses_cfcCLASS.csv): 60, 180, 600, 1000 or a custom class in Hz")
+    s.add_argument("--smooth", action="store_true",
+                   help="RTS-smooth each body's poses with a white-jerk motion model weighted by the "
+                        "per-frame covariances (default: every frame solved on its own)")
+    s.set_defaults(func=cmd_solve)
+
+    s = sub.add_parser("distance", help="minimum distance body mesh to every object mesh -> distances.csv, min_distance.png")
+    s.add_argument("case", help="case TOML")
+    s.add_argument("--poses", required=True, help="poses CSV")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--mode", choices=("exact", "vertices"), default="exact",
+                   help="exact triangle-triangle distance (default) or the paper's vertex method")
+    s.add_argument("--cfc", default=None, metavar="CLASS",
+                   help="also write CFC-filtered distances (distances_cfcCLASS.csv, min_distance_cfcCLASS.png)")
+    s.set_defaults(func=cmd_distance)
+
+    s = sub.add_parser("run", help="the whole case: track, solve, distance, pictures -> all outputs + summary.json")
+    s.add_argument("case", help="case TOML")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--smooth", action="store_true", help="RTS-smooth the poses (see mdh solve --smooth)")
+    s.add_argument("--cfc", default=None, metavar="CLASS",
+                   help="also write CFC-filtered poses (poses_cfcCLASS.csv): 60, 180, 600, 1000 or a custom class in Hz")
+    s.add_argument("--isomme", default=None, metavar="TESTNO",
+                   help="also export head kinematics and distances as an ISO-MME test folder DIR/isomme/TESTNO")
+    s.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("synth", help="render a synthetic case with exact ground truth (headless Blender)")
+    s.add_argument("scenario", help="scenario TOML, or a shipped name: default, sled_6dof, onboard, known_gap, wand, panel")
+    s.add_argument("--out", required=True, help="case folder to write")
+    s.add_argument("--no-render", action="store_true", help="write the case and truth without videos (no Blender needed)")
+    s.add_argument("--frames", type=int, default=None, help="render only the first N frames")
+    s.set_defaults(func=cmd_synth)
+
+    s = sub.add_parser("validate", help="compare results with a synthetic case's truth/ -> validation.json")
+    s.add_argument("case_dir", help="a case folder with case.toml and truth/")
+    s.add_argument("--results", required=True, help="results folder (tracks/poses/cameras/distances CSV)")
+    s.set_defaults(func=cmd_validate)
+    s = sub.add_parser("blender", help="headless Blender overlay through the add-on -> overlay.mp4")
+    s.add_argument("case", help="case TOML")
+    s.add_argument("--results", required=True, help="results folder (poses.csv, cameras.csv, distances.csv)")
+    s.add_argument("--out", required=True, help="output MP4 (or a folder for PNG frames)")
+    s.add_argument("--camera", default=None, help="camera id (default: the first)")
+    s.add_argument("--frames", type=int, nargs=2, metavar=("FIRST", "LAST"), default=None)
+    s.add_argument("--engine", choices=("CYCLES", "EEVEE", "WORKBENCH"), default="CYCLES")
+    s.add_argument("--samples", type=int, default=8)
+    s.add_argument("--opacity", type=float, default=0.8)
+    s.set_defaults(func=cmd_blender)
+
+    from mdh_core.crashlab.isomme import add_compare_parser
+    add_compare_parser(sub)
+    if verb == "calibrate":
+        from mdh_core.calibrate.command import add_calibrate_parser
+        add_calibrate_parser(sub)
+    else:
+        sub.add_parser("calibrate", help="camera calibration: panel (chessboard, circles, ChArUco), stereo, wand")
+    from mdh_core.batch.core import add_batch_parser
+    add_batch_parser(sub)
+    return p
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_verb_of(argv))
+    args = parser.parse_args(argv)
+    if not getattr(args, "verb", None):
+        parser.print_help()
+        return EXIT_INPUT
+    warnings.showwarning = _warn_one_line
+    try:
+        return args.func(args)
+    except MdhError as exc:
+        print(f"mdh: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("mdh: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the CLI's last line of defence
+        if args.debug:
+            raise
+        msg = " ".join(str(exc).split())
+        print(f"mdh: internal error: {type(exc).__name__}: {msg} (run with --debug for the traceback)",
+              file=sys.stderr)
+        return EXIT_BUG
+
+
+#: Verbs that end with ``os._exit`` in :func:`console_main` (see there).
+_FAST_EXIT_VERBS = ("distance",)
+
+
+def console_main():
+    """Entry point of the ``mdh`` command.
+
+    ``mdh distance`` leaves through ``os._exit`` once its output is flushed: freeing half a
+    gigabyte of BVHs at interpreter shutdown costs about 0.1 s, and there is nothing left to
+    clean up (its processes are joined, its temporary folders removed, its files renamed into
+    place). Every other verb exits normally.
+    """
+    argv = sys.argv[1:]
+    rc = main(argv)
+    if _verb_of(argv) in _FAST_EXIT_VERBS:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    sys.exit(rc)
+
+
+if __name__ == "__main__":
+    console_main()

@@ -1,0 +1,1 @@
+"""Exact mesh-to-mesh minimum distance per frame."""

@@ -1,0 +1,1 @@
+"""Contract files: case TOML, CSV tables, camera JSON, meshes, video readers."""

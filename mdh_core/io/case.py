@@ -1,0 +1,228 @@
+"""Loading and validating a case file (TOML, see CONTRACT.md "Case file").
+
+Paths in a case are relative to the case file. Everything a later stage needs is checked here,
+so that a wrong path, column, duplicate id or too few targets is reported at once, in one line
+naming the file and the problem.
+"""
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mdh_core.errors import MdhInputError
+from mdh_core.io.tables import PointSet, read_points
+
+ORIENTATIONS = ("dynamic", "static")
+METHODS = ("auto", "3d", "6dof")
+TRACKING_ALGORITHMS = ("correlation_advanced", "correlation", "centre_of_gravity", "quadrant_symmetry")
+VIDEO_SUFFIXES = (".cine", ".mraw", ".avi", ".mp4", ".mov", ".mkv")
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """One camera of a case: its calibration (``mdh_core.geometry.camera.Camera``), video and orientation mode."""
+
+    id: str
+    calibration: object
+    video: Path | None
+    orientation: str
+
+
+@dataclass(frozen=True)
+class BodySpec:
+    """A rigid body (e.g. the head): targets in its own frame, its mesh, the solving method."""
+
+    name: str
+    targets: PointSet
+    mesh: Path | None
+    method: str
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """A static car part: its mesh in the car frame."""
+
+    name: str
+    mesh: Path
+
+
+@dataclass(frozen=True)
+class TrackingSpec:
+    algorithm: str = "correlation_advanced"
+    seeds: Path | None = None
+    options: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Case:
+    """A loaded, validated case.
+
+    Attributes
+    ----------
+    path : Path
+        The case file.
+    fps : float
+    first_frame_time_ms : float
+    cameras : dict str -> CameraSpec
+    car_targets : PointSet
+        Car reference targets in ``car`` (mm).
+    bodies : dict str -> BodySpec
+    objects : dict str -> ObjectSpec
+    tracking : TrackingSpec
+    raw : dict
+        The parsed TOML, for options added by later versions.
+    """
+
+    path: Path
+    fps: float
+    first_frame_time_ms: float
+    cameras: dict
+    car_targets: PointSet
+    bodies: dict
+    objects: dict
+    tracking: TrackingSpec
+    raw: dict
+
+    def time_ms(self, frame):
+        """``time_ms = first_frame_time_ms + frame * 1000 / fps`` (array-like frame)."""
+        return self.first_frame_time_ms + np.asarray(frame, dtype=float) * 1000.0 / self.fps
+
+    def all_target_ids(self):
+        """Every target id of the case (car and bodies)."""
+        ids = set(self.car_targets.ids)
+        for b in self.bodies.values():
+            ids |= set(b.targets.ids)
+        return ids
+
+    def target_owner(self):
+        """Dict target id -> ``"car"`` or the body name."""
+        owner = {t: "car" for t in self.car_targets.ids}
+        for b in self.bodies.values():
+            owner.update({t: b.name for t in b.targets.ids})
+        return owner
+
+
+def _resolve(case_path, value, where, must_exist=True, kind="file"):
+    if not isinstance(value, str) or not value:
+        raise MdhInputError(f"{case_path}: {where} must be a path string")
+    p = (case_path.parent / value).resolve()
+    if must_exist and not p.exists():
+        raise MdhInputError(f"{case_path}: {where} = {value!r}: {kind} not found ({p})")
+    return p
+
+
+def _table(raw, key, case_path, required=False):
+    val = raw.get(key, {})
+    if not isinstance(val, dict):
+        raise MdhInputError(f"{case_path}: [{key}] must be a table")
+    if required and not val:
+        raise MdhInputError(f"{case_path}: no [{key}] table")
+    return val
+
+
+def load_case(path, need_videos=False, need_meshes=False):
+    """Load and validate a case file.
+
+    Parameters
+    ----------
+    path : path-like
+        The case TOML.
+    need_videos : bool
+        Check that every camera's video exists (``mdh track``).
+    need_meshes : bool
+        Check that every body and object mesh exists (``mdh distance``).
+
+    Returns
+    -------
+    Case
+
+    Raises
+    ------
+    MdhInputError
+        One line naming the file and the problem.
+    """
+    from mdh_core.geometry.camera import load_camera_json  # camera model lives in its own module
+
+    case_path = Path(path).resolve()
+    if not case_path.is_file():
+        raise MdhInputError(f"{path}: case file not found")
+    try:
+        raw = tomllib.loads(case_path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise MdhInputError(f"{case_path}: invalid TOML ({exc})")
+    except UnicodeDecodeError:
+        raise MdhInputError(f"{case_path}: not a UTF-8 text file")
+
+    fps = raw.get("fps")
+    if not isinstance(fps, (int, float)) or isinstance(fps, bool) or not np.isfinite(fps) or fps <= 0:
+        raise MdhInputError(f"{case_path}: fps must be a positive number (got {fps!r})")
+    t0 = raw.get("first_frame_time_ms", 0.0)
+    if not isinstance(t0, (int, float)) or isinstance(t0, bool) or not np.isfinite(t0):
+        raise MdhInputError(f"{case_path}: first_frame_time_ms must be a number (got {t0!r})")
+
+    cameras = {}
+    for cam_id, spec in _table(raw, "cameras", case_path, required=True).items():
+        where = f"[cameras.{cam_id}]"
+        if not isinstance(spec, dict):
+            raise MdhInputError(f"{case_path}: {where} must be a table")
+        if "calibration" not in spec:
+            raise MdhInputError(f"{case_path}: {where} has no calibration")
+        calib = load_camera_json(_resolve(case_path, spec["calibration"], f"{where} calibration"))
+        video = None
+        if "video" in spec:
+            video = _resolve(case_path, spec["video"], f"{where} video", must_exist=need_videos, kind="video")
+        elif need_videos:
+            raise MdhInputError(f"{case_path}: {where} has no video")
+        orientation = spec.get("orientation", "dynamic")
+        if orientation not in ORIENTATIONS:
+            raise MdhInputError(f"{case_path}: {where} orientation = {orientation!r}; use one of {', '.join(ORIENTATIONS)}")
+        cameras[cam_id] = CameraSpec(cam_id, calib, video, orientation)
+
+    car = _table(raw, "car", case_path, required=True)
+    if "targets" not in car:
+        raise MdhInputError(f"{case_path}: [car] has no targets")
+    car_targets = read_points(_resolve(case_path, car["targets"], "[car] targets"), "car targets")
+    if len(car_targets) == 0:
+        raise MdhInputError(f"{car_targets.source}: no car targets")
+
+    bodies = {}
+    all_ids = {t: "car" for t in car_targets.ids}
+    for name, spec in _table(raw, "bodies", case_path).items():
+        where = f"[bodies.{name}]"
+        if not isinstance(spec, dict) or "targets" not in spec:
+            raise MdhInputError(f"{case_path}: {where} has no targets")
+        targets = read_points(_resolve(case_path, spec["targets"], f"{where} targets"), f"{name} targets")
+        if len(targets) < 3:
+            raise MdhInputError(f"{targets.source}: body {name!r} has {len(targets)} targets, at least 3 are needed (4 for 6DoF)")
+        for t in targets.ids:
+            if t in all_ids:
+                raise MdhInputError(f"{targets.source}: target id {t!r} is also a target of {all_ids[t]!r}; ids must be unique in a case")
+            all_ids[t] = name
+        mesh = None
+        if "mesh" in spec:
+            mesh = _resolve(case_path, spec["mesh"], f"{where} mesh", must_exist=need_meshes, kind="mesh")
+        elif need_meshes:
+            raise MdhInputError(f"{case_path}: {where} has no mesh")
+        method = spec.get("method", "auto")
+        if method not in METHODS:
+            raise MdhInputError(f"{case_path}: {where} method = {method!r}; use one of {', '.join(METHODS)}")
+        bodies[name] = BodySpec(name, targets, mesh, method)
+
+    objects = {}
+    for name, spec in _table(raw, "objects", case_path).items():
+        where = f"[objects.{name}]"
+        if not isinstance(spec, dict) or "mesh" not in spec:
+            raise MdhInputError(f"{case_path}: {where} has no mesh")
+        objects[name] = ObjectSpec(name, _resolve(case_path, spec["mesh"], f"{where} mesh", must_exist=need_meshes, kind="mesh"))
+
+    tr = _table(raw, "tracking", case_path)
+    algorithm = tr.get("algorithm", "correlation_advanced")
+    if algorithm not in TRACKING_ALGORITHMS:
+        raise MdhInputError(f"{case_path}: [tracking] algorithm = {algorithm!r}; use one of {', '.join(TRACKING_ALGORITHMS)}")
+    seeds = _resolve(case_path, tr["seeds"], "[tracking] seeds", must_exist=need_videos) if "seeds" in tr else None
+    options = {k: v for k, v in tr.items() if k not in ("algorithm", "seeds")}
+
+    return Case(case_path, float(fps), float(t0), cameras, car_targets, bodies, objects,
+                TrackingSpec(algorithm, seeds, options), raw)

@@ -1,0 +1,187 @@
+"""``animation.gif`` and ``overlay.mp4`` of a solved case (software renderer of :mod:`mdh_core.show.render`)."""
+
+
+import numpy as np
+
+from mdh_core.errors import MdhInputError
+from mdh_core.show.render import (Mp4Writer, draw_head_overlay, is_closed, render_animation_frames,
+                     simplify_for_display, write_gif)
+from mdh_core.geometry.transforms import apply_transform, invert_transform
+
+#: At most this many frames in the GIF (every k-th frame is drawn), shown at GIF_FRAME_MS each.
+GIF_MAX_FRAMES = 200
+GIF_FRAME_MS = 40
+#: Overlay video: display frame rate and the largest height of the tiled camera views (px).
+OVERLAY_FPS = 30
+OVERLAY_MAX_HEIGHT = 540
+#: The overlay's head is drawn with about this many faces (the outline stays smooth at video sizes).
+OVERLAY_FACES_HEAD = 3000
+
+
+def _closest_rows(distances, body):
+    """frame -> list of (object, distance_mm, p_body (3,), p_obj (3,)) for one body."""
+    out = {}
+    if distances is None:
+        return out
+    m = distances.body == body
+    for f, o, d, a, b in zip(distances.frame[m], distances.object[m], distances.distance_mm[m],
+                             distances.body_xyz_mm[m], distances.object_xyz_mm[m]):
+        out.setdefault(int(f), []).append((str(o), float(d), a, b))
+    return out
+
+
+def _labels(rows, time_ms, colours):
+    lines = [f"t = {time_ms:7.1f} ms"]
+    for o, d, _, _ in rows:
+        lines.append((f"{o}: {d:6.1f} mm", colours[o]))
+    return lines
+
+
+def _object_colours(case):
+    from mdh_core.show.render import object_colour
+    return {name: object_colour(k) for k, name in enumerate(case.objects)}
+
+
+def _load_mesh(path):
+    import trimesh
+
+    m = trimesh.load(path, force="mesh")
+    return np.asarray(m.vertices, dtype=float), np.asarray(m.faces, dtype=np.int64)
+
+
+def write_animation(case, body, pose, distances, out_path, size_wh=(640, 480), progress=None):
+    """The head moving relative to the static car, with the closest-point lines and labels.
+
+    Parameters
+    ----------
+    case : Case
+    body : str
+    pose : PoseTrack of the body
+    distances : DistanceRows or None
+    out_path : path of the GIF
+    """
+    spec = case.bodies[body]
+    if spec.mesh is None:
+        raise MdhInputError(f"{case.path}: body {body!r} has no mesh to animate")
+    hv, hf = _load_mesh(spec.mesh)
+    objects = {name: _load_mesh(o.mesh) for name, o in case.objects.items()}
+    step = max(1, int(np.ceil(len(pose) / GIF_MAX_FRAMES)))
+    idx = np.arange(0, len(pose), step)
+    rows = _closest_rows(distances, body)
+    colours = _object_colours(case)
+    labels = [_labels(rows.get(int(pose.frame[i]), []), float(case.time_ms(pose.frame[i])), colours) for i in idx]
+    gaps = [[(a, b, colours[o]) for o, _, a, b in rows.get(int(pose.frame[i]), [])] for i in idx]
+    frames = []
+    it = progress(range(len(idx)), total=len(idx), desc="animation") if progress else None
+    it = iter(it) if it is not None else None
+
+    def keep(img):
+        frames.append(img)
+        if it is not None:
+            next(it, None)
+
+    render_animation_frames(hv, hf, objects, pose.T_car_from_body[idx], labels, gaps, size_wh,
+                            frame_callback=keep)
+    write_gif(out_path, frames, GIF_FRAME_MS)
+    return len(frames)
+
+
+def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=None, frame_step=1):
+    """The head drawn over each camera's video, cameras side by side, as MP4.
+
+    Parameters
+    ----------
+    case : Case (cameras need videos)
+    body : str
+    pose : PoseTrack
+    camera_poses : dict camera -> PoseTrack of ``T_car_from_cam``
+    distances : DistanceRows or None
+    out_path : path of the MP4
+    frame_step : int
+        Draw every this many frames.
+    """
+    from mdh_core.io.video import open_video
+
+    spec = case.bodies[body]
+    if spec.mesh is None:
+        raise MdhInputError(f"{case.path}: body {body!r} has no mesh to draw")
+    hv, hf = _load_mesh(spec.mesh)
+    hv, hf = simplify_for_display(hv, hf, OVERLAY_FACES_HEAD)
+    tris = hv[hf]
+    closed = is_closed(hf)
+    cams = [c for c in case.cameras if case.cameras[c].video is not None and c in camera_poses]
+    if not cams:
+        raise MdhInputError(f"{case.path}: no camera has both a video and a solved orientation")
+    readers = {c: open_video(case.cameras[c].video) for c in cams}
+    try:
+        sizes = {c: readers[c].image_size for c in cams}
+        h = min(OVERLAY_MAX_HEIGHT, max(s[1] for s in sizes.values()))
+        widths = {c: int(round(sizes[c][0] * h / sizes[c][1])) for c in cams}
+        total_w = sum(widths.values())
+        total_w += total_w % 2
+        writer = Mp4Writer(out_path, OVERLAY_FPS, (total_w, h))
+        ok = False
+        try:
+            pose_idx = {int(f): i for i, f in enumerate(pose.frame)}
+            cam_idx = {c: {int(f): i for i, f in enumerate(camera_poses[c].frame)} for c in cams}
+            rows = _closest_rows(distances, body)
+            colours = _object_colours(case)
+            n_frames = min(len(r) for r in readers.values())
+            frames = range(0, n_frames, frame_step)
+            it = progress(frames, total=len(frames), desc="overlay") if progress else frames
+            import cv2
+            for f in it:
+                tiles = []
+                for c in cams:
+                    img = _to_bgr8(readers[c].read(f), readers[c].bit_depth)
+                    sc = widths[c] / img.shape[1]
+                    img = cv2.resize(img, (widths[c], h), interpolation=cv2.INTER_AREA)
+                    cal = case.cameras[c].calibration
+                    K = scaled_K(cal.K, sc)
+                    lines = [f"{c}  frame {f}  t = {float(case.time_ms(f)):.1f} ms"]
+                    if f in pose_idx and f in cam_idx[c]:
+                        T_cam_from_car = invert_transform(camera_poses[c].T_car_from_body[cam_idx[c][f]])
+                        T = T_cam_from_car @ pose.T_car_from_body[pose_idx[f]]
+                        gap = []
+                        for o, d, a, b in rows.get(f, []):
+                            lines.append((f"{o}: {d:.1f} mm", colours[o]))
+                            pa, pb = apply_transform(T_cam_from_car, np.array([a, b]))
+                            gap.append((pa, pb, colours[o]))
+                        draw_head_overlay(img, tris, T, K, cal.dist, lines, gap, closed=closed)
+                    else:
+                        from mdh_core.show.render import put_label
+                        put_label(img, lines + ["head pose not solved in this frame"], scale=0.6)
+                    tiles.append(img)
+                frame = np.concatenate(tiles, axis=1)
+                if frame.shape[1] != total_w:
+                    frame = np.concatenate([frame, np.zeros((h, total_w - frame.shape[1], 3), np.uint8)], axis=1)
+                writer.write(frame)
+            ok = True
+        finally:
+            writer.close(ok)
+    finally:
+        for r in readers.values():
+            r.close()
+    return len(frames)
+
+
+def scaled_K(K, s):
+    """Camera matrix of the image resized by ``s`` (pixel centres: ``u' = s (u + 0.5) - 0.5``)."""
+    K2 = np.array(K, dtype=float)
+    K2[0, 0] *= s
+    K2[1, 1] *= s
+    K2[0, 2] = s * (K2[0, 2] + 0.5) - 0.5
+    K2[1, 2] = s * (K2[1, 2] + 0.5) - 0.5
+    return K2
+
+
+def _to_bgr8(img, bit_depth):
+    """Native video frame (mono or RGB, 8 or 16 bit) -> BGR uint8 for drawing."""
+    import cv2
+
+    a = np.asarray(img)
+    if a.dtype != np.uint8:
+        a = np.clip(a.astype(np.float32) * (255.0 / (2 ** int(bit_depth or 16) - 1)), 0, 255).astype(np.uint8)
+    if a.ndim == 2:
+        return cv2.cvtColor(a, cv2.COLOR_GRAY2BGR)
+    return cv2.cvtColor(a, cv2.COLOR_RGB2BGR)

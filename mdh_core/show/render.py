@@ -1,0 +1,383 @@
+"""Fast software pictures: the head animated against the static car (GIF) and the head drawn
+over the real video (MP4).
+
+Why hand-written: the outputs must be produced on a server without a GPU or Blender (the Blender
+add-on gives the presentation-quality version). pyrender/Open3D need an OpenGL context;
+matplotlib's 3-D axes have no depth ordering and take seconds a frame. A painter's algorithm on
+display-decimated meshes with ``cv2.fillConvexPoly``, rendered at 2x and downsampled, takes a few
+ms a frame and looks clean at the sizes these pictures are viewed.
+"""
+
+import numpy as np
+import cv2
+
+from mdh_core.geometry.camera import project_points
+from mdh_core.geometry.transforms import apply_transform, invert_transform, transform_from
+
+#: Display meshes are decimated to about this many faces (visual only; distances use full meshes).
+DISPLAY_FACES_HEAD = 6000
+DISPLAY_FACES_OBJECT = 6000
+#: Colours (BGR) of the head and of the car parts, and of the closest-point line.
+HEAD_BGR = (60, 140, 235)
+OBJECT_BGR = (170, 160, 150)
+LINE_BGR = (40, 40, 220)
+#: One colour per object (BGR) for closest-point lines and their labels, in case order: matplotlib's
+#: tab10 cycle, so each object has the colour of its curve in min_distance.png.
+OBJECT_LINE_BGR = ((180, 119, 31), (14, 127, 255), (44, 160, 44), (40, 39, 214), (189, 103, 148))
+
+
+def object_colour(k):
+    """Colour of the k-th object's closest-point line."""
+    return OBJECT_LINE_BGR[k % len(OBJECT_LINE_BGR)]
+#: Overlay: head fill opacity and outline colour.
+OVERLAY_ALPHA = 0.35
+OVERLAY_EDGE_BGR = (0, 215, 255)
+
+
+# ----------------------------------------------------------------------------- meshes
+def simplify_for_display(vertices, faces, max_faces):
+    """Vertex-clustering decimation (display only).
+
+    Parameters
+    ----------
+    vertices : ndarray, shape (V, 3)
+    faces : ndarray of int, shape (T, 3)
+    max_faces : int
+
+    Returns
+    -------
+    vertices, faces : ndarrays of the simplified mesh (about ``max_faces`` faces or fewer)
+    """
+    vertices = np.asarray(vertices, dtype=float)
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) <= max_faces:
+        return vertices, faces
+    extent = np.ptp(vertices, axis=0).max()
+    cell = extent / np.sqrt(max_faces / 2.0)   # ~2 faces per occupied surface cell
+    for _ in range(12):
+        key = np.floor(vertices / cell).astype(np.int64)
+        _, inv = np.unique(key, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        sums = np.zeros((inv.max() + 1, 3))
+        np.add.at(sums, inv, vertices)
+        v_new = sums / np.bincount(inv)[:, None]
+        f_new = inv[faces]
+        keep = (f_new[:, 0] != f_new[:, 1]) & (f_new[:, 1] != f_new[:, 2]) & (f_new[:, 0] != f_new[:, 2])
+        f_new = f_new[keep]
+        if len(f_new) <= max_faces * 1.15:
+            return v_new, f_new
+        cell *= 1.25
+    return v_new, f_new
+
+
+def is_closed(faces):
+    """True when every edge of the mesh is shared by exactly two faces (watertight, orientable
+    winding assumed), so back faces can be culled."""
+    f = np.asarray(faces, dtype=np.int64)
+    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    return bool(len(counts)) and bool(np.all(counts == 2))
+
+
+# ----------------------------------------------------------------------------- drawing
+def _shade(normals_cam, base_bgr, light_cam=(0.3, -0.5, -1.0)):
+    light = np.asarray(light_cam, dtype=float)
+    light /= np.linalg.norm(light)
+    lam = np.abs(normals_cam @ light)                      # two-sided Lambert (scans have mixed winding)
+    k = 0.35 + 0.65 * lam
+    return (np.asarray(base_bgr, dtype=float)[None, :] * k[:, None]).clip(0, 255)
+
+
+def draw_meshes(image, tris_cam, colours_bgr, K, dist=None, scale=1.0, alpha=1.0, want_mask=True,
+                front=None):
+    """Paint triangles (camera frame, mm) into ``image`` far to near (painter's algorithm).
+
+    Parameters
+    ----------
+    image : ndarray (H, W, 3) uint8, modified in place
+    tris_cam : ndarray, shape (T, 3, 3)
+        Triangles in the OpenCV camera frame.
+    colours_bgr : ndarray, shape (T, 3)
+    K : ndarray (3, 3); dist : distortion or None
+    scale : float
+        Pixel scale of ``image`` relative to K (supersampling).
+    alpha : float
+        Opacity of the painted triangles.
+    front : ndarray of bool (T,), optional
+        Triangles to draw (e.g. front faces of closed meshes; back faces of a closed mesh are
+        always hidden behind its front faces, so culling them changes nothing but the time).
+
+    Returns
+    -------
+    mask : ndarray (H, W) uint8, 255 where any triangle was painted
+    """
+    d = np.zeros(5) if dist is None else np.asarray(dist, dtype=float)
+    in_front = (tris_cam[:, :, 2] > 1.0).all(axis=1)
+    if front is not None:
+        in_front &= front
+    tris = tris_cam[in_front]
+    col = np.asarray(colours_bgr)[in_front]
+    uv = project_points(tris.reshape(-1, 3), K, d).reshape(-1, 3, 2) * scale + (scale - 1) / 2.0
+    ok = np.isfinite(uv).all(axis=(1, 2))
+    tris, col, uv = tris[ok], col[ok], uv[ok]
+    h, w = image.shape[:2]
+    on = ((uv[:, :, 0].max(axis=1) >= 0) & (uv[:, :, 1].max(axis=1) >= 0)
+          & (uv[:, :, 0].min(axis=1) < w) & (uv[:, :, 1].min(axis=1) < h))
+    tris, col, uv = tris[on], col[on], uv[on]
+    order = np.argsort(-tris[:, :, 2].mean(axis=1))
+    pts = np.round(uv[order] * 16).astype(np.int32)       # 4 fractional bits
+    cols = [tuple(c) for c in np.asarray(col[order], dtype=float).tolist()]
+    layer = image.copy() if alpha < 1.0 else image
+    mask = np.zeros(image.shape[:2], np.uint8)
+    for p, c in zip(pts, cols):
+        cv2.fillConvexPoly(layer, p, c, cv2.LINE_8, 4)
+    if len(pts) and (want_mask or alpha < 1.0):
+        cv2.fillPoly(mask, list(pts), 255, cv2.LINE_8, 4)
+    if alpha < 1.0:
+        m = mask > 0
+        image[m] = (alpha * layer[m] + (1 - alpha) * image[m]).astype(np.uint8)
+    return mask
+
+
+def facing_camera(tris_cam):
+    """(T,) True for triangles whose outward normal (counter-clockwise winding) faces the camera."""
+    n = np.cross(tris_cam[:, 1] - tris_cam[:, 0], tris_cam[:, 2] - tris_cam[:, 0])
+    return np.einsum("ij,ij->i", n, tris_cam.mean(axis=1)) < 0
+
+
+def _face_normals(tris):
+    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+def put_label(image, lines, origin=(12, 28), scale=0.7):
+    """Text lines with a dark box behind them (readable on any background).
+
+    ``lines``: strings, or ``(text, bgr)`` pairs whose colour is shown as a swatch before the text.
+    """
+    y = origin[1]
+    for item in lines:
+        text, swatch = (item, None) if isinstance(item, str) else item
+        (tw, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 2)
+        x0 = origin[0] + (th + 8 if swatch is not None else 0)
+        cv2.rectangle(image, (origin[0] - 6, y - th - 6), (x0 + tw + 6, y + base + 2), (25, 25, 25), -1)
+        if swatch is not None:
+            cv2.rectangle(image, (origin[0], y - th), (origin[0] + th, y), tuple(int(c) for c in swatch), -1)
+        cv2.putText(image, text, (x0, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 2, cv2.LINE_AA)
+        y += th + base + 12
+
+
+# ----------------------------------------------------------------------------- animation
+def look_at_cam_from_car(eye_car, target_car, up_car=(0.0, 0.0, -1.0)):
+    """``T_cam_from_car`` of an OpenCV camera at ``eye`` looking at ``target`` (``up`` up in the image)."""
+    eye = np.asarray(eye_car, dtype=float)
+    z = np.asarray(target_car, dtype=float) - eye
+    z /= np.linalg.norm(z)
+    up = np.asarray(up_car, dtype=float)
+    x = np.cross(z, -up)
+    if np.linalg.norm(x) < 1e-6:
+        x = np.cross(z, [1.0, 0, 0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return invert_transform(transform_from(np.c_[x, y, z], eye))
+
+
+def choose_view(head_pts_car, gap_a_car, gap_b_car, size_wh, up_car=(0.0, 0.0, -1.0)):
+    """A view that shows the gap side-on and frames the head's whole trajectory.
+
+    Parameters
+    ----------
+    head_pts_car : ndarray (N, 3)
+        Points the view must contain (e.g. head hull at every rendered frame, object points near it).
+    gap_a_car, gap_b_car : ndarray (3,)
+        Closest points at the minimum-distance frame.
+
+    Returns
+    -------
+    T_cam_from_car : (4, 4), K : (3, 3)
+    """
+    gap = np.asarray(gap_b_car, float) - np.asarray(gap_a_car, float)
+    g = gap / max(np.linalg.norm(gap), 1e-9)
+    up = np.asarray(up_car, dtype=float)
+    side = np.cross(g, up)
+    if np.linalg.norm(side) < 1e-6:
+        side = np.cross(g, [0, 1.0, 0])
+    side /= np.linalg.norm(side)
+    centre = np.asarray(head_pts_car, float).mean(axis=0)
+    radius = np.linalg.norm(head_pts_car - centre, axis=1).max()
+    view_dir = side * np.cos(np.radians(20)) + up * np.sin(np.radians(20))   # slightly from above
+    w, h = size_wh
+    dist_mm = radius / np.tan(np.radians(18)) * 1.1
+    T = look_at_cam_from_car(centre + view_dir * dist_mm, centre, up_car)
+    # fit the projected points into the image with a 6 % margin (focal length and principal point)
+    p = apply_transform(T, np.asarray(head_pts_car, float))
+    xy = p[:, :2] / p[:, 2:3]
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    f = 0.88 * min(w / max(hi[0] - lo[0], 1e-9), h / max(hi[1] - lo[1], 1e-9))
+    mid = (lo + hi) / 2
+    K = np.array([[f, 0, (w - 1) / 2 - f * mid[0]], [0, f, (h - 1) / 2 - f * mid[1]], [0, 0, 1.0]])
+    return T, K
+
+
+def render_animation_frames(head_vertices, head_faces, objects, T_car_from_head, labels, gaps,
+                            size_wh=(640, 480), supersample=2, frame_callback=None):
+    """Frames of the head moving relative to the static car.
+
+    Parameters
+    ----------
+    head_vertices, head_faces : head mesh (head frame, mm)
+    objects : dict name -> (vertices_car, faces)
+    T_car_from_head : ndarray (F, 4, 4)
+    labels : list of F lists of str
+        Text lines for each frame.
+    gaps : list of F lists of (p_head_car (3,), p_obj_car (3,)[, bgr]) to draw as lines
+    size_wh : (int, int)
+    frame_callback : callable(image_bgr), optional
+        Called with each finished frame (avoids holding all frames).
+
+    Returns
+    -------
+    n_frames : int
+    """
+    hv, hf = simplify_for_display(head_vertices, head_faces, DISPLAY_FACES_HEAD)
+    head_closed = is_closed(hf)
+    obj_tris, obj_closed = [], []
+    for v, f in objects.values():
+        v2, f2 = simplify_for_display(v, f, DISPLAY_FACES_OBJECT)
+        obj_tris.append(np.asarray(v2)[f2])
+        obj_closed.append(np.full(len(f2), is_closed(f2)))
+    obj_tris = np.concatenate(obj_tris) if obj_tris else np.zeros((0, 3, 3))
+    obj_closed = np.concatenate(obj_closed) if obj_closed else np.zeros(0, dtype=bool)
+    # view from all head positions and the gap at the minimum
+    hull = hv[np.linspace(0, len(hv) - 1, 200).astype(int)]
+    pts = apply_transform(T_car_from_head, hull).reshape(-1, 3)
+    all_gaps = [g for frame in gaps for g in frame]
+    if all_gaps:
+        dists = [np.linalg.norm(np.asarray(g[1]) - np.asarray(g[0])) for g in all_gaps]
+        a, b = all_gaps[int(np.argmin(dists))][:2]
+    else:
+        a, b = pts.mean(axis=0), pts.mean(axis=0) + [1.0, 0, 0]
+    near = obj_tris.reshape(-1, 3)
+    if len(near):
+        d = np.linalg.norm(near - pts.mean(axis=0), axis=1)
+        near = near[d < np.percentile(d, 30)]
+        pts = np.concatenate([pts, near[:: max(1, len(near) // 400)]])
+    T_cam_from_car, K = choose_view(pts, a, b, size_wh)
+    s = supersample
+    W, H = size_wh[0] * s, size_wh[1] * s
+    obj_cam = apply_transform(T_cam_from_car, obj_tris.reshape(-1, 3)).reshape(-1, 3, 3)
+    obj_col = _shade(_face_normals(obj_cam), OBJECT_BGR)
+    obj_front = facing_camera(obj_cam) | ~obj_closed
+    head_tris = hv[hf]
+    n = 0
+    for i in range(len(T_car_from_head)):
+        T = T_cam_from_car @ T_car_from_head[i]
+        h_cam = apply_transform(T, head_tris.reshape(-1, 3)).reshape(-1, 3, 3)
+        tris = np.concatenate([obj_cam, h_cam])
+        col = np.concatenate([obj_col, _shade(_face_normals(h_cam), HEAD_BGR)])
+        front = np.concatenate([obj_front, facing_camera(h_cam) if head_closed else np.ones(len(h_cam), bool)])
+        img = np.full((H, W, 3), 245, np.uint8)
+        draw_meshes(img, tris, col, K, scale=s, want_mask=False, front=front)
+        for k, gap in enumerate(gaps[i]):
+            pa, pb = gap[0], gap[1]
+            colour = gap[2] if len(gap) > 2 else object_colour(k)
+            uv = project_points(apply_transform(T_cam_from_car, np.array([pa, pb])), K, np.zeros(5)) * s
+            if np.isfinite(uv).all():
+                p0, p1 = tuple(np.round(uv[0] * 16).astype(int)), tuple(np.round(uv[1] * 16).astype(int))
+                cv2.line(img, p0, p1, colour, 2 * s, cv2.LINE_AA, 4)
+                for p in (p0, p1):
+                    cv2.circle(img, p, 4 * s * 16, colour, -1, cv2.LINE_AA, 4)   # radius in 1/16 px too
+        img = cv2.resize(img, size_wh, interpolation=cv2.INTER_AREA)
+        put_label(img, labels[i])
+        if frame_callback is not None:
+            frame_callback(img)
+        n += 1
+    return n
+
+
+def write_gif(path, frames_bgr, frame_ms=40):
+    """Write frames (list of BGR uint8 images) as a looping GIF, atomically."""
+    from PIL import Image
+
+    from mdh_core.io.tables import atomic_output_path
+
+    rgb = [Image.fromarray(cv2.cvtColor(f, cv2.COLOR_BGR2RGB)) for f in frames_bgr]
+    # one palette for the whole animation, from a strip of sample frames: no flicker, and fast
+    picks = rgb[:: max(1, len(rgb) // 6)][:6]
+    strip = Image.new("RGB", (picks[0].width, picks[0].height * len(picks)))
+    for k, im in enumerate(picks):
+        strip.paste(im, (0, k * picks[0].height))
+    pal = strip.quantize(colors=160, method=Image.Quantize.MEDIANCUT)
+    imgs = [im.quantize(palette=pal, dither=Image.Dither.NONE) for im in rgb]
+    with atomic_output_path(path) as tmp:
+        imgs[0].save(tmp, save_all=True, append_images=imgs[1:], duration=frame_ms, loop=0, optimize=False)
+
+
+# ----------------------------------------------------------------------------- overlay
+def draw_head_overlay(frame_bgr, head_tris_head, T_cam_from_head, K, dist, label_lines=(), gap_cam=None,
+                      closed=False):
+    """Draw the head (semi-transparent, outlined) over one video frame, in place.
+
+    Parameters
+    ----------
+    frame_bgr : ndarray (H, W, 3) uint8
+    head_tris_head : ndarray (T, 3, 3)
+        Head triangles in the head frame (display-decimated).
+    T_cam_from_head : ndarray (4, 4)
+    K, dist : the camera's calibration
+    gap_cam : list of (p_a, p_b, bgr) closest points in the camera frame, optional
+
+    Returns
+    -------
+    mask : ndarray (H, W) uint8, the head's silhouette
+    """
+    tris = apply_transform(T_cam_from_head, head_tris_head.reshape(-1, 3)).reshape(-1, 3, 3)
+    col = _shade(_face_normals(tris), HEAD_BGR)
+    mask = draw_meshes(frame_bgr, tris, col, K, dist, alpha=OVERLAY_ALPHA,
+                       front=facing_camera(tris) if closed else None)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    cv2.drawContours(frame_bgr, contours, -1, OVERLAY_EDGE_BGR, 2, cv2.LINE_AA)
+    for pa, pb, colour in gap_cam or ():
+        uv = project_points(np.array([pa, pb], dtype=float), K, dist)
+        if np.isfinite(uv).all():
+            p0, p1 = (tuple(np.round(p * 16).astype(int)) for p in uv)
+            cv2.line(frame_bgr, p0, p1, colour, 2, cv2.LINE_AA, 4)
+    if label_lines:
+        put_label(frame_bgr, list(label_lines), scale=0.6)
+    return mask
+
+
+class Mp4Writer:
+    """``cv2.VideoWriter`` (mp4v) into a temporary file beside ``path``, renamed on ``close(ok=True)``."""
+
+    def __init__(self, path, fps, size_wh):
+        import os
+        import tempfile
+        from pathlib import Path
+
+        from mdh_core.errors import MdhError
+
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".mp4", dir=self.path.parent)
+        os.close(fd)
+        self.tmp = Path(tmp)
+        self.size = tuple(int(x) for x in size_wh)
+        self._w = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), self.size)
+        if not self._w.isOpened():
+            self.tmp.unlink(missing_ok=True)
+            raise MdhError(f"{path}: OpenCV cannot write MP4 (mp4v) on this machine")
+
+    def write(self, img):
+        if (img.shape[1], img.shape[0]) != self.size:
+            img = cv2.resize(img, self.size, interpolation=cv2.INTER_AREA)
+        self._w.write(img)
+
+    def close(self, ok=True):
+        import os
+
+        self._w.release()
+        if ok:
+            os.replace(self.tmp, self.path)
+        else:
+            self.tmp.unlink(missing_ok=True)

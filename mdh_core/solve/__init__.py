@@ -1,0 +1,1 @@
+"""Camera orientation and body pose: the joint estimator, smoothing, the OpenCV baseline."""

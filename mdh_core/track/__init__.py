@@ -1,0 +1,1 @@
+"""Target models, subpixel detectors and the drift-free tracker."""

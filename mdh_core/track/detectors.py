@@ -1,0 +1,781 @@
+"""Subpixel centre detectors for crash targets (quadrant and dot targets).
+
+Every detector takes a 2-D image (uint8, uint16 holding 12-bit data, or float), a guess
+``uv_guess_px`` of the target centre, a :class:`TargetModel` and returns a
+:class:`Detection` ``(u, v, quality)`` or ``None`` when the target cannot be measured
+(too close to the image border, not found within the search radius, fit diverged).
+Pixel convention: u right, v down, the centre of the top-left pixel is ``(0, 0)``.
+Only a small window around the guess is converted to float32.
+
+What "centre" means (see also :mod:`mdh_core.track.targets`):
+
+- ``quadrant`` target: the crossing point of the two lines that divide the disc into
+  black and white quadrants. In an affine (foreshortened) view this is also the centre
+  of the ellipse the disc becomes.
+- ``dot`` target: the centre of the disc; in an affine view the centre of the ellipse.
+  (Under strong perspective the projected disc centre is not the ellipse centre; the
+  difference is below 0.01 px for targets of < 20 px in crash-test geometry.)
+
+Algorithms (names in :data:`ALGORITHMS`):
+
+- ``correlation``: normalised cross-correlation (OpenCV ``matchTemplate``) of the
+  template with the search window, integer peak refined by a 1-D parabola per axis.
+- ``centre_of_gravity``: intensity centroid of the thresholded target pixels in a
+  circular window, re-centred until it stops moving.
+- ``quadrant_symmetry``: the point ``c`` around which the image is most point-symmetric,
+  ``I(c + x) = I(c - x)``, by Gauss-Newton on the symmetric residual. Works for both
+  kinds because both patterns (and any affine view of them) are point-symmetric.
+- ``correlation_advanced``: least-squares template matching (inverse-compositional
+  Lucas-Kanade) of an affine warp (6 parameters) plus gain and bias, after a coarse NCC
+  search. The warp's translation is the centre; its 2x2 part is returned as
+  ``Detection.affine`` for the tracker's next prediction.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from mdh_core.errors import MdhInputError
+from mdh_core.track.targets import KINDS, render_target
+
+ALGORITHMS = ("correlation", "centre_of_gravity", "quadrant_symmetry", "correlation_advanced")
+POLARITIES = ("dark", "bright")
+
+#: Default search radius around the guess, px (a person's click or a poor prediction).
+DEFAULT_SEARCH_RADIUS_PX = 3.0
+# --- named tolerances and tuning constants, with their units ---------------------------------
+#: A coarse NCC search runs first when the search radius is at least this, px.
+COARSE_SEARCH_MIN_RADIUS_PX = 1.0
+#: When the coarse NCC search of correlation_advanced finds no peak with the whole square
+#: template, it is retried over the target's disc only, of this many radii (as the seed search).
+COARSE_MASK_RADII = 1.2
+#: Template half-size = ceil(TEMPLATE_RADIUS_FACTOR * radius + TEMPLATE_MARGIN_PX), px.
+TEMPLATE_RADIUS_FACTOR = 1.25
+TEMPLATE_MARGIN_PX = 2.0
+#: correlation_advanced: Gauss-Newton iterations at most, and the step below which it stops
+#: (px for the translation, px per px for the 2x2 part).
+LK_MAX_ITER = 20
+LK_STEP_TOL_PX = 1e-3
+LK_STEP_TOL_AFFINE = 1e-3
+#: correlation_advanced: Marquardt damping of the Gauss-Newton normal matrix (dimensionless).
+#: It does not move the solution (the fixed point is where the gradient vanishes), it only
+#: guards against nearly singular directions (a very thin, strongly tilted target).
+LK_DAMPING = 1e-3
+#: correlation_advanced: template pixels with a gradient below this fraction of the largest
+#: carry no geometric information and are skipped (speed).
+LK_GRADIENT_FRACTION = 0.03
+#: correlation_advanced: the fitted 2x2 part may not change its singular values by more
+#: than this factor from the start value (else the fit diverged).
+LK_MAX_AFFINE_CHANGE = 2.0
+#: centre_of_gravity / quadrant_symmetry: window radius = factor * radius + margin, px.
+COG_WINDOW_FACTOR = 1.3
+COG_WINDOW_MARGIN_PX = 1.5
+SYM_WINDOW_FACTOR = 1.25
+SYM_WINDOW_MARGIN_PX = 1.0
+#: centre_of_gravity: pixels count with weight (threshold - I) where the threshold lies this
+#: fraction of the contrast away from the background level (dimensionless).
+COG_THRESHOLD_FRACTION = 0.05
+#: centre_of_gravity / quadrant_symmetry: iterations at most and the convergence step, px.
+ITER_MAX = 20
+ITER_STEP_TOL_PX = 2e-4
+#: A window needs at least this contrast (max - min) to hold a target (DN).
+MIN_CONTRAST_DN = 1e-3
+#: Blur of rendered model templates, px (about a real lens + sensor PSF).
+TEMPLATE_BLUR_PX = 0.7
+#: Number of prepared templates kept in memory.
+TEMPLATE_CACHE_SIZE = 256
+
+
+@dataclass(frozen=True)
+class TargetModel:
+    """What the tracker knows of a target.
+
+    Attributes
+    ----------
+    kind : {"quadrant", "dot"}
+    radius_px : float
+        Approximate apparent radius of the target disc in the image, px.
+    template : ndarray, shape (s, s), optional
+        Patch whose centre pixel ``(s // 2, s // 2)`` is the target centre (odd size),
+        e.g. cut from the first frame with :func:`make_template` or rendered with
+        :func:`model_template`. Stored as a read-only float32 copy. ``None``: a rendered
+        template of ``kind``/``radius_px``/``angle_deg``/``polarity`` is used.
+    polarity : {"dark", "bright"}
+        ``"dark"``: the target's black parts are darker than its surroundings (black
+        quadrants / a dark dot on a light background); ``"bright"``: the opposite.
+    angle_deg : float
+        In-plane angle of the quadrant pattern for rendered templates, degrees.
+    """
+
+    kind: str
+    radius_px: float
+    template: np.ndarray | None = field(default=None, compare=False, repr=False)
+    polarity: str = "dark"
+    angle_deg: float = 0.0
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise MdhInputError(f"target kind must be one of {KINDS}, got {self.kind!r}")
+        if not (isinstance(self.radius_px, (int, float)) and math.isfinite(self.radius_px)
+                and self.radius_px >= 1.0):
+            raise MdhInputError(f"target radius must be a number >= 1 px, got {self.radius_px!r}")
+        if self.polarity not in POLARITIES:
+            raise MdhInputError(f"target polarity must be one of {POLARITIES}, got {self.polarity!r}")
+        if self.template is not None:
+            t = np.array(self.template, dtype=np.float32)
+            if t.ndim != 2 or t.shape[0] != t.shape[1] or t.shape[0] % 2 == 0 or t.shape[0] < 5:
+                raise MdhInputError(f"target template must be a square 2-D patch of odd size >= 5, "
+                                    f"got shape {t.shape}")
+            if not np.all(np.isfinite(t)):
+                raise MdhInputError("target template contains NaN or infinite values")
+            t.setflags(write=False)
+            object.__setattr__(self, "template", t)
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A measured target centre.
+
+    Attributes
+    ----------
+    u, v : float
+        Centre, px (pixel-centre convention).
+    quality : float
+        Match quality in [0, 1], 1 = perfect (normalised correlation or point symmetry).
+    affine : ndarray, shape (2, 2), optional
+        Fitted local affine, image px per template px (``correlation_advanced`` only).
+    """
+
+    u: float
+    v: float
+    quality: float
+    affine: np.ndarray | None = field(default=None, compare=False)
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def template_size_px(radius_px: float) -> int:
+    """Odd template size used for a target of apparent radius ``radius_px``, px."""
+    return 2 * math.ceil(TEMPLATE_RADIUS_FACTOR * radius_px + TEMPLATE_MARGIN_PX) + 1
+
+
+def _keys_weights(frac: float) -> np.ndarray:
+    """Keys (a = -0.5) cubic weights for taps at offsets -1, 0, 1, 2 from floor."""
+    a = -0.5
+    d = np.array([1.0 + frac, frac, 1.0 - frac, 2.0 - frac])
+    near = ((a + 2) * d - (a + 3)) * d * d + 1
+    far = ((a * d - 5 * a) * d + 8 * a) * d - 4 * a
+    return np.where(d <= 1.0, near, far)
+
+
+def make_template(image, uv_px, size_px) -> np.ndarray:
+    """Cut a template centred exactly on ``uv_px`` by bicubic resampling.
+
+    Hand-written (separable Keys cubic, exact fractional weights) because OpenCV's
+    ``remap``/``warpAffine`` quantise positions to 1/32 px, which would shift the template
+    centre, and with it every later measurement of that target, by up to 1/64 px.
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w)
+        Frame, any numeric dtype.
+    uv_px : (float, float)
+        Target centre in ``image``, px.
+    size_px : int
+        Odd template size, px.
+
+    Returns
+    -------
+    template : ndarray, shape (size_px, size_px), float32
+        ``template[size_px // 2, size_px // 2]`` is the image value at ``uv_px``.
+    """
+    img = _check_image(image)
+    size = int(size_px)
+    if size != size_px or size < 5 or size % 2 == 0:
+        raise MdhInputError(f"template size must be an odd integer >= 5, got {size_px!r}")
+    u, v = _check_uv(uv_px)
+    h = size // 2
+    iu, iv = math.floor(u), math.floor(v)
+    u0, v0 = iu - h - 1, iv - h - 1
+    if u0 < 0 or v0 < 0 or u0 + size + 3 > img.shape[1] or v0 + size + 3 > img.shape[0]:
+        raise MdhInputError(f"template at ({u:.2f}, {v:.2f}) px with size {size} reaches outside "
+                            f"the {img.shape[1]}x{img.shape[0]} image")
+    patch = img[v0:v0 + size + 3, u0:u0 + size + 3].astype(np.float64)
+    wu, wv = _keys_weights(u - iu), _keys_weights(v - iv)
+    rows = sum(wv[k] * patch[k:k + size, :] for k in range(4))
+    out = sum(wu[k] * rows[:, k:k + size] for k in range(4))
+    return out.astype(np.float32)
+
+
+_MODEL_TEMPLATES: "OrderedDict[tuple, np.ndarray]" = OrderedDict()
+
+
+def model_template(model: TargetModel, blur_sigma_px: float = TEMPLATE_BLUR_PX) -> np.ndarray:
+    """The model's template: ``model.template``, or a rendered one (cached).
+
+    A rendered template is float32, black 0 / white 1 (reversed for ``polarity="bright"``),
+    angle ``model.angle_deg``, size :func:`template_size_px`, blurred by ``blur_sigma_px``.
+
+    Returns
+    -------
+    template : ndarray, shape (s, s), float32, read-only
+    """
+    if model.template is not None:
+        return model.template
+    key = (model.kind, float(model.radius_px), model.polarity, float(model.angle_deg), float(blur_sigma_px))
+    t = _MODEL_TEMPLATES.get(key)
+    if t is None:
+        s = template_size_px(model.radius_px)
+        black, white = (0.0, 1.0) if model.polarity == "dark" else (1.0, 0.0)
+        t = render_target(model.kind, (s, s), (s // 2, s // 2), model.radius_px, angle_deg=model.angle_deg,
+                          blur_sigma_px=blur_sigma_px, black=black, white=white, dtype=np.float32)
+        t.setflags(write=False)
+        _MODEL_TEMPLATES[key] = t
+        while len(_MODEL_TEMPLATES) > TEMPLATE_CACHE_SIZE:
+            _MODEL_TEMPLATES.popitem(last=False)
+    return t
+
+
+def _check_image(image) -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim != 2 or img.size == 0 or img.dtype.kind not in "uif":
+        raise MdhInputError(f"image must be a 2-D numeric array, got shape {img.shape} dtype {img.dtype}")
+    return img
+
+
+def _check_uv(uv) -> tuple[float, float]:
+    a = np.asarray(uv, dtype=np.float64).reshape(-1)
+    if a.shape != (2,) or not np.all(np.isfinite(a)):
+        raise MdhInputError(f"target position must be a finite (u, v) pair in px, got {uv!r}")
+    return float(a[0]), float(a[1])
+
+
+def _check_affine(prev_affine) -> np.ndarray:
+    if prev_affine is None:
+        return np.eye(2)
+    a = np.asarray(prev_affine, dtype=np.float64)
+    if a.shape != (2, 2) or not np.all(np.isfinite(a)) or abs(np.linalg.det(a)) < 1e-6:
+        raise MdhInputError(f"prev_affine must be a finite invertible 2x2 matrix, got {np.asarray(prev_affine).tolist()}")
+    return a
+
+
+def _cut(img: np.ndarray, u_c: int, v_c: int, half: int) -> np.ndarray | None:
+    """float32 copy of the (2 half + 1)^2 window centred on integer pixel (u_c, v_c), or None."""
+    v0, u0 = v_c - half, u_c - half
+    if u0 < 0 or v0 < 0 or u_c + half >= img.shape[1] or v_c + half >= img.shape[0]:
+        return None
+    return img[v0:v_c + half + 1, u0:u_c + half + 1].astype(np.float32)
+
+
+def _singular_values(a, b, c, d) -> tuple[float, float]:
+    """Singular values (largest, smallest) of [[a, b], [c, d]] in closed form."""
+    s1 = a * a + b * b + c * c + d * d
+    det = abs(a * d - b * c)
+    disc = math.sqrt(max(s1 * s1 - 4.0 * det * det, 0.0))
+    big = math.sqrt(0.5 * (s1 + disc))
+    return big, (det / big if big > 0 else 0.0)
+
+
+def _quad_stack(win: np.ndarray) -> np.ndarray:
+    """Per pixel the 2x2 neighbourhood (p00, p01, p10, p11), flattened to (h * w, 4).
+
+    The last row and column hold wrap-around values and must not be sampled.
+    """
+    q = np.empty(win.shape + (4,), np.float64)        # float64: no mixed-type arithmetic later
+    q[..., 0] = win
+    q[:, :-1, 1] = win[:, 1:]
+    q[:-1, :, 2] = win[1:, :]
+    q[:-1, :-1, 3] = win[1:, 1:]
+    q[-1, :, 2:] = 0.0
+    q[:, -1, 1] = 0.0
+    q[:, -1, 3] = 0.0
+    return q.reshape(-1, 4)
+
+
+def _bilinear_quad(quad: np.ndarray, width: int, pos: np.ndarray) -> np.ndarray:
+    """Bilinear samples at float positions ``pos`` (2, N) = (u, v) from a :func:`_quad_stack`.
+
+    Hand-written because OpenCV's remap quantises sample positions to 1/32 px, which biases
+    subpixel fits by up to ~0.015 px. One gather per sample; the caller checks the bounds.
+    """
+    f0 = np.floor(pos)
+    frac = pos - f0
+    i0 = f0.astype(np.intp)
+    p = np.take(quad, i0[1] * width + i0[0], axis=0)   # (N, 4): p00, p01, p10, p11 (take: fast)
+    fu = frac[0]
+    p00, p01, p10, p11 = p[:, 0], p[:, 1], p[:, 2], p[:, 3]
+    top = p00 + fu * (p01 - p00)
+    bot = p10 + fu * (p11 - p10)
+    return top + frac[1] * (bot - top)
+
+def _parabola_peak(r: np.ndarray, i: int, j: int) -> tuple[float, float]:
+    """Subpixel offset of a correlation peak at (i, j) by 1-D parabolas along each axis."""
+    def one(a, b, c):
+        den = a - 2.0 * b + c
+        return 0.0 if den >= 0 else min(0.5, max(-0.5, 0.5 * float(a - c) / float(den)))
+    return one(r[i, j - 1], r[i, j], r[i, j + 1]), one(r[i - 1, j], r[i, j], r[i + 1, j])
+
+
+def _warp_template(t: np.ndarray, affine: np.ndarray) -> np.ndarray:
+    """Template seen through a 2x2 affine about its centre pixel (same size)."""
+    if abs(affine[0, 0] - 1) + abs(affine[0, 1]) + abs(affine[1, 0]) + abs(affine[1, 1] - 1) < 1e-6:
+        return t
+    h = t.shape[0] // 2
+    (a, b), (c, d) = affine.tolist()
+    det = a * d - b * c
+    ia, ib, ic, id_ = d / det, -b / det, -c / det, a / det
+    m = np.array([[ia, ib, h - (ia + ib) * h], [ic, id_, h - (ic + id_) * h]])
+    return cv2.warpAffine(t, m, (t.shape[1], t.shape[0]), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_REPLICATE)
+
+
+@lru_cache(maxsize=256)
+def affine_disc_mask(size_px: int, radius_px: float, affine: tuple) -> np.ndarray:
+    """float32 mask (size, size): 1 on the disc of ``radius_px`` seen through the 2x2 ``affine``
+    (row-major tuple) about the centre pixel, else 0 (read-only, cached)."""
+    h = size_px // 2
+    yy, xx = np.mgrid[-h:h + 1, -h:h + 1].astype(np.float64)
+    inv = np.linalg.inv(np.asarray(affine, dtype=np.float64).reshape(2, 2))
+    x = inv[0, 0] * xx + inv[0, 1] * yy
+    y = inv[1, 0] * xx + inv[1, 1] * yy
+    m = (x * x + y * y <= radius_px * radius_px).astype(np.float32)
+    m.setflags(write=False)
+    return m
+
+
+def _ncc_search(img, u, v, tmpl, search_radius_px, mask=None):
+    """Best NCC position of ``tmpl`` (centre pixel = target centre) within the search radius.
+
+    ``mask`` (same shape as ``tmpl``, float32 0/1): correlate over the masked pixels only.
+    Returns ``(u, v, peak_ncc)`` with a parabola-refined position, or None when the window
+    leaves the image or the peak lies on the border of the search area.
+    """
+    h = tmpl.shape[0] // 2
+    r = max(1, math.ceil(search_radius_px))
+    iu, iv = int(round(u)), int(round(v))
+    win = _cut(img, iu, iv, h + r + 1)
+    if win is None:
+        return None
+    if mask is None:
+        res = cv2.matchTemplate(win, tmpl, cv2.TM_CCOEFF_NORMED)
+    else:
+        res = cv2.matchTemplate(win, tmpl, cv2.TM_CCOEFF_NORMED, mask=mask)
+        res[~np.isfinite(res)] = -1.0     # constant image under the mask
+    _, peak, _, (j, i) = cv2.minMaxLoc(res)
+    if i == 0 or j == 0 or i == res.shape[0] - 1 or j == res.shape[1] - 1 or not math.isfinite(peak):
+        return None
+    du, dv = _parabola_peak(res, i, j)
+    # res[i, j]: template top-left at window (j, i); its centre at window (j + h, i + h).
+    return iu - (h + r + 1) + j + h + du, iv - (h + r + 1) + i + h + dv, float(peak)
+
+
+def _sampled_square(stack: np.ndarray, cu: float, cv: float, rho: int) -> np.ndarray:
+    """Bilinear samples of ``stack`` (k, h, w) at ``(cu + du, cv + dv)``, integer |du|, |dv| <= rho.
+
+    All samples share the fractional part of ``(cu, cv)``, so this is one fixed 2x2 kernel
+    over a slice: no gathers (caller checks that the slice lies inside ``stack``).
+    Returns (k, 2 rho + 1, 2 rho + 1); ``[:, rho + dv, rho + du]`` is the sample at offset (du, dv).
+    """
+    iu, iv = math.floor(cu), math.floor(cv)
+    fu, fv = cu - iu, cv - iv
+    sub = stack[:, iv - rho:iv + rho + 2, iu - rho:iu + rho + 2]
+    top = sub[:, :-1, :-1] + fu * (sub[:, :-1, 1:] - sub[:, :-1, :-1])
+    bot = sub[:, 1:, :-1] + fu * (sub[:, 1:, 1:] - sub[:, 1:, :-1])
+    return top + fv * (bot - top)
+
+
+def _disc_mask(radius: float) -> tuple[int, np.ndarray]:
+    """(rho, mask): integer half-size and a boolean disc |(du, dv)| <= radius of shape (2 rho + 1)^2."""
+    rho = int(math.floor(radius))
+    dv, du = np.mgrid[-rho:rho + 1, -rho:rho + 1]
+    return rho, du * du + dv * dv <= radius * radius
+
+
+def _symmetry_quality(stack: np.ndarray, cu: float, cv: float, radius: float) -> float:
+    """1 - |I(c+x) - I(c-x)|^2 / (2 |I - mean|^2) over |x| <= radius, in [0, 1] (stack[0] = I)."""
+    rho, mask = _disc_mask(radius)
+    s = _sampled_square(stack[:1], cu, cv, rho)[0]
+    vals = s[mask]
+    var = float(np.sum((vals - vals.mean()) ** 2))
+    if var <= 0:
+        return 0.0
+    diff = (s - s[::-1, ::-1])[mask]
+    return min(1.0, max(0.0, 1.0 - 0.5 * float(diff @ diff) / var))
+
+
+def _affine_scale(affine: np.ndarray) -> float:
+    return float(np.linalg.norm(affine, 2))
+
+
+# ----------------------------------------------------------------------------- detectors
+
+def detect_correlation(image, uv_guess_px, model, search_radius_px=DEFAULT_SEARCH_RADIUS_PX, prev_affine=None):
+    """Normalised cross-correlation with a parabolic subpixel peak fit.
+
+    The template (``model.template`` or a rendered one, seen through ``prev_affine`` if
+    given) is matched with OpenCV's ``TM_CCOEFF_NORMED`` within ``search_radius_px`` of the
+    guess; the integer peak is refined by a 1-D parabola along each axis. The centre is
+    the image point under the template's centre pixel (quadrant: line crossing; dot:
+    disc centre).
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w)
+    uv_guess_px : (float, float)
+        Guessed centre, px.
+    model : TargetModel
+    search_radius_px : float
+        Largest distance of the centre from the guess, px.
+    prev_affine : ndarray, shape (2, 2), optional
+        Last known local affine of the target (image px per template px).
+
+    Returns
+    -------
+    Detection or None
+        ``quality`` is the NCC peak value clipped to [0, 1]. None near the border or when
+        the peak lies on the edge of the search area.
+    """
+    img = _check_image(image)
+    u, v = _check_uv(uv_guess_px)
+    tmpl = _warp_template(model_template(model), _check_affine(prev_affine))
+    found = _ncc_search(img, u, v, tmpl, search_radius_px)
+    if found is None:
+        return None
+    fu, fv, peak = found
+    return Detection(fu, fv, float(np.clip(peak, 0.0, 1.0)))
+
+
+def detect_centre_of_gravity(image, uv_guess_px, model, search_radius_px=DEFAULT_SEARCH_RADIUS_PX,
+                             prev_affine=None):
+    """Thresholded intensity centroid.
+
+    In a circular window of radius ``1.3 r * |prev_affine| + 1.5`` px around the current
+    estimate, each pixel weighs ``max(0, t - I)`` (``polarity="dark"``) or
+    ``max(0, I - t)`` (``"bright"``), where the threshold ``t`` lies 5 % of the window's
+    contrast from the background level; the window is re-centred on the centroid until it
+    moves less than 2e-4 px. Quadrant target: the centroid of the two black quarter discs
+    (the line crossing, by point symmetry); dot: the centroid of the dot (its centre).
+    The window must hold the whole target and nothing else dark (bright).
+
+    Parameters, Returns
+    -------------------
+    As :func:`detect_correlation`; ``quality`` is the point symmetry of the window about
+    the result (1 = perfectly symmetric). None near the border, without contrast, or when
+    the centroid leaves the search radius.
+    """
+    img = _check_image(image)
+    u, v = _check_uv(uv_guess_px)
+    scale = _affine_scale(_check_affine(prev_affine))
+    radius_w = COG_WINDOW_FACTOR * model.radius_px * max(scale, 1.0) + COG_WINDOW_MARGIN_PX
+    half = math.ceil(radius_w + search_radius_px + 1)
+    iu, iv = int(round(u)), int(round(v))
+    win = _cut(img, iu, iv, half)
+    if win is None:
+        return None
+    dark = model.polarity == "dark"
+    grid_v, grid_u = np.mgrid[-half:half + 1, -half:half + 1].astype(np.float32)
+    grid_u += iu
+    grid_v += iv
+    cu, cv = u, v
+    thr = None
+    for _ in range(ITER_MAX):
+        inside = (grid_u - cu) ** 2 + (grid_v - cv) ** 2 <= radius_w * radius_w
+        vals = win[inside]
+        if thr is None:
+            lo, hi = np.percentile(vals, [2.0, 98.0])
+            if hi - lo < MIN_CONTRAST_DN:
+                return None
+            thr = hi - COG_THRESHOLD_FRACTION * (hi - lo) if dark else lo + COG_THRESHOLD_FRACTION * (hi - lo)
+        w = np.maximum(thr - vals, 0.0) if dark else np.maximum(vals - thr, 0.0)
+        wsum = float(w.sum())
+        if wsum <= 0:
+            return None
+        nu = float(np.dot(w, grid_u[inside])) / wsum
+        nv = float(np.dot(w, grid_v[inside])) / wsum
+        step = math.hypot(nu - cu, nv - cv)
+        cu, cv = nu, nv
+        if math.hypot(cu - u, cv - v) > search_radius_px:
+            return None
+        if step < ITER_STEP_TOL_PX:
+            break
+    q = _symmetry_quality(win[None], cu - iu + half, cv - iv + half, min(radius_w, half - search_radius_px - 2))
+    return Detection(cu, cv, q)
+
+
+def detect_quadrant_symmetry(image, uv_guess_px, model, search_radius_px=DEFAULT_SEARCH_RADIUS_PX,
+                             prev_affine=None):
+    """Centre of point symmetry of the target pattern.
+
+    Finds ``c`` minimising ``sum_x (I(c + x) - I(c - x))^2`` over integer offsets ``x``
+    with ``|x| <= 1.25 r * |prev_affine| + 1`` px (bilinear interpolation, Gauss-Newton
+    with image gradients). A quadrant pattern, a dot and every affine view of either are
+    point-symmetric about their centre (quadrant: the line crossing; dot: the disc
+    centre), so the fit needs no template and no knowledge of rotation or tilt. For a
+    guess that may be off by more than 1 px it starts from the peak of the correlation of
+    the window with its own 180-degree rotation (which lies at twice the offset).
+
+    Parameters, Returns
+    -------------------
+    As :func:`detect_correlation`; ``quality`` is the point symmetry (1 = perfect). None
+    near the border, without contrast, or when the fit leaves the search radius.
+    """
+    img = _check_image(image)
+    u, v = _check_uv(uv_guess_px)
+    scale = _affine_scale(_check_affine(prev_affine))
+    radius_s = SYM_WINDOW_FACTOR * model.radius_px * max(scale, 1.0) + SYM_WINDOW_MARGIN_PX
+    # The coarse search shifts the flipped window by up to twice the search radius.
+    half = math.ceil(radius_s + 2.0 * search_radius_px + 2)
+    iu, iv = int(round(u)), int(round(v))
+    win = _cut(img, iu, iv, half)
+    if win is None:
+        return None
+    if float(win.max() - win.min()) < MIN_CONTRAST_DN:
+        return None
+    cu, cv = u - iu + half, v - iv + half          # window coordinates
+    if search_radius_px >= COARSE_SEARCH_MIN_RADIUS_PX:
+        rs = math.ceil(radius_s)
+        inner = win[half - rs:half + rs + 1, half - rs:half + rs + 1]
+        res = cv2.matchTemplate(win, np.ascontiguousarray(inner[::-1, ::-1]), cv2.TM_CCOEFF_NORMED)
+        _, _, _, (j, i) = cv2.minMaxLoc(res)
+        if not (0 < i < res.shape[0] - 1 and 0 < j < res.shape[1] - 1):
+            return None
+        pj, pi = _parabola_peak(res, i, j)
+        # The flipped window matches at offset 2 d from the guess; the centre is at d.
+        off = res.shape[0] // 2
+        cu, cv = half + 0.5 * (j + pj - off), half + 0.5 * (i + pi - off)
+    gv, gu = np.gradient(win)
+    stack = np.stack([win, gu, gv])
+    rho, mask = _disc_mask(radius_s)
+    lo, hi = rho + 1, win.shape[0] - rho - 3
+    for _ in range(ITER_MAX):
+        if not (lo <= cu <= hi and lo <= cv <= hi):
+            return None
+        smp = _sampled_square(stack, cu, cv, rho)
+        # residual I(c+x) - I(c-x) and its derivative wrt c: grad I(c+x) - grad I(c-x)
+        diff = (smp - smp[:, ::-1, ::-1])[:, mask]
+        res_, ju, jv = diff[0], diff[1], diff[2]
+        a11, a12, a22 = float(ju @ ju), float(ju @ jv), float(jv @ jv)
+        b1, b2 = float(ju @ res_), float(jv @ res_)
+        det = a11 * a22 - a12 * a12
+        if not det > 1e-12 * max(1.0, a11 + a22) ** 2:
+            return None
+        su = -(a22 * b1 - a12 * b2) / det
+        sv = -(a11 * b2 - a12 * b1) / det
+        n = math.hypot(su, sv)
+        if n > 1.0:                               # keep Gauss-Newton steps within a pixel
+            su, sv = su / n, sv / n
+        cu += su
+        cv += sv
+        if n < ITER_STEP_TOL_PX:
+            break
+    fu, fv = cu - half + iu, cv - half + iv
+    if math.hypot(fu - u, fv - v) > search_radius_px or not (lo <= cu <= hi and lo <= cv <= hi):
+        return None
+    q = _symmetry_quality(stack, cu, cv, radius_s)
+    return Detection(fu, fv, q)
+
+
+@dataclass(frozen=True)
+class _LkTemplate:
+    """Precomputed inverse-compositional data of one template."""
+    template: np.ndarray      # kept so that its id stays valid while cached
+    xs: np.ndarray            # (N,) template offsets of the used pixels, px
+    ys: np.ndarray
+    t: np.ndarray             # (N,) template values
+    t_c: np.ndarray           # (N,) template values minus their mean
+    t_mean: float
+    t_ss: float               # sum of t_c ** 2
+    g: np.ndarray             # (6, N) (H + damping)^-1 SD^T
+    proj: np.ndarray          # (8, N) rows: g, t_c, ones (one matmul per iteration)
+    xy: np.ndarray            # (2, N) xs, ys
+    g_t: np.ndarray           # (6,) g @ t
+    g_sum: np.ndarray         # (6,) g @ ones
+    extent: float             # largest |offset| used, px
+
+
+_LK_CACHE: "OrderedDict[tuple, _LkTemplate]" = OrderedDict()
+
+
+def _lk_prepare(t: np.ndarray, kind: str) -> _LkTemplate:
+    """Inverse-compositional data of template ``t`` (cached while ``t`` lives).
+
+    For a dot the image cannot tell the rotation, so the warp increments are restricted to
+    symmetric 2x2 parts (d01 = d10); the rotation then stays that of ``prev_affine``.
+    """
+    hit = _LK_CACHE.get((id(t), kind))
+    if hit is not None and hit.template is t:
+        return hit
+    h = t.shape[0] // 2
+    ty, tx = np.gradient(t.astype(np.float64))
+    mag = np.hypot(tx, ty)
+    mask = mag > LK_GRADIENT_FRACTION * mag.max() if mag.max() > 0 else np.zeros_like(mag, bool)
+    mask[[0, -1], :] = False
+    mask[:, [0, -1]] = False
+    yy, xx = np.mgrid[-h:h + 1, -h:h + 1].astype(np.float64)
+    x, y, gx, gy = xx[mask], yy[mask], tx[mask], ty[mask]
+    if kind == "dot":
+        # Parameters (d00, s, d11, du, dv) with d01 = d10 = s; expand to 6 rows afterwards.
+        sd = np.stack([gx * x, gx * y + gy * x, gy * y, gx, gy], axis=1)
+        expand = np.array([[1, 0, 0, 0, 0], [0, 1, 0, 0, 0], [0, 1, 0, 0, 0],
+                           [0, 0, 1, 0, 0], [0, 0, 0, 1, 0], [0, 0, 0, 0, 1]], float)
+    else:
+        sd = np.stack([gx * x, gx * y, gy * x, gy * y, gx, gy], axis=1)     # (N, 6)
+        expand = np.eye(6)
+    hess = sd.T @ sd
+    hess += LK_DAMPING * np.diag(np.diag(hess))
+    vals = t[mask].astype(np.float64)
+    tc = vals - vals.mean()
+    g = expand @ np.linalg.solve(hess, sd.T)                             # (6, N)
+    prep = _LkTemplate(template=t, xs=x, ys=y, t=vals, t_c=tc, t_mean=float(vals.mean()), t_ss=float(tc @ tc),
+                       g=g, proj=np.vstack([g, tc[None, :], np.ones((1, x.size))]), xy=np.vstack([x, y]),
+                       g_t=g @ vals, g_sum=g.sum(axis=1),
+                       extent=float(np.max(np.abs(np.concatenate([x, y])))) if x.size else 0.0)
+    _LK_CACHE[(id(t), kind)] = prep
+    while len(_LK_CACHE) > TEMPLATE_CACHE_SIZE:
+        _LK_CACHE.popitem(last=False)
+    return prep
+
+
+def detect_correlation_advanced(image, uv_guess_px, model, search_radius_px=DEFAULT_SEARCH_RADIUS_PX,
+                                prev_affine=None):
+    """Least-squares template matching with an affine warp and gain/bias.
+
+    Fits ``I(c + A x) = gain * T(x) + bias`` over the template pixels ``x`` (offsets from
+    the template's centre pixel) for the centre ``c`` (2), the local affine ``A`` (4) and
+    ``gain``, ``bias``, by inverse-compositional Gauss-Newton (Baker & Matthews 2004),
+    gain and bias solved in closed form each iteration. Started at ``c`` = guess and
+    ``A = prev_affine`` (identity if None); when ``search_radius_px >= 1`` a coarse NCC
+    search with the template seen through ``prev_affine`` comes first. The centre is the
+    image point ``c`` of the template's centre pixel (quadrant: line crossing; dot: disc
+    centre), exact under rotation, scale, shear and foreshortening of the target as long
+    as ``prev_affine`` is within about 20 degrees and 20 % of the truth.
+
+    Parameters, Returns
+    -------------------
+    As :func:`detect_correlation`; ``quality`` is the final normalised correlation of the
+    warped image with the template, ``affine`` the fitted ``A``. None near the border, if
+    the fit diverges (gain <= 0, ``A`` changes by more than a factor 2, the centre leaves
+    the search radius) or the coarse search peak lies on the edge of the search area.
+    """
+    img = _check_image(image)
+    u, v = _check_uv(uv_guess_px)
+    a0 = _check_affine(prev_affine)
+    tmpl = model_template(model)
+    prep = _lk_prepare(tmpl, model.kind)
+    if prep.xs.size < 8:
+        return None
+    cu, cv = u, v
+    if search_radius_px >= COARSE_SEARCH_MIN_RADIUS_PX:
+        warped = _warp_template(tmpl, a0)
+        found = _ncc_search(img, u, v, warped, search_radius_px)
+        if found is None:
+            # The whole square template fails where the target's surround is not the card's
+            # white (a dark background close to the disc): correlate over the disc only.
+            mask = affine_disc_mask(warped.shape[0], COARSE_MASK_RADII * model.radius_px,
+                                    tuple(a0.ravel().tolist()))
+            found = _ncc_search(img, u, v, warped, search_radius_px, mask=mask)
+        if found is None:
+            return None
+        cu, cv = found[0], found[1]
+    m00, m01, m10, m11 = (float(x) for x in a0.ravel())
+    s0_max, s0_min = _singular_values(m00, m01, m10, m11)
+    ext = prep.extent
+    half = math.ceil(ext * math.sqrt(2.0) * s0_max + 4.0)
+    iu, iv = int(round(cu)), int(round(cv))
+    win = _cut(img, iu, iv, half)
+    if win is None:
+        return None
+    quad = _quad_stack(win)
+    width = win.shape[1]
+    # Window coordinates of the centre; sample positions must stay in [0, 2 half - 1).
+    pu, pv = cu - iu + half, cv - iv + half
+    xy, proj, n = prep.xy, prep.proj, prep.xs.size
+    limit = 2 * half - 1
+    iw = None
+    for _ in range(LK_MAX_ITER):
+        # |x|, |y| <= ext over the used pixels bounds the sample positions (affine warp).
+        reach_u = (abs(m00) + abs(m01)) * ext
+        reach_v = (abs(m10) + abs(m11)) * ext
+        if pu - reach_u < 0 or pv - reach_v < 0 or pu + reach_u >= limit or pv + reach_v >= limit:
+            return None
+        pos = np.array([[m00, m01], [m10, m11]]) @ xy
+        pos[0] += pu
+        pos[1] += pv
+        iw = _bilinear_quad(quad, width, pos)
+        r = proj @ iw
+        gain = float(r[6]) / prep.t_ss                   # t_c has zero mean
+        if not gain > 0:
+            return None
+        bias = float(r[7]) / n - gain * prep.t_mean
+        # d = g @ ((iw - bias) / gain - t), expanded so that only one matmul touches N values.
+        d = ((r[:6] - bias * prep.g_sum) * (1.0 / gain) - prep.g_t).tolist()   # d00 d01 d10 d11 du dv
+        # W(x; p) <- W(x; p) o W(x; d)^-1 : A <- A inc^-1, c <- c - A inc^-1 (du, dv);
+        # 2x2 algebra in Python floats (numpy's per-call overhead dominates at this size).
+        i00, i01, i10, i11 = 1.0 + d[0], d[1], d[2], 1.0 + d[3]
+        det = i00 * i11 - i01 * i10
+        j00, j01, j10, j11 = i11 / det, -i01 / det, -i10 / det, i00 / det
+        m00, m01, m10, m11 = (m00 * j00 + m01 * j10, m00 * j01 + m01 * j11,
+                              m10 * j00 + m11 * j10, m10 * j01 + m11 * j11)
+        shift_u = m00 * d[4] + m01 * d[5]
+        shift_v = m10 * d[4] + m11 * d[5]
+        pu -= shift_u
+        pv -= shift_v
+        if (abs(shift_u) < LK_STEP_TOL_PX and abs(shift_v) < LK_STEP_TOL_PX
+                and max(abs(d[0]), abs(d[1]), abs(d[2]), abs(d[3])) < LK_STEP_TOL_AFFINE):
+            break
+    fu, fv = pu - half + iu, pv - half + iv
+    if math.hypot(fu - u, fv - v) > search_radius_px + 0.5:
+        return None
+    s_max, s_min = _singular_values(m00, m01, m10, m11)
+    if s_max > LK_MAX_AFFINE_CHANGE * s0_max or s_min < s0_min / LK_MAX_AFFINE_CHANGE:
+        return None
+    iwc = iw - float(iw.sum()) / n
+    den = math.sqrt(float(iwc @ iwc) * prep.t_ss)
+    q = min(1.0, max(0.0, float(iwc @ prep.t_c) / den)) if den > 0 else 0.0
+    mat = np.array([[m00, m01], [m10, m11]])
+    return Detection(fu, fv, q, affine=mat)
+
+
+_DISPATCH = {
+    "correlation": detect_correlation,
+    "centre_of_gravity": detect_centre_of_gravity,
+    "quadrant_symmetry": detect_quadrant_symmetry,
+    "correlation_advanced": detect_correlation_advanced,
+}
+
+
+def detect(image, uv_guess_px, model, algorithm, search_radius_px=DEFAULT_SEARCH_RADIUS_PX, prev_affine=None):
+    """Measure one target centre with the named algorithm (see :data:`ALGORITHMS`).
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w)
+        Frame (uint8, uint16 with 12-bit data, or float).
+    uv_guess_px : (float, float)
+        Guessed (predicted) centre, px.
+    model : TargetModel
+    algorithm : str
+        One of :data:`ALGORITHMS`.
+    search_radius_px : float
+        Largest distance of the centre from the guess, px.
+    prev_affine : ndarray, shape (2, 2), optional
+        Local affine from the previous detection of this target.
+
+    Returns
+    -------
+    Detection or None
+    """
+    fn = _DISPATCH.get(algorithm)
+    if fn is None:
+        raise MdhInputError(f"tracking algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
+    if not isinstance(model, TargetModel):
+        raise MdhInputError(f"target model must be a TargetModel, got {type(model).__name__}")
+    if not (math.isfinite(search_radius_px) and search_radius_px > 0):
+        raise MdhInputError(f"search radius must be positive, got {search_radius_px!r}")
+    return fn(image, uv_guess_px, model, search_radius_px=search_radius_px, prev_affine=prev_affine)
