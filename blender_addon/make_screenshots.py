@@ -37,7 +37,7 @@ def make_case(out):
     from mdh_core.io import tables
     from mdh_core.geometry import transforms
     from mdh_core.geometry.camera import load_camera_json
-    from mdh_core.distance.engine import distance_command
+    from mdh_core.pipeline.commands import distance_command
     from mdh_core.synthcase import SynthSpec, make_case as synth, steering_wheel_mesh
 
     case = synth(SynthSpec(), out / "case")

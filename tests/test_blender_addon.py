@@ -33,7 +33,7 @@ from mdh_core.io import tables  # noqa: E402
 
 from mdh_core.geometry import transforms
 from mdh_core.io.case import load_case  # noqa: E402
-from mdh_core.distance.engine import distance_command  # noqa: E402
+from mdh_core.pipeline.commands import distance_command  # noqa: E402
 from mdh_core.synthcase import SynthSpec, head_mesh, make_case, steering_wheel_mesh  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent

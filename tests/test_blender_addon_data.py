@@ -20,7 +20,7 @@ from mdh_core.io import tables
 
 from mdh_core.geometry import transforms
 from mdh_core.io.case import load_case as core_load_case
-from mdh_core.distance.engine import distance_command
+from mdh_core.pipeline.commands import distance_command
 from mdh_core.errors import MdhInputError
 from mdh_core.synthcase import SynthSpec, make_case
 

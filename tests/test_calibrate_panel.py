@@ -12,7 +12,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from mdh_core.calibrate import panel as cp
-from mdh_core.calibrate.command import add_calibrate_parser
+from mdh_core.cli.calibrate import add_calibrate_parser
 from mdh_core.geometry.camera import load_camera_json, project_points, undistort_points
 from mdh_core.errors import MdhError
 from mdh_core.geometry.transforms import apply_transform, invert_transform, rotation_angle_deg, transform_from

@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from mdh_core.distance.engine import (
-    DistanceEngine, available_backends, closest_points_segments, compute_distances,
-    distance_brute_force, distance_command, vertex_distance_brute_force,
-)
+from mdh_core.distance.brute import closest_points_segments, distance_brute_force, vertex_distance_brute_force
+from mdh_core.distance.engine import DistanceEngine, available_backends, compute_distances
+from mdh_core.pipeline.commands import distance_command
 from mdh_core.errors import MdhInputError
 from mdh_core.geometry.transforms import transform_from_rotvec_xyz
 

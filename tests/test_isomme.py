@@ -12,7 +12,6 @@ from mdh_core.crashlab.cfc import cfc_filter
 from mdh_core.errors import MdhInputError
 from mdh_core.crashlab.isomme import (
     IsoChannel,
-    add_compare_parser,
     align_by_xcorr,
     channel_code,
     distance_channels,
@@ -22,6 +21,7 @@ from mdh_core.crashlab.isomme import (
     read_isomme_channels,
     to_m_s2,
 )
+from mdh_core.cli.compare import add_compare_parser
 from mdh_core.crashlab.kinematics import G0_M_S2, kinematics_table
 from mdh_core.io.tables import DistanceRows
 

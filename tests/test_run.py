@@ -53,3 +53,37 @@ def test_run_bad_case(tmp_path, capsys):
     p.write_text("fps = 1000\n")
     assert main(["run", str(p), "--out", str(tmp_path / "o")]) == 2
     assert "mdh: error:" in capsys.readouterr().err
+
+
+def test_run_parses_the_case_once_and_writes_each_output_once(case, tmp_path, monkeypatch):
+    """The stages hand objects to each other: the case TOML is parsed once, and every output file
+    is renamed into place exactly once (atomic writes end in ``os.replace``; the graph process is
+    forked, so the renames are logged to a file, which forked children append to as well)."""
+    import os
+    import tomllib
+
+    case_text = case.read_text(encoding="utf-8")
+    parsed = []
+    real_loads, real_replace = tomllib.loads, os.replace
+    log_path = tmp_path / "renames.log"
+
+    def loads(text, *a, **k):
+        if text == case_text:
+            parsed.append(1)
+        return real_loads(text, *a, **k)
+
+    def replace(src, dst, *a, **k):
+        real_replace(src, dst, *a, **k)
+        fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+        os.write(fd, (os.fspath(dst) + "\n").encode())
+        os.close(fd)
+
+    monkeypatch.setattr(tomllib, "loads", loads)
+    monkeypatch.setattr(os, "replace", replace)
+    out = tmp_path / "results"
+    assert main(["run", str(case), "--out", str(out), "--cfc", "60"]) == 0
+    assert len(parsed) == 1
+    renamed = [os.path.relpath(p, out) for p in log_path.read_text().split()]
+    written = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+    assert sorted(renamed) == written  # every file once, none written in place, none twice
+    assert set(OUTPUTS) <= set(written)

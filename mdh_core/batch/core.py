@@ -309,29 +309,6 @@ def _limit_threads(n_cpus):
 
 
 # ----------------------------------------------------------------------------- one case
-def _objects_summary(rows, res):
-    """Per object: minimum distance, its frame/time, closest points and 1-sigma (as mdh run)."""
-    import numpy as np
-
-    from mdh_core.pipeline.run import distance_sigma_mm
-
-    out = {}
-    pose_by_body = {b.name: b for b in res.bodies}
-    for body, obj in dict.fromkeys(zip(rows.body, rows.object)):
-        m = (rows.body == body) & (rows.object == obj)
-        i = int(np.argmin(np.where(m, rows.distance_mm, np.inf)))
-        pb = pose_by_body[body]
-        fi = int(np.flatnonzero(pb.frame == rows.frame[i])[0])
-        out[obj] = {
-            "body": body, "min_distance_mm": float(rows.distance_mm[i]), "frame": int(rows.frame[i]),
-            "time_ms": float(rows.time_ms[i]), "body_point_car_mm": rows.body_xyz_mm[i].tolist(),
-            "object_point_car_mm": rows.object_xyz_mm[i].tolist(),
-            "sigma_mm": distance_sigma_mm(res.covariances[body][fi], pb.T_car_from_body[fi],
-                                          rows.body_xyz_mm[i], rows.object_xyz_mm[i]),
-        }
-    return out
-
-
 def solve_from_tracks(case_path, out_dir, tracks_path, cfc=None, smooth=False, log=print):
     """Solve + distance on existing 2-D tracks (``mdh batch run --from-tracks``).
 
@@ -344,48 +321,9 @@ def solve_from_tracks(case_path, out_dir, tracks_path, cfc=None, smooth=False, l
     -------
     summary : dict
     """
-    import numpy as np
+    from mdh_core.pipeline.run import run_case
 
-    from mdh_core.io.case import load_case
-    from mdh_core.distance.engine import distance_command
-    from mdh_core.solve.solver import solve_case, write_solve_outputs
-    from mdh_core.io.tables import atomic_write, read_tracks, write_tracks
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    timings = {}
-    case = load_case(case_path, need_meshes=True)
-    tracks_path = Path(tracks_path)
-    if not tracks_path.is_file():
-        raise MdhInputError(f"{tracks_path}: tracks file not found (--from-tracks reads the case's tracks)")
-    t0 = time.perf_counter()
-    log("1/2 solving camera orientations and body poses from existing tracks")
-    tracks = read_tracks(tracks_path, cameras=list(case.cameras), targets=case.all_target_ids())
-    write_tracks(out / "tracks.csv", tracks)
-    res = solve_case(case, tracks, smooth=smooth)
-    write_solve_outputs(out, res, cfc)
-    timings["solve_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    log("2/2 minimum distances")
-    rows = distance_command(case_path, out / "poses.csv", out, cfc=cfc)
-    timings["distance_s"] = time.perf_counter() - t0
-    cams = {}
-    for cam in sorted(set(tracks.camera)):
-        m = tracks.camera == cam
-        q = tracks.quality[m]
-        cams[cam] = {"rows": int(m.sum()), "targets_seeded": int(len(set(tracks.target[m]))),
-                     "mean_quality": float(np.nanmean(q)) if np.isfinite(q).any() else None,
-                     "lost_target_frames": None}
-    summary = {"case": str(case.path), "stage": "solve", "fps": case.fps,
-               "objects": _objects_summary(rows, res), "cameras": cams, "bodies": {
-                   b.name: {"frames_solved": int(len(b)),
-                            "median_rms_px": float(np.nanmedian(b.extra["rms_px"])) if len(b) else None,
-                            "median_sigma_mm": float(np.nanmedian(b.extra["sigma_mm"])) if len(b) else None}
-                   for b in res.bodies},
-               "outlier_observations": res.n_outliers, "warnings": res.warnings, "timings_s": timings}
-    with atomic_write(out / "summary.json") as f:
-        json.dump(summary, f, indent=2)
-    return summary
+    return run_case(case_path, out_dir, cfc=cfc, smooth=smooth, log=log, tracks_path=tracks_path)
 
 
 def _analyse(case_path, out, stage, cfc, smooth, pictures, tracks):

@@ -15,7 +15,7 @@ from mdh_core import __version__
 from mdh_core.cli.progress import counter_progress, frame_progress
 from mdh_core.errors import MdhError
 
-EXIT_OK, EXIT_BUG, EXIT_INPUT, EXIT_UNAVAILABLE = 0, 1, 2, 3
+EXIT_OK, EXIT_BUG, EXIT_INPUT = 0, 1, 2
 
 
 def _warn_one_line(message, category, filename, lineno, file=None, line=None):
@@ -24,25 +24,21 @@ def _warn_one_line(message, category, filename, lineno, file=None, line=None):
 
 # ----------------------------------------------------------------------------- verbs
 def cmd_solve(args):
-    from mdh_core.io.case import load_case
-    from mdh_core.crashlab.cfc import parse_cfc
-    from mdh_core.solve.solver import solve_case, write_solve_outputs
-    from mdh_core.io.tables import read_tracks
+    import numpy as np
 
-    case = load_case(args.case)
-    cam_ids = list(case.cameras)
-    tracks = read_tracks(args.tracks, cameras=cam_ids, targets=case.all_target_ids())
-    t0 = time.perf_counter()
-    res = solve_case(case, tracks, method=args.method, estimator=args.estimator,
-                     static_frames=args.static_frames, progress=frame_progress(), smooth=args.smooth)
-    out = Path(args.out)
+    from mdh_core.crashlab.cfc import parse_cfc
+    from mdh_core.pipeline.commands import solve_command
+
     cfc = parse_cfc(args.cfc)
-    names = write_solve_outputs(out, res, cfc)
+    t0 = time.perf_counter()
+    res, names = solve_command(args.case, args.tracks, args.out, cfc=cfc, method=args.method,
+                               estimator=args.estimator, static_frames=args.static_frames,
+                               smooth=args.smooth, progress=frame_progress())
+    out = Path(args.out)
     dt = time.perf_counter() - t0
     print(f"solved {len(res.bodies)} bodies and {len(res.cameras)} cameras in {dt:.2f} s "
           f"({res.n_outliers} outlier observations rejected)")
     print(f"{'body':<14}{'frames':>8}{'rms px':>9}{'sigma mm':>10}{'sigma deg':>11}")
-    import numpy as np
     for b in res.bodies:
         if len(b):
             print(f"{b.name:<14}{len(b):>8}{np.nanmedian(b.extra['rms_px']):>9.3f}"
@@ -63,7 +59,7 @@ def cmd_distance(args):
     # the graph process starts before the heavy imports (trimesh, scipy, coal), so that
     # matplotlib's import runs on the other core in the meantime
     with PlotProcess() as plotter:
-        from mdh_core.distance.engine import distance_command
+        from mdh_core.pipeline.commands import distance_command
 
         rows = distance_command(args.case, args.poses, args.out, mode=args.mode, cfc=cfc, plotter=plotter,
                                 progress=counter_progress("distances"))
@@ -94,7 +90,8 @@ def cmd_validate(args):
 
 def cmd_run(args):
     from mdh_core.crashlab.cfc import parse_cfc
-    from mdh_core.pipeline.run import format_summary, run_case
+    from mdh_core.pipeline.run import run_case
+    from mdh_core.pipeline.summary import format_summary
 
     summary = run_case(args.case, args.out, cfc=parse_cfc(args.cfc), smooth=args.smooth,
                        progress=frame_progress(), log=lambda m: print(m, flush=True), isomme_test=args.isomme)
@@ -122,14 +119,6 @@ def cmd_blender(args):
     print(f"wrote {res['out']} (camera {res['camera']}; minimum {res['mdh_min_distance_mm']:.2f} mm "
           f"at frame {res['mdh_min_frame']})")
     return EXIT_OK
-
-
-def _unavailable(verb, issue):
-    def run(args):
-        print(f"mdh: error: 'mdh {verb}' is not available in this version yet (see issue {issue})",
-              file=sys.stderr)
-        return EXIT_UNAVAILABLE
-    return run
 
 
 def _verb_of(argv):
@@ -217,10 +206,10 @@ def build_parser(verb=None):
     s.add_argument("--opacity", type=float, default=0.8)
     s.set_defaults(func=cmd_blender)
 
-    from mdh_core.crashlab.isomme import add_compare_parser
+    from mdh_core.cli.compare import add_compare_parser
     add_compare_parser(sub)
     if verb == "calibrate":
-        from mdh_core.calibrate.command import add_calibrate_parser
+        from mdh_core.cli.calibrate import add_calibrate_parser
         add_calibrate_parser(sub)
     else:
         sub.add_parser("calibrate", help="camera calibration: panel (chessboard, circles, ChArUco), stereo, wand")

@@ -63,8 +63,7 @@ __all__ = [
     "read_isomme_channels",
     "to_m_s2",
     "align_by_xcorr",
-    "compare_command",
-    "add_compare_parser",
+    "compare_film_sensor",
 ]
 
 # --- named constants and tolerances, with their units ---------------------------------
@@ -584,32 +583,41 @@ def align_by_xcorr(t_film_ms, a_film, t_sensor_ms, a_sensor, max_lag_ms=MAX_LAG_
     return offset, float(scores[k])
 
 
-def add_compare_parser(subparsers):
-    """Add ``mdh compare`` to the CLI's subparsers (sets ``func=compare_command``)."""
-    s = subparsers.add_parser(
-        "compare", help="film-derived vs sensor head acceleration (ISO-MME) -> compare.png, compare.json")
-    s.add_argument("kinematics", help="kinematics.csv written by mdh (head point, head frame components)")
-    s.add_argument("--isomme", required=True, help="ISO-MME test folder or .mme file with the head accelerometers")
-    s.add_argument("--codes", default="??HEAD0000??ACX?,??HEAD0000??ACY?,??HEAD0000??ACZ?",
-                   help="channel codes of the sensor's X,Y,Z head accelerations; ? matches any character "
-                        "(default: the HEAD 0000 AC channels)")
-    s.add_argument("--cfc", default="180", help="CFC class applied to the sensor channels before comparing "
-                                               "(default 180, as for the film; 'none' to leave them)")
-    s.add_argument("--max-lag-ms", type=float, default=MAX_LAG_MS, help="largest time offset searched (ms)")
-    s.add_argument("--body", default="head", help="body of kinematics.csv to use (default head)")
-    s.add_argument("--out", required=True, help="output folder")
-    s.set_defaults(func=compare_command)
-    return s
+#: Default channel codes of the sensor's X, Y, Z head accelerations (the HEAD 0000 AC channels).
+DEFAULT_SENSOR_CODES = "??HEAD0000??ACX?,??HEAD0000??ACY?,??HEAD0000??ACZ?"
 
 
-def compare_command(args):
-    """The ``mdh compare KINEMATICS --isomme TEST --out DIR`` verb.
+def compare_film_sensor(kinematics_path, isomme_path, out_dir, codes=DEFAULT_SENSOR_CODES, cfc="180",
+                        max_lag_ms=MAX_LAG_MS, body="head"):
+    """``mdh compare``: film-derived against sensor head acceleration.
 
     Reads the film-derived head-frame acceleration (``a?_head_m_s2``) and the sensor's X, Y, Z
-    head accelerations, CFC-filters the sensor channels (``--cfc``), finds the time offset by
+    head accelerations, CFC-filters the sensor channels (``cfc``), finds the time offset by
     cross-correlating the resultant accelerations, and writes ``compare.png`` (components and
     resultant, sensor shifted onto film time) and ``compare.json`` (offset, correlation, peaks,
-    RMS difference). Returns the CLI exit code 0.
+    RMS difference).
+
+    Parameters
+    ----------
+    kinematics_path : path-like
+        ``kinematics.csv`` written by mdh (head point, head-frame components).
+    isomme_path : path-like
+        ISO-MME test folder or ``.mme`` file with the head accelerometers.
+    out_dir : path-like
+        Created if needed.
+    codes : str
+        Comma-separated channel codes of the sensor's X, Y, Z accelerations (``?`` matches any character).
+    cfc : str or float or None
+        CFC class applied to the sensor channels (``"none"``: unfiltered).
+    max_lag_ms : float
+        Largest time offset searched.
+    body : str
+        Body of the kinematics table.
+
+    Returns
+    -------
+    report : dict
+        What ``compare.json`` holds.
     """
     import json
 
@@ -617,34 +625,34 @@ def compare_command(args):
     from mdh_core.crashlab.kinematics import read_kinematics_csv
     from mdh_core.io.tables import atomic_write
 
-    kin = read_kinematics_csv(args.kinematics)
-    m = kin["body"] == args.body
+    kin = read_kinematics_csv(kinematics_path)
+    m = kin["body"] == body
     if not m.any():
-        raise MdhInputError(f"{args.kinematics}: no rows for body {args.body!r}")
+        raise MdhInputError(f"{kinematics_path}: no rows for body {body!r}")
     need = [f"a{a}_head_m_s2" for a in "xyz"]
     missing = [c for c in need if c not in kin]
     if missing:
-        raise MdhInputError(f"{args.kinematics}: missing column(s) {', '.join(missing)}")
+        raise MdhInputError(f"{kinematics_path}: missing column(s) {', '.join(missing)}")
     t_film = kin["time_ms"][m]
     a_film = np.column_stack([kin[c][m] for c in need])
-    codes = [c.strip() for c in str(args.codes).split(",")]
+    codes = [c.strip() for c in str(codes).split(",")]
     if len(codes) != 3:
-        raise MdhInputError(f"--codes {args.codes!r}: three codes (X, Y, Z) are needed")
-    chans = read_isomme_channels(args.isomme, codes)
+        raise MdhInputError(f"--codes {codes!r}: three codes (X, Y, Z) are needed")
+    chans = read_isomme_channels(isomme_path, codes)
     cx = chans[codes[0]]
     for c in chans.values():
         if len(c.values) != len(cx.values) or abs(c.dt_s - cx.dt_s) > 1e-12 or abs(c.time_first_s - cx.time_first_s) > 1e-12:
-            raise MdhInputError(f"{args.isomme}: channels {cx.code} and {c.code} have different time axes")
+            raise MdhInputError(f"{isomme_path}: channels {cx.code} and {c.code} have different time axes")
     a_sens = np.column_stack([to_m_s2(chans[c]) for c in codes])
     if not np.all(np.isfinite(a_sens)):
-        raise MdhInputError(f"{args.isomme}: sensor channels hold NOVALUE samples")
-    cfc = parse_cfc(args.cfc)
-    if cfc is not None:
-        a_sens = cfc_filter(a_sens, 1.0 / cx.dt_s, cfc, axis=0)
+        raise MdhInputError(f"{isomme_path}: sensor channels hold NOVALUE samples")
+    cfc_hz = parse_cfc(cfc)
+    if cfc_hz is not None:
+        a_sens = cfc_filter(a_sens, 1.0 / cx.dt_s, cfc_hz, axis=0)
     t_sens = cx.time_s() * 1000.0
     res_f = np.linalg.norm(a_film, axis=1)
     res_s = np.linalg.norm(a_sens, axis=1)
-    offset, corr = align_by_xcorr(t_film, res_f, t_sens, res_s, args.max_lag_ms)
+    offset, corr = align_by_xcorr(t_film, res_f, t_sens, res_s, max_lag_ms)
     a_s_on_f = np.column_stack([np.interp(t_film + offset, t_sens, a_sens[:, i], left=np.nan, right=np.nan)
                                 for i in range(3)])
     diff = a_film - a_s_on_f
@@ -654,23 +662,19 @@ def compare_command(args):
     report = {
         "offset_ms": offset, "offset_meaning": "sensor time = film time + offset_ms",
         "correlation": corr, "sensor_codes": [chans[c].code for c in codes],
-        "sensor_cfc_hz": cfc, "film_cfc_hz": _film_cfc(kin, m),
+        "sensor_cfc_hz": cfc_hz, "film_cfc_hz": _film_cfc(kin, m),
         "peak_resultant_film_g": float(np.nanmax(res_f)) / G0_M_S2,
         "peak_resultant_sensor_g": float(np.nanmax(res_s_on_f[ok])) / G0_M_S2 if ok.any() else None,
         "rms_difference_g": {a: float(v) / G0_M_S2 for a, v in zip("xyz", rms)},
         "rms_difference_resultant_g": float(np.sqrt(np.nanmean((res_f[ok] - res_s_on_f[ok]) ** 2))) / G0_M_S2 if ok.any() else None,
     }
-    out = Path(args.out)
+    out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     _compare_plot(out / "compare.png", t_film, a_film, a_s_on_f, offset, report)
     with atomic_write(out / "compare.json") as f:
         json.dump(report, f, indent=2)
         f.write("\n")
-    print(f"time offset {offset:+.3f} ms (sensor time = film time + offset), correlation {corr:.4f}")
-    print(f"peak resultant: film {report['peak_resultant_film_g']:.2f} g, sensor {report['peak_resultant_sensor_g']:.2f} g; "
-          f"RMS difference of the resultant {report['rms_difference_resultant_g']:.2f} g")
-    print(f"wrote {out / 'compare.png'} and {out / 'compare.json'}")
-    return 0
+    return report
 
 
 def _film_cfc(kin, m):

@@ -14,8 +14,8 @@ scans), and both closest points are set to one point of the intersection.
 of the point-to-surface distance to the object (vertices are given to the BVH as point
 triangles), for the validation study.
 
-:func:`distance_brute_force` and :func:`vertex_distance_brute_force` are vectorised numpy
-references (every triangle pair), used by the tests; they are O(N*M), for small meshes only.
+:mod:`mdh_core.distance.brute` keeps the brute-force references beside this fast path (every
+triangle pair, vectorised numpy), for the tests; they are O(N*M), for small meshes only.
 """
 
 import multiprocessing
@@ -24,14 +24,11 @@ import tempfile
 
 import numpy as np
 
-from mdh_core.errors import MdhGeometryError, MdhInputError
+from mdh_core.distance.brute import tri_tri_closest
+from mdh_core.errors import MdhInputError
 from mdh_core.geometry.transforms import check_transform
 
-__all__ = [
-    "MODES", "DistanceEngine", "compute_distances", "distance_command",
-    "distance_brute_force", "vertex_distance_brute_force", "closest_points_segments",
-    "available_backends", "default_workers",
-]
+__all__ = ["MODES", "DistanceEngine", "compute_distances", "available_backends", "default_workers"]
 
 MODES = ("exact", "vertices")
 # --- named tolerances and tuning constants, with their units ---------------------------------
@@ -39,10 +36,6 @@ MODES = ("exact", "vertices")
 #: then report exactly 0. Well above the round-off of a triangle distance, far below any
 #: meaningful clearance.
 CONTACT_CHECK_MM = 1e-6
-#: Squared lengths below this are treated as zero in the brute-force segment tests (mm^2).
-_BRUTE_EPS_MM2 = 1e-18
-#: Triangle pairs per chunk in the brute-force references (memory bound, ~100 MB).
-_BRUTE_CHUNK_PAIRS = 200_000
 #: BVHs are built in two processes at once when the meshes have at least this many
 #: triangles in all (below it a process start costs more than it saves).
 PARALLEL_BUILD_MIN_TRIANGLES = 200_000
@@ -376,7 +369,7 @@ class DistanceEngine:
         if self.mode == "vertices":
             return tri_body[0]  # a point triangle: the vertex itself lies on the object
         ov, of = self._objects_vf[name]
-        _, pa, pb = _tri_tri_closest(tri_body[None], ov[of[i_obj]][None])
+        _, pa, pb = tri_tri_closest(tri_body[None], ov[of[i_obj]][None])
         return 0.5 * (pa[0] + pb[0])
 
 
@@ -514,255 +507,3 @@ def _query_all(engine, T, workers, progress):
         k = len(engine.object_names)
         return np.zeros((0, k)), np.zeros((0, k, 3)), np.zeros((0, k, 3))
     return tuple(np.concatenate([r[i] for r in results]) for i in range(3))
-
-
-# ----------------------------------------------------------------------------- mdh distance
-def _curves(rows, several_bodies):
-    """Plot curves ``{label: (frame, time_ms, distance_mm)}`` per (body, object) of a distances table."""
-    curves = {}
-    for body in dict.fromkeys(rows.body):
-        for obj in dict.fromkeys(rows.object):
-            m = (rows.body == body) & (rows.object == obj)
-            if np.any(m):
-                label = f"{body} \u2013 {obj}" if several_bodies else obj
-                curves[label] = (rows.frame[m], rows.time_ms[m], rows.distance_mm[m])
-    return curves
-
-
-def distance_command(case_path, poses_path, out_dir, mode="exact", progress=None, cfc=None, plotter=None):
-    """The ``mdh distance CASE --poses POSES --out DIR`` pipeline.
-
-    Loads the case's body and object meshes (mm), computes every (body, object) distance for
-    every frame with a pose, and writes ``DIR/distances.csv`` (contract table, closest points
-    in ``car``) and ``DIR/min_distance.png`` (distance against time per pair, gaps where a
-    frame has no pose, the minimum marked). ``time_ms`` follows the case:
-    ``first_frame_time_ms + frame * 1000 / fps``.
-
-    Parameters
-    ----------
-    case_path, poses_path, out_dir : path-like
-    mode : {"exact", "vertices"}
-    progress : callable(n_done, n_total), optional
-        Called after each frame of each body.
-    cfc : float, optional
-        Also write ``distances_cfc<CLASS>.csv`` and ``min_distance_cfc<CLASS>.png`` with the
-        distance series CFC-filtered (``mdh_core.crashlab.cfc``); the unfiltered outputs are always written.
-    plotter : mdh_core.show.plotproc.PlotProcess, optional
-        Draws the graphs; default: one started here. The CLI starts it before importing
-        anything heavy, so that matplotlib's import runs on the other core.
-
-    Returns
-    -------
-    mdh_core.io.tables.DistanceRows
-        The rows written (unfiltered).
-
-    Raises
-    ------
-    MdhInputError
-        Bad case, meshes or poses; no body with a mesh and a pose; no objects.
-    """
-    from mdh_core.show.plotproc import PlotProcess
-
-    if mode not in MODES:
-        raise MdhInputError(f"distance mode {mode!r}; use one of {', '.join(MODES)}")
-    if plotter is not None:
-        return _distance_command(case_path, poses_path, out_dir, mode, progress, cfc, plotter)
-    # started first, while this process is small: it imports matplotlib on the other core
-    # while the meshes load and the BVHs are built
-    with PlotProcess() as plotter:
-        return _distance_command(case_path, poses_path, out_dir, mode, progress, cfc, plotter)
-
-
-def _distance_command(case_path, poses_path, out_dir, mode, progress, cfc, plotter):
-    from pathlib import Path
-
-    from mdh_core.io.case import load_case
-    from mdh_core.io.mesh import load_mesh_mm
-    from mdh_core.io.tables import DistanceRows, read_poses, write_distances
-
-    case = load_case(case_path, need_meshes=True)
-    if not case.objects:
-        raise MdhInputError(f"{case.path}: no [objects.*] table: nothing to measure the distance to")
-    poses = read_poses(poses_path)
-    bodies = [b for b in case.bodies.values() if b.mesh is not None]
-    if not bodies:
-        raise MdhInputError(f"{case.path}: no body has a mesh")
-    missing = [b.name for b in bodies if b.name not in poses or len(poses[b.name]) == 0]
-    if len(missing) == len(bodies):
-        raise MdhInputError(f"{poses_path}: no pose rows for body {missing[0]!r} of the case")
-    objects = {name: load_mesh_mm(spec.mesh, name) for name, spec in case.objects.items()}
-    parts = []
-    for body in bodies:
-        if body.name not in poses or len(poses[body.name]) == 0:
-            continue
-        track = poses[body.name]
-        mesh = load_mesh_mm(body.mesh, body.name)
-        parts.append(compute_distances(mesh, objects, track.frame, track.T_car_from_body, mode=mode,
-                                       progress=progress, time_ms=case.time_ms(track.frame),
-                                       body_name=body.name))
-    rows = DistanceRows(*(np.concatenate([getattr(p, fld) for p in parts]) for fld in
-                          ("frame", "time_ms", "body", "object", "distance_mm", "body_xyz_mm", "object_xyz_mm")))
-    out_dir = Path(out_dir)
-    write_distances(out_dir / "distances.csv", rows)
-    curves = _curves(rows, len(bodies) > 1)
-    title = f"Minimum distance ({'exact mesh-mesh' if mode == 'exact' else 'vertex method'})"
-    plotter.plot_min_distance(curves, out_dir / "min_distance.png", title=title)
-    if cfc is not None:
-        from mdh_core.crashlab.cfc import filter_distance_rows, filtered_name
-        frows = filter_distance_rows(rows, case.fps, cfc)
-        write_distances(out_dir / filtered_name("distances.csv", cfc), frows)
-        plotter.plot_min_distance(_curves(frows, len(bodies) > 1), out_dir / filtered_name("min_distance.png", cfc),
-                                  title=f"{title}, CFC {cfc:g}")
-    return rows
-
-
-# ----------------------------------------------------------------------------- brute force
-def closest_points_segments(p1, q1, p2, q2):
-    """Closest points between segments ``p1-q1`` and ``p2-q2`` (vectorised).
-
-    Hand-written (Ericson, *Real-Time Collision Detection*, 5.1.9) because neither numpy nor
-    trimesh offers a vectorised segment-segment distance; tested against dense sampling.
-
-    Parameters
-    ----------
-    p1, q1, p2, q2 : ndarray, shape (N, 3)
-        Segment end points, mm, one frame.
-
-    Returns
-    -------
-    c1, c2 : ndarray, shape (N, 3)
-        Closest point on the first and on the second segment.
-    """
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a = np.einsum("ij,ij->i", d1, d1)
-    e = np.einsum("ij,ij->i", d2, d2)
-    f = np.einsum("ij,ij->i", d2, r)
-    c = np.einsum("ij,ij->i", d1, r)
-    b = np.einsum("ij,ij->i", d1, d2)
-    a_ok, e_ok = a > _BRUTE_EPS_MM2, e > _BRUTE_EPS_MM2
-    a_safe, e_safe = np.where(a_ok, a, 1.0), np.where(e_ok, e, 1.0)
-    denom = a * e - b * b
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(denom > _BRUTE_EPS_MM2 * np.maximum(a * e, 1.0), np.clip((b * f - c * e) / denom, 0, 1), 0.0)
-        t = (b * s + f) / e_safe
-        s = np.where(t < 0, np.clip(-c / a_safe, 0, 1), np.where(t > 1, np.clip((b - c) / a_safe, 0, 1), s))
-        t = np.clip(t, 0, 1)
-    # degenerate segments (points)
-    s = np.where(~a_ok, 0.0, np.where(~e_ok, np.clip(-c / a_safe, 0, 1), s))
-    t = np.where(~e_ok, 0.0, np.where(~a_ok, np.clip(f / e_safe, 0, 1), t))
-    return p1 + d1 * s[:, None], p2 + d2 * t[:, None]
-
-
-def _segment_triangle_hits(p, q, tri):
-    """Intersection of segments ``p-q`` (N,3) with triangles (N,3,3): (hit (N,), point (N,3))."""
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    n = np.cross(b - a, c - a)
-    dp = np.einsum("ij,ij->i", n, p - a)
-    dq = np.einsum("ij,ij->i", n, q - a)
-    crosses = (dp * dq <= 0) & (dp != dq)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(crosses, dp / np.where(dp != dq, dp - dq, 1.0), 0.0)
-    x = p + (q - p) * s[:, None]
-    inside = np.ones(len(p), dtype=bool)
-    for u, v in ((a, b), (b, c), (c, a)):
-        inside &= np.einsum("ij,ij->i", np.cross(v - u, x - u), n) >= 0
-    return crosses & inside, x
-
-
-def _tri_tri_closest(ta, tb):
-    """Closest points of triangle pairs ta (N,3,3), tb (N,3,3): (d (N,), pa (N,3), pb (N,3))."""
-    import trimesh  # lazily: importing mdh_core.distance.engine stays light (trimesh costs ~0.4 s)
-
-    cand_a, cand_b = [], []
-    for k in range(3):  # vertex of A to triangle B, vertex of B to triangle A
-        cand_a.append(ta[:, k]); cand_b.append(trimesh.triangles.closest_point(tb, ta[:, k]))
-        cand_a.append(trimesh.triangles.closest_point(ta, tb[:, k])); cand_b.append(tb[:, k])
-    for i in range(3):  # edge-edge
-        for j in range(3):
-            ca, cb = closest_points_segments(ta[:, i], ta[:, (i + 1) % 3], tb[:, j], tb[:, (j + 1) % 3])
-            cand_a.append(ca); cand_b.append(cb)
-    pa, pb = np.stack(cand_a, 1), np.stack(cand_b, 1)  # (N, 15, 3)
-    dist = np.linalg.norm(pa - pb, axis=2)
-    for k in range(3):  # an edge piercing the other triangle: distance 0
-        for e, t in ((ta, tb), (tb, ta)):
-            hit, x = _segment_triangle_hits(e[:, k], e[:, (k + 1) % 3], t)
-            pa = np.concatenate([pa, x[:, None]], 1)
-            pb = np.concatenate([pb, x[:, None]], 1)
-            dist = np.concatenate([dist, np.where(hit, 0.0, np.inf)[:, None]], 1)
-    best = np.argmin(dist, axis=1)
-    r = np.arange(len(ta))
-    return dist[r, best], pa[r, best], pb[r, best]
-
-
-def distance_brute_force(vertices_a, faces_a, vertices_b, faces_b):
-    """Exact minimum distance between two triangle meshes by testing every triangle pair.
-
-    The reference for :class:`DistanceEngine` (O(N*M): small meshes only). For two
-    triangles the minimum is at a vertex-triangle or edge-edge pair, or 0 where an edge
-    pierces the other triangle.
-
-    Parameters
-    ----------
-    vertices_a : ndarray, shape (Va, 3)
-    faces_a : ndarray of int, shape (Fa, 3)
-    vertices_b : ndarray, shape (Vb, 3)
-    faces_b : ndarray of int, shape (Fb, 3)
-        Both meshes in the same frame, mm.
-
-    Returns
-    -------
-    distance_mm : float
-        >= 0; 0 where the surfaces intersect.
-    pt_a_mm, pt_b_mm : ndarray, shape (3,)
-        Closest points on mesh A and on mesh B (same frame as the input).
-    """
-    ta = np.asarray(vertices_a, float)[np.asarray(faces_a)]
-    tb = np.asarray(vertices_b, float)[np.asarray(faces_b)]
-    if len(ta) == 0 or len(tb) == 0:
-        raise MdhGeometryError("distance_brute_force: a mesh has no triangles")
-    rows = max(1, _BRUTE_CHUNK_PAIRS // len(tb))
-    best = (np.inf, None, None)
-    for i0 in range(0, len(ta), rows):
-        chunk = ta[i0:i0 + rows]
-        a = np.repeat(chunk, len(tb), axis=0)
-        b = np.tile(tb, (len(chunk), 1, 1))
-        d, pa, pb = _tri_tri_closest(a, b)
-        k = int(np.argmin(d))
-        if d[k] < best[0]:
-            best = (float(d[k]), pa[k], pb[k])
-    return best
-
-
-def vertex_distance_brute_force(points, vertices_b, faces_b):
-    """Paper's vertex method by brute force: min over points of the distance to mesh B.
-
-    Parameters
-    ----------
-    points : ndarray, shape (N, 3)
-        e.g. the head's vertices moved into ``car``, mm.
-    vertices_b, faces_b : ndarray, shapes (V, 3), (F, 3)
-        Mesh B in the same frame.
-
-    Returns
-    -------
-    distance_mm : float
-    pt_mm : ndarray (3,)
-        The vertex achieving the minimum.
-    pt_b_mm : ndarray (3,)
-        Its closest point on mesh B.
-    """
-    import trimesh
-
-    pts = np.asarray(points, float).reshape(-1, 3)
-    tb = np.asarray(vertices_b, float)[np.asarray(faces_b)]
-    rows = max(1, _BRUTE_CHUNK_PAIRS // len(tb))
-    best = (np.inf, None, None)
-    for i0 in range(0, len(pts), rows):
-        chunk = pts[i0:i0 + rows]
-        p = np.repeat(chunk, len(tb), axis=0)
-        c = trimesh.triangles.closest_point(np.tile(tb, (len(chunk), 1, 1)), p)
-        d = np.linalg.norm(p - c, axis=1)
-        k = int(np.argmin(d))
-        if d[k] < best[0]:
-            best = (float(d[k]), p[k], c[k])
-    return best

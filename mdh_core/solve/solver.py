@@ -22,7 +22,6 @@ from mdh_core.tolerances import MIN_POINTS_6DOF, MIN_POINTS_PNP, MIN_STEREO_ANGL
 from mdh_core.geometry.transforms import check_not_collinear, invert_transform, rigid_fit, transform_from
 from mdh_core.geometry.triangulate import triangulate_points
 
-POSE_EXTRA_COLUMNS = ("rms_px", "sigma_mm", "sigma_deg", "n_obs")
 ESTIMATORS = ("joint", "two_step")
 
 
@@ -355,37 +354,3 @@ def _two_step(obs, cam_res, body_ok, K, dist, B, C, F, prog):
                 ok[f, b] = False
     return JointResult(cam_res.T_cam_from_car, Tb, cam_res.cam_ok, ok, np.full((F, B, 6, 6), np.nan), rms,
                        cam_res.cam_rms_px, np.ones(len(obs), dtype=bool), cam_res.sigma_px)
-
-
-def write_solve_outputs(out_dir, res, cfc=None):
-    """Write ``poses.csv`` and ``cameras.csv`` (contract tables with the extra columns) and, when a
-    CFC class is given, ``poses_cfc<CLASS>.csv`` (the unfiltered poses are always written).
-
-    Returns
-    -------
-    names : list of str
-        The files written, in ``out_dir``.
-    """
-    from pathlib import Path
-
-    from mdh_core.io.tables import write_camera_poses, write_poses
-
-    out = Path(out_dir)
-    write_poses(out / "poses.csv", res.bodies, POSE_EXTRA_COLUMNS)
-    write_camera_poses(out / "cameras.csv", res.cameras, ("rms_px",))
-    names = ["poses.csv", "cameras.csv"]
-    if cfc is not None:
-        from mdh_core.crashlab.cfc import filter_poses, filtered_name
-
-        filt = []
-        for b in res.bodies:
-            if len(b) == 0:
-                continue
-            Tf = filter_poses(b.T_car_from_body, b.time_ms, cfc)
-            ok = np.isfinite(Tf[:, 0, 0])
-            filt.append(PoseTrack(b.name, b.frame[ok], Tf[ok], b.time_ms[ok],
-                                  {"cfc_hz": np.full(ok.sum(), float(cfc))}))
-        names.append(filtered_name("poses.csv", cfc))
-        write_poses(out / names[-1], filt, ("cfc_hz",))
-    return names
-

@@ -1,0 +1,137 @@
+"""``summary.json`` of a run: minima per object with their 1-sigma, tracking and solve figures.
+
+One writer for ``mdh run`` and ``mdh batch run`` (also ``--from-tracks``), and the one-screen
+text ``mdh run`` prints.
+"""
+
+import numpy as np
+
+
+def distance_sigma_mm(cov_6x6, T_car_from_body, p_body_car, p_obj_car):
+    """1-sigma of a minimum distance from the body pose covariance (first order).
+
+    The distance changes with the body perturbation ``(w, v)`` (rotation about the body origin,
+    origin displacement, both in ``car``) by ``n . (w x (p - t) + v)``, ``n`` the unit vector
+    from the object's closest point to the body's, ``p`` the body's closest point, ``t`` the body
+    origin: ``g = [ (p - t) x n, n ]``, ``sigma^2 = g^T C g``.
+
+    Parameters
+    ----------
+    cov_6x6 : ndarray (6, 6)
+        Pose covariance, rotation (rad^2) then translation (mm^2), in ``car``.
+    T_car_from_body : ndarray (4, 4)
+    p_body_car, p_obj_car : ndarray (3,)
+        The closest points in ``car``, mm.
+
+    Returns
+    -------
+    float (mm), NaN when the points coincide or the covariance is unknown
+    """
+    d = np.asarray(p_body_car, float) - np.asarray(p_obj_car, float)
+    L = np.linalg.norm(d)
+    if L < 1e-9 or not np.all(np.isfinite(cov_6x6)):
+        return float("nan")
+    n = d / L
+    g = np.concatenate([np.cross(np.asarray(p_body_car, float) - T_car_from_body[:3, 3], n), n])
+    return float(np.sqrt(max(g @ cov_6x6 @ g, 0.0)))
+
+
+def objects_summary(rows, solution):
+    """Per object: minimum distance, its frame and time, closest points and 1-sigma.
+
+    Parameters
+    ----------
+    rows : mdh_core.io.tables.DistanceRows
+    solution : mdh_core.solve.solver.SolveResult
+        Its ``bodies`` (poses) and ``covariances`` give the 1-sigma.
+
+    Returns
+    -------
+    dict object -> dict (``body``, ``min_distance_mm``, ``frame``, ``time_ms``,
+    ``body_point_car_mm``, ``object_point_car_mm``, ``sigma_mm``)
+    """
+    out = {}
+    pose_by_body = {b.name: b for b in solution.bodies}
+    for body, obj in dict.fromkeys(zip(rows.body, rows.object)):
+        m = (rows.body == body) & (rows.object == obj)
+        i = int(np.argmin(np.where(m, rows.distance_mm, np.inf)))
+        pb = pose_by_body[body]
+        fi = int(np.flatnonzero(pb.frame == rows.frame[i])[0])
+        out[obj] = {
+            "body": body, "min_distance_mm": float(rows.distance_mm[i]), "frame": int(rows.frame[i]),
+            "time_ms": float(rows.time_ms[i]), "body_point_car_mm": rows.body_xyz_mm[i].tolist(),
+            "object_point_car_mm": rows.object_xyz_mm[i].tolist(),
+            "sigma_mm": distance_sigma_mm(solution.covariances[body][fi], pb.T_car_from_body[fi],
+                                          rows.body_xyz_mm[i], rows.object_xyz_mm[i]),
+        }
+    return out
+
+
+def bodies_summary(solution):
+    """Per body: frames solved, median reprojection RMS (px) and median position sigma (mm)."""
+    return {b.name: {"frames_solved": int(len(b)),
+                     "median_rms_px": float(np.nanmedian(b.extra["rms_px"])) if len(b) else None,
+                     "median_sigma_mm": float(np.nanmedian(b.extra["sigma_mm"])) if len(b) else None}
+            for b in solution.bodies}
+
+
+def tracking_summary(tracks, seeds, n_frames_by_camera):
+    """Per camera: rows, mean quality, targets seeded, target-frames lost after their seed.
+
+    Parameters
+    ----------
+    tracks, seeds : mdh_core.io.tables.Tracks
+    n_frames_by_camera : dict camera -> int
+        Frames of each camera's video.
+    """
+    out = {}
+    for cam in sorted(set(seeds.camera)):
+        m = tracks.camera == cam
+        ms = seeds.camera == cam
+        n = n_frames_by_camera.get(cam)
+        lost = 0
+        for t, f0 in zip(seeds.target[ms], seeds.frame[ms]):
+            seen = np.count_nonzero(m & (tracks.target == t))
+            if n is not None:
+                lost += max(0, int(n - f0) - seen)
+        q = tracks.quality[m]
+        out[cam] = {"rows": int(m.sum()), "targets_seeded": int(ms.sum()),
+                    "mean_quality": float(np.nanmean(q)) if m.any() else None,
+                    "lost_target_frames": int(lost)}
+    return out
+
+
+def given_tracks_summary(tracks):
+    """Per camera, for tracks given rather than tracked (``--from-tracks``): the targets in the
+    tracks count as seeded; without the video the target-frames lost are unknown (None)."""
+    out = {}
+    for cam in sorted(set(tracks.camera)):
+        m = tracks.camera == cam
+        q = tracks.quality[m]
+        out[cam] = {"rows": int(m.sum()), "targets_seeded": int(len(set(tracks.target[m]))),
+                    "mean_quality": float(np.nanmean(q)) if np.isfinite(q).any() else None,
+                    "lost_target_frames": None}
+    return out
+
+
+def format_summary(summary, out_dir):
+    """The one-screen summary printed at the end of ``mdh run``."""
+    lines = ["", "minimum distance per object"]
+    for obj, v in summary["objects"].items():
+        lines.append(f"  {obj:<22}{v['min_distance_mm']:8.2f} mm +- {v['sigma_mm']:.2f} (1 sigma) "
+                     f"at {v['time_ms']:.1f} ms (frame {v['frame']})")
+    lines.append("tracking per camera")
+    for cam, v in summary["cameras"].items():
+        q = "-" if v["mean_quality"] is None else f"{v['mean_quality']:.3f}"
+        lines.append(f"  {cam:<22}{v['rows']:7d} rows, {v['targets_seeded']} targets, mean quality {q}, "
+                     f"{v['lost_target_frames']} target-frames lost")
+    for b, v in summary["bodies"].items():
+        lines.append(f"body {b}: {v['frames_solved']} frames solved, median rms {v['median_rms_px']:.3f} px, "
+                     f"median sigma {v['median_sigma_mm']:.3f} mm")
+    for w in summary.get("warnings", []):
+        lines.append(f"warning: {w}")
+    t = summary["timings_s"]
+    lines.append("time: " + ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in t.items()))
+    lines.append(f"outputs in {out_dir}/: tracks.csv poses.csv cameras.csv distances.csv min_distance.png "
+                 f"animation.gif overlay.mp4 {summary.get('kinematics', '')} summary.json")
+    return "\n".join(lines)
