@@ -244,10 +244,10 @@ def test_bvh_hand_over_folder(monkeypatch, tmp_path):
 
     import mdh_core.distance.engine as dist
     if dist.os.access("/dev/shm", dist.os.W_OK):
-        assert dist._scratch_dir(1000) == "/dev/shm"
-        assert dist._scratch_dir(10**15) is None          # more than it can hold
-    monkeypatch.setattr(dist, "_SHM", str(tmp_path / "no_such_folder"))
-    assert dist._scratch_dir(1000) is None
+        assert dist.bvh_scratch_dir(1000) == "/dev/shm"
+        assert dist.bvh_scratch_dir(10**15) is None          # more than it can hold
+    monkeypatch.setattr(dist, "SHM_DIR", str(tmp_path / "no_such_folder"))
+    assert dist.bvh_scratch_dir(1000) is None
     monkeypatch.setattr(dist, "PARALLEL_BUILD_MIN_TRIANGLES", 0)
     used = []
     real = tempfile.TemporaryDirectory
@@ -297,16 +297,16 @@ def test_bad_inputs():
 
 
 def test_morton_order_is_a_permutation_and_changes_no_distance():
-    from mdh_core.distance.engine import _faces_in_morton_order, _spread_bits_10
+    from mdh_core.distance.engine import faces_in_morton_order, spread_bits_10
 
     x = np.arange(1024)
-    y = _spread_bits_10(x).astype(np.int64)
+    y = spread_bits_10(x).astype(np.int64)
     for i in range(10):  # bit i of x lands on bit 3i
         np.testing.assert_array_equal((y >> (3 * i)) & 1, (x >> i) & 1)
     rng = np.random.default_rng(0)
     body = trimesh.creation.icosphere(subdivisions=2, radius=30.0)
     shuffled = trimesh.Trimesh(body.vertices, body.faces[rng.permutation(len(body.faces))], process=False)
-    f = _faces_in_morton_order(np.asarray(shuffled.vertices), np.asarray(shuffled.faces))
+    f = faces_in_morton_order(np.asarray(shuffled.vertices), np.asarray(shuffled.faces))
     assert sorted(map(tuple, f)) == sorted(map(tuple, shuffled.faces))
     p = np.asarray(shuffled.vertices)[f[:, 0]]
     jumps_sorted = np.linalg.norm(np.diff(p, axis=0), axis=1).mean()

@@ -7,7 +7,7 @@ import pytest
 from mdh_core.geometry.camera import Camera, project_car_points
 from mdh_core.io.case import BodySpec, CameraSpec, Case, TrackingSpec
 from mdh_core.errors import MdhGeometryError
-from mdh_core.solve.pose import Observations, _Problem, _residuals_jacobians, enough_observations
+from mdh_core.solve.pose import Observations, JointProblem, residuals_jacobians, enough_observations
 from mdh_core.solve.solver import solve_case
 from mdh_core.io.tables import PointSet, Tracks
 from mdh_core.geometry.transforms import (apply_transform, invert_transform, rotation_angle_deg, transform_from,
@@ -98,18 +98,18 @@ def test_jacobians_against_finite_differences():
     from mdh_core.solve.solver import build_observations
     frames = np.unique(tracks.frame)
     obs, _, _ = build_observations(case, tracks, frames)
-    prob = _Problem(obs, 2, 2, 1, np.array([True, True]))
+    prob = JointProblem(obs, 2, 2, 1, np.array([True, True]))
     Tc = invert_transform(np.stack(T_cams, axis=1))
     Tb = T_head[:, None]
-    r0, Jc, Jb = _residuals_jacobians(prob, Tc, Tb, [K, K], [DIST, DIST])
-    from mdh_core.solve.pose import _apply_step
+    r0, Jc, Jb = residuals_jacobians(prob, Tc, Tb, [K, K], [DIST, DIST])
+    from mdh_core.solve.pose import apply_step
     eps = 1e-6
     for k in range(prob.P):
         d = np.zeros((2, prob.P))
         d[:, k] = eps
-        rp = _residuals_jacobians(prob, *_apply_step(prob, Tc, Tb, d), [K, K], [DIST, DIST])[0]
+        rp = residuals_jacobians(prob, *apply_step(prob, Tc, Tb, d), [K, K], [DIST, DIST])[0]
         d[:, k] = -eps
-        rm = _residuals_jacobians(prob, *_apply_step(prob, Tc, Tb, d), [K, K], [DIST, DIST])[0]
+        rm = residuals_jacobians(prob, *apply_step(prob, Tc, Tb, d), [K, K], [DIST, DIST])[0]
         num = (rp - rm) / (2 * eps)
         slot, j = divmod(k, 6)
         J = np.where((prob.s_cam == slot)[:, None], Jc[:, :, j], 0) + np.where((prob.s_body == slot)[:, None], Jb[:, :, j], 0)

@@ -186,7 +186,7 @@ def _mesh_arrays(mesh, what):
     return v, f.astype(np.int64)
 
 
-def _spread_bits_10(x):
+def spread_bits_10(x):
     """Spread the low 10 bits of each integer in ``x`` so that two zero bits follow each bit."""
     x = np.asarray(x, dtype=np.uint32) & 0x3FF
     x = (x | (x << 16)) & 0x30000FF
@@ -195,10 +195,10 @@ def _spread_bits_10(x):
     return (x | (x << 2)) & 0x9249249
 
 
-_MORTON_LUT = _spread_bits_10(np.arange(1024))
+_MORTON_LUT = spread_bits_10(np.arange(1024))
 
 
-def _faces_in_morton_order(vertices, faces):
+def faces_in_morton_order(vertices, faces):
     """``faces`` sorted by the Morton (Z-order) code of their first vertex on a 1024^3 grid.
 
     Neighbouring leaves of the BVH then sit close together in memory, which makes the
@@ -234,19 +234,19 @@ def _start(process):
 
 #: Size of a saved coal OBBRSS BVH per triangle (measured: 608 bytes), with a margin.
 _BVH_BYTES_PER_TRIANGLE = 800
-_SHM = "/dev/shm"
+SHM_DIR = "/dev/shm"
 
 
-def _scratch_dir(n_triangles):
+def bvh_scratch_dir(n_triangles):
     """Folder for handing BVHs between processes: RAM-backed /dev/shm when it has room
     (saving there is 3x faster than on disk), else the default temporary folder."""
     try:
-        st = os.statvfs(_SHM)
+        st = os.statvfs(SHM_DIR)
     except (AttributeError, OSError):
         return None
-    if not os.access(_SHM, os.W_OK) or st.f_bavail * st.f_frsize < 2 * _BVH_BYTES_PER_TRIANGLE * n_triangles:
+    if not os.access(SHM_DIR, os.W_OK) or st.f_bavail * st.f_frsize < 2 * _BVH_BYTES_PER_TRIANGLE * n_triangles:
         return None
-    return _SHM
+    return SHM_DIR
 
 
 def _build_all(backend, meshes, workers):
@@ -266,7 +266,7 @@ def _build_all(backend, meshes, workers):
         (mine if load[0] <= load[1] else theirs).append(i)
         load[0 if load[0] <= load[1] else 1] += sizes[i]
     models = [None] * len(meshes)
-    with tempfile.TemporaryDirectory(prefix="mdh_bvh_", dir=_scratch_dir(sum(sizes[i] for i in theirs))) as tmp:
+    with tempfile.TemporaryDirectory(prefix="mdh_bvh_", dir=bvh_scratch_dir(sum(sizes[i] for i in theirs))) as tmp:
         paths = [os.path.join(tmp, f"{i}.bvh") for i in theirs]
         child = ctx.Process(target=_build_and_save, args=(backend.name, [meshes[i] for i in theirs], paths))
         started = _start(child)
@@ -315,11 +315,11 @@ class DistanceEngine:
             idx = np.arange(len(v), dtype=np.int64)
             f = np.column_stack([idx, idx, idx])
         # faces in Morton order: the triangle ids returned by contact queries index these
-        self._body_vf = (v, _faces_in_morton_order(v, f))
+        self._body_vf = (v, faces_in_morton_order(v, f))
         self._objects_vf = {}
         for name, mesh in object_meshes.items():
             ov, of = _mesh_arrays(mesh, f"object {name!r} mesh")
-            self._objects_vf[str(name)] = (ov, _faces_in_morton_order(ov, of))
+            self._objects_vf[str(name)] = (ov, faces_in_morton_order(ov, of))
         models = _build_all(self._backend, [self._body_vf, *self._objects_vf.values()],
                             default_workers() if workers is None else int(workers))
         self._body = models[0]

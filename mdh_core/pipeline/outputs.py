@@ -120,11 +120,12 @@ def write_distance_outputs(out_dir, case, rows, plotter, mode="exact", cfc=None)
     mode : {"exact", "vertices"}
         Names the method in the graph's title.
     cfc : float, optional
+        Also the ``_cfc<CLASS>`` table and graph of the filtered series.
 
     Returns
     -------
-    names : list of str
-        The files written, in ``out_dir``.
+    list of str
+        ``distances.csv``, ``min_distance.png`` and the filtered pair's names, all in ``out_dir``.
     """
     from mdh_core.crashlab.cfc import filtered_name
     from mdh_core.distance.stage import distance_curves

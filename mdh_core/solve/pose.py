@@ -122,8 +122,20 @@ def _skew(p):
     return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2)
 
 
-class _Problem:
-    """Index bookkeeping for the batched normal equations."""
+class JointProblem:
+    """Index bookkeeping of the joint estimator's batched normal equations.
+
+    Parameters
+    ----------
+    obs : Observations
+        Every observation of the batch (car targets have ``body == -1``).
+    n_frames, n_cams, n_bodies : int
+    cam_free : ndarray of bool, shape (n_cams,)
+        Cameras whose ``T_cam_from_car`` is estimated per frame (dynamic); the others are fixed.
+
+    Each frame has ``n_slots`` parameter slots of 6 (rotation vector in rad, translation in mm):
+    one per free camera, then one per body.
+    """
 
     def __init__(self, obs, n_frames, n_cams, n_bodies, cam_free):
         self.obs = obs
@@ -144,8 +156,25 @@ class _Problem:
         self.m_max = int(counts.max(initial=1))
 
 
-def _residuals_jacobians(prob, T_cam_from_car, T_car_from_body, K, dist):
-    """Residuals (M, 2) and Jacobian blocks for the camera slot and the body slot (M, 2, 6)."""
+def residuals_jacobians(prob, T_cam_from_car, T_car_from_body, K, dist):
+    """Reprojection residuals and their Jacobian blocks.
+
+    Parameters
+    ----------
+    prob : JointProblem
+    T_cam_from_car : ndarray, shape (F, C, 4, 4)
+    T_car_from_body : ndarray, shape (F, B, 4, 4)
+    K, dist : list of per-camera intrinsics (3, 3) and distortion coefficients
+
+    Returns
+    -------
+    r : ndarray, shape (M, 2)
+        Projected minus measured image position, px.
+    J_cam, J_body : ndarray, shape (M, 2, 6)
+        d r / d (rotation vector, translation) of the observation's camera slot (left perturbation
+        in ``cam``) and body slot (rotation about the body origin, then translation, in ``car``);
+        zero where the slot is fixed or absent.
+    """
     o = prob.obs
     is_body = o.body >= 0
     if prob.B:
@@ -209,7 +238,9 @@ def _huber_weights(r, robust):
     return np.where(n > HUBER_PX, HUBER_PX / np.maximum(n, 1e-300), 1.0)
 
 
-def _apply_step(prob, T_cam_from_car, T_car_from_body, delta):
+def apply_step(prob, T_cam_from_car, T_car_from_body, delta):
+    """Poses after a step ``delta`` (F, 6 * n_slots): each slot's left perturbation
+    ``exp([w]) T``, ``T[:3, 3] + v`` (rad, mm); returns new ``(T_cam_from_car, T_car_from_body)``."""
     Tc = T_cam_from_car.copy()
     Tb = T_car_from_body.copy()
     for c in range(prob.C):
@@ -244,7 +275,7 @@ def _lm(prob, Tc, Tb, K, dist, active, robust, n_iter):
     """Batched Levenberg-Marquardt; returns poses, final residuals, Jacobians and weights."""
     F, P = prob.F, prob.P
     lam = np.full(F, LM_LAMBDA0)
-    r, Jc, Jb = _residuals_jacobians(prob, Tc, Tb, K, dist)
+    r, Jc, Jb = residuals_jacobians(prob, Tc, Tb, K, dist)
     w = _huber_weights(r, robust)
     cost = _cost_per_frame(prob, r, w)
     eye = np.eye(P)
@@ -256,8 +287,8 @@ def _lm(prob, Tc, Tb, K, dist, active, robust, n_iter):
         scale = np.where(active, np.maximum(d, 1e-12), 1.0)
         A = H + (lam[:, None] * scale)[:, :, None] * eye + np.where(active, 0.0, 1.0)[:, :, None] * eye
         delta = -np.linalg.solve(A, g[:, :, None])[:, :, 0]
-        Tc_n, Tb_n = _apply_step(prob, Tc, Tb, delta)
-        r_n, Jc_n, Jb_n = _residuals_jacobians(prob, Tc_n, Tb_n, K, dist)
+        Tc_n, Tb_n = apply_step(prob, Tc, Tb, delta)
+        r_n, Jc_n, Jb_n = residuals_jacobians(prob, Tc_n, Tb_n, K, dist)
         w_n = _huber_weights(r_n, robust)
         cost_n = _cost_per_frame(prob, r_n, w_n)
         better = cost_n <= cost * (1 + 1e-12)
@@ -323,7 +354,7 @@ def solve_joint(obs, T_cam_from_car0, T_car_from_body0, cam_free, cam_ok, body_o
     Tb = np.array(T_car_from_body0, dtype=float)
     for stage in ("robust", "polish"):
         sub = obs.select(inlier)
-        prob = _Problem(sub, F, C, B, cam_free)
+        prob = JointProblem(sub, F, C, B, cam_free)
         active = _active_slot_mask(prob, cam_ok, body_ok)
         Tc, Tb, r, Jc, Jb, w = _lm(prob, Tc, Tb, K, dist, active,
                                    robust=(stage == "robust"), n_iter=n_iter)
