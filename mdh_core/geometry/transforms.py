@@ -1,13 +1,14 @@
 """Rigid transforms, quaternions (scalar first) and the Kabsch/Umeyama rigid fit.
 
 All transforms are 4x4 homogeneous matrices named ``T_a_from_b``: ``p_a = T_a_from_b @ p_b``.
-Rotation maths is delegated to :class:`scipy.spatial.transform.Rotation`; this module adds
-the project's conventions (scalar-first quaternions with ``qw >= 0``, batched 4x4 matrices)
-and validators.
+Rotation maths is closed-form numpy (no scipy: this module is part of the contract layer the
+Blender add-on vendors): the same operations, in the same order, as
+:class:`scipy.spatial.transform.Rotation`, which the tests use as the independent reference.
+On top: the project's conventions (scalar-first quaternions with ``qw >= 0``, batched 4x4
+matrices) and validators.
 """
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from mdh_core.errors import MdhGeometryError, MdhInputError
 from mdh_core.tolerances import ROTATION_ORTHONORMAL_TOL
@@ -134,20 +135,104 @@ def apply_transform(T, pts):
     return np.einsum("fij,fnj->fni", R, pts) + t[:, None, :]
 
 
+def _quat_xyzw_from_matrix(R):
+    """Unit quaternions ``(x, y, z, w)`` of rotation matrices, shape (N, 3, 3) -> (N, 4).
+
+    Markley's branch choice: the largest of ``R_00, R_11, R_22, trace`` decides which
+    quaternion component is computed from a diagonal sum (never a difference of nearly equal
+    numbers), the others from off-diagonal sums and differences; then one normalisation.
+    Matrices that are not orthonormal to ``1e-12`` (off-diagonal of ``R R^T``) are first
+    replaced by their nearest rotation ``U V^T``. Same operations in the same order as
+    :meth:`scipy.spatial.transform.Rotation.from_matrix`, so the results are bit-identical.
+    """
+    R = np.array(R, dtype=float)
+    if np.any(np.linalg.det(R) <= 0):
+        raise MdhInputError("rotation matrix with a non-positive determinant (not a proper rotation)")
+    gram = R @ np.swapaxes(R, -1, -2)
+    orthogonal = np.all(np.isclose(gram, np.eye(3), atol=1e-12), axis=(-2, -1))
+    if not np.all(orthogonal):
+        U, _, Vt = np.linalg.svd(R[~orthogonal], full_matrices=False)
+        R[~orthogonal] = U @ Vt
+    tr = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
+    choice = np.argmax(np.stack([R[:, 0, 0], R[:, 1, 1], R[:, 2, 2], tr], axis=-1), axis=-1)
+    r = lambda i, j: R[:, i, j]  # noqa: E731
+    branches = (
+        (1 - tr + 2 * r(0, 0), r(1, 0) + r(0, 1), r(2, 0) + r(0, 2), r(2, 1) - r(1, 2)),
+        (r(1, 0) + r(0, 1), 1 - tr + 2 * r(1, 1), r(2, 1) + r(1, 2), r(0, 2) - r(2, 0)),
+        (r(2, 0) + r(0, 2), r(2, 1) + r(1, 2), 1 - tr + 2 * r(2, 2), r(1, 0) - r(0, 1)),
+        (r(2, 1) - r(1, 2), r(0, 2) - r(2, 0), r(1, 0) - r(0, 1), 1 + tr),
+    )
+    q = np.empty((len(R), 4))
+    for b, comps in enumerate(branches):
+        m = choice == b
+        q[m] = np.stack(comps, axis=-1)[m]
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def _matrix_from_quat_xyzw(q):
+    """Rotation matrices of unit quaternions ``(x, y, z, w)``, shape (N, 4) -> (N, 3, 3)."""
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    return np.stack([
+        x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw),
+        2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw),
+        2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2,
+    ], axis=-1).reshape(-1, 3, 3)
+
+
+def _quat_xyzw_from_rotvec(rotvec):
+    """Unit quaternions ``(x, y, z, w)`` of rotation vectors (rad), shape (N, 3) -> (N, 4).
+
+    ``q = (sin(a/2) / a * rotvec, cos(a/2))`` with ``a = |rotvec|``; below ``a = 1e-3`` the
+    Taylor series ``1/2 - a^2/48 + a^4/3840`` replaces ``sin(a/2) / a`` (no 0/0).
+    """
+    angle = np.linalg.norm(rotvec, axis=-1, keepdims=True)
+    small = angle <= 1e-3
+    angle2 = angle**2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(small, 0.5 - angle2 / 48 + angle2**2 / 3840, np.sin(angle / 2) / angle)
+    return np.concatenate([rotvec * scale, np.cos(angle / 2)], axis=-1)
+
+
+def _rotvec_from_quat_xyzw(q):
+    """Rotation vectors (rad, angle in [0, pi]) of unit quaternions ``(x, y, z, w)``, (N, 4) -> (N, 3).
+
+    ``rotvec = a / sin(a/2) * (x, y, z)`` with ``a = 2 atan2(|xyz|, w)`` after choosing the
+    sign with ``w >= 0``; below ``a = 1e-3`` the series ``2 + a^2/12 + 7 a^4/2880``.
+    """
+    flip = q[:, 3] < 0
+    zero_w = q[:, 3] == 0
+    flip |= zero_w & (q[:, 0] < 0)
+    zero_wx = zero_w & (q[:, 0] == 0)
+    flip |= zero_wx & (q[:, 1] < 0)
+    flip |= zero_wx & (q[:, 1] == 0) & (q[:, 2] < 0)
+    q = np.where(flip[:, None], -q, q)
+    angle = 2 * np.arctan2(np.linalg.norm(q[:, :3], axis=-1, keepdims=True), q[:, 3:])
+    small = angle <= 1e-3
+    angle2 = angle**2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(small, 2 + angle2 / 12 + 7 * angle2**2 / 2880, angle / np.sin(angle / 2.0))
+    return scale * q[:, :3]
+
+
 def quat_from_matrix(R):
     """Unit quaternions ``(qw, qx, qy, qz)``, scalar first, ``qw >= 0``.
+
+    Closed form (Markley's robust branch choice, see :func:`_quat_xyzw_from_matrix`);
+    equal to scipy's ``Rotation.from_matrix(R).as_quat()`` reordered, bit for bit.
 
     Parameters
     ----------
     R : array-like, shape (..., 3, 3)
+        Rotation matrices (not exactly orthonormal ones are first made so, with an SVD).
 
     Returns
     -------
     q : ndarray, shape (..., 4)
     """
     R = np.asarray(R, dtype=float)
-    flat = R.reshape(-1, 3, 3)
-    q_xyzw = Rotation.from_matrix(flat).as_quat()
+    q_xyzw = _quat_xyzw_from_matrix(R.reshape(-1, 3, 3))
     q = np.concatenate([q_xyzw[:, 3:], q_xyzw[:, :3]], axis=1)
     q[q[:, 0] < 0] *= -1.0
     return q.reshape(R.shape[:-2] + (4,))
@@ -158,15 +243,18 @@ def matrix_from_quat(q):
 
     Parameters
     ----------
-    q : array-like, shape (..., 4)  ``(qw, qx, qy, qz)``
+    q : array-like, shape (..., 4)  ``(qw, qx, qy, qz)``, not all zero
 
     Returns
     -------
     R : ndarray, shape (..., 3, 3)
     """
     q = np.asarray(q, dtype=float)
-    flat = q.reshape(-1, 4)
-    R = Rotation.from_quat(flat[:, [1, 2, 3, 0]]).as_matrix()
+    flat = q.reshape(-1, 4)[:, [1, 2, 3, 0]]
+    norm = np.linalg.norm(flat, axis=-1, keepdims=True)
+    if np.any(norm == 0):
+        raise MdhInputError("quaternion (0, 0, 0, 0) is not a rotation")
+    R = _matrix_from_quat_xyzw(flat / norm)
     return R.reshape(q.shape[:-1] + (3, 3))
 
 
@@ -182,17 +270,22 @@ def quat_xyz_from_transform(T):
 
 
 def transform_from_rotvec_xyz(rotvec_rad, xyz_mm):
-    """``T`` from rotation vectors (axis * angle, rad) and translations, shapes (..., 3), (..., 3)."""
+    """``T`` from rotation vectors (axis * angle, rad) and translations, shapes (..., 3), (..., 3).
+
+    Rodrigues' formula written through the half-angle quaternion, with a Taylor series below
+    1e-3 rad (see :func:`_quat_xyzw_from_rotvec`).
+    """
     rotvec_rad = np.asarray(rotvec_rad, dtype=float)
-    R = Rotation.from_rotvec(rotvec_rad.reshape(-1, 3)).as_matrix().reshape(rotvec_rad.shape[:-1] + (3, 3))
+    q_xyzw = _quat_xyzw_from_rotvec(rotvec_rad.reshape(-1, 3))
+    R = _matrix_from_quat_xyzw(q_xyzw).reshape(rotvec_rad.shape[:-1] + (3, 3))
     return transform_from(R, xyz_mm)
 
 
 def rotvec_xyz_from_transform(T):
-    """Rotation vectors (..., 3) in rad and translations (..., 3) of ``T``."""
+    """Rotation vectors (..., 3) in rad (angle in [0, pi]) and translations (..., 3) of ``T``."""
     T = np.asarray(T, dtype=float)
     R = T[..., :3, :3]
-    rv = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(R.shape[:-2] + (3,))
+    rv = _rotvec_from_quat_xyzw(_quat_xyzw_from_matrix(R.reshape(-1, 3, 3))).reshape(R.shape[:-2] + (3,))
     return rv, T[..., :3, 3].copy()
 
 
@@ -201,8 +294,9 @@ def rotation_angle_deg(T_a, T_b):
     R_a = np.asarray(T_a, dtype=float)[..., :3, :3]
     R_b = np.asarray(T_b, dtype=float)[..., :3, :3]
     R_rel = np.swapaxes(R_a, -1, -2) @ R_b
-    # rotation-vector magnitude: accurate for small angles, unlike arccos of the trace
-    mag = Rotation.from_matrix(R_rel.reshape(-1, 3, 3)).magnitude()
+    # 2 atan2(|q_xyz|, |q_w|): accurate for small angles, unlike arccos of the trace
+    q = _quat_xyzw_from_matrix(R_rel.reshape(-1, 3, 3))
+    mag = 2 * np.arctan2(np.linalg.norm(q[:, :3], axis=-1), np.abs(q[:, 3]))
     return np.degrees(mag).reshape(R_rel.shape[:-2])
 
 
