@@ -7,8 +7,8 @@ build`` makes them) plus ``_vendor/mdh_core/`` with the mdh_core modules the add
 (``VENDORED``, dotted names below mdh_core), their ``from mdh_core.x.y import`` lines rewritten
 to relative imports (``from .y import`` or ``from ..x.y import``). The
 build fails if a vendored module imports, at module level, anything outside the standard
-library, numpy and the other vendored modules: Blender's Python has numpy but not scipy, cv2
-or trimesh.
+library, numpy and the other vendored modules (Blender's Python has numpy but not scipy, cv2
+or trimesh), or imports a non-vendored mdh_core module anywhere (even inside a function).
 """
 
 from __future__ import annotations
@@ -24,8 +24,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 ADDON_DIR = ROOT / "blender_addon" / "mdh_blender"
 CORE_DIR = ROOT / "mdh_core"
-#: mdh_core modules the add-on imports (see blender_addon/mdh_blender/_deps.py).
-VENDORED = ("errors", "geometry.frames", "geometry.blender_camera")
+#: The contract layer: the mdh_core modules the add-on imports (see blender_addon/mdh_blender/_deps.py)
+#: and everything they import, even inside functions.
+VENDORED = ("errors", "tolerances", "geometry.frames", "geometry.transforms", "geometry.blender_camera",
+            "geometry.camera", "io.tables", "io.case")
 #: Third-party modules a vendored module may import at module level (bundled with Blender).
 ALLOWED_THIRD_PARTY = {"numpy"}
 EXCLUDE = re.compile(r"(__pycache__|\.pyc$|\.pyo$|~$)")
@@ -65,6 +67,10 @@ def vendored_source(name):
             raise SystemExit(f"build_addon: mdh_core/{rel_path} imports {mod!r}, which Blender's Python lacks")
     src = re.sub(r"^(\s*)from mdh_core\.([\w.]+) import",
                  lambda m: f"{m.group(1)}from {_relative(name, m.group(2))} import", src, flags=re.M)
+    for node in ast.walk(tree):  # imports inside functions too: they run in Blender as well
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").startswith("mdh_core."):
+            if node.module.split(".", 1)[1] not in VENDORED:
+                raise SystemExit(f"build_addon: mdh_core/{rel_path} line {node.lineno} imports {node.module}; vendor it too")
     if re.search(r"^\s*(import mdh_core|from mdh_core)", src, flags=re.M):
         raise SystemExit(f"build_addon: mdh_core/{rel_path} has an import form this script cannot rewrite")
     return src

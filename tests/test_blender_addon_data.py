@@ -1,11 +1,13 @@
 """The Blender add-on's bpy-free layer and its zip build (no bpy needed).
 
-References: ``mdh_core.io.case`` / ``mdh_core.io.tables`` / ``mdh_core.geometry.transforms`` (scipy) read the
-same files; the add-on's stdlib+numpy readers must agree with them. Tolerances: 1e-12 for
-values parsed from the same text (both are float64), 1e-12 for quaternion formulas.
+The add-on reads contract files with the contract layer (tested in test_tables_case.py,
+test_camera.py, test_transforms.py); here: what data.py adds (references: brute force over the
+rows, scipy's Rotation, OpenCV's undistortion), the zip build, and the vendored layer under
+numpy 1.26 (the generation Blender bundles).
 """
 
 import ast
+import os
 import shutil
 import subprocess
 import sys
@@ -18,7 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from mdh_core.io import tables
 
-from mdh_core.geometry import transforms
+from mdh_core.geometry import camera, transforms
 from mdh_core.io.case import load_case as core_load_case
 from mdh_core.distance.engine import distance_command
 from mdh_core.errors import MdhInputError
@@ -48,37 +50,36 @@ def case_dir(tmp_path_factory):
     return case, res
 
 
-def test_case_matches_mdh_core(case_dir):
+def test_load_case_is_the_contract_layers_and_needs_meshes(case_dir, tmp_path):
     case, _ = case_dir
     mine, ref = data.load_case(case), core_load_case(case)
-    assert mine.fps == ref.fps and mine.first_frame_time_ms == ref.first_frame_time_ms
-    assert set(mine.cameras) == set(ref.cameras)
-    for cid, cam in mine.cameras.items():
-        rc = ref.cameras[cid].calibration
-        assert cam.image_size == tuple(rc.image_size)
-        assert np.abs(cam.K - rc.K).max() < TOL
-        assert np.abs(cam.dist - np.asarray(rc.dist)[: len(cam.dist)]).max() < TOL
-    assert mine.bodies["head"] == ref.bodies["head"].mesh
-    assert mine.objects["steering_wheel"] == ref.objects["steering_wheel"].mesh
-    assert np.allclose(mine.time_ms([0, 3]), ref.time_ms([0, 3]), rtol=0, atol=TOL)
+    assert type(mine) is type(ref) and mine.fps == ref.fps and set(mine.cameras) == set(ref.cameras)
+    assert mine.bodies["head"].mesh == ref.bodies["head"].mesh
+    assert mine.objects["steering_wheel"].mesh.is_file()
+    moved = tmp_path / "case"
+    shutil.copytree(Path(case).parent, moved)
+    mesh = core_load_case(moved / Path(case).name).objects["steering_wheel"].mesh
+    mesh.unlink()
+    with pytest.raises(MdhInputError, match=r"\[objects.steering_wheel\] mesh: mesh not found"):
+        data.load_case(moved / Path(case).name)
 
 
-def test_poses_and_cameras_match_mdh_core(case_dir):
+def test_results_are_the_contract_tables(case_dir):
     _, res = case_dir
-    for mine_all, ref_all in ((data.read_poses(res / "poses.csv"), tables.read_poses(res / "poses.csv")),
-                              (data.read_camera_poses(res / "cameras.csv"), tables.read_camera_poses(res / "cameras.csv"))):
+    results = data.load_results(res)
+    for mine_all, ref_all in ((results.poses, tables.read_poses(res / "poses.csv")),
+                              (results.camera_poses, tables.read_camera_poses(res / "cameras.csv"))):
         assert set(mine_all) == set(ref_all)
         for name, mine in mine_all.items():
-            ref = ref_all[name]
-            assert np.array_equal(mine.frame, ref.frame)
-            assert np.abs(mine.T_car_from_body - ref.T_car_from_body).max() < 1e-12 * 1000
-    assert 4 not in data.read_poses(res / "poses.csv")["head"].frame
+            assert np.array_equal(mine.frame, ref_all[name].frame)
+            assert np.array_equal(mine.T_car_from_body, ref_all[name].T_car_from_body)
+    assert 4 not in results.poses["head"].frame
 
 
 def test_min_distances_match_brute_force_over_rows(case_dir):
     _, res = case_dir
     rows = tables.read_distances(res / "distances.csv")
-    mine = data.read_min_distances(res / "distances.csv")["head"]
+    mine = data.load_results(res).distances["head"]
     for k, f in enumerate(mine.frame):
         m = (rows.frame == f) & (rows.body == "head")
         j = np.flatnonzero(m)[np.argmin(rows.distance_mm[m])]
@@ -86,20 +87,7 @@ def test_min_distances_match_brute_force_over_rows(case_dir):
         assert np.array_equal(mine.body_xyz_mm[k], rows.body_xyz_mm[j])
         assert np.array_equal(mine.object_xyz_mm[k], rows.object_xyz_mm[j])
     assert set(mine.frame) == set(rows.frame)
-
-
-def test_quaternions_match_scipy():
-    rng = np.random.default_rng(3)
-    R = Rotation.random(500, random_state=4).as_matrix()
-    # near-singular cases for the trace branch: half turns about each axis and near them
-    extra = [Rotation.from_rotvec(np.pi * np.eye(3)[i] + 1e-9 * rng.normal(size=3)).as_matrix() for i in range(3)]
-    R = np.concatenate([R, np.stack(extra), np.eye(3)[None]])
-    q = data.quat_from_matrix(R)
-    q_ref = transforms.quat_from_matrix(R)
-    assert np.abs(q - q_ref).max() < 1e-9  # half turns: qw ~ 0, the sign convention is ill-posed there
-    assert np.abs(data.matrix_from_quat(q) - R).max() < TOL * 100
-    assert np.abs(data.matrix_from_quat(q_ref) - transforms.matrix_from_quat(q_ref)).max() < TOL
-    assert np.all(q[:, 0] >= 0)
+    assert mine.distance_mm[mine.argmin()] == rows.distance_mm[rows.body == "head"].min()
 
 
 def test_continuous_quats_and_loc_quat():
@@ -107,7 +95,8 @@ def test_continuous_quats_and_loc_quat():
     T = transforms.transform_from_rotvec_xyz(rv, np.arange(150.0).reshape(50, 3))
     loc, q = data.loc_quat_from_T(T)
     assert np.all(np.sum(q[1:] * q[:-1], axis=1) > 0)  # no sign jumps
-    assert np.abs(data.matrix_from_quat(q) - T[:, :3, :3]).max() < 1e-12
+    R_ref = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()  # scipy as the independent reference
+    assert np.abs(R_ref - T[:, :3, :3]).max() < 1e-12
     assert np.array_equal(loc, T[:, :3, 3])
 
 
@@ -119,18 +108,15 @@ def test_scene_fps_and_coverage():
     assert m.tolist() == [True, True, False, True, False]
 
 
-def test_bad_inputs_raise_one_line(case_dir, tmp_path):
-    _, res = case_dir
+def test_bad_inputs_raise_one_line(tmp_path):
     bad = tmp_path / "poses.csv"
-    bad.write_text("frame,time_ms,body,qw,qx,qy,qz,x,y,z\n0,0,head,2,0,0,0,0,0,0\n")
-    with pytest.raises(MdhInputError, match=r"row 2: quaternion norm"):
-        data.read_poses(bad)
-    bad.write_text("frame,body,qw,qx,qy,qz,x,y\n")
-    with pytest.raises(MdhInputError, match="missing column"):
-        data.read_poses(bad)
-    bad.write_text("frame,time_ms,body,qw,qx,qy,qz,x,y,z\n0,0,head,1,0,0,0,0,0,abc\n")
-    with pytest.raises(MdhInputError, match="row 2: column z is not a number"):
-        data.read_poses(bad)
+    for text, msg in (("frame,time_ms,body,qw,qx,qy,qz,x,y,z\n0,0,head,2,0,0,0,0,0,0\n", r"poses.csv: row 2: quaternion norm"),
+                      ("frame,body,qw,qx,qy,qz,x,y\n", "missing column"),
+                      ("frame,time_ms,body,qw,qx,qy,qz,x,y,z\n0,0,head,1,0,0,0,0,0,abc\n", "row 2: column z is not a number")):
+        bad.write_text(text)
+        with pytest.raises(MdhInputError, match=msg) as exc:
+            data.load_results(tmp_path)
+        assert "\n" not in str(exc.value)
     with pytest.raises(MdhInputError, match="results folder not found"):
         data.load_results(tmp_path / "nope")
     toml = tmp_path / "case.toml"
@@ -138,7 +124,7 @@ def test_bad_inputs_raise_one_line(case_dir, tmp_path):
     with pytest.raises(MdhInputError, match="fps must be a positive number"):
         data.load_case(toml)
     toml.write_text('fps = 1000\n[cameras.a]\ncalibration = "x.json"\n')
-    with pytest.raises(MdhInputError, match="calibration = 'x.json': not found"):
+    with pytest.raises(MdhInputError, match="calibration = 'x.json': file not found"):
         data.load_case(toml)
 
 
@@ -195,35 +181,115 @@ print(sorted(m for m in sys.modules if m.split('.')[0] in ('scipy', 'cv2', 'trim
     (-0.3, 0.1, 0.001, -0.0008, 0.0),
     (0.05, -0.02, -0.0004, 0.0006, 0.01, 0.02, -0.01, 0.005),
     (-0.1, 0.03, 0.0002, 0.0001, 0.0, 0.0, 0.0, 0.0, 0.001, -0.0005, 0.0007, 0.0002),
+    (-0.1, 0.03, 0.0002, 0.0001, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.01, -0.005),  # tilted sensor
 ])
-def test_undistort_pixels_matches_opencv(dist):
+def test_distortion_uv_map_matches_opencv(dist):
+    """Map UV output pixel (i, j) -> the OpenCV-undistorted position of pixel (i, j), in Blender's
+    UV convention: rows bottom-up, (0, 0) the bottom-left corner, pixel centres at (i + 0.5) / W."""
     import cv2
 
     K = np.array([[330.0, 0, 123.5], [0, 310.0, 96.5], [0, 0, 1]])
-    rng = np.random.default_rng(5)
-    uv = np.column_stack([rng.uniform(0, 239, 400), rng.uniform(0, 199, 400)])
-    mine = data.undistort_pixels(uv, K, dist)
+    w, h = 240, 200
+    uvm = data.distortion_uv_map(K, dist, (w, h))
+    assert uvm.shape == (h, w, 2) and uvm.dtype == np.float32
+    jj, ii = np.mgrid[0:h, 0:w]
+    pix = np.column_stack([ii.ravel(), jj.ravel()]).astype(float)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
-    ref = cv2.undistortPointsIter(uv[:, None], K, np.asarray(dist), None, K, crit)[:, 0]
-    assert np.all(np.isfinite(mine))
-    assert np.abs(mine - ref).max() < 1e-6
-    # and the ideal positions re-distort onto the pixels (projection of a ray through them)
-    ray = np.column_stack([(mine[:, 0] - K[0, 2]) / K[0, 0], (mine[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(mine))])
-    back, _ = cv2.projectPoints(ray, np.zeros(3), np.zeros(3), K, np.asarray(dist))
-    assert np.abs(back[:, 0] - uv).max() < 1e-6
+    ideal = cv2.undistortPointsIter(pix[:, None], K, np.asarray(dist), None, K, crit)[:, 0]
+    ref = np.column_stack([(ideal[:, 0] + 0.5) / w, 1.0 - (ideal[:, 1] + 0.5) / h]).reshape(h, w, 2)[::-1]
+    assert np.all(uvm > -1)
+    assert np.abs(uvm - ref).max() < 1e-6
 
 
-def test_distortion_uv_map_convention():
+def test_distortion_uv_map_identity_convention():
     K = np.array([[330.0, 0, 123.5], [0, 330.0, 96.5], [0, 0, 1]])
     w, h = 240, 200
     ident = data.distortion_uv_map(K, np.zeros(5), (w, h))
-    assert ident.shape == (h, w, 2) and ident.dtype == np.float32
     # row 0 of Blender's pixels is the bottom image row (OpenCV v = h - 1); UV of pixel centres
     assert np.allclose(ident[0, 0], [0.5 / w, 0.5 / h]) and np.allclose(ident[-1, -1], [1 - 0.5 / w, 1 - 0.5 / h])
-    dist = (-0.3, 0.1, 0.001, -0.0008, 0.0)
-    uvm = data.distortion_uv_map(K, dist, (w, h))
-    i, j = 17, 150  # OpenCV pixel (u, v) = (17, 150)
-    ideal = data.undistort_pixels(np.array([[i, j]], float), K, dist)[0]
-    assert np.allclose(uvm[h - 1 - j, i], [(ideal[0] + 0.5) / w, 1 - (ideal[1] + 0.5) / h], atol=1e-7)
-    with pytest.raises(MdhInputError, match="tilted sensor"):
-        data.undistort_pixels(np.zeros((1, 2)), K, np.r_[np.zeros(12), 0.01, 0.0])
+
+
+#: The interpreter with numpy 1.26 only (``make venv`` creates it), the generation Blender 4.x bundles.
+NP126_PYTHON = ROOT / ".venv-np126" / "bin" / "python"
+
+_NP126_CHECKS = """
+import json, sys, zipfile, importlib, importlib.abc
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name.split('.')[0] in ('scipy', 'cv2', 'trimesh', 'mdh_core', 'bpy'):
+            raise ImportError('blocked: ' + name)
+sys.meta_path.insert(0, Block())
+ext, case_path, results, calib, out, vendored = sys.argv[1:7]
+sys.path.insert(0, ext)
+import numpy as np
+mods = {m: importlib.import_module('mdh_blender._vendor.mdh_core.' + m) for m in vendored.split(',')}
+from mdh_blender import data, _deps
+assert _deps.VENDORED
+tf, cam = mods['geometry.transforms'], mods['geometry.camera']
+case = data.load_case(case_path)
+res = data.load_results(results)
+c = cam.load_camera_json(calib)
+q = np.load(out + '.in.npz')
+arrays = {
+    'numpy': np.array(np.__version__),
+    'fps': np.array(case.fps),
+    'K': np.stack([s.calibration.K for s in case.cameras.values()]),
+    'json_K': c.K, 'json_dist': c.dist,
+    'poses': np.concatenate([p.T_car_from_body for p in res.poses.values()]),
+    'cams': np.concatenate([p.T_car_from_body for p in res.camera_poses.values()]),
+    'dist_mm': np.concatenate([d.distance_mm for d in res.distances.values()]),
+    'quat': tf.quat_from_matrix(q['R']), 'matrix': tf.matrix_from_quat(q['q']),
+    'rotvec': tf.rotvec_xyz_from_transform(tf.transform_from(q['R'], np.zeros(3)))[0],
+    'from_rotvec': tf.transform_from_rotvec_xyz(q['rv'], np.zeros(3)),
+    'xy': cam.undistort_points(q['uv'], c.K, [-0.3, 0.1, 0.001, -0.0008, 0.0]),
+}
+np.savez(out, **arrays)
+print(sorted(m for m in sys.modules if m.split('.')[0] in ('scipy', 'cv2', 'trimesh', 'mdh_core')))
+"""
+
+
+def test_vendored_layer_under_numpy_126(case_dir, tmp_path):
+    """The zip's contract layer in a Python with numpy 1.26 and nothing else: reads a case, camera
+    JSON, poses / cameras / distances CSVs written by the full mdh, and its quaternion and
+    undistortion maths equal the project's (same numbers to 1e-12)."""
+    if not NP126_PYTHON.is_file():
+        msg = f"{NP126_PYTHON} is missing: `make venv` creates it (python3.11 -m venv, numpy==1.26.*)"
+        if os.environ.get("CI"):
+            pytest.fail(msg)
+        pytest.skip(msg)
+    case, res = case_dir
+    z = build_addon.build(tmp_path / "dist")
+    with zipfile.ZipFile(z) as zf:
+        zf.extractall(tmp_path / "ext" / "mdh_blender")
+    calib = next(iter(core_load_case(case).cameras.values())).calibration
+    calib_json = tmp_path / "cam.json"
+    camera.save_camera_json(calib, calib_json)
+    rng = np.random.default_rng(21)
+    R = np.concatenate([Rotation.random(200, random_state=22).as_matrix(),
+                        Rotation.from_rotvec(np.pi * np.eye(3) * (1 - 1e-9)).as_matrix(), np.eye(3)[None]])
+    inputs = {"R": R, "q": rng.normal(size=(200, 4)), "rv": rng.normal(size=(200, 3)),
+              "uv": rng.uniform(0, 300, (100, 2))}
+    out = tmp_path / "np126"
+    np.savez(str(out) + ".in.npz", **inputs)
+    r = subprocess.run([str(NP126_PYTHON), "-c", _NP126_CHECKS, str(tmp_path / "ext"), str(case), str(res),
+                        str(calib_json), str(out), ",".join(build_addon.VENDORED)],
+                       capture_output=True, text=True, timeout=300, env={"PATH": os.environ.get("PATH", "")})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
+    got = np.load(str(out) + ".npz")
+    assert str(got["numpy"]).startswith("1.26.")
+    ref_case, results = core_load_case(case), data.load_results(res)
+    expected = {
+        "fps": ref_case.fps, "K": np.stack([s.calibration.K for s in ref_case.cameras.values()]),
+        "json_K": calib.K, "json_dist": calib.dist,
+        "poses": np.concatenate([p.T_car_from_body for p in tables.read_poses(res / "poses.csv").values()]),
+        "cams": np.concatenate([p.T_car_from_body for p in tables.read_camera_poses(res / "cameras.csv").values()]),
+        "dist_mm": np.concatenate([d.distance_mm for d in results.distances.values()]),
+        "quat": transforms.quat_from_matrix(R), "matrix": transforms.matrix_from_quat(inputs["q"]),
+        "rotvec": transforms.rotvec_xyz_from_transform(transforms.transform_from(R, np.zeros(3)))[0],
+        "from_rotvec": transforms.transform_from_rotvec_xyz(inputs["rv"], np.zeros(3)),
+        "xy": camera.undistort_points(inputs["uv"], calib.K, [-0.3, 0.1, 0.001, -0.0008, 0.0]),
+    }
+    for key, ref in expected.items():
+        assert got[key].shape == np.shape(ref), key
+        np.testing.assert_allclose(got[key], ref, rtol=0, atol=1e-12, err_msg=key)

@@ -179,17 +179,17 @@ def import_meshes(scene, case):
     c_car, c_bodies = _collection(scene, COLL_CAR, root), _collection(scene, COLL_BODIES, root)
     bodies, objects = {}, {}
     body_mat = _material("MDH head", HEAD_COLOUR)
-    for name, mesh in case.bodies.items():
-        if mesh is None:
+    for name, body in case.bodies.items():
+        if body.mesh is None:
             continue
-        ob = import_mesh(mesh, f"mdh_{name}", c_bodies)
+        ob = import_mesh(body.mesh, f"mdh_{name}", c_bodies)
         ob.data.materials.clear()
         ob.data.materials.append(body_mat)
         ob["mdh_body"] = name
         bodies[name] = ob
     car_mat = _material("MDH car part", (0.55, 0.6, 0.65, 1.0))
-    for name, mesh in case.objects.items():
-        ob = import_mesh(mesh, f"mdh_obj_{name}", c_car)
+    for name, part in case.objects.items():
+        ob = import_mesh(part.mesh, f"mdh_obj_{name}", c_car)
         ob.data.materials.clear()
         ob.data.materials.append(car_mat)
         ob["mdh_object"] = name
@@ -296,7 +296,7 @@ def load_video_clip(video):
     Image folders and AVI/MP4/MOV/MKV load directly; Phantom .cine and Photron .mraw cannot be
     read by Blender (convert them to an image folder first, e.g. with ``mdh blender``).
     """
-    if video is None:
+    if video is None or not Path(video).exists():
         return None
     video = Path(video)
     if video.is_dir():
@@ -324,7 +324,8 @@ def make_cameras(scene, case, results):
     """
     coll = _collection(scene, COLL_CAMERAS, _collection(scene, COLL_ROOT))
     cams, skipped = {}, []
-    for cam_id, cam in case.cameras.items():
+    for cam_id, spec in case.cameras.items():
+        cam = spec.calibration  # mdh_core.geometry.camera.Camera
         series = results.camera_poses.get(cam_id)
         if series is None and cam.T_car_from_cam is None:
             skipped.append(cam_id)
@@ -349,7 +350,7 @@ def make_cameras(scene, case, results):
             loc, quat = data.loc_quat_from_T(M[None])
             ob.rotation_mode = "QUATERNION"
             ob.location, ob.rotation_quaternion = loc[0], quat[0]
-        clip = load_video_clip(cam.video)
+        clip = load_video_clip(spec.video)
         if clip is not None:
             bg = cd.background_images.new()
             bg.source = "MOVIE_CLIP"
