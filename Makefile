@@ -3,6 +3,7 @@ PYTHON ?= python3.11
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+NP126  := .venv-np126
 
 .PHONY: demo test venv bench clean addon
 
@@ -13,6 +14,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test,batch]'
 	$(BIN)/python -m pip install --quiet --no-deps 'pycine>=0.3.2,<0.4'
 	$(BIN)/python -m pip install --quiet --no-deps 'bpy==5.0.*' 'zstandard>=0.22' 'requests>=2.31'
+	@# numpy 1.26 only (the generation Blender bundles): tests run the add-on's vendored layer in it
+	test -x $(NP126)/bin/python || $(PYTHON) -m venv $(NP126)
+	$(NP126)/bin/python -m pip install --quiet --disable-pip-version-check 'numpy==1.26.*'
 	@touch $(STAMP)
 
 venv: $(STAMP)
