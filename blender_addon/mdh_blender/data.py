@@ -83,15 +83,9 @@ def closest_object_per_frame(rows):
 
 @dataclass(frozen=True)
 class Results:
-    """A results folder.
-
-    Attributes
-    ----------
-    folder : Path
-    poses : dict body -> ``mdh_core.io.tables.PoseTrack`` (required ``poses.csv``)
-    camera_poses : dict camera -> ``PoseTrack`` (``cameras.csv``, optional)
-    distances : dict body -> :class:`DistanceSeries` (``distances.csv``, optional)
-    """
+    """A results folder (``folder``): ``poses`` from ``poses.csv`` (required) and, when present,
+    ``camera_poses`` from ``cameras.csv`` (both dicts name -> ``mdh_core.io.tables.PoseTrack``)
+    and ``distances`` from ``distances.csv`` (dict body -> :class:`DistanceSeries`)."""
 
     folder: Path
     poses: dict
