@@ -293,3 +293,13 @@ def test_vendored_layer_under_numpy_126(case_dir, tmp_path):
     for key, ref in expected.items():
         assert got[key].shape == np.shape(ref), key
         np.testing.assert_allclose(got[key], ref, rtol=0, atol=1e-12, err_msg=key)
+
+
+def test_build_fails_loudly_on_imports_blender_lacks(monkeypatch, tmp_path):
+    monkeypatch.setattr(build_addon, "VENDORED", build_addon.VENDORED + ("io.video",))  # imports cv2
+    with pytest.raises(SystemExit, match="io/video.py imports .*Blender's Python lacks|io/video.py imports mdh_core"):
+        build_addon.build(tmp_path)
+    # io.case imports geometry.camera inside load_case: not vendoring camera is an error too
+    monkeypatch.setattr(build_addon, "VENDORED", tuple(m for m in build_addon.VENDORED if m not in ("io.video", "geometry.camera")))
+    with pytest.raises(SystemExit, match=r"io/case.py line \d+ imports mdh_core.geometry.camera; vendor it too"):
+        build_addon.build(tmp_path)
