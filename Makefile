@@ -34,4 +34,4 @@ bench: $(STAMP)
 	$(BIN)/python scripts/bench_solve.py
 
 clean:
-	rm -rf $(VENV) results .pytest_cache
+	rm -rf $(VENV) $(NP126) results .pytest_cache
