@@ -66,8 +66,8 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
     from mdh_core.io.case import load_case
     from mdh_core.distance.engine import distance_command
     from mdh_core.solve.solver import solve_case, write_solve_outputs
-    from mdh_core.io.tables import atomic_write, read_tracks
-    from mdh_core.track.tracker import track_command
+    from mdh_core.io.tables import atomic_write, read_tracks, write_tracks
+    from mdh_core.track.stage import track_case
     from mdh_core.io.video import open_video
 
     out = Path(out_dir)
@@ -77,7 +77,8 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
 
     t0 = time.perf_counter()
     log("1/4 tracking targets")
-    track_command(case_path, out, progress=progress)
+    tracks = track_case(case, progress=progress)
+    write_tracks(out / "tracks.csv", tracks)
     timings["track_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

@@ -1,0 +1,321 @@
+"""The per-camera measurement loop: prediction, search, loss and re-acquisition.
+
+Each frame every active target of a camera is measured afresh against its fixed model (no
+drift; :mod:`mdh_core.track.seeding`). ``correlation_advanced`` also fits the target's local
+affine (rotation, scale, shear); only that affine is carried from frame to frame, as the next
+frame's starting guess.
+
+1. **Prediction.** The centre of a steadily tracked target is predicted from its last measured
+   positions (:func:`mdh_core.track.predict.predict_position`) and measured within
+   ``search_radius_px`` of the prediction. **Fast motion** (a head at 10-20 px/frame,
+   4 px/frame^2): when that fails, the target is searched around its constant-acceleration
+   prediction within a radius grown by its last acceleration (``ACCEL_*``), and, failing that,
+   once more after the other steadily tracked targets, predicted from those of them already
+   measured. A target without a velocity of its own (just seeded, re-acquired or lost) is
+   predicted from its neighbours (:mod:`mdh_core.track.predict`); without any, the
+   constant-velocity prediction is used (coasting).
+2. **Lost and re-acquired.** A target is lost when the detector finds nothing (occluded, at or
+   beyond the image border, fit diverged) or the quality is below ``min_quality`` (or drops by
+   more than ``quality_drop``). No row is written while it is lost. Its prediction follows its
+   neighbours (or, without any, keeps extrapolating for ``coast_frames`` frames, then holds)
+   and the search radius widens to ``lost_search_radius_px``. The target is re-acquired when a
+   measurement within that radius of the prediction has the quality again and is not on top of
+   another target measured in the same frame.
+3. **No false locks.** A measurement of a lost, just seeded or re-acquired target, or from a
+   retry or a widened search, is rejected when the neighbours disagree
+   (:func:`mdh_core.track.predict.passes_neighbour_gate`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mdh_core.io.tables import Tracks
+from mdh_core.track.detectors import detect
+from mdh_core.track.options import resolve_options
+from mdh_core.track.predict import (NEIGHBOUR_COUNT, neighbour_anchor, neighbour_prediction, no_velocity,
+                                    passes_neighbour_gate, predict_position, rotate_affine)
+from mdh_core.track.prefetch import prefetch_frames
+from mdh_core.track.seeding import seed_targets
+
+#: A re-acquired target must be at least this many of its radii away from every target
+#: already measured in the same frame (else it latched onto a neighbour).
+MIN_SEPARATION_RADII = 1.0
+#: The reference quality of a target (for ``quality_drop``) is the median of its last this many
+#: accepted qualities.
+REFERENCE_QUALITY_FRAMES = 5
+#: Default ``quality_drop`` per algorithm (quality in [0, 1]); missing: the test is off. 0.03 is
+#: ~10x the frame-to-frame quality scatter on noisy synthetic targets, and rejected every
+#: measurement biased by more than 0.02 px by a sliding edge (tests/test_tracker.py).
+DEFAULT_QUALITY_DROP = {"correlation_advanced": 0.03, "quadrant_symmetry": 0.03, "centre_of_gravity": 0.03}
+#: A lost target is re-acquired (within ``coast_frames``) only with a quality at most this fraction
+#: of ``quality_drop`` below its reference: a target emerging from behind an airbag edge is
+#: partly covered for a few frames, and those measurements are biased by up to 0.25 px at
+#: quality drops of 0.015-0.025 (synthvideo occluder cases, seeds 0-3, correlation_advanced);
+#: an uncovered target's quality returns to within ~0.001 of its reference there.
+REACQUIRE_DROP_FRACTION = 1.0 / 3.0
+#: correlation_advanced: a steadily tracked target is first measured with this search radius,
+#: which skips the coarse NCC search (speed); on failure the full radius is tried.
+FAST_SEARCH_RADIUS_PX = 0.9
+#: ... used when the last prediction error was below this, px.
+FAST_PATH_MAX_ERROR_PX = 0.5
+#: Fast motion: a steadily tracked target (3 consecutive measurements) not found around its
+#: prediction is searched around its constant-acceleration prediction when its last
+#: acceleration is at least this, px/frame^2, ...
+ACCEL_FALLBACK_MIN_PX = 0.5
+#: ... with the search radius grown by this many times that acceleration (on the compressed
+#: synthetic crash, 18 px/frame and 4.4 px/frame^2, the change of acceleration between frames
+#: stays below ~0.95 times the acceleration once it is above 1 px/frame^2), ...
+ACCEL_RADIUS_FACTOR = 1.0
+#: ... to at most this radius, px.
+ACCEL_MAX_RADIUS_PX = 12.0
+
+
+def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress=None, last_frame=None):
+    """Track already-seeded targets through a video (the measurement loop).
+
+    Parameters
+    ----------
+    reader : VideoReader
+        ``read_gray(i)``, ``len()``, ``image_size``.
+    seeded : list of SeededTarget
+    algorithm : str
+    options : TrackOptions or dict, optional
+    camera_id : str
+        Written in the rows' camera column.
+    progress : callable, optional
+        ``progress(iterable, total=, desc=)`` wrapping the frame loop.
+    last_frame : int, optional
+        Last frame to track (default: the video's last).
+
+    Returns
+    -------
+    Tracks
+        One row per target and frame in which it was measured (seed frames included), with
+        ``quality``.
+    """
+    opts = resolve_options(options)
+    n_frames = len(reader) if last_frame is None else min(len(reader), last_frame + 1)
+    w, h = reader.image_size
+    rows_f, rows_t, rows_u, rows_v, rows_q = [], [], [], [], []
+    if not seeded:
+        return _tracks(rows_f, rows_t, rows_u, rows_v, rows_q, camera_id)
+    start = min(s.frame0 for s in seeded)
+    by_start = {}
+    for s in seeded:
+        by_start.setdefault(s.frame0, []).append(s)
+    acceleration = opts.prediction == "acceleration"
+    coast = opts.coast_frames
+    fast_ok = algorithm == "correlation_advanced"
+    use_neighbours = NEIGHBOUR_COUNT > 0 and len(seeded) > 1
+    # Per-target state, in plain Python lists (cheaper than numpy scalars at this size).
+    active = []                        # indices into the lists below
+    names, models, tops, hists, affines, lost, last_err, quals = [], [], [], [], [], [], [], []
+    owners, starts, anchors = [], [], []   # anchors: (frame, neighbours, affine) or None
+    retry_ok = [False]                 # set by measure(): the failed target may be retried
+
+    def fail(k):
+        lost[k] += 1
+        last_err[k] = math.inf
+        if lost[k] > coast:
+            quals[k].clear()
+
+    def neighbours_of(k):
+        anchor = anchors[k]
+        if anchor is None or anchor[0] != hists[k][-1][0]:
+            anchor = anchors[k] = neighbour_anchor(k, hists, owners, starts, active) + (affines[k],)
+        return anchor
+
+    def measure(k, i, img, measured, retrying):
+        """Measure target k in frame i; True when a row was written. A steadily tracked target
+        that fails is not yet counted lost when ``retry_ok[0]`` is set on return."""
+        retry_ok[0] = False
+        to = tops[k]
+        hist = hists[k]
+        is_lost = lost[k] > 0
+        guess_affine = affines[k]
+        pred = None
+        if use_neighbours and (retrying or is_lost or no_velocity(hist)):
+            pred = neighbour_prediction(neighbours_of(k), hists, i, hist[-1][1:])
+            if pred is None and retrying:
+                fail(k)
+                return False
+        if pred is None:
+            pu, pv = predict_position(hist, i, coast, acceleration)
+        else:
+            pu, pv, a = pred
+            guess_affine = rotate_affine(a, anchors[k][2])
+        radius = to.lost_search_radius_px if is_lost else to.search_radius_px
+        if not (-radius <= pu <= w - 1 + radius and -radius <= pv <= h - 1 + radius):
+            lost[k] += 1             # predicted outside the image: not measured
+            if lost[k] > coast:
+                quals[k].clear()
+            return False
+        # Lost for longer than coast_frames: the appearance may have changed for good, so
+        # only min_quality applies until the target is re-acquired.
+        q_min = to.min_quality
+        drop = DEFAULT_QUALITY_DROP.get(algorithm) if to.quality_drop is None else to.quality_drop
+        if drop is not None and lost[k] <= coast and quals[k]:
+            q_min = max(q_min, _median(quals[k]) - (drop * REACQUIRE_DROP_FRACTION if is_lost else drop))
+        model = models[k]
+        det = None
+        fast = False
+        wide = False                   # searched beyond a steady target's search radius
+        if fast_ok and not is_lost and not retrying and last_err[k] < FAST_PATH_MAX_ERROR_PX:
+            det = detect(img, (pu, pv), model, algorithm, FAST_SEARCH_RADIUS_PX, guess_affine)
+            fast = det is not None and det.quality >= q_min
+            if not fast:
+                det = None
+        if det is None:
+            det = detect(img, (pu, pv), model, algorithm, radius, guess_affine)
+            steady = not is_lost and not retrying and len(hist) == 3 and hist[0][0] == i - 3 and hist[1][0] == i - 2
+            if steady and not (det is not None and det.quality >= q_min):
+                # Accelerating target: the constant-velocity prediction is off by the
+                # acceleration; search around the constant-acceleration prediction, wider by
+                # the acceleration (the change of acceleration is below it on crash motion).
+                (_, um, vm), (_, u0, v0), (_, u1, v1) = hist
+                acc = math.hypot(u1 - 2.0 * u0 + um, v1 - 2.0 * v0 + vm)
+                if acc >= ACCEL_FALLBACK_MIN_PX:
+                    pu, pv = 3.0 * u1 - 3.0 * u0 + um, 3.0 * v1 - 3.0 * v0 + vm
+                    radius = min(radius + ACCEL_RADIUS_FACTOR * acc, ACCEL_MAX_RADIUS_PX)
+                    det = detect(img, (pu, pv), model, algorithm, radius, guess_affine)
+                    wide = True
+        ok = (det is not None and det.quality >= q_min
+              and 0.0 <= det.u <= w - 1 and 0.0 <= det.v <= h - 1)
+        if ok and not fast:
+            # Not on the fast path (a larger search): it may have latched onto another target
+            # or onto the background; check it against the targets measured in this frame.
+            sep = MIN_SEPARATION_RADII * model.radius_px
+            ok = all(math.hypot(det.u - mu, det.v - mv) >= sep for mu, mv in measured)
+            if ok and is_lost:
+                ok = math.hypot(det.u - pu, det.v - pv) <= radius
+            if ok and use_neighbours and (wide or is_lost or retrying or no_velocity(hist)):
+                ok = passes_neighbour_gate(neighbours_of(k), hists, i, hist[-1][1:], (det.u, det.v))
+        if not ok:
+            if use_neighbours and not is_lost and not retrying and not no_velocity(hist):
+                retry_ok[0] = True   # retried after the other steadily tracked targets
+            else:
+                fail(k)
+            return False
+        last_err[k] = math.hypot(det.u - pu, det.v - pv)
+        lost[k] = 0
+        hist.append((i, det.u, det.v))
+        if len(hist) > 3:
+            del hist[0]
+        if det.affine is not None:
+            affines[k] = det.affine
+        qk = quals[k]
+        qk.append(det.quality)
+        if len(qk) > REFERENCE_QUALITY_FRAMES:
+            del qk[0]
+        measured.append((det.u, det.v))
+        rows_f.append(i), rows_t.append(names[k]), rows_u.append(det.u), rows_v.append(det.v)
+        rows_q.append(det.quality)
+        return True
+
+    frames = range(start, n_frames)
+    it = prefetch_frames(reader, frames)
+    if progress is not None:
+        it = progress(it, total=len(frames), desc=f"track {camera_id}".strip())
+    for i, img in it:
+        measured = []                  # (u, v) of targets measured in this frame
+        for s in by_start.get(i, ()):
+            k = len(names)
+            names.append(s.target)
+            models.append(s.model)
+            tops.append(s.options)
+            hists.append([(i, s.seed.u, s.seed.v)])
+            affines.append(s.seed.affine)
+            lost.append(0)
+            last_err.append(math.inf)
+            quals.append([s.seed.quality])
+            owners.append(s.owner)
+            starts.append(i)
+            anchors.append(None)
+            rows_f.append(i), rows_t.append(s.target), rows_u.append(s.seed.u), rows_v.append(s.seed.v)
+            rows_q.append(s.seed.quality)
+            measured.append((s.seed.u, s.seed.v))
+            active.append(k)
+        todo = [k for k in active if hists[k][-1][0] < i]
+        # Tracked targets with a velocity first; those of them whose measurement fails are
+        # retried at once, predicted from the neighbours measured so far; then the targets
+        # without a velocity (just seeded or re-acquired), then lost ones: the latter are
+        # predicted from already measured neighbours, and checked against them.
+        todo.sort(key=lambda k: 2 * (lost[k] > 0) + no_velocity(hists[k]))
+        retry = []
+        for k in todo:
+            if retry and (lost[k] > 0 or no_velocity(hists[k])):     # end of the steady ones
+                for r in retry:
+                    measure(r, i, img, measured, True)
+                retry = []
+            if not measure(k, i, img, measured, False) and retry_ok[0]:
+                retry.append(k)
+        for r in retry:
+            measure(r, i, img, measured, True)
+    return _tracks(rows_f, rows_t, rows_u, rows_v, rows_q, camera_id)
+
+
+def _median(values):
+    """Median of a short list of floats (pure Python: faster than numpy at this size)."""
+    s = sorted(values)
+    n = len(s)
+    return s[n // 2] if n % 2 else 0.5 * (s[n // 2 - 1] + s[n // 2])
+
+
+def _tracks(rows_f, rows_t, rows_u, rows_v, rows_q, camera_id, source=""):
+    n = len(rows_f)
+    return Tracks(np.asarray(rows_f, dtype=np.int64), np.full(n, camera_id, dtype=object),
+                  np.asarray(rows_t, dtype=object),
+                  np.column_stack([rows_u, rows_v]).astype(float) if n else np.zeros((0, 2)),
+                  np.asarray(rows_q, dtype=float), source)
+
+
+def track_camera(reader, seeds, algorithm, options=None, camera_id="", progress=None, owners=None):
+    """Track the seeded targets of one camera's video.
+
+    Parameters
+    ----------
+    reader : VideoReader
+        From :func:`mdh_core.io.video.open_video` (``read_gray``, ``len``, ``image_size``).
+    seeds : dict target_id -> (frame0, (u, v))
+        Where each target's tracking starts: frame and approximate centre, px.
+    algorithm : str
+        One of ``detectors.ALGORITHMS``.
+    options : dict or TrackOptions, optional
+        The case's ``[tracking]`` options (module docstring).
+    camera_id : str
+        Camera column of the rows and prefix of error messages.
+    progress : callable, optional
+        ``progress(iterable, total=, desc=)``.
+    owners : dict target_id -> str, optional
+        ``Case.target_owner()`` (``"car"`` or body name): restricts the neighbour prediction to
+        targets of the same owner. Default: all targets of the camera are neighbours.
+
+    Returns
+    -------
+    Tracks
+        Rows ``frame, camera, target, u, v, quality`` (u, v in px), one per measured target
+        and frame; none while a target is lost.
+
+    Raises
+    ------
+    MdhInputError
+        With ``on_seed_failure = "error"``: a seed outside the video or the image, or where no
+        target is found (default: such targets are skipped with a warning).
+    """
+    opts = resolve_options(options)
+    where = f"camera {camera_id!r}: " if camera_id else ""
+    seeded = seed_targets(reader, seeds, algorithm, opts, where, owners)
+    return track_seeded(reader, seeded, algorithm, opts, camera_id, progress)
+
+
+def concat_tracks(parts):
+    """Concatenate :class:`Tracks` (no reordering; the writer sorts)."""
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        return _tracks([], [], [], [], [], "")
+    return Tracks(np.concatenate([p.frame for p in parts]), np.concatenate([p.camera for p in parts]),
+                  np.concatenate([p.target for p in parts]), np.concatenate([p.uv_px for p in parts]),
+                  np.concatenate([p.quality for p in parts]))

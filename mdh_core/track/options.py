@@ -1,0 +1,169 @@
+"""Tracking options: the case's ``[tracking]`` table, per-target overrides, checked.
+
+Options (case file ``[tracking]`` table, all optional)
+-----------------------------------------------------
+``target_kind``           ``"quadrant"`` (default) or ``"dot"``.
+``target_radius_px``      Apparent target radius, px; default: estimated per target from its
+                          seed frame.
+``polarity``              ``"dark"`` (default: black pattern on a light ground) or ``"bright"``.
+``template``              ``"rendered"`` (default) or ``"image"`` (cut from the seed frame).
+``min_quality``           Measurements below this quality in [0, 1] count as lost (default 0.6).
+``quality_drop``          A measurement whose quality lies more than this below the median of
+                          the target's last few qualities counts as lost: a target partly
+                          covered (an airbag sliding over it) still correlates well but its
+                          centre is biased; its quality drops suddenly. Default 0.03 for the
+                          algorithms whose quality does not depend on the target's rotation and
+                          tilt (correlation_advanced, quadrant_symmetry, centre_of_gravity),
+                          off for plain ``correlation`` (its quality falls as the target turns
+                          away from the seed pattern).
+``search_radius_px``      Search radius around the prediction while tracked, px (default 3).
+``seed_search_radius_px`` Search radius around a seed click, px (default 4).
+``lost_search_radius_px`` Search radius around the prediction while lost, px (default 6).
+``coast_frames``          Frames a lost target's prediction keeps moving (default 25).
+``prediction``            ``"velocity"`` (default) or ``"acceleration"``.
+``workers``               Processes for large jobs (default ``min(2, cpu count)``; never more than
+                          the usable cores, capped by ``MDH_MAX_WORKERS``).
+``on_seed_failure``       ``"skip"`` (default: a seed that cannot be measured leaves that target
+                          untracked in that camera, with a one-line warning) or ``"error"``.
+``[tracking.targets.<id>]`` Per-target overrides of ``target_kind``, ``target_radius_px``,
+                          ``polarity``, ``template``, ``min_quality``, ``quality_drop``,
+                          ``search_radius_px``,
+                          ``seed_search_radius_px``, ``lost_search_radius_px``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, fields, replace
+
+from mdh_core.errors import MdhInputError
+from mdh_core.track.targets import KINDS
+
+TEMPLATES = ("rendered", "image")
+PREDICTIONS = ("velocity", "acceleration")
+SEED_FAILURES = ("skip", "error")
+POLARITIES = ("dark", "bright")
+
+
+@dataclass(frozen=True)
+class TargetOptions:
+    """Tracking options of one target (case ``[tracking]`` keys, see the module docstring)."""
+
+    target_kind: str = "quadrant"
+    target_radius_px: float | None = None
+    polarity: str = "dark"
+    template: str = "rendered"
+    min_quality: float = 0.6
+    quality_drop: float | None = None
+    search_radius_px: float = 3.0
+    seed_search_radius_px: float = 4.0
+    lost_search_radius_px: float = 6.0
+
+
+@dataclass(frozen=True)
+class TrackOptions:
+    """Resolved tracking options: defaults for all targets, per-target overrides, job options.
+
+    Attributes
+    ----------
+    default : TargetOptions
+    per_target : dict str -> TargetOptions
+    coast_frames : int
+    prediction : {"velocity", "acceleration"}
+    workers : int
+    on_seed_failure : {"skip", "error"}
+    """
+
+    default: TargetOptions = TargetOptions()
+    per_target: dict | None = None
+    coast_frames: int = 25
+    prediction: str = "velocity"
+    workers: int = 1
+    on_seed_failure: str = "skip"
+
+    def for_target(self, target_id: str) -> TargetOptions:
+        """The options of target ``target_id``: its overrides, else the defaults."""
+        return (self.per_target or {}).get(target_id, self.default)
+
+
+_TARGET_KEYS = {f.name for f in fields(TargetOptions)}
+_JOB_KEYS = {"coast_frames", "prediction", "workers", "on_seed_failure"}
+
+
+def _check_target_option(key, value, where):
+    def bad(expect):
+        return MdhInputError(f"{where}: {key} = {value!r}; {expect}")
+
+    if key in ("target_kind", "polarity", "template"):
+        allowed = {"target_kind": KINDS, "polarity": POLARITIES, "template": TEMPLATES}[key]
+        if value not in allowed:
+            raise bad(f"use one of {', '.join(allowed)}")
+        return value
+    if key in ("target_radius_px", "quality_drop") and value is None:
+        return None
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        raise bad("a number is needed")
+    value = float(value)
+    if key in ("min_quality", "quality_drop") and not 0.0 <= value <= 1.0:
+        raise bad("it must lie in [0, 1]")
+    if key == "target_radius_px" and value < 1.0:
+        raise bad("it must be >= 1 px")
+    if key.endswith("search_radius_px") and value <= 0:
+        raise bad("it must be > 0 px")
+    return value
+
+
+def resolve_options(raw=None, where="[tracking]") -> TrackOptions:
+    """Check and complete the tracking options of a case.
+
+    Parameters
+    ----------
+    raw : dict or TrackOptions, optional
+        The case's ``[tracking]`` keys other than ``algorithm`` and ``seeds``
+        (``case.tracking.options``), see the module docstring.
+    where : str
+        Prefix for error messages (the case file and table).
+
+    Returns
+    -------
+    TrackOptions
+
+    Raises
+    ------
+    MdhInputError
+        Unknown key or invalid value, naming it.
+    """
+    if isinstance(raw, TrackOptions):
+        return raw
+    raw = dict(raw or {})
+    per_raw = raw.pop("targets", {})
+    if not isinstance(per_raw, dict):
+        raise MdhInputError(f"{where}: targets must be a table of per-target tables")
+    unknown = sorted(set(raw) - _TARGET_KEYS - _JOB_KEYS)
+    if unknown:
+        raise MdhInputError(f"{where}: unknown option(s) {', '.join(unknown)} "
+                            f"(known: {', '.join(sorted(_TARGET_KEYS | _JOB_KEYS | {'targets'}))})")
+    default = TargetOptions(**{k: _check_target_option(k, v, where) for k, v in raw.items() if k in _TARGET_KEYS})
+    per_target = {}
+    for tid, spec in per_raw.items():
+        w = f"{where.rstrip(']')}.targets.{tid}]" if where.endswith("]") else f"{where} targets.{tid}"
+        if not isinstance(spec, dict):
+            raise MdhInputError(f"{w}: must be a table")
+        bad = sorted(set(spec) - _TARGET_KEYS)
+        if bad:
+            raise MdhInputError(f"{w}: unknown option(s) {', '.join(bad)} (known: {', '.join(sorted(_TARGET_KEYS))})")
+        per_target[str(tid)] = replace(default, **{k: _check_target_option(k, v, w) for k, v in spec.items()})
+    coast = raw.get("coast_frames", 25)
+    if not isinstance(coast, int) or isinstance(coast, bool) or coast < 0:
+        raise MdhInputError(f"{where}: coast_frames = {coast!r}; an integer >= 0 is needed")
+    prediction = raw.get("prediction", "velocity")
+    if prediction not in PREDICTIONS:
+        raise MdhInputError(f"{where}: prediction = {prediction!r}; use one of {', '.join(PREDICTIONS)}")
+    workers = raw.get("workers", min(2, os.cpu_count() or 1))
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+        raise MdhInputError(f"{where}: workers = {workers!r}; an integer >= 1 is needed")
+    on_fail = raw.get("on_seed_failure", "skip")
+    if on_fail not in SEED_FAILURES:
+        raise MdhInputError(f"{where}: on_seed_failure = {on_fail!r}; use one of {', '.join(SEED_FAILURES)}")
+    return TrackOptions(default, per_target, coast, prediction, workers, on_fail)

@@ -1,0 +1,397 @@
+"""Seeding a target: its shape (radius, in-plane angle, foreshortening) and fixed model.
+
+A person's click (a row of the case's seeds file, up to ~2 px off) gives the target's
+position in the frame where its tracking starts. In that frame the target's apparent radius
+(unless given) and in-plane angle are estimated by normalised cross-correlation with rendered
+targets over a grid of radii and angles (:func:`estimate_target_shape`), and the centre is
+measured with the chosen algorithm. The shape is also searched over foreshortening hypotheses
+(:func:`seed_shape_hypotheses`: tilts about several axes, scored by NCC over the target's disc
+only) and the best of them refined by the detector, unless the untilted model already fits
+(:data:`SEED_ACCEPT_QUALITY`). A seed where no target reaches ``min_quality`` (or outside the
+image or video) is skipped with a warning naming camera, target, frame and why
+(``on_seed_failure = "skip"``, default) or is an error (``"error"``).
+
+The target model (:class:`mdh_core.track.detectors.TargetModel`) is fixed from then on: a
+rendered pattern of the estimated kind/radius/angle (``template = "rendered"``, default) or a
+patch cut once from the seed frame at the measured centre (``template = "image"``).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from mdh_core.errors import MdhInputError
+from mdh_core.track.detectors import (ALGORITHMS, Detection, TargetModel, _parabola_peak, _warp_template, affine_disc_mask,
+                                      detect, make_template, template_size_px)
+from mdh_core.track.options import TargetOptions, resolve_options
+from mdh_core.track.targets import render_target, tilt_affine
+
+#: Radii tried when estimating a target's apparent radius from its seed frame, px
+#: (geometric steps of ~9 %; correlation_advanced's affine fit absorbs the rest).
+RADIUS_GRID_PX = tuple(float(r) for r in np.geomspace(2.5, 48.0, 34))
+#: In-plane angles tried for quadrant targets, degrees (the pattern repeats every 180 deg);
+#: the largest angle error, 7.5 deg, is well inside correlation_advanced's ~20 deg reach.
+ANGLE_GRID_DEG = tuple(float(a) for a in np.arange(0.0, 180.0, 15.0))
+#: Supersampling of the cheap templates used only for the radius/angle grid search.
+SHAPE_SEARCH_SUPERSAMPLE = 2
+#: Blur of those templates, px (as detectors.TEMPLATE_BLUR_PX).
+SHAPE_SEARCH_BLUR_PX = 0.7
+#: A seed whose untilted model, measured from the click, reaches this quality is accepted without
+#: the hypothesis search (speed: ~0.05 s a seed with a known radius, ~0.3 s without; rendered
+#: synthetic targets reach 0.99, Blender-rendered car targets 0.99-0.998, head targets on the
+#: curved head 0.97-0.985).
+SEED_ACCEPT_QUALITY = 0.98
+#: A seed refined from a hypothesis may end this far beyond ``seed_search_radius_px`` from the
+#: click, px (the detectors' own allowance for the final subpixel step).
+SEED_REFINE_SLACK_PX = 0.5
+
+#: Seed: foreshortening hypotheses searched besides the in-plane angle and the radius: tilts of
+#: the target plane, degrees (cos 55 deg = 0.57: a target seen at a grazing angle near a head's
+#: silhouette), ...
+SEED_TILTS_DEG = (0.0, 35.0, 55.0)
+#: ... about these in-image axes, degrees (a tilt about axis a equals one about a + 180).
+SEED_TILT_AXES_DEG = (0.0, 30.0, 60.0, 90.0, 120.0, 150.0)
+#: ... and, when the radius is estimated, these factors on the radius found by the masked,
+#: untilted search (a tilted target looks smaller across its tilt axis, never larger: on the
+#: Blender renders that search found 0.54-1.0 of the true radius of head targets near the
+#: silhouette, 0.95-1.05 elsewhere).
+SEED_RADIUS_FACTORS = (1.0, 1.26, 1.59, 2.0)
+#: The hypotheses are scored by NCC over the target's disc only: a mask of this many radii (seen
+#: through the hypothesis' affine). Outside the disc a target's surroundings are unknown (a light
+#: card on a grey head next to a black background): the whole template there (white) dragged the
+#: NCC peak off the target by 4-5 px on Blender renders (/tmp/sc/bl, H02).
+SEED_MASK_RADII = 1.2
+#: The this many best hypotheses (distinct peaks or shapes) are refined by the detector.
+SEED_REFINE_COUNT = 3
+#: ... starting at the hypothesis' NCC peak with this search radius, px (below
+#: detectors.COARSE_SEARCH_MIN_RADIUS_PX: no coarse, unmasked search again).
+SEED_REFINE_RADIUS_PX = 0.99
+
+
+@lru_cache(maxsize=2048)
+def _search_template(kind: str, radius_px: float, angle_deg: float, polarity: str) -> np.ndarray:
+    """Cheap rendered template (coarse supersampling) for the radius/angle grid search."""
+    s = template_size_px(radius_px)
+    black, white = (0.0, 1.0) if polarity == "dark" else (1.0, 0.0)
+    t = render_target(kind, (s, s), (s // 2, s // 2), radius_px, angle_deg=angle_deg,
+                      supersample=SHAPE_SEARCH_SUPERSAMPLE, blur_sigma_px=SHAPE_SEARCH_BLUR_PX,
+                      black=black, white=white, dtype=np.float32)
+    t.setflags(write=False)
+    return t
+
+
+def estimate_target_shape(image, uv_px, kind="quadrant", polarity="dark", radius_px=None,
+                          search_radius_px=4.0):
+    """Apparent radius and in-plane angle of the target near ``uv_px``, by an NCC grid search.
+
+    Rendered targets of every radius in :data:`RADIUS_GRID_PX` (or only ``radius_px``) and,
+    for quadrant targets, every angle in :data:`ANGLE_GRID_DEG` are correlated (OpenCV
+    ``TM_CCOEFF_NORMED``) with the image within ``search_radius_px`` of ``uv_px``; the best
+    peak wins. A template that is too small leaves part of the pattern in its margin, one that
+    is too large puts pattern where the image has background, so the peak lies at the
+    target's radius (to a grid step, ~9 %).
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w)
+    uv_px : (float, float)
+        Approximate centre (a click), px.
+    kind : {"quadrant", "dot"}
+    polarity : {"dark", "bright"}
+    radius_px : float, optional
+        Known radius, px: only the angle is searched.
+    search_radius_px : float
+        How far the centre may lie from ``uv_px``, px.
+
+    Returns
+    -------
+    radius_px : float
+    angle_deg : float
+        0 for dots.
+    score : float
+        The best NCC peak, in [-1, 1]; -inf when no template fits inside the image there.
+    """
+    img = np.asarray(image)
+    u, v = float(uv_px[0]), float(uv_px[1])
+    iu, iv = int(round(u)), int(round(v))
+    r_search = max(1, math.ceil(search_radius_px))
+    radii = RADIUS_GRID_PX if radius_px is None else (float(radius_px),)
+    angles = ANGLE_GRID_DEG if kind == "quadrant" else (0.0,)
+    best = (radii[0], 0.0, -math.inf)
+    for r in radii:
+        half = template_size_px(r) // 2 + r_search
+        v0, u0 = iv - half, iu - half
+        if u0 < 0 or v0 < 0 or iu + half >= img.shape[1] or iv + half >= img.shape[0]:
+            continue
+        win = img[v0:iv + half + 1, u0:iu + half + 1].astype(np.float32)
+        for a in angles:
+            res = cv2.matchTemplate(win, _search_template(kind, r, a, polarity), cv2.TM_CCOEFF_NORMED)
+            peak = float(res.max())
+            if math.isfinite(peak) and peak > best[2]:
+                best = (r, a, peak)
+    return best
+
+
+def _seed_affines():
+    """The foreshortening hypotheses: list of 2x2 affines (identity first)."""
+    out = [np.eye(2)]
+    for t in SEED_TILTS_DEG:
+        if t > 0:
+            out.extend(tilt_affine(t, a) for a in SEED_TILT_AXES_DEG)
+    return out
+
+
+def seed_shape_hypotheses(image, uv_px, kind="quadrant", polarity="dark", radius_px=None,
+                          search_radius_px=4.0):
+    """Shape hypotheses of the target near ``uv_px``, best first, by a masked NCC grid search.
+
+    Every radius (``radius_px``, or the untilted estimate of :func:`estimate_target_shape`
+    times :data:`SEED_RADIUS_FACTORS`) x in-plane angle (:data:`ANGLE_GRID_DEG`, quadrant
+    only) x foreshortening (:data:`SEED_TILTS_DEG` about :data:`SEED_TILT_AXES_DEG`) is
+    rendered, seen through its affine, and correlated (OpenCV ``TM_CCOEFF_NORMED`` with a
+    mask of :data:`SEED_MASK_RADII` radii: the disc only, whatever surrounds the target) with
+    the image within ``search_radius_px`` of ``uv_px``.
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w)
+    uv_px : (float, float)
+        Approximate centre (a click), px.
+    kind : {"quadrant", "dot"}
+    polarity : {"dark", "bright"}
+    radius_px : float, optional
+        Known radius, px.
+    search_radius_px : float
+        How far the centre may lie from ``uv_px``, px.
+
+    Returns
+    -------
+    list of (score, radius_px, angle_deg, affine, (u, v))
+        ``affine`` (2, 2) image px per template px (applied after the rotation by
+        ``angle_deg``), ``(u, v)`` the NCC peak, px (parabola-refined). Only peaks inside the
+        search area; sorted by score (NCC in [-1, 1]), best first. Empty near the border.
+    """
+    img = np.asarray(image)
+    u, v = float(uv_px[0]), float(uv_px[1])
+    iu, iv = int(round(u)), int(round(v))
+    r_search = max(1, math.ceil(search_radius_px))
+    angles = ANGLE_GRID_DEG if kind == "quadrant" else (0.0,)
+    if radius_px is None:
+        untilted = _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity,
+                                  RADIUS_GRID_PX, angles, [np.eye(2)])
+        if not untilted:
+            return []
+        radii = tuple(untilted[0][1] * f for f in SEED_RADIUS_FACTORS)
+    else:
+        radii = (float(radius_px),)
+    out = _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity, radii, angles,
+                         _seed_affines())
+    out.sort(key=lambda h: -h[0])
+    return out
+
+
+def _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity, radii, angles, affines):
+    """Masked NCC peaks of every radius x angle x affine (see :func:`seed_shape_hypotheses`)."""
+    out = []
+    for r in radii:
+        s = template_size_px(r)
+        half = s // 2 + r_search
+        v0, u0 = iv - half, iu - half
+        if u0 < 0 or v0 < 0 or iu + half >= img.shape[1] or iv + half >= img.shape[0]:
+            continue
+        win = img[v0:iv + half + 1, u0:iu + half + 1].astype(np.float32)
+        for a in angles:
+            base = _search_template(kind, r, a, polarity)
+            for aff in affines:
+                mask = affine_disc_mask(s, SEED_MASK_RADII * r, tuple(aff.ravel().tolist()))
+                res = cv2.matchTemplate(win, _warp_template(base, aff), cv2.TM_CCOEFF_NORMED, mask=mask)
+                res[~np.isfinite(res)] = -1.0     # constant image under the mask
+                inner = res[1:-1, 1:-1]           # a peak on the edge lies outside the search area
+                i, j = np.unravel_index(int(np.argmax(inner)), inner.shape)
+                i, j = i + 1, j + 1
+                du, dv = _parabola_peak(res, i, j)
+                pu, pv = u0 + j + s // 2 + du, v0 + i + s // 2 + dv
+                if math.hypot(pu - u, pv - v) <= search_radius_px:
+                    out.append((float(res[i, j]), r, a, aff, (pu, pv)))
+    out.sort(key=lambda h: -h[0])
+    return out
+
+
+def _distinct(hypotheses, count):
+    """The ``count`` best hypotheses that differ in peak position (>= 1 px) or shape."""
+    picked = []
+    for h in hypotheses:
+        if all(math.hypot(h[4][0] - p[4][0], h[4][1] - p[4][1]) >= 1.0
+               or np.abs(h[3] @ _rot(h[2]) - p[3] @ _rot(p[2])).max() > 0.15 for p in picked):
+            picked.append(h)
+            if len(picked) == count:
+                break
+    return picked
+
+
+def _rot(angle_deg):
+    a = math.radians(angle_deg)
+    return np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+
+
+@dataclass(frozen=True)
+class SeededTarget:
+    """A target ready to track: its fixed model and its measurement in the seed frame.
+
+    Attributes
+    ----------
+    target : str
+    frame0 : int
+        Seed frame (tracking starts there).
+    model : TargetModel
+        Fixed for the whole track (no drift).
+    seed : Detection
+        Centre measured in ``frame0``, px.
+    options : TargetOptions
+    owner : str, optional
+        ``"car"`` or the body name (``Case.target_owner()``): the neighbour prediction uses only
+        targets of the same owner. None: unknown (all targets of the camera are neighbours).
+    """
+
+    target: str
+    frame0: int
+    model: TargetModel
+    seed: Detection
+    options: TargetOptions
+    owner: str | None = None
+
+
+def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOptions, where="", owner=None):
+    """Build a target's fixed model from its seed frame and measure its seed position.
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w)
+        The seed frame (grey).
+    target_id : str
+    frame0 : int
+    uv_seed_px : (float, float)
+        The click, px.
+    algorithm : str
+        One of ``detectors.ALGORITHMS``.
+    topts : TargetOptions
+    where : str
+        Prefix for error messages (seeds file, camera).
+    owner : str, optional
+        The target's owner (``"car"`` or a body name), see :class:`SeededTarget`.
+
+    Returns
+    -------
+    SeededTarget
+
+    Raises
+    ------
+    MdhInputError
+        The seed lies outside the image or no target of sufficient quality is found there.
+    """
+    h, w = image.shape[:2]
+    u, v = float(uv_seed_px[0]), float(uv_seed_px[1])
+    at = f"{where}target {target_id!r}, frame {frame0}"
+    if not (-0.5 <= u <= w - 0.5 and -0.5 <= v <= h - 0.5):
+        raise MdhInputError(f"{at}: seed ({u:.2f}, {v:.2f}) px is outside the {w}x{h} image")
+    radius, angle, score = estimate_target_shape(image, (u, v), topts.target_kind, topts.polarity,
+                                                 topts.target_radius_px, topts.seed_search_radius_px)
+    if not math.isfinite(score):
+        raise MdhInputError(f"{at}: seed ({u:.2f}, {v:.2f}) px is too close to the image border to measure a target")
+    # Candidates: the untilted model measured from the click, and the best foreshortening
+    # hypotheses refined from their peaks; the best quality within the seed radius wins.
+    model = TargetModel(topts.target_kind, radius, polarity=topts.polarity, angle_deg=angle)
+    det = detect(image, (u, v), model, algorithm, search_radius_px=topts.seed_search_radius_px)
+    best = (model, det) if det is not None else None
+    hyps = [] if det is not None and det.quality >= SEED_ACCEPT_QUALITY else seed_shape_hypotheses(
+        image, (u, v), topts.target_kind, topts.polarity, topts.target_radius_px, topts.seed_search_radius_px)
+    reach = topts.seed_search_radius_px + SEED_REFINE_SLACK_PX
+    for _, r_h, a_h, aff_h, uv_h in _distinct(hyps, SEED_REFINE_COUNT):
+        m_h = TargetModel(topts.target_kind, r_h, polarity=topts.polarity, angle_deg=a_h)
+        d_h = detect(image, uv_h, m_h, algorithm, SEED_REFINE_RADIUS_PX, aff_h)
+        if d_h is None or math.hypot(d_h.u - u, d_h.v - v) > reach:
+            continue
+        if best is None or d_h.quality > best[1].quality:
+            best = (m_h, d_h)
+    model, det = best if best is not None else (model, None)
+    radius = model.radius_px
+    if det is None or not det.quality >= topts.min_quality:
+        q = "no measurement" if det is None else f"quality {det.quality:.2f} < min_quality {topts.min_quality:g}"
+        raise MdhInputError(f"{at}: no {topts.target_kind} target found within {topts.seed_search_radius_px:g} px "
+                            f"of the seed ({u:.2f}, {v:.2f}) px with {algorithm} ({q})")
+    if topts.template == "image":
+        scale = 1.0 if det.affine is None else float(np.linalg.norm(det.affine, 2))
+        r_img = max(1.0, radius * scale)
+        cut = make_template(image, (det.u, det.v), template_size_px(r_img)) if _fits(image, det, r_img) else None
+        if cut is None:
+            raise MdhInputError(f"{at}: the target at ({det.u:.2f}, {det.v:.2f}) px is too close to the border "
+                                f"to cut a template (use template = \"rendered\")")
+        model = TargetModel(topts.target_kind, r_img, template=cut, polarity=topts.polarity)
+        det = Detection(det.u, det.v, det.quality, None)
+    return SeededTarget(str(target_id), int(frame0), model, det, topts, None if owner is None else str(owner))
+
+
+def _fits(image, det, radius_px):
+    half = template_size_px(radius_px) // 2 + 2
+    return (half <= det.u < image.shape[1] - half - 1) and (half <= det.v < image.shape[0] - half - 1)
+
+
+def seed_targets(reader, seeds, algorithm, options=None, where="", owners=None):
+    """Seed every target (read each seed frame once): list of :class:`SeededTarget`.
+
+    Parameters
+    ----------
+    reader : VideoReader
+    seeds : dict target_id -> (frame0, (u, v) px)
+    algorithm : str
+    options : TrackOptions or dict, optional
+    where : str
+        Error message prefix (seeds file, camera).
+    owners : dict target_id -> str, optional
+        ``Case.target_owner()``: neighbours for the prediction are taken among the same owner's
+        targets only.
+
+    Returns
+    -------
+    list of SeededTarget
+        With ``on_seed_failure = "skip"`` (default) without the targets whose seed failed (each
+        reported by ``warnings.warn``, one line naming camera, target, frame and why).
+
+    Raises
+    ------
+    MdhInputError
+        A bad algorithm; with ``on_seed_failure = "error"`` the first seed that fails.
+    """
+    opts = resolve_options(options)
+    owners = owners or {}
+    if algorithm not in ALGORITHMS:
+        raise MdhInputError(f"tracking algorithm must be one of {', '.join(ALGORITHMS)}, got {algorithm!r}")
+    n = len(reader)
+    by_frame = {}
+
+    def failed(exc):
+        if opts.on_seed_failure == "error":
+            raise exc
+        warnings.warn(f"{exc}; target not tracked in this camera (on_seed_failure = \"skip\")", stacklevel=3)
+
+    for tid, (f0, uv) in seeds.items():
+        if not 0 <= int(f0) < n:
+            failed(MdhInputError(f"{where}target {tid!r}, frame {f0}: seed frame {f0} is outside the video "
+                                 f"(frames 0..{n - 1})"))
+            continue
+        by_frame.setdefault(int(f0), []).append((tid, uv))
+    out = []
+    for f0 in sorted(by_frame):
+        img = reader.read_gray(f0)
+        for tid, uv in by_frame[f0]:
+            try:
+                out.append(seed_target(img, tid, f0, uv, algorithm, opts.for_target(tid), where, owners.get(tid)))
+            except MdhInputError as exc:
+                failed(exc)
+    return out

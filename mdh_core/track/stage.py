@@ -1,0 +1,95 @@
+"""The tracking stage: every seeded target of every camera of a case -> :class:`Tracks`.
+
+Reads the case's seeds, seeds the targets in each camera's video
+(:mod:`mdh_core.track.seeding`), tracks them (:mod:`mdh_core.track.loop`, in worker processes
+for large jobs: :mod:`mdh_core.track.workers`) and returns the rows. Nothing is written and
+nothing printed: ``mdh track`` writes ``tracks.csv``; problems that do not stop the stage
+(a camera without seeds, a seed that cannot be measured) are reported by ``warnings.warn``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from functools import partial
+
+from mdh_core.errors import MdhInputError
+from mdh_core.io.tables import Tracks, read_tracks
+from mdh_core.io.video import open_video
+from mdh_core.track.detectors import ALGORITHMS
+from mdh_core.track.loop import concat_tracks
+from mdh_core.track.options import resolve_options
+from mdh_core.track.seeding import seed_targets
+from mdh_core.track.workers import run_jobs
+
+
+def _camera_seeds(seeds, cam_id, seeds_path):
+    """The seeds of camera ``cam_id``: dict target -> (frame0, (u, v) px); one per target."""
+    m = seeds.camera == cam_id
+    cam_seeds = {}
+    for f, t, uv in zip(seeds.frame[m], seeds.target[m], seeds.uv_px[m]):
+        if t in cam_seeds:
+            raise MdhInputError(f"{seeds_path}: target {t!r} has more than one seed in camera {cam_id!r} "
+                                f"(frames {cam_seeds[t][0]} and {f}); give one seed per target and camera")
+        cam_seeds[str(t)] = (int(f), (float(uv[0]), float(uv[1])))
+    return cam_seeds
+
+
+def track_case(case, algorithm=None, progress=None) -> Tracks:
+    """Track every seeded target of every camera of a case (the ``mdh track`` stage).
+
+    Parameters
+    ----------
+    case : mdh_core.io.case.Case
+        Loaded with its videos (``load_case(path, need_videos=True)``); its ``[tracking]``
+        table gives ``algorithm``, ``seeds`` and the options (:mod:`mdh_core.track.options`).
+    algorithm : str, optional
+        One of ``detectors.ALGORITHMS``; overrides the case's algorithm.
+    progress : callable, optional
+        ``progress(iterable, total=, desc=)`` wrapping the frame loop (the CLI's progress bar).
+
+    Returns
+    -------
+    Tracks
+        Rows ``frame, camera, target, u, v, quality`` (u, v in px), one per measured target
+        and frame, seed frames included (so every seeded target of a camera has at least one
+        row); none while a target is lost. Unsorted (``write_tracks`` sorts).
+
+    Raises
+    ------
+    MdhInputError
+        Unknown algorithm, missing seeds, a seeded camera without video, bad options; seeds
+        outside the image/video or on no target with ``on_seed_failure = "error"`` (default:
+        skipped with a warning; an error only when no seed at all can be measured).
+    """
+    algorithm = algorithm or case.tracking.algorithm
+    if algorithm not in ALGORITHMS:
+        raise MdhInputError(f"tracking algorithm {algorithm!r} is unknown; use one of {', '.join(ALGORITHMS)}")
+    if case.tracking.seeds is None:
+        raise MdhInputError(f"{case.path}: [tracking] has no seeds file (seeds = \"seeds.csv\")")
+    opts = resolve_options(case.tracking.options, f"{case.path}: [tracking]")
+    seeds = read_tracks(case.tracking.seeds, cameras=list(case.cameras), targets=case.all_target_ids())
+    if len(seeds) == 0:
+        raise MdhInputError(f"{case.tracking.seeds}: no seed rows")
+    owners = case.target_owner()
+    jobs = []
+    for cam_id, spec in case.cameras.items():
+        if not (seeds.camera == cam_id).any():
+            warnings.warn(f"camera {cam_id!r} has no seeds in {case.tracking.seeds}; it is not tracked")
+            continue
+        cam_seeds = _camera_seeds(seeds, cam_id, case.tracking.seeds)
+        if spec.video is None:
+            raise MdhInputError(f"{case.path}: camera {cam_id!r} has seeds but no video")
+        reader = open_video(spec.video)
+        try:
+            cal_size = tuple(getattr(spec.calibration, "image_size", reader.image_size))
+            if tuple(reader.image_size) != cal_size:
+                warnings.warn(f"camera {cam_id!r}: video {spec.video} is {reader.image_size[0]}x{reader.image_size[1]} "
+                              f"but its calibration says {cal_size[0]}x{cal_size[1]}")
+            seeded = seed_targets(reader, cam_seeds, algorithm, opts,
+                                  where=f"{case.tracking.seeds}: camera {cam_id!r}, ", owners=owners)
+            jobs.append((cam_id, partial(open_video, spec.video), len(reader), seeded))
+        finally:
+            reader.close()
+    if not any(seeded for *_, seeded in jobs):
+        raise MdhInputError(f"{case.tracking.seeds}: no seed could be measured in any camera (see the warnings)")
+    return concat_tracks(run_jobs(jobs, algorithm, opts, progress))

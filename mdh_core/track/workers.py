@@ -1,0 +1,154 @@
+"""Tracking jobs in worker processes: targets split into groups, progress handed back.
+
+Large jobs are split over ``workers`` processes (by camera, then by groups of targets: whole
+owners when there are enough of them, so the neighbour prediction sees the same neighbours and
+the rows equal a single process's). Never more processes than the usable cores
+(:func:`mdh_core.cpus.usable_cpus`, capped by ``MDH_MAX_WORKERS``).
+"""
+
+from __future__ import annotations
+
+import queue
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import replace
+
+from mdh_core.track.loop import track_seeded
+from mdh_core.track.options import resolve_options
+
+#: Below this many measurements in all, no worker processes are started: a spawned worker
+#: costs 1-2 s to start (imports), and one process already measures ~4000/s with
+#: correlation_advanced while its reader thread decodes on the other core. Splitting one
+#: camera's targets over processes decodes that video once per process, so it pays only when
+#: measuring costs more than decoding (many targets, raw .cine/.mraw video).
+PARALLEL_MIN_MEASUREMENTS = 30000
+#: Worker processes report progress every this many frames.
+PROGRESS_CHUNK_FRAMES = 20
+
+
+_PROGRESS_QUEUE = None
+
+
+def _worker_init(q):
+    global _PROGRESS_QUEUE
+    _PROGRESS_QUEUE = q
+
+
+def _queue_progress(it, total=None, desc=None):
+    """Progress callable of worker processes: reports frame counts to the parent's queue."""
+    n = 0
+    for x in it:
+        yield x
+        n += 1
+        if n == PROGRESS_CHUNK_FRAMES:
+            _PROGRESS_QUEUE.put(n)
+            n = 0
+    if n:
+        _PROGRESS_QUEUE.put(n)
+
+
+def _run_job(open_reader, seeded, algorithm, options, camera_id):
+    reader = open_reader()
+    try:
+        return track_seeded(reader, seeded, algorithm, options, camera_id,
+                            progress=_queue_progress if _PROGRESS_QUEUE is not None else None)
+    finally:
+        reader.close()
+
+
+def split_targets(seeded, n_groups):
+    """Split targets into ``n_groups`` groups of similar size.
+
+    With at least ``n_groups`` known owners, whole owners go to one group each (largest owner
+    first into the smallest group), so every target keeps all its neighbours for the
+    neighbour prediction and the rows equal a single process's. Otherwise round robin by seed
+    order.
+
+    Parameters
+    ----------
+    seeded : list of SeededTarget
+    n_groups : int
+        Wanted number of groups (at most ``len(seeded)`` are made, at least 1).
+
+    Returns
+    -------
+    list of list of SeededTarget
+    """
+    n_groups = max(1, min(n_groups, len(seeded)))
+    by_owner = {}
+    for s in seeded:
+        by_owner.setdefault(s.owner, []).append(s)
+    if n_groups == 1 or None in by_owner or len(by_owner) < n_groups:
+        return [seeded[g::n_groups] for g in range(n_groups)]
+    groups = [[] for _ in range(n_groups)]
+    for members in sorted(by_owner.values(), key=len, reverse=True):
+        min(groups, key=len).extend(members)
+    return groups
+
+
+def run_jobs(jobs, algorithm, options, progress=None):
+    """Track several (camera, video, seeded targets) jobs, in worker processes if worth it.
+
+    Parameters
+    ----------
+    jobs : list of (camera_id, open_reader, n_frames, list of SeededTarget)
+        ``open_reader()`` returns the camera's VideoReader; it must be picklable (e.g.
+        ``functools.partial(mdh_core.io.video.open_video, path)``) to run in worker processes.
+    algorithm : str
+    options : TrackOptions
+    progress : callable, optional
+
+    Returns
+    -------
+    list of Tracks
+        One per job group (a camera's targets may be split over several groups).
+    """
+    opts = resolve_options(options)
+    from mdh_core.cpus import usable_cpus
+
+    # never more processes than the cores this process may use (MDH_MAX_WORKERS: mdh batch's
+    # --task-cpus), whatever the case asks for
+    opts = replace(opts, workers=min(opts.workers, usable_cpus()))
+    work = sum(n * len(s) for _, _, n, s in jobs)
+    total_frames = 0
+    tasks = []
+    n_cams = max(1, len(jobs))
+    for cam, open_reader, n, seeded in jobs:
+        groups = split_targets(seeded, max(1, opts.workers // n_cams)) if opts.workers > 1 else [seeded]
+        for g in groups:
+            tasks.append((open_reader, g, cam))
+            total_frames += n - min((s.frame0 for s in g), default=n)
+    if opts.workers <= 1 or len(tasks) <= 1 or work < PARALLEL_MIN_MEASUREMENTS:
+        out = []
+        for cam, open_reader, n, seeded in jobs:
+            reader = open_reader()
+            try:
+                out.append(track_seeded(reader, seeded, algorithm, opts, cam, progress))
+            finally:
+                reader.close()
+        return out
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")     # fork is unsafe with OpenCV's and tqdm's threads
+    q = ctx.Queue()
+    with ProcessPoolExecutor(max_workers=min(opts.workers, len(tasks)), mp_context=ctx,
+                             initializer=_worker_init, initargs=(q,)) as ex:
+        futures = [ex.submit(_run_job, opener, g, algorithm, opts, cam) for opener, g, cam in tasks]
+
+        def ticks():
+            pending = set(futures)
+            while pending:
+                try:
+                    n = q.get(timeout=0.2)
+                    for _ in range(n):
+                        yield None
+                except queue.Empty:
+                    pass
+                done, pending = wait(pending, timeout=0, return_when=FIRST_COMPLETED)
+                for f in done:
+                    f.result()          # re-raise a worker's error at once
+        it = ticks()
+        if progress is not None:
+            it = progress(it, total=total_frames, desc="track")
+        for _ in it:
+            pass
+        return [f.result() for f in futures]
