@@ -31,7 +31,7 @@ def _warm():
     import mdh_core.distance.engine  # noqa: F401
     import mdh_core.show.pictures  # noqa: F401
     import mdh_core.pipeline.run  # noqa: F401
-    import mdh_core.track.tracker  # noqa: F401
+    import mdh_core.track.stage  # noqa: F401
     time.sleep(0.5)   # keep both workers busy so each one warms up
 
 

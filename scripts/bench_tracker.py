@@ -16,7 +16,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from mdh_core.track import tracker
+from mdh_core.track.loop import track_seeded
+from mdh_core.track.options import resolve_options
+from mdh_core.track.seeding import seed_targets
+from mdh_core.track.workers import run_jobs
 from mdh_core.track.detectors import detect
 from mdh_core.track.targets import add_sensor_noise, render_coverage, tilt_affine
 
@@ -84,8 +87,8 @@ def main():
     print(f"{args.frames} frames {W}x{H} uint8, {N_TARGETS} quadrant targets, in memory")
     print(f"{'algorithm':<22}{'bare detect/s':>14}{'tracker 1p/s':>14}{'ratio':>7}{'tracker 2p/s':>14}{'ratio':>7}{'rms px':>8}{'rows':>7}")
     for alg in args.algorithms.split(","):
-        opts1 = tracker.resolve_options({"workers": 1})
-        seeded = tracker.seed_targets(reader, seeds, alg, opts1)
+        opts1 = resolve_options({"workers": 1})
+        seeded = seed_targets(reader, seeds, alg, opts1)
         # (a) bare detector loop
         models = [s.model for s in seeded]
         aff = [s.seed.affine for s in seeded]
@@ -101,14 +104,14 @@ def main():
         bare = n_bare / (time.perf_counter() - t0)
         # (b) tracker, one process
         t0 = time.perf_counter()
-        tr = tracker.track_seeded(reader, seeded, alg, opts1)
+        tr = track_seeded(reader, seeded, alg, opts1)
         one = (len(tr) - N_TARGETS) / (time.perf_counter() - t0)
         err = tr.uv_px - truth[tr.frame, [int(t[1:]) for t in tr.target]]
         rms = math.sqrt(np.mean(np.sum(err**2, axis=1)))
         # (c) two worker processes (including their start-up)
-        opts2 = tracker.resolve_options({"workers": 2})
+        opts2 = resolve_options({"workers": 2})
         t0 = time.perf_counter()
-        parts = tracker.run_jobs([("cam", partial(open_npy, tmp), len(frames), seeded)], alg, opts2)
+        parts = run_jobs([("cam", partial(open_npy, tmp), len(frames), seeded)], alg, opts2)
         n2 = sum(len(p) for p in parts)
         two = (n2 - N_TARGETS) / (time.perf_counter() - t0)
         print(f"{alg:<22}{bare:>14.0f}{one:>14.0f}{one / bare:>7.2f}{two:>14.0f}{two / bare:>7.2f}{rms:>8.4f}{len(tr):>7}")

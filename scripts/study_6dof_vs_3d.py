@@ -34,8 +34,9 @@ from mdh_core.distance.engine import compute_distances
 from mdh_core.errors import MdhError
 from mdh_core.solve.solver import solve_case
 from mdh_core.synthcase import SynthSpec
-from mdh_core.io.tables import read_tracks
-from mdh_core.track.tracker import track_command
+from mdh_core.io.case import load_case
+from mdh_core.io.tables import read_tracks, write_tracks
+from mdh_core.track.stage import track_case
 
 SEEDS = (0, 1, 2)
 N_FRAMES = 200
@@ -110,7 +111,7 @@ def main():
     cp = sc.ensure_case(SynthSpec(video=True, n_frames=args.frames, seed=11, **COMMON), d / "case", force=args.force)
     run = cp.parent / "run"   # inside the case folder: regenerating the case drops it
     if args.force or not (run / "tracks.csv").is_file():
-        track_command(cp, run)
+        write_tracks(run / "tracks.csv", track_case(load_case(cp, need_videos=True)))
     tr = read_tracks(run / "tracks.csv")
     err, _, _ = sc.tracking_errors_px(read_tracks(cp.parent / "truth" / "tracks.csv"), tr)
     vlabel = f"video, mdh track ({sc.rms(err):.4f} px)"

@@ -17,8 +17,8 @@ from mdh_core.io.case import load_case
 from mdh_core.crashlab.kinematics import G0_M_S2, kinematics_table
 from mdh_core.solve.solver import solve_case
 from mdh_core.synthcase import SynthSpec, head_acceleration_truth_m_s2, head_pose_truth, make_case
-from mdh_core.io.tables import read_tracks
-from mdh_core.track.tracker import track_command
+from mdh_core.io.tables import read_tracks, write_tracks
+from mdh_core.track.stage import track_case
 
 
 def accel_errors(T, time_ms, frames, n, fps, cfc):
@@ -49,7 +49,7 @@ def main():
             label = "solved, 0.08 px noise" + (", --smooth" if smooth else "")
             rows.append((label, cfc, *accel_errors(b.T_car_from_body, b.time_ms, b.frame, n, fps, cfc)))
     p = make_case(SynthSpec(n_frames=n, seed=7, video=True), args.workdir / "video")
-    track_command(p, p.parent / "results")
+    write_tracks(p.parent / "results" / "tracks.csv", track_case(load_case(p, need_videos=True)))
     case, tracks = load_case(p), read_tracks(p.parent / "results" / "tracks.csv")
     for smooth in (False, True):
         b = solve_case(case, tracks, smooth=smooth).bodies[0]

@@ -22,7 +22,8 @@ from mdh_core.errors import MdhInputError
 from mdh_core.synthcase import SynthSpec, generate, make_case
 from mdh_core.io.tables import read_poses, read_tracks
 from mdh_core.track.targets import render_coverage, tilt_affine
-from mdh_core.track.tracker import resolve_options, seed_target, TargetOptions
+from mdh_core.track.options import TargetOptions, resolve_options
+from mdh_core.track.seeding import seed_target
 from mdh_core.io.video import open_video
 
 #: Tracked centres vs exact projections, RMS over the matched rows (px) (measured 0.014).

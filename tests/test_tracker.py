@@ -1,4 +1,5 @@
-"""Tests of mdh_core.track.tracker and ``mdh track``, on rendered image sequences with exact truth.
+"""Tests of the tracker (mdh_core.track: seeding, predict, loop, workers, stage) and ``mdh track``,
+on rendered image sequences with exact truth.
 
 The sequence: six quadrant targets on a 320x240 image, each on a known subpixel trajectory
 with in-plane rotation (up to 30 degrees over the sequence) and changing foreshortening
@@ -16,7 +17,14 @@ import cv2
 import numpy as np
 import pytest
 
-from mdh_core.track import tracker
+from mdh_core.track import loop, predict, workers
+from mdh_core.track.loop import concat_tracks, track_camera, track_seeded
+from mdh_core.track.options import TargetOptions, resolve_options
+from mdh_core.track.predict import (fit_similarity, neighbour_anchor, neighbour_prediction, predict_position,
+                                    rotate_affine)
+from mdh_core.track.seeding import (SeededTarget, estimate_target_shape, seed_shape_hypotheses, seed_target,
+                                    seed_targets)
+from mdh_core.track.workers import run_jobs, split_targets
 from mdh_core.cli import main
 from mdh_core.track.detectors import ALGORITHMS, template_size_px
 from mdh_core.errors import MdhInputError
@@ -29,6 +37,13 @@ def gaussian_blur(image, sigma_px):
     point-symmetric about its exact centre, so the truth is unchanged)."""
     k = 2 * math.ceil(4 * sigma_px) + 1
     return cv2.GaussianBlur(np.asarray(image, np.float32), (k, k), sigma_px, borderType=cv2.BORDER_REFLECT)
+
+
+def rotation_matrix(angle_deg):
+    """2x2 rotation by ``angle_deg`` (image axes u right, v down)."""
+    a = math.radians(angle_deg)
+    return np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+
 
 W, H = 320, 240
 N_FRAMES = 40
@@ -283,7 +298,7 @@ def test_partial_occlusion_gives_no_biased_rows(sliding_sheet, algorithm):
     """An edge sliding over the target: rows stay accurate (the quality drop marks the target
     lost before the bias grows), none while the centre is covered, re-acquired afterwards."""
     uv, reader = sliding_sheet
-    tr = tracker.track_camera(reader, {"H1": (0, uv[0] + [1.0, 0.5])}, algorithm, {"workers": 1})
+    tr = track_camera(reader, {"H1": (0, uv[0] + [1.0, 0.5])}, algorithm, {"workers": 1})
     err = np.hypot(*(tr.uv_px - uv[tr.frame]).T)
     assert err.max() < 0.05, (algorithm, tr.frame[err.argmax()], err.max())
     covered = [f for f in range(N_FRAMES) if _sheet_edge_u(f) > uv[f][0]]
@@ -296,7 +311,7 @@ def test_partial_occlusion_without_quality_drop_is_biased(sliding_sheet):
     """Control: with the relative-quality test off, correlation_advanced does report biased
     rows of the half-covered target (so the test above can fail)."""
     uv, reader = sliding_sheet
-    tr = tracker.track_camera(reader, {"H1": (0, uv[0] + [1.0, 0.5])}, "correlation_advanced",
+    tr = track_camera(reader, {"H1": (0, uv[0] + [1.0, 0.5])}, "correlation_advanced",
                               {"workers": 1, "quality_drop": 1.0})
     err = np.hypot(*(tr.uv_px - uv[tr.frame]).T)
     assert err.max() > 0.08
@@ -323,7 +338,7 @@ def test_no_drift_long_sequence():
             cov = render_coverage("quadrant", (200, 120), uv[i], 7.0, angle_deg=angle[i], supersample=6)
             return add_sensor_noise(230 - 210 * gaussian_blur(cov, 0.8).astype(float), 1.5, rng=rng)
 
-    tr = tracker.track_camera(Frames(), {"T": (0, uv[0] + [1.1, -0.9])}, "correlation_advanced", {"workers": 1})
+    tr = track_camera(Frames(), {"T": (0, uv[0] + [1.1, -0.9])}, "correlation_advanced", {"workers": 1})
     assert list(tr.frame) == list(range(n))
     err = np.hypot(*(tr.uv_px - uv).T)
     assert err.max() < 0.1
@@ -337,7 +352,7 @@ def test_estimate_target_shape_radius_and_angle():
         s = int(4 * r_true + 30)
         cov = render_coverage("quadrant", (s, s), (s / 2 + 0.3, s / 2 - 0.2), r_true, angle_deg=a_true)
         img = (230 - 210 * gaussian_blur(cov, 0.7)).astype(np.float32)
-        r, a, score = tracker.estimate_target_shape(img, (s / 2 + 1.2, s / 2 + 0.8))
+        r, a, score = estimate_target_shape(img, (s / 2 + 1.2, s / 2 + 0.8))
         assert abs(math.log(r / r_true)) < 0.06, (r, r_true)
         assert abs((a - a_true + 90) % 180 - 90) <= 7.5 + 1e-9, (a, a_true)
         assert score > 0.9
@@ -345,14 +360,14 @@ def test_estimate_target_shape_radius_and_angle():
 
 def test_predict_velocity_acceleration_coast():
     hist = [(3, 10.0, 5.0), (4, 11.0, 5.5), (5, 12.5, 6.5)]
-    assert tracker._predict(hist, 6, 25, False) == pytest.approx((14.0, 7.5))
+    assert predict_position(hist, 6, 25, False) == pytest.approx((14.0, 7.5))
     # quadratic through 10, 11, 12.5 -> 14.5 (second difference 0.5)
-    assert tracker._predict(hist, 6, 25, True) == pytest.approx((14.5, 8.0))
+    assert predict_position(hist, 6, 25, True) == pytest.approx((14.5, 8.0))
     # lost: keeps moving coast_frames frames after the last measurement, then holds
-    assert tracker._predict(hist, 9, 25, True) == pytest.approx((12.5 + 4 * 1.5, 6.5 + 4 * 1.0))
-    assert tracker._predict(hist, 50, 10, False) == pytest.approx((12.5 + 10 * 1.5, 6.5 + 10))
+    assert predict_position(hist, 9, 25, True) == pytest.approx((12.5 + 4 * 1.5, 6.5 + 4 * 1.0))
+    assert predict_position(hist, 50, 10, False) == pytest.approx((12.5 + 10 * 1.5, 6.5 + 10))
     # a gap in the history: velocity over the gap
-    assert tracker._predict([(0, 0.0, 0.0), (4, 2.0, 4.0)], 5, 25, True) == pytest.approx((2.5, 5.0))
+    assert predict_position([(0, 0.0, 0.0), (4, 2.0, 4.0)], 5, 25, True) == pytest.approx((2.5, 5.0))
 
 
 def test_parallel_jobs_equal_serial(sequence, tmp_path, monkeypatch):
@@ -368,21 +383,21 @@ def test_parallel_jobs_equal_serial(sequence, tmp_path, monkeypatch):
         cv2.imwrite(str(folder / f"f{i:03d}.png"), img)
     seeds = {t: (0, uv[0] + 0.7) for t, (uv, _, _) in truth.items()}
     reader = open_video(folder)
-    opts = tracker.resolve_options({"workers": 2})
-    seeded = tracker.seed_targets(reader, seeds, "correlation_advanced", opts)
-    serial = tracker.track_seeded(reader, seeded, "correlation_advanced", opts, "cam_0")
-    monkeypatch.setattr(tracker, "PARALLEL_MIN_MEASUREMENTS", 0)
+    opts = resolve_options({"workers": 2})
+    seeded = seed_targets(reader, seeds, "correlation_advanced", opts)
+    serial = track_seeded(reader, seeded, "correlation_advanced", opts, "cam_0")
+    monkeypatch.setattr(workers, "PARALLEL_MIN_MEASUREMENTS", 0)
     calls = []
-    parts = tracker.run_jobs([("cam_0", partial(open_video, folder), len(reader), seeded)],
+    parts = run_jobs([("cam_0", partial(open_video, folder), len(reader), seeded)],
                              "correlation_advanced", opts,
                              progress=lambda it, total, desc: (calls.append(total), it)[1])
     assert len(parts) == 2 and calls == [2 * 20]
-    par = tracker.concat_tracks(parts)
+    par = concat_tracks(parts)
     key = lambda tr: sorted((int(f), t, round(u, 9), round(v, 9)) for f, t, (u, v) in zip(tr.frame, tr.target, tr.uv_px))
     assert key(par) == key(serial) and len(serial) > 0
     # MDH_MAX_WORKERS (mdh batch --task-cpus) caps the case's workers: one process, one part
     monkeypatch.setenv("MDH_MAX_WORKERS", "1")
-    capped = tracker.run_jobs([("cam_0", partial(open_video, folder), len(reader), seeded)],
+    capped = run_jobs([("cam_0", partial(open_video, folder), len(reader), seeded)],
                               "correlation_advanced", opts)
     assert len(capped) == 1 and key(capped[0]) == key(serial)
 
@@ -470,12 +485,12 @@ def test_error_camera_without_video_and_bad_options(sequence, tmp_path, capsys):
 
 
 def test_resolve_options_defaults_and_overrides():
-    o = tracker.resolve_options({"min_quality": 0.7, "targets": {"A": {"target_kind": "dot", "target_radius_px": 5}}})
+    o = resolve_options({"min_quality": 0.7, "targets": {"A": {"target_kind": "dot", "target_radius_px": 5}}})
     assert o.default.min_quality == 0.7 and o.default.target_kind == "quadrant"
     assert o.for_target("A").target_kind == "dot" and o.for_target("A").target_radius_px == 5.0
     assert o.for_target("A").min_quality == 0.7 and o.for_target("B") is o.default
     with pytest.raises(MdhInputError, match="targets.A"):
-        tracker.resolve_options({"targets": {"A": {"coast_frames": 3}}})
+        resolve_options({"targets": {"A": {"coast_frames": 3}}})
 
 
 # ----------------------------------------------------------------------------- neighbour prediction
@@ -499,7 +514,7 @@ def test_fit_similarity_against_opencv_and_lstsq():
         a_true = scale * complex(math.cos(ang), math.sin(ang))
         z = a_true * (src @ [1, 1j]) + complex(*rng.uniform(-50, 50, 2))
         dst = np.column_stack([z.real, z.imag])
-        a, b = tracker.fit_similarity(src.tolist(), dst.tolist())
+        a, b = fit_similarity(src.tolist(), dst.tolist())
         assert abs(a - a_true) < 1e-9
         # exact points: OpenCV's 4-DoF estimate (partial affine) is the same transform (to its
         # iterative refinement's ~2e-5 px on the shift)
@@ -508,26 +523,26 @@ def test_fit_similarity_against_opencv_and_lstsq():
         np.testing.assert_allclose([b.real, b.imag], [M[0, 2], M[1, 2]], atol=1e-4)
         # noisy points: the least-squares optimum
         noisy = dst + rng.normal(0, 0.5, dst.shape)
-        a, b = tracker.fit_similarity(src.tolist(), noisy.tolist())
+        a, b = fit_similarity(src.tolist(), noisy.tolist())
         a_ref, b_ref = _similarity_lstsq(src, noisy)
         assert abs(a - a_ref) < 1e-9 and abs(b - b_ref) < 1e-6
     # one point: a shift; an implausible scale (neighbours nearly coincident): the mean shift
-    assert tracker.fit_similarity([(3.0, 4.0)], [(5.5, 3.0)]) == (1, complex(2.5, -1.0))
-    a, b = tracker.fit_similarity([(0.0, 0.0), (1.0, 0.0)], [(10.0, 0.0), (13.0, 0.0)])
+    assert fit_similarity([(3.0, 4.0)], [(5.5, 3.0)]) == (1, complex(2.5, -1.0))
+    a, b = fit_similarity([(0.0, 0.0), (1.0, 0.0)], [(10.0, 0.0), (13.0, 0.0)])
     assert a == 1 and b == pytest.approx(complex(11.0, 0.0))     # shifts 10 and 12
 
 
 def test_split_keeps_owners_together():
     def st(t, owner):
-        return tracker.SeededTarget(t, 0, None, None, tracker.TargetOptions(), owner)
+        return SeededTarget(t, 0, None, None, TargetOptions(), owner)
 
     seeded = [st("C1", "car"), st("H1", "head"), st("C2", "car"), st("H2", "head"), st("C3", "car")]
-    groups = tracker._split(seeded, 2)
+    groups = split_targets(seeded, 2)
     assert sorted([s.target for s in g] for g in groups) == [["C1", "C2", "C3"], ["H1", "H2"]]
     # fewer owners than groups, or unknown owners: round robin
-    assert [[s.target for s in g] for g in tracker._split(seeded, 3)] == [["C1", "H2"], ["H1", "C3"], ["C2"]]
+    assert [[s.target for s in g] for g in split_targets(seeded, 3)] == [["C1", "H2"], ["H1", "C3"], ["C2"]]
     anon = [replace(s, owner=None) for s in seeded]
-    assert [[s.target for s in g] for g in tracker._split(anon, 2)] == [["C1", "C2", "C3"], ["H1", "H2"]]
+    assert [[s.target for s in g] for g in split_targets(anon, 2)] == [["C1", "C2", "C3"], ["H1", "H2"]]
 
 
 #: Synthetic crash cases (mdh_core.synthvideo): head targets up to 9 px/frame and 1 px/frame^2,
@@ -622,7 +637,7 @@ def test_crash_without_neighbour_prediction_fails(crash_cases, tmp_path, capsys,
     """Control: with the neighbour prediction off (constant velocity and coasting only), the
     handover target is lost after its seed and the occluded targets are not re-acquired, so
     the two tests above can fail."""
-    monkeypatch.setattr(tracker, "NEIGHBOUR_COUNT", 0)
+    monkeypatch.setattr(predict, "NEIGHBOUR_COUNT", 0)
     spec, case = crash_cases["occluder"]
     fig = _crash_figures(spec, case, tmp_path / "o", capsys)
     assert fig["handover_cam_0"] < 0.5 and fig["handover_cam_1"] < 0.5, fig
@@ -646,18 +661,18 @@ def test_anchor_neighbours_same_owner_and_prediction():
     owners = ["head"] * 5 + ["car", "head"]
     starts = [10, 0, 0, 0, 0, 0, 10]          # T and N seeded in frame 10
     hists = [[(10, *start[t])] if s == 10 else [(9, *start[t]), (10, *start[t])] for t, s in zip(names, starts)]
-    fa, cand = tracker._anchor(0, hists, owners, starts, range(len(names)))
+    fa, cand = neighbour_anchor(0, hists, owners, starts, range(len(names)))
     assert fa == 10 and [names[j] for j, _, _ in cand] == ["H1", "H3", "H2", "H4"]   # no C1 (car), no N (new)
     # frame 11: H1, H2, H4 measured (moved rigidly), H3 not (lost)
     for t in ("H1", "H2", "H4"):
         hists[names.index(t)].append((11, *move(*start[t])))
     anchor = (fa, cand, None)
-    u, v, a = tracker._neighbour_prediction(anchor, hists, 11, start["T"])
+    u, v, a = neighbour_prediction(anchor, hists, 11, start["T"])
     assert (u, v) == pytest.approx(move(*start["T"]), abs=1e-9) and abs(a - a_true) < 1e-12
     # uses the NEIGHBOUR_COUNT nearest measured ones: H1, H2, H4 (3); none measured -> None
-    assert tracker._neighbour_prediction(anchor, hists, 12, start["T"]) is None
+    assert neighbour_prediction(anchor, hists, 12, start["T"]) is None
     # the guess for the local affine turns and scales with them
-    np.testing.assert_allclose(tracker._rotate_affine(a, np.eye(2)),
+    np.testing.assert_allclose(rotate_affine(a, np.eye(2)),
                                1.05 * np.array([[math.cos(0.2), -math.sin(0.2)], [math.sin(0.2), math.cos(0.2)]]))
 
 
@@ -690,12 +705,12 @@ def test_seed_foreshortened_light_card_next_to_black(radius):
     centre = np.array([31.3, 32.6])
     img = _card_near_black(centre, 5.6, H02_AFFINE, rng)
     click = centre + [0.8, -0.75]
-    topts = tracker.TargetOptions(target_radius_px=radius)
-    s = tracker.seed_target(img, "H02", 0, click, "correlation_advanced", topts)
+    topts = TargetOptions(target_radius_px=radius)
+    s = seed_target(img, "H02", 0, click, "correlation_advanced", topts)
     assert math.hypot(s.seed.u - centre[0], s.seed.v - centre[1]) < 0.05, s.seed
     assert s.seed.quality > 0.9
     # the fitted affine is the truth's (up to the pattern's 180 degree symmetry), within 10 %
-    fitted = s.seed.affine @ tracker._rot(s.model.angle_deg) * s.model.radius_px / 5.6
+    fitted = s.seed.affine @ rotation_matrix(s.model.angle_deg) * s.model.radius_px / 5.6
     assert min(np.abs(fitted - H02_AFFINE).max(), np.abs(fitted + H02_AFFINE).max()) < 0.1, fitted
     # control: the untilted model with the coarse (unmasked) search from the click fails
     from mdh_core.track.detectors import TargetModel, detect
@@ -709,7 +724,7 @@ def test_seed_shape_hypotheses_rank_the_true_foreshortening_first():
     true_aff = tilt_affine(35.0, 60.0)
     cov = render_coverage("quadrant", (64, 64), (32.2, 31.7), 7.0, angle_deg=30.0, affine=true_aff, supersample=6)
     img = (230 - 210 * gaussian_blur(cov, 0.7)).astype(np.float32)
-    hyps = tracker.seed_shape_hypotheses(img, (33.0, 31.0), radius_px=7.0)
+    hyps = seed_shape_hypotheses(img, (33.0, 31.0), radius_px=7.0)
     score, r, angle, aff, (u, v) = hyps[0]
     np.testing.assert_allclose(aff, true_aff, atol=1e-12)
     assert angle == 30.0 and r == 7.0 and score > 0.95
@@ -762,8 +777,8 @@ def test_fast_motion_followed_without_false_locks(fast_case, tmp_path, capsys):
 def test_fast_motion_without_fallbacks_fails(fast_case, tmp_path, capsys, monkeypatch):
     """Control: without the acceleration fallback and the neighbour gate the head targets are
     lost and false locks are written, so the test above can fail."""
-    monkeypatch.setattr(tracker, "ACCEL_FALLBACK_MIN_PX", math.inf)
-    monkeypatch.setattr(tracker, "NEIGHBOUR_GATE_MIN", 10**6)
+    monkeypatch.setattr(loop, "ACCEL_FALLBACK_MIN_PX", math.inf)
+    monkeypatch.setattr(predict, "NEIGHBOUR_GATE_MIN", 10**6)
     spec, case = fast_case
     fig = _fast_figures(spec, case, tmp_path / "o", capsys)
     assert fig["coverage"] < FAST_COVERAGE or fig["max"] > FAST_MAX_PX, fig

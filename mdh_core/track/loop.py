@@ -35,8 +35,9 @@ import numpy as np
 from mdh_core.io.tables import Tracks
 from mdh_core.track.detectors import detect
 from mdh_core.track.options import resolve_options
-from mdh_core.track.predict import (NEIGHBOUR_COUNT, neighbour_anchor, neighbour_prediction, no_velocity,
-                                    passes_neighbour_gate, predict_position, rotate_affine)
+from mdh_core.track import predict
+from mdh_core.track.predict import (neighbour_anchor, neighbour_prediction, no_velocity, passes_neighbour_gate,
+                                    predict_position, rotate_affine)
 from mdh_core.track.prefetch import prefetch_frames
 from mdh_core.track.seeding import seed_targets
 
@@ -109,7 +110,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     acceleration = opts.prediction == "acceleration"
     coast = opts.coast_frames
     fast_ok = algorithm == "correlation_advanced"
-    use_neighbours = NEIGHBOUR_COUNT > 0 and len(seeded) > 1
+    use_neighbours = predict.NEIGHBOUR_COUNT > 0 and len(seeded) > 1   # 0: neighbour prediction off
     # Per-target state, in plain Python lists (cheaper than numpy scalars at this size).
     active = []                        # indices into the lists below
     names, models, tops, hists, affines, lost, last_err, quals = [], [], [], [], [], [], [], []
