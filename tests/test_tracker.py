@@ -24,10 +24,12 @@ from mdh_core.track.predict import (fit_similarity, neighbour_anchor, neighbour_
                                     rotate_affine)
 from mdh_core.track.seeding import (SeededTarget, estimate_target_shape, seed_shape_hypotheses, seed_target,
                                     seed_targets)
+from mdh_core.track.stage import seed_case, track_case
 from mdh_core.track.workers import run_jobs, split_targets
 from mdh_core.cli import main
 from mdh_core.track.detectors import ALGORITHMS, template_size_px
 from mdh_core.errors import MdhInputError
+from mdh_core.io.case import load_case
 from mdh_core.io.tables import read_tracks
 from mdh_core.track.targets import add_sensor_noise, render_coverage, tilt_affine
 
@@ -225,6 +227,27 @@ def test_track_cli_moving_rotating_occluded(case_8bit, sequence, tmp_path, algor
     # H2 leaves the image: tracked while inside, then no rows.
     h2 = sorted(f for t, f in keys if t == "H2")
     assert h2[0] == 0 and h2 == list(range(h2[-1] + 1))
+
+
+def test_track_case_in_memory_equals_cli(case_8bit, sequence, tmp_path, capsys):
+    """The stage: ``track_case`` on a loaded case returns the rows ``mdh track`` writes (against
+    the truth), writes no file and prints nothing; ``mdh track`` prints its two lines."""
+    truth, _ = sequence
+    before = sorted(p.name for p in case_8bit.parent.rglob("*"))
+    tracks = track_case(load_case(case_8bit, need_videos=True))
+    assert capsys.readouterr().out == ""
+    assert sorted(p.name for p in case_8bit.parent.rglob("*")) == before
+    err, keys = _errors(tracks, truth)
+    assert len(keys) > 0 and np.hypot(err[:, 0], err[:, 1]).max() < TOLERANCE_PX["correlation_advanced"][1]
+    seeded = seed_case(load_case(case_8bit, need_videos=True), algorithm="correlation_advanced")
+    assert seeded.n_targets == len(truth) and [job[0] for job in seeded.jobs] == ["cam_0"]
+    assert main(["track", str(case_8bit), "--out", str(tmp_path / "o")]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith(f"tracked {len(truth)} targets in 1 camera(s) with correlation_advanced: {len(tracks)} rows")
+    assert out[1] == f"wrote {tmp_path / 'o' / 'tracks.csv'}"
+    written = read_tracks(tmp_path / "o" / "tracks.csv")
+    key = lambda tr: sorted((int(f), c, t, u, v) for f, c, t, (u, v) in zip(tr.frame, tr.camera, tr.target, tr.uv_px))
+    assert key(written) == key(tracks)
 
 
 def test_track_correlation_advanced_16bit_rms(sequence, tmp_path):

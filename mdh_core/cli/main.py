@@ -80,22 +80,18 @@ def cmd_distance(args):
 def cmd_track(args):
     from mdh_core.io.case import load_case
     from mdh_core.io.tables import write_tracks
-    from mdh_core.track.stage import track_case
+    from mdh_core.track.stage import seed_case, track_seeded_case
 
     t_start = time.perf_counter()
     case = load_case(args.case, need_videos=True)
-    algorithm = args.algorithm or case.tracking.algorithm
+    seeded = seed_case(case, algorithm=args.algorithm)
     t_track = time.perf_counter()
-    tracks = track_case(case, algorithm=algorithm, progress=frame_progress())
+    tracks = track_seeded_case(seeded, progress=frame_progress())
     dt = time.perf_counter() - t_track
-    out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    out = out_dir / "tracks.csv"
+    out = Path(args.out) / "tracks.csv"
     write_tracks(out, tracks)
-    n_targets = len(set(zip(tracks.camera, tracks.target)))     # every seeded target has its seed row
-    n_cameras = len(set(tracks.camera))
-    print(f"tracked {n_targets} targets in {n_cameras} camera(s) with {algorithm}: {len(tracks)} rows "
-          f"in {dt:.2f} s ({len(tracks) / max(dt, 1e-9):.0f} measurements/s incl. decoding; "
+    print(f"tracked {seeded.n_targets} targets in {len(seeded.jobs)} camera(s) with {seeded.algorithm}: "
+          f"{len(tracks)} rows in {dt:.2f} s ({len(tracks) / max(dt, 1e-9):.0f} measurements/s incl. decoding; "
           f"{time.perf_counter() - t_start:.2f} s in all)")
     print(f"wrote {out}")
     return EXIT_OK

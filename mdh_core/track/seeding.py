@@ -160,15 +160,10 @@ def seed_shape_hypotheses(image, uv_px, kind="quadrant", polarity="dark", radius
 
     Parameters
     ----------
-    image : ndarray, shape (h, w)
-    uv_px : (float, float)
-        Approximate centre (a click), px.
-    kind : {"quadrant", "dot"}
-    polarity : {"dark", "bright"}
+    image, uv_px, kind, polarity, search_radius_px
+        As for :func:`estimate_target_shape`.
     radius_px : float, optional
-        Known radius, px.
-    search_radius_px : float
-        How far the centre may lie from ``uv_px``, px.
+        Known radius, px (default: estimated, see above).
 
     Returns
     -------

@@ -1,8 +1,9 @@
 """The tracking stage: every seeded target of every camera of a case -> :class:`Tracks`.
 
-Reads the case's seeds, seeds the targets in each camera's video
-(:mod:`mdh_core.track.seeding`), tracks them (:mod:`mdh_core.track.loop`, in worker processes
-for large jobs: :mod:`mdh_core.track.workers`) and returns the rows. Nothing is written and
+:func:`track_case` is :func:`seed_case` (read the case's seeds, seed the targets in each
+camera's video: :mod:`mdh_core.track.seeding`) then :func:`track_seeded_case` (track them:
+:mod:`mdh_core.track.loop`, in worker processes for large jobs: :mod:`mdh_core.track.workers`)
+and returns the rows. Nothing is written and
 nothing printed: ``mdh track`` writes ``tracks.csv``; problems that do not stop the stage
 (a camera without seeds, a seed that cannot be measured) are reported by ``warnings.warn``.
 """
@@ -10,6 +11,7 @@ nothing printed: ``mdh track`` writes ``tracks.csv``; problems that do not stop 
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass
 from functools import partial
 
 from mdh_core.errors import MdhInputError
@@ -17,7 +19,7 @@ from mdh_core.io.tables import Tracks, read_tracks
 from mdh_core.io.video import open_video
 from mdh_core.track.detectors import ALGORITHMS
 from mdh_core.track.loop import concat_tracks
-from mdh_core.track.options import resolve_options
+from mdh_core.track.options import TrackOptions, resolve_options
 from mdh_core.track.seeding import seed_targets
 from mdh_core.track.workers import run_jobs
 
@@ -34,8 +36,34 @@ def _camera_seeds(seeds, cam_id, seeds_path):
     return cam_seeds
 
 
-def track_case(case, algorithm=None, progress=None) -> Tracks:
-    """Track every seeded target of every camera of a case (the ``mdh track`` stage).
+@dataclass(frozen=True)
+class SeededCase:
+    """A case's targets seeded in every camera that has seeds, ready to track.
+
+    Attributes
+    ----------
+    algorithm : str
+        One of ``detectors.ALGORITHMS``.
+    options : TrackOptions
+        The case's resolved ``[tracking]`` options.
+    jobs : tuple of (str, callable, int, list of SeededTarget)
+        Per camera with seeds: camera id, ``open_reader()`` (picklable), number of frames, its
+        seeded targets (empty when every seed of the camera failed), as
+        :func:`mdh_core.track.workers.run_jobs` takes them.
+    """
+
+    algorithm: str
+    options: TrackOptions
+    jobs: tuple
+
+    @property
+    def n_targets(self) -> int:
+        """Seeded targets, summed over the cameras."""
+        return sum(len(seeded) for *_, seeded in self.jobs)
+
+
+def seed_case(case, algorithm=None) -> SeededCase:
+    """Read a case's seeds and seed every target in every camera (step 1 of :func:`track_case`).
 
     Parameters
     ----------
@@ -44,15 +72,10 @@ def track_case(case, algorithm=None, progress=None) -> Tracks:
         table gives ``algorithm``, ``seeds`` and the options (:mod:`mdh_core.track.options`).
     algorithm : str, optional
         One of ``detectors.ALGORITHMS``; overrides the case's algorithm.
-    progress : callable, optional
-        ``progress(iterable, total=, desc=)`` wrapping the frame loop (the CLI's progress bar).
 
     Returns
     -------
-    Tracks
-        Rows ``frame, camera, target, u, v, quality`` (u, v in px), one per measured target
-        and frame, seed frames included (so every seeded target of a camera has at least one
-        row); none while a target is lost. Unsorted (``write_tracks`` sorts).
+    SeededCase
 
     Raises
     ------
@@ -92,4 +115,51 @@ def track_case(case, algorithm=None, progress=None) -> Tracks:
             reader.close()
     if not any(seeded for *_, seeded in jobs):
         raise MdhInputError(f"{case.tracking.seeds}: no seed could be measured in any camera (see the warnings)")
-    return concat_tracks(run_jobs(jobs, algorithm, opts, progress))
+    return SeededCase(algorithm, opts, tuple(jobs))
+
+
+def track_seeded_case(seeded_case, progress=None) -> Tracks:
+    """Track the seeded targets of a case (step 2 of :func:`track_case`).
+
+    Parameters
+    ----------
+    seeded_case : SeededCase
+        From :func:`seed_case`.
+    progress : callable, optional
+        ``progress(iterable, total=, desc=)`` wrapping the frame loop (the CLI's progress bar).
+
+    Returns
+    -------
+    Tracks
+        As :func:`track_case`.
+    """
+    return concat_tracks(run_jobs(list(seeded_case.jobs), seeded_case.algorithm, seeded_case.options, progress))
+
+
+def track_case(case, algorithm=None, progress=None) -> Tracks:
+    """Track every seeded target of every camera of a case (the ``mdh track`` stage).
+
+    :func:`seed_case` then :func:`track_seeded_case`.
+
+    Parameters
+    ----------
+    case : mdh_core.io.case.Case
+        Loaded with its videos (``load_case(path, need_videos=True)``).
+    algorithm : str, optional
+        One of ``detectors.ALGORITHMS``; overrides the case's algorithm.
+    progress : callable, optional
+        ``progress(iterable, total=, desc=)`` wrapping the frame loop (the CLI's progress bar).
+
+    Returns
+    -------
+    Tracks
+        Rows ``frame, camera, target, u, v, quality`` (u, v in px), one per measured target
+        and frame, seed frames included; none while a target is lost. Unsorted
+        (``write_tracks`` sorts).
+
+    Raises
+    ------
+    MdhInputError
+        As :func:`seed_case`.
+    """
+    return track_seeded_case(seed_case(case, algorithm), progress)
