@@ -74,9 +74,22 @@ def cmd_distance(args):
 
 
 def cmd_track(args):
-    from mdh_core.track.tracker import track_command
+    from mdh_core.io.case import load_case
+    from mdh_core.io.tables import write_tracks
+    from mdh_core.track.stage import seed_case, track_seeded_case
 
-    track_command(args.case, args.out, algorithm=args.algorithm, progress=frame_progress())
+    t_start = time.perf_counter()
+    case = load_case(args.case, need_videos=True)
+    seeded = seed_case(case, algorithm=args.algorithm)
+    t_track = time.perf_counter()
+    tracks = track_seeded_case(seeded, progress=frame_progress())
+    dt = time.perf_counter() - t_track
+    out = Path(args.out) / "tracks.csv"
+    write_tracks(out, tracks)
+    print(f"tracked {seeded.n_targets} targets in {len(seeded.jobs)} camera(s) with {seeded.algorithm}: "
+          f"{len(tracks)} rows in {dt:.2f} s ({len(tracks) / max(dt, 1e-9):.0f} measurements/s incl. decoding; "
+          f"{time.perf_counter() - t_start:.2f} s in all)")
+    print(f"wrote {out}")
     return EXIT_OK
 
 

@@ -71,8 +71,11 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
         tracks = read_tracks(tracks_path, cameras=list(case.cameras), targets=case.all_target_ids())
         write_tracks(out / "tracks.csv", tracks)
     else:
+        from mdh_core.track.stage import track_case
+
         log("1/4 tracking targets")
-        tracks = _track_case(case, out, progress)
+        tracks = track_case(case, progress=progress)
+        write_tracks(out / "tracks.csv", tracks)
         timings["track_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         log("2/4 solving camera orientations and head poses")
@@ -111,15 +114,6 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
     with atomic_write(out / "summary.json") as f:
         json.dump(summary, f, indent=2)
     return summary
-
-
-def _track_case(case, out, progress):
-    """TEMPORARY until the tracker's in-memory stage lands: track and write tracks.csv."""
-    from mdh_core.io.tables import read_tracks
-    from mdh_core.track.tracker import track_command
-
-    track_command(case.path, out, progress=progress)
-    return read_tracks(out / "tracks.csv", cameras=list(case.cameras), targets=case.all_target_ids())
 
 
 def _frame_counts(case):
