@@ -76,6 +76,7 @@ def cmd_distance(args):
 def cmd_track(args):
     from mdh_core.io.case import load_case
     from mdh_core.io.tables import write_tracks
+    from mdh_core.pipeline.summary import format_tracking
     from mdh_core.track.stage import seed_case, track_seeded_case
 
     t_start = time.perf_counter()
@@ -86,9 +87,7 @@ def cmd_track(args):
     dt = time.perf_counter() - t_track
     out = Path(args.out) / "tracks.csv"
     write_tracks(out, tracks)
-    print(f"tracked {seeded.n_targets} targets in {len(seeded.jobs)} camera(s) with {seeded.algorithm}: "
-          f"{len(tracks)} rows in {dt:.2f} s ({len(tracks) / max(dt, 1e-9):.0f} measurements/s incl. decoding; "
-          f"{time.perf_counter() - t_start:.2f} s in all)")
+    print(format_tracking(seeded, len(tracks), dt, time.perf_counter() - t_start))
     print(f"wrote {out}")
     return EXIT_OK
 

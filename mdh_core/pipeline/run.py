@@ -71,11 +71,16 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
         tracks = read_tracks(tracks_path, cameras=list(case.cameras), targets=case.all_target_ids())
         write_tracks(out / "tracks.csv", tracks)
     else:
-        from mdh_core.track.stage import track_case
+        from mdh_core.pipeline.summary import format_tracking
+        from mdh_core.track.stage import seed_case, track_seeded_case
 
         log("1/4 tracking targets")
-        tracks = track_case(case, progress=progress)
+        seeded = seed_case(case)
+        t_track = time.perf_counter()
+        tracks = track_seeded_case(seeded, progress=progress)
+        track_s = time.perf_counter() - t_track
         write_tracks(out / "tracks.csv", tracks)
+        log(format_tracking(seeded, len(tracks), track_s, time.perf_counter() - t0))
         timings["track_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         log("2/4 solving camera orientations and head poses")

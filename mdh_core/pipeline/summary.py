@@ -114,6 +114,22 @@ def given_tracks_summary(tracks):
     return out
 
 
+def format_tracking(seeded_case, n_rows, track_s, total_s):
+    """The line ``mdh track`` and ``mdh run`` print after tracking.
+
+    Parameters
+    ----------
+    seeded_case : mdh_core.track.stage.SeededCase
+    n_rows : int
+        Rows of the tracks table.
+    track_s, total_s : float
+        Seconds spent tracking (decoding included), and in all (with loading and seeding).
+    """
+    return (f"tracked {seeded_case.n_targets} targets in {len(seeded_case.jobs)} camera(s) with "
+            f"{seeded_case.algorithm}: {n_rows} rows in {track_s:.2f} s "
+            f"({n_rows / max(track_s, 1e-9):.0f} measurements/s incl. decoding; {total_s:.2f} s in all)")
+
+
 def format_summary(summary, out_dir):
     """The one-screen summary printed at the end of ``mdh run``."""
     lines = ["", "minimum distance per object"]
