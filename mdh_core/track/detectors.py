@@ -314,16 +314,28 @@ def _bilinear_quad(quad: np.ndarray, width: int, pos: np.ndarray) -> np.ndarray:
     bot = p10 + fu * (p11 - p10)
     return top + frac[1] * (bot - top)
 
-def _parabola_peak(r: np.ndarray, i: int, j: int) -> tuple[float, float]:
-    """Subpixel offset of a correlation peak at (i, j) by 1-D parabolas along each axis."""
+def parabola_peak(r: np.ndarray, i: int, j: int) -> tuple[float, float]:
+    """Subpixel offset of a correlation peak by 1-D parabolas along each axis.
+
+    Parameters
+    ----------
+    r : ndarray (H, W)
+        Correlation surface; ``(i, j)`` (row, column) is its integer peak, not on the border.
+
+    Returns
+    -------
+    du, dv : float
+        Offsets along columns and rows, px, each in [-0.5, 0.5] (0 where the surface is not concave).
+    """
     def one(a, b, c):
         den = a - 2.0 * b + c
         return 0.0 if den >= 0 else min(0.5, max(-0.5, 0.5 * float(a - c) / float(den)))
     return one(r[i, j - 1], r[i, j], r[i, j + 1]), one(r[i - 1, j], r[i, j], r[i + 1, j])
 
 
-def _warp_template(t: np.ndarray, affine: np.ndarray) -> np.ndarray:
-    """Template seen through a 2x2 affine about its centre pixel (same size)."""
+def warp_template(t: np.ndarray, affine: np.ndarray) -> np.ndarray:
+    """A square template seen through a 2x2 affine about its centre pixel (same size, bilinear,
+    border replicated): ``t`` (N, N) float32, ``affine`` (2, 2) maps template offsets to image offsets."""
     if abs(affine[0, 0] - 1) + abs(affine[0, 1]) + abs(affine[1, 0]) + abs(affine[1, 1] - 1) < 1e-6:
         return t
     h = t.shape[0] // 2
@@ -370,7 +382,7 @@ def _ncc_search(img, u, v, tmpl, search_radius_px, mask=None):
     _, peak, _, (j, i) = cv2.minMaxLoc(res)
     if i == 0 or j == 0 or i == res.shape[0] - 1 or j == res.shape[1] - 1 or not math.isfinite(peak):
         return None
-    du, dv = _parabola_peak(res, i, j)
+    du, dv = parabola_peak(res, i, j)
     # res[i, j]: template top-left at window (j, i); its centre at window (j + h, i + h).
     return iu - (h + r + 1) + j + h + du, iv - (h + r + 1) + i + h + dv, float(peak)
 
@@ -443,7 +455,7 @@ def detect_correlation(image, uv_guess_px, model, search_radius_px=DEFAULT_SEARC
     """
     img = _check_image(image)
     u, v = _check_uv(uv_guess_px)
-    tmpl = _warp_template(model_template(model), _check_affine(prev_affine))
+    tmpl = warp_template(model_template(model), _check_affine(prev_affine))
     found = _ncc_search(img, u, v, tmpl, search_radius_px)
     if found is None:
         return None
@@ -545,7 +557,7 @@ def detect_quadrant_symmetry(image, uv_guess_px, model, search_radius_px=DEFAULT
         _, _, _, (j, i) = cv2.minMaxLoc(res)
         if not (0 < i < res.shape[0] - 1 and 0 < j < res.shape[1] - 1):
             return None
-        pj, pi = _parabola_peak(res, i, j)
+        pj, pi = parabola_peak(res, i, j)
         # The flipped window matches at offset 2 d from the guess; the centre is at d.
         off = res.shape[0] // 2
         cu, cv = half + 0.5 * (j + pj - off), half + 0.5 * (i + pi - off)
@@ -672,7 +684,7 @@ def detect_correlation_advanced(image, uv_guess_px, model, search_radius_px=DEFA
         return None
     cu, cv = u, v
     if search_radius_px >= COARSE_SEARCH_MIN_RADIUS_PX:
-        warped = _warp_template(tmpl, a0)
+        warped = warp_template(tmpl, a0)
         found = _ncc_search(img, u, v, warped, search_radius_px)
         if found is None:
             # The whole square template fails where the target's surround is not the card's

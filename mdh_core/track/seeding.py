@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 
 from mdh_core.errors import MdhInputError
-from mdh_core.track.detectors import (ALGORITHMS, Detection, TargetModel, _parabola_peak, _warp_template, affine_disc_mask,
+from mdh_core.track.detectors import (ALGORITHMS, Detection, TargetModel, parabola_peak, warp_template, affine_disc_mask,
                                       detect, make_template, template_size_px)
 from mdh_core.track.options import TargetOptions, resolve_options
 from mdh_core.track.targets import render_target, tilt_affine
@@ -205,12 +205,12 @@ def _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity
             base = _search_template(kind, r, a, polarity)
             for aff in affines:
                 mask = affine_disc_mask(s, SEED_MASK_RADII * r, tuple(aff.ravel().tolist()))
-                res = cv2.matchTemplate(win, _warp_template(base, aff), cv2.TM_CCOEFF_NORMED, mask=mask)
+                res = cv2.matchTemplate(win, warp_template(base, aff), cv2.TM_CCOEFF_NORMED, mask=mask)
                 res[~np.isfinite(res)] = -1.0     # constant image under the mask
                 inner = res[1:-1, 1:-1]           # a peak on the edge lies outside the search area
                 i, j = np.unravel_index(int(np.argmax(inner)), inner.shape)
                 i, j = i + 1, j + 1
-                du, dv = _parabola_peak(res, i, j)
+                du, dv = parabola_peak(res, i, j)
                 pu, pv = u0 + j + s // 2 + du, v0 + i + s // 2 + dv
                 if math.hypot(pu - u, pv - v) <= search_radius_px:
                     out.append((float(res[i, j]), r, a, aff, (pu, pv)))
