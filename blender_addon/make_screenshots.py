@@ -2,7 +2,7 @@
 
 Usage: ``.venv/bin/python blender_addon/make_screenshots.py [--out docs/img] [--no-timing]``
 
-* Overlay: the default synthetic case (``mdh_core.synthcase.SynthSpec()``: 2 cameras,
+* Overlay: the default synthetic case (``synthetic.fastcase.SynthSpec()``: 2 cameras,
   1024 x 1024 px, OpenCV distortion) with a synthetic "video" for ``cam_0`` drawn here with
   numpy/OpenCV: a grey gradient and every visible target at its exact (distorted) projection
   from ``truth/tracks.csv`` (car targets white, head targets black). Results = the truth poses
@@ -38,7 +38,8 @@ def make_case(out):
     from mdh_core.geometry import transforms
     from mdh_core.geometry.camera import load_camera_json
     from mdh_core.distance.engine import distance_command
-    from mdh_core.synthcase import SynthSpec, make_case as synth, steering_wheel_mesh
+    from synthetic.fastcase import SynthSpec, make_case as synth
+    from synthetic.meshes import steering_wheel_rim_mesh
 
     case = synth(SynthSpec(), out / "case")
     spec = SynthSpec()
@@ -50,7 +51,7 @@ def make_case(out):
     base = np.dstack([70 + 40 * xx / w, 75 + 30 * yy / h, 80 + 0 * xx]).astype(np.uint8)
     cam = load_camera_json(out / "case" / "calib" / "cam_0.json")
     T_cams = tables.read_camera_poses(out / "case" / "truth" / "cameras.csv")["cam_0"].T_car_from_body
-    wheel = steering_wheel_mesh()
+    wheel = steering_wheel_rim_mesh()
     for f in range(spec.n_frames):
         img = base.copy()
         # the steering wheel as the video would show it (exact distorted projection, flat grey)

@@ -2,7 +2,7 @@
 
 Each study generates (or renders) its cases under ``--workdir`` (default ``/tmp/mdh_studies``)
 and skips work already done: a generated case is reused when its ``spec.txt`` stamp equals the
-``repr`` of the :class:`~mdh_core.synthcase.SynthSpec` asked for, a pipeline run is reused when
+``repr`` of the :class:`~synthetic.fastcase.SynthSpec` asked for, a pipeline run is reused when
 its ``summary.json`` (or ``distances.csv``) exists. ``--force`` redoes everything.
 
 Error measures (all against the case's exact truth in ``truth/``)
@@ -34,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 from mdh_core.io.case import load_case  # noqa: E402
 from mdh_core.pipeline.metrics import pose_errors, surface_error_mm  # noqa: E402
-from mdh_core.synthcase import make_case  # noqa: E402
+from synthetic.fastcase import make_case  # noqa: E402
 from mdh_core.io.tables import read_distances, read_poses, read_tracks  # noqa: E402
 
 DEFAULT_WORKDIR = Path("/tmp/mdh_studies")

@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mdh_core.batch.core import batch_run  # noqa: E402
 from mdh_core.pipeline.run import run_case  # noqa: E402
-from mdh_core.synthcase import SynthSpec, make_case  # noqa: E402
+from synthetic.fastcase import SynthSpec, make_case  # noqa: E402
 
 
 def _warm():

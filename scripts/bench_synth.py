@@ -31,7 +31,7 @@ def main():
     from synthetic.render import render_world
     from synthetic.scenario import load_scenario
     from synthetic.scene import build_world
-    from synthetic.synth import _case_toml, write_case
+    from synthetic.synth import blender_case_toml, write_case
 
     frames = [int(f) for f in args.frames.split(",")]
     sc = load_scenario(args.scenario)
@@ -46,7 +46,7 @@ def main():
             out = Path(tmp) / f"{engine}_{samples}"
             _, radius_px = write_case(world, out)
             info = render_world(world, out / "video", frames=frames)
-            (out / "case.toml").write_text(_case_toml(world, radius_px, True, sc2.render.format))
+            (out / "case.toml").write_text(blender_case_toml(world, radius_px, True, sc2.render.format))
             acc = {alg: measure_case(out / "case.toml", algorithm=alg, frames=set(frames))
                    for alg in ("correlation_advanced", "quadrant_symmetry")}
             rows.append((engine, samples, info["seconds_per_image"], acc))

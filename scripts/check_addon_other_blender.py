@@ -55,7 +55,7 @@ def main():
     ap.add_argument("--python", required=True, help="a Python whose bpy is the Blender version to check")
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
-    from mdh_core.synthcase import SynthSpec, make_case
+    from synthetic.fastcase import SynthSpec, make_case
 
     work = Path(tempfile.mkdtemp(prefix="mdh_addon_check_"))
     case = make_case(SynthSpec(n_frames=30, n_cameras=2, video=True, image_size=(640, 512), focal_px=1000.0,

@@ -51,7 +51,7 @@ def main():
         mdh("synth", ROOT / "synthetic" / "scenarios" / "default.toml", "--out", case_dir)
         case_path = case_dir / "case.toml"
     else:
-        from mdh_core.synthcase import SynthSpec, make_case
+        from synthetic.fastcase import SynthSpec, make_case
 
         print(f"rendering the default case ({args.frames} frames at 1000 fps, 2 cameras) into {case_dir}",
               flush=True)

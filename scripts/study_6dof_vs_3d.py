@@ -4,7 +4,7 @@ Usage: ``.venv/bin/python scripts/study_6dof_vs_3d.py [--frames 80] [--workdir /
 
 The paper: "6DoF has a 13 % increase uncertainty respect to the 3D methodology".
 
-Scene: ``mdh_core.synthcase``, two vibrating cameras 30 degrees apart, 640x512 px, f = 1000 px,
+Scene: ``synthetic.fastcase``, two vibrating cameras 30 degrees apart, 640x512 px, f = 1000 px,
 8 head targets, head-target handover. The *same* tracks are solved as
 
 * ``3d``: both cameras, joint estimator (mdh default);
@@ -33,7 +33,7 @@ import _study_common as sc
 from mdh_core.distance.engine import compute_distances
 from mdh_core.errors import MdhError
 from mdh_core.solve.solver import solve_case
-from mdh_core.synthcase import SynthSpec
+from synthetic.fastcase import SynthSpec
 from mdh_core.io.tables import read_tracks
 from mdh_core.track.tracker import track_command
 

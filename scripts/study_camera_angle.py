@@ -5,7 +5,7 @@ Usage: ``.venv/bin/python scripts/study_camera_angle.py [--frames 80] [--workdir
 The paper: "a 20 degree differential is ideal ... less than 20 degrees will produce high errors on
 the perpendicular to the camera axis"; at 90 degrees flat stickers are not seen by both cameras.
 
-Two measurements per angle (``mdh_core.synthcase`` scene, two vibrating cameras at the given
+Two measurements per angle (``synthetic.fastcase`` scene, two vibrating cameras at the given
 3-D angle between their optical axes, 640x512 px, f = 1000 px; only the angle changes):
 
 * **video**: the full pipeline (numpy-rendered video, ``mdh track`` with correlation_advanced,
@@ -34,7 +34,7 @@ import _study_common as sc
 from mdh_core.io.case import load_case
 from mdh_core.errors import MdhError
 from mdh_core.solve.solver import solve_case
-from mdh_core.synthcase import SynthSpec
+from synthetic.fastcase import SynthSpec
 from mdh_core.io.tables import read_poses, read_tracks
 from mdh_core.distance.engine import compute_distances
 

@@ -6,7 +6,7 @@ The paper measured the distance from the *vertices* of the head scan to the car 
 result depends on the node spacing; using the scanner's full mesh instead of a reduced one gave
 "4.8 % incremental accuracy"; it cautions that meshes densified by software add uncertainty.
 
-This isolates the distance step: the true head poses of a ``mdh_core.synthcase`` sequence (the
+This isolates the distance step: the true head poses of a ``synthetic.fastcase`` sequence (the
 sled-like lunge towards the steering wheel, ``--frames`` frames), the true steering-wheel mesh,
 and head meshes of different density, each measured with mdh's exact triangle-triangle distance
 (``mode="exact"``) and with the paper's vertex method (``mode="vertices"``: min over the head's
@@ -36,9 +36,9 @@ import numpy as np
 import trimesh
 
 import _study_common as sc
-from mdh_core import synthcase
 from mdh_core.distance.engine import compute_distances
-from mdh_core.synthcase import head_pose_truth, steering_wheel_mesh
+from synthetic.meshes import simple_head_mesh, steering_wheel_rim_mesh
+from synthetic.world import head_pose_truth, head_radius_mm
 
 DECIMATE_PCT = (25, 5, 1)
 RESAMPLE_SUBDIV = (4, 3, 2)
@@ -49,18 +49,18 @@ def icosphere_head(subdivisions):
     """The generated head surface sampled on an icosphere of ``subdivisions`` (head frame, mm)."""
     sphere = trimesh.creation.icosphere(subdivisions=subdivisions)
     dirs = sphere.vertices / np.linalg.norm(sphere.vertices, axis=1, keepdims=True)
-    return trimesh.Trimesh(dirs * synthcase._head_radius_mm(dirs)[:, None], sphere.faces, process=False)
+    return trimesh.Trimesh(dirs * head_radius_mm(dirs)[:, None], sphere.faces, process=False)
 
 
 def surface_deviation_mm(mesh):
     """Largest |radius(vertex) - radius of the true surface along it| (mm): 0 for vertices on it."""
     v = np.asarray(mesh.vertices)
     r = np.linalg.norm(v, axis=1)
-    return float(np.max(np.abs(r - synthcase._head_radius_mm(v / r[:, None]))))
+    return float(np.max(np.abs(r - head_radius_mm(v / r[:, None]))))
 
 
 def meshes():
-    full = synthcase.head_mesh()
+    full = simple_head_mesh()
     n = len(full.faces)
     out = [("full (100 %)", full)]
     dec = {}
@@ -86,7 +86,7 @@ def main():
     frames = np.arange(n)
     time_ms = frames * 1000.0 / fps
     T = head_pose_truth(frames, n)
-    wheel = {"steering_wheel": steering_wheel_mesh()}
+    wheel = {"steering_wheel": steering_wheel_rim_mesh()}
     results = []
     for name, mesh in meshes():
         for mode in ("exact", "vertices"):
@@ -112,7 +112,7 @@ def main():
         rows.append([name, nf, nv, f"{edge:.2f}", f"{dev:.3f}", mode, f"{d.min():.3f}", f"{cm['min_err_mm']:+.3f}",
                      f"{cm['min_err_pct']:+.2f}", f"{sc.rms(err):.3f}", f"{np.max(np.abs(err)):.3f}",
                      f"{cm['min_time_err_ms']:+.0f}", f"{secs:.1f}"])
-    print(f"true poses of {n} frames (synthcase lunge), head to steering wheel; reference: full mesh, exact "
+    print(f"true poses of {n} frames (synthetic.world lunge), head to steering wheel; reference: full mesh, exact "
           f"method, minimum {d_ref.min():.3f} mm at frame {int(np.argmin(d_ref))}")
     print("\n".join(sc.markdown_table(heads, rows)))
     plot(results, frames, d_ref, args.plot or sc.docs_img("mesh_density"))

@@ -2,7 +2,7 @@
 
 Usage: ``.venv/bin/python scripts/study_tracking.py [--frames 80] [--workdir /tmp/mdh_studies]``
 
-One numpy-rendered case (``mdh_core.synthcase``, ``video=True``: two cameras 30 degrees apart,
+One numpy-rendered case (``synthetic.fastcase``, ``video=True``: two cameras 30 degrees apart,
 640x512 px, f = 1000 px, quadrant targets, blur 0.6 px, read noise 1.5 DN, vibrating cameras,
 head-target handover) is run through the whole pipeline (``mdh_core.pipeline.run.run_case``: track,
 solve, distance) once per tracking algorithm, by a copy of ``case.toml`` with its ``[tracking]
@@ -22,7 +22,7 @@ import numpy as np
 
 import _study_common as sc
 from mdh_core.errors import MdhError
-from mdh_core.synthcase import SynthSpec
+from synthetic.fastcase import SynthSpec
 from mdh_core.io.tables import read_poses, read_tracks
 
 ALGORITHMS = ("correlation", "centre_of_gravity", "quadrant_symmetry", "correlation_advanced")

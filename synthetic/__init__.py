@@ -1,11 +1,19 @@
-"""Synthetic crash footage with exact ground truth (issue 5).
+"""Synthetic crash footage and analysis cases with exact ground truth (issues 5, 14).
 
-``synth_command(scenario_path, out_dir, progress=None) -> Path`` is the ``mdh synth`` verb. The
-scenario, world model and truth writing need no bpy; only :mod:`synthetic.render` imports it
-(lazily). See ``docs/synthetic.md``.
+One world (:mod:`synthetic.world`: head, car parts, targets, motion, cameras, seeds) and one
+case writer (:mod:`synthetic.casefile`), two renderers:
+
+* the numpy fast path: :mod:`synthetic.fastcase` (``SynthSpec``, ``make_case``) with
+  :mod:`synthetic.fastvideo` (numpy-rendered target videos);
+* the Blender path: ``synth_command(scenario_path, out_dir, progress=None) -> Path``, the
+  ``mdh synth`` verb (:mod:`synthetic.scenario`, :mod:`synthetic.scene`, :mod:`synthetic.synth`,
+  :mod:`synthetic.render`).
+
+Nothing here needs bpy except :mod:`synthetic.render` (imported lazily to render). See
+``docs/synthetic.md``.
 """
 
-from .scenario import SCENARIO_DIR, Scenario, load_scenario, parse_scenario
-from .synth import synth_command, write_case
+from synthetic.scenario import SCENARIO_DIR, Scenario, load_scenario, parse_scenario
+from synthetic.synth import synth_command, write_case
 
 __all__ = ["synth_command", "write_case", "load_scenario", "parse_scenario", "Scenario", "SCENARIO_DIR"]

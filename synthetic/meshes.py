@@ -1,17 +1,19 @@
-"""Built-in procedural meshes (numpy + trimesh, mm): dummy-like head, steering wheel, dashboard,
+"""Built-in procedural meshes (numpy + trimesh, mm): dummy-like heads, steering wheels, dashboard,
 B-pillar, flat plate, calibration wand.
 
 Frames
 ------
 ``head``
-    As :mod:`mdh_core.synthcase`: x forward (nose), y right, z down, origin at the head's centre
+    :mod:`synthetic.world`'s: x forward (nose), y right, z down, origin at the head's centre
     of gravity (the centre of the skull ellipsoid, full axes 200 x 155 x 230 mm). The surface is
-    star-shaped about the origin: radius ``r(d) = r_ellipsoid(d) * (1 + bumps)`` along a unit
-    direction ``d``, with the nose and chin bumps of synthcase plus two ears. Meshed as an
-    equi-angular cube sphere of ``HEAD_GRID`` x ``HEAD_GRID`` vertices per cube face
-    (98,306 vertices for 129).
+    star-shaped about the origin: radius :func:`synthetic.world.head_radius_mm` along a unit
+    direction. The Blender head (:func:`head_mesh`) has the nose, chin and ears, meshed as an
+    equi-angular cube sphere of ``HEAD_GRID`` x ``HEAD_GRID`` vertices per cube face (98,306
+    vertices for 129); the numpy fast path's head (:func:`simple_head_mesh`) has no ears and is
+    an icosphere of 10242 vertices.
 Car parts (``car`` frame, x forward, y right, z down)
-    Steering wheel (the synthcase torus rim plus a hub and three spokes), a dashboard slab, the
+    Steering wheel (:func:`steering_wheel_rim_mesh`, the numpy path's torus rim; the Blender
+    path's :func:`steering_wheel_mesh` adds a hub and three spokes), a dashboard slab, the
     driver-side B-pillar.
 ``plate`` body / object
     A box ``width x height x thickness`` whose front face is the plane ``y = 0`` of its own
@@ -27,42 +29,37 @@ import math
 import numpy as np
 import trimesh
 
-from mdh_core import synthcase
 from mdh_core.errors import MdhInputError
+from mdh_core.geometry.transforms import transform_from
+
+from synthetic.world import (
+    WHEEL_CENTRE_CAR_MM,
+    WHEEL_MAJOR_RADIUS_MM,
+    WHEEL_MINOR_RADIUS_MM,
+    head_radius_mm,
+    unit,
+    wheel_axis_car,
+)
 
 __all__ = [
-    "HEAD_GRID", "EAR_BUMPS", "head_radius_mm", "head_surface", "head_mesh", "steering_wheel_mesh",
-    "dashboard_mesh", "b_pillar_mesh", "plate_mesh", "wand_mesh", "builtin_body_mesh", "builtin_object_mesh",
+    "HEAD_GRID", "HEAD_MESH_SUBDIVISIONS", "blender_head_radius_mm", "head_surface", "head_mesh",
+    "simple_head_mesh", "steering_wheel_mesh", "steering_wheel_rim_mesh", "dashboard_mesh", "b_pillar_mesh",
+    "plate_mesh", "wand_mesh", "builtin_body_mesh", "builtin_object_mesh",
 ]
 
-#: Vertices per cube-face edge of the head mesh (6 (n-1)^2 + 2 vertices: 98,306 for 129).
+#: Vertices per cube-face edge of the Blender head mesh (6 (n-1)^2 + 2 vertices: 98,306 for 129).
 HEAD_GRID = 129
-#: Ears: (direction in head frame, angular radius deg, relative height); behind and below the
-#: middle of each flank, like a Hybrid III's.
-EAR_BUMPS = (
-    ((-0.18, -1.0, 0.30), 13.0, 0.10),
-    ((-0.18, 1.0, 0.30), 13.0, 0.10),
-)
+#: The numpy path's head mesh: icosphere subdivisions (5 -> 10242 vertices).
+HEAD_MESH_SUBDIVISIONS = 5
 # --- named tolerances and tuning constants, with their units ---------------------------------
 #: Finite-difference step for surface normals of the radial head function (mm).
 NORMAL_FD_STEP_MM = 1e-3
 
 
-def _unit(v):
-    v = np.asarray(v, dtype=float)
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
-def head_radius_mm(dirs):
-    """Radius of the head surface along unit directions ``dirs`` (N, 3) in ``head`` (mm)."""
-    dirs = _unit(np.atleast_2d(dirs))
-    r = synthcase._head_radius_mm(dirs)
-    factor = np.ones(len(dirs))
-    for d, radius_deg, height in EAR_BUMPS:
-        ang = np.arccos(np.clip(dirs @ _unit(d), -1.0, 1.0))
-        s = np.clip(ang / math.radians(radius_deg), 0.0, 1.0)
-        factor += height * (1.0 - s**2) ** 2
-    return r * factor
+def blender_head_radius_mm(dirs):
+    """Radius of the Blender head (nose, chin, ears) along directions ``dirs`` (N, 3) in ``head``
+    (mm); ``dirs`` are normalised here."""
+    return head_radius_mm(unit(np.atleast_2d(dirs)), ears=True)
 
 
 def head_surface(dirs):
@@ -80,16 +77,16 @@ def head_surface(dirs):
     pts_head_mm : ndarray, shape (N, 3)
     normals_head : ndarray, shape (N, 3)
     """
-    dirs = _unit(np.atleast_2d(dirs))
-    pts = dirs * head_radius_mm(dirs)[:, None]
+    dirs = unit(np.atleast_2d(dirs))
+    pts = dirs * blender_head_radius_mm(dirs)[:, None]
 
     def F(p):
         n = np.linalg.norm(p, axis=-1)
-        return n / head_radius_mm(p / n[:, None])
+        return n / blender_head_radius_mm(p / n[:, None])
 
     h = NORMAL_FD_STEP_MM
     grad = np.column_stack([(F(pts + h * e) - F(pts - h * e)) / (2 * h) for e in np.eye(3)])
-    return pts, _unit(grad)
+    return pts, unit(grad)
 
 
 def _cube_sphere_dirs(n):
@@ -105,7 +102,7 @@ def _cube_sphere_dirs(n):
         off = k * n * n
         verts.append(np.column_stack([x.ravel(), y.ravel(), z.ravel()]))
         tris.append(np.concatenate([quad[:, [0, 1, 2]], quad[:, [0, 2, 3]]]) + off)
-    v = _unit(np.concatenate(verts))
+    v = unit(np.concatenate(verts))
     f = np.concatenate(tris)
     m = trimesh.Trimesh(v, f, process=False)
     m.merge_vertices(digits_vertex=9)
@@ -125,12 +122,26 @@ def head_mesh(grid=HEAD_GRID):
     Returns
     -------
     trimesh.Trimesh
-        Watertight, outward normals; every vertex lies exactly on :func:`head_radius_mm`.
+        Watertight, outward normals; every vertex lies exactly on :func:`blender_head_radius_mm`.
     """
     m = _cube_sphere_dirs(int(grid))
     d = np.asarray(m.vertices)
-    verts = d * head_radius_mm(d)[:, None]
+    verts = d * blender_head_radius_mm(d)[:, None]
     return trimesh.Trimesh(verts, np.asarray(m.faces), process=False)
+
+
+def simple_head_mesh():
+    """The numpy path's head in ``head`` (mm): ellipsoid with nose and chin, no ears, 10242 vertices.
+
+    Returns
+    -------
+    trimesh.Trimesh
+        An icosphere of ``HEAD_MESH_SUBDIVISIONS`` pushed out to :func:`synthetic.world.head_radius_mm`.
+    """
+    sphere = trimesh.creation.icosphere(subdivisions=HEAD_MESH_SUBDIVISIONS)
+    dirs = unit(sphere.vertices)
+    verts = dirs * head_radius_mm(dirs)[:, None]
+    return trimesh.Trimesh(verts, sphere.faces, process=False)
 
 
 def _cylinder_between(p, q, radius, sections=24):
@@ -138,7 +149,7 @@ def _cylinder_between(p, q, radius, sections=24):
     axis = q - p
     length = float(np.linalg.norm(axis))
     z = axis / length
-    x = _unit(np.cross(z, [0.0, 0.0, 1.0] if abs(z[2]) < 0.9 else [1.0, 0.0, 0.0]))
+    x = unit(np.cross(z, [0.0, 0.0, 1.0] if abs(z[2]) < 0.9 else [1.0, 0.0, 0.0]))
     y = np.cross(z, x)
     T = np.eye(4)
     T[:3, :3] = np.column_stack([x, y, z])
@@ -146,15 +157,31 @@ def _cylinder_between(p, q, radius, sections=24):
     return trimesh.creation.cylinder(radius=radius, height=length, sections=sections, transform=T)
 
 
+def steering_wheel_rim_mesh():
+    """Steering-wheel rim (torus) in ``car`` (mm), in front of the head: the numpy path's wheel.
+
+    Returns
+    -------
+    trimesh.Trimesh
+        Centre ``WHEEL_CENTRE_CAR_MM``, axis :func:`synthetic.world.wheel_axis_car`.
+    """
+    z_axis = wheel_axis_car()
+    x_axis = unit(np.cross([0.0, 1.0, 0.0], z_axis))
+    y_axis = np.cross(z_axis, x_axis)
+    T = transform_from(np.column_stack([x_axis, y_axis, z_axis]), WHEEL_CENTRE_CAR_MM)
+    return trimesh.creation.torus(WHEEL_MAJOR_RADIUS_MM, WHEEL_MINOR_RADIUS_MM,
+                                  major_sections=128, minor_sections=32, transform=T)
+
+
 def steering_wheel_mesh():
-    """Steering wheel in ``car`` (mm): synthcase's torus rim, a hub and three spokes."""
-    rim = synthcase.steering_wheel_mesh()
-    c = np.asarray(synthcase.WHEEL_CENTRE_CAR_MM, float)
-    axis = synthcase._wheel_axis_car()                       # towards the driver
-    x_axis = _unit(np.cross([0.0, 1.0, 0.0], axis))           # in the wheel plane, "up" side
+    """Steering wheel in ``car`` (mm): :func:`steering_wheel_rim_mesh`, a hub and three spokes."""
+    rim = steering_wheel_rim_mesh()
+    c = np.asarray(WHEEL_CENTRE_CAR_MM, float)
+    axis = wheel_axis_car()                                   # towards the driver
+    x_axis = unit(np.cross([0.0, 1.0, 0.0], axis))            # in the wheel plane, "up" side
     y_axis = np.cross(axis, x_axis)
     hub = _cylinder_between(c - 40.0 * axis, c + 25.0 * axis, 45.0)
-    R = synthcase.WHEEL_MAJOR_RADIUS_MM
+    R = WHEEL_MAJOR_RADIUS_MM
     spokes = [_cylinder_between(c + 30.0 * d, c + (R - 5.0) * d, 11.0) for d in (y_axis, -y_axis, -x_axis)]
     column = _cylinder_between(c - 40.0 * axis, c - 260.0 * axis, 28.0)
     return trimesh.util.concatenate([rim, hub, column, *spokes])

@@ -22,7 +22,7 @@ import math
 import cv2
 import numpy as np
 
-from mdh_core.geometry.camera import project_points, undistort_points
+from mdh_core.geometry.camera import undistort_points
 from mdh_core.errors import MdhInputError
 from mdh_core.track.targets import add_sensor_noise
 
@@ -175,7 +175,3 @@ def pattern_texture(kind, size=1024, radius_fraction=None, card="square"):
     rgba[..., :3] = val[..., None]
     return rgba
 
-
-def project_ideal(pts_cam_mm, K_render):
-    """Pinhole projection into the render (for tests): OpenCV model without distortion."""
-    return project_points(pts_cam_mm, K_render, np.zeros(5))

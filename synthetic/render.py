@@ -26,7 +26,8 @@ import numpy as np
 from mdh_core.geometry.blender_camera import apply_blender_camera_params, blender_camera_params, blender_matrix_world
 from mdh_core.geometry.transforms import quat_from_matrix
 
-from .postprocess import distortion_maps, pattern_texture, render_camera, sensor_image
+from synthetic.postprocess import distortion_maps, pattern_texture, render_camera, sensor_image
+from synthetic.world import RNG_RENDER
 
 __all__ = ["render_world", "import_bpy", "RENDER_SETTINGS_NOTE"]
 
@@ -364,7 +365,7 @@ def render_world(world, video_dir, progress=None, frames=None, keep_render_dir=N
     video_dir = Path(video_dir)
     frames = list(world.frames if frames is None else frames)
     ext = "png" if sc.render.format == "png" else "tiff"
-    rng = np.random.default_rng([sc.seed, 4])
+    rng = np.random.default_rng([sc.seed, RNG_RENDER])
     jobs = [(cid, f) for cid in world.cameras for f in frames]
     it = progress(jobs, total=len(jobs), desc="rendering") if progress is not None else jobs
     tmp = Path(keep_render_dir) if keep_render_dir else Path(tempfile.mkdtemp(prefix="mdh_render_"))

@@ -17,6 +17,8 @@ import numpy as np
 from mdh_core.errors import MdhInputError
 from mdh_core.track.targets import KINDS
 
+from synthetic.world import CAMERA_ELEVATION_DEG, SEED_OFFSET_MAX_PX
+
 __all__ = [
     "Scenario", "RenderSpec", "CameraSpec", "TargetSpec", "BodySpec", "ObjectSpec", "OccluderSpec",
     "LightingSpec", "load_scenario", "parse_scenario", "SCENARIO_DIR", "BUILTIN_BODY_MESHES",
@@ -172,7 +174,7 @@ class Scenario:
     bodies: tuple
     objects: tuple
     occluder: OccluderSpec | None
-    seed_offset_max_px: float = 1.5
+    seed_offset_max_px: float = SEED_OFFSET_MAX_PX
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -398,7 +400,7 @@ def parse_scenario(raw, where="scenario", base=None):
     ry = _Reader(where, r.table_of("layout"), "layout.")
     layout = {"angle_deg": ry.number("angle_deg", 30.0, lo=0.0, hi=170.0),
               "distance_mm": ry.number("distance_mm", 1800.0, positive=True),
-              "elevation_deg": ry.number("elevation_deg", 10.0, lo=-80.0, hi=80.0)}
+              "elevation_deg": ry.number("elevation_deg", CAMERA_ELEVATION_DEG, lo=-80.0, hi=80.0)}
     ry.check_unknown()
 
     cam_defaults = r.table_of("camera_defaults")
@@ -458,7 +460,7 @@ def parse_scenario(raw, where="scenario", base=None):
         path=None, seed=r.number("seed", 0, lo=0, integer=True), n_frames=n_frames, fps=fps,
         render=render, lighting=lighting, cameras=tuple(cameras), layout=layout, car_motion_mm=car_motion,
         car_targets=car_targets, bodies=tuple(bodies), objects=tuple(objects), occluder=occluder,
-        seed_offset_max_px=r.number("seed_offset_max_px", 1.5, lo=0.0),
+        seed_offset_max_px=r.number("seed_offset_max_px", SEED_OFFSET_MAX_PX, lo=0.0),
     )
     r.used |= {"camera_defaults"}
     r.check_unknown()

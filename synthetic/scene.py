@@ -2,7 +2,8 @@
 
 Everything the renderer draws and every truth file comes from one :class:`World`, built by
 :func:`build_world` from a :class:`synthetic.scenario.Scenario`, deterministically from its seed
-(one random stream per purpose, as in :mod:`mdh_core.synthcase`). No bpy.
+(one random stream per purpose, :mod:`synthetic.world`'s, whose head, trajectory, camera layout
+and motion, car-target candidates and seeds it shares with the numpy fast path). No bpy.
 
 Frames: ``car`` (x forward, y right, z down, mm; the renderer's world), each body's own frame
 (its mesh and targets), OpenCV ``cam_<id>``. See ``docs/synthetic.md``.
@@ -36,17 +37,34 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation, Slerp
 
-from mdh_core import synthcase
-from mdh_core.geometry.camera import Camera, project_car_points
 from mdh_core.errors import MdhInputError
+from mdh_core.geometry.camera import Camera, project_car_points
+from mdh_core.geometry.transforms import transform_from
 from mdh_core.io.mesh import load_mesh_mm
 from mdh_core.io.tables import Tracks
-from mdh_core.geometry.transforms import transform_from
 
-from . import meshes as _meshes
+from synthetic import meshes as _meshes
+from synthetic.world import (
+    EAR_BUMPS,
+    HEAD_BUMPS,
+    HEAD_START_CAR_MM,
+    RNG_CMM,
+    RNG_SCENE_LAYOUT,
+    camera_motion,
+    car_target_candidates,
+    head_motion,
+    layout_T_car_from_cam,
+    normalised_time,
+    pick_spread_targets,
+    ramp,
+    segment_crosses_unit_sphere,
+    unit,
+    vibration_phases,
+    within_ideal_extent,
+)
 
-__all__ = ["World", "TargetSet", "build_world", "visibility", "truth_tracks", "seeds_from_truth",
-           "ramp", "target_card_corners"]
+__all__ = ["World", "TargetSet", "build_world", "body_trajectory", "camera_trajectories", "occluders",
+           "visibility", "rim_offsets", "suns", "partly_shadowed", "truth_tracks", "truth_affines", "cmm_points"]
 
 # --- named tolerances / thresholds, with their units ---------------------------------
 #: Target cards sit this far above the surface along its normal (mm).
@@ -78,9 +96,6 @@ HEAD_CAP_DEG = 48.0
 HEAD_CAP_CANDIDATES = 600
 #: Car target candidates: only every k-th frame is used to rank them (speed).
 CAR_CHOICE_FRAMES = 12
-
-_RNG_VIBRATION, _RNG_LAYOUT, _RNG_CMM, _RNG_SEEDS, _RNG_RENDER = range(5)
-
 
 # ----------------------------------------------------------------------------- data
 @dataclass(frozen=True, eq=False)
@@ -160,27 +175,13 @@ class World:
         return pts, nrm
 
 
-def ramp(u, a, b):
-    """0 -> 1 with zero slope at both ends over u in [a, b] (synthcase's ramp)."""
-    return synthcase._ramp(u, a, b)
-
-
-def _unit(v):
-    v = np.asarray(v, dtype=float)
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
-def _u(frames, n_frames):
-    return np.asarray(frames, float) / max(n_frames - 1, 1)
-
-
 # ----------------------------------------------------------------------------- trajectories
 def body_trajectory(body, frames, n_frames):
     """``T_car_from_body`` per frame for a :class:`BodySpec` (F, 4, 4)."""
     frames = np.asarray(frames)
     if body.trajectory == "lunge":
-        xyz, ypr = synthcase.head_motion(_u(frames, n_frames))
-        start = np.asarray(synthcase.HEAD_START_CAR_MM)
+        xyz, ypr = head_motion(normalised_time(frames, n_frames))
+        start = np.asarray(HEAD_START_CAR_MM)
         xyz = start + body.lunge_scale * (xyz - start)
         R = Rotation.from_euler("ZYX", body.lunge_scale * ypr, degrees=True).as_matrix()
         return transform_from(R, xyz)
@@ -197,54 +198,31 @@ def body_trajectory(body, frames, n_frames):
     return transform_from(R, xyz)
 
 
-def _nominal_cameras(sc, look_at):
-    """Frame-0 ``T_car_from_cam`` of the cameras without a pose: synthcase's layout (driver side,
-    ``distance_mm`` from the look-at point, elevation, azimuths giving ``angle_deg`` between axes)."""
-    layout_cams = [c for c in sc.cameras if c.T_car_from_cam is None]
-    n = len(layout_cams)
-    e = math.radians(sc.layout["elevation_deg"])
-    if n > 1:
-        ang = math.radians(sc.layout["angle_deg"])
-        cos_dphi = (math.cos(ang) - math.sin(e) ** 2) / math.cos(e) ** 2
-        dphi = math.acos(max(-1.0, min(1.0, cos_dphi)))
-    else:
-        dphi = 0.0
-    out = {}
-    for k, cam in enumerate(layout_cams):
-        phi = (k - (n - 1) / 2.0) * dphi
-        z = np.array([math.cos(e) * math.sin(phi), math.cos(e) * math.cos(phi), math.sin(e)])
-        down = np.array([0.0, 0.0, 1.0])
-        y = _unit(down - (down @ z) * z)
-        out[cam.id] = transform_from(np.column_stack([np.cross(y, z), y, z]),
-                                     look_at - sc.layout["distance_mm"] * z)
-    return out
-
-
 def camera_trajectories(sc, frames, look_at):
-    """``T_car_from_cam`` per camera and frame: ``Shift(f) @ T_nominal @ V(f)`` (synthcase's model).
+    """``T_car_from_cam`` per camera and frame (:func:`synthetic.world.camera_motion`).
 
-    ``V`` is the vibration in the camera frame (rotation vector ``amp_deg sin(2 pi hz t + phase)``
-    per axis, translation ``amp_mm sin(...)``, six random phases per camera); ``Shift`` moves
-    off-board cameras by ``+car_motion_mm * ramp(u, 0, 1)`` along car x (the sled leaves them
-    behind); on-board cameras have no shift.
+    Cameras without a pose are placed by :func:`synthetic.world.layout_T_car_from_cam` with the
+    scenario's ``[layout]`` around ``look_at`` (car, mm); off-board cameras shift by
+    ``+car_motion_mm * ramp(u, 0, 1)`` along car x (the sled leaves them behind).
+
+    Returns
+    -------
+    dict cam_id -> ndarray (F, 4, 4)
     """
     frames = np.asarray(frames)
     t_s = frames / sc.fps
-    u = _u(frames, sc.n_frames)
-    nominal = _nominal_cameras(sc, look_at)
-    rng = np.random.default_rng([sc.seed, _RNG_VIBRATION])
+    u = normalised_time(frames, sc.n_frames)
+    layout_cams = [c.id for c in sc.cameras if c.T_car_from_cam is None]
+    nominal = dict(zip(layout_cams, layout_T_car_from_cam(len(layout_cams), sc.layout["angle_deg"],
+                                                          sc.layout["elevation_deg"], sc.layout["distance_mm"],
+                                                          look_at))) if layout_cams else {}
+    phases = vibration_phases(sc.seed, len(sc.cameras))
     out = {}
-    for cam in sc.cameras:
+    for cam, ph in zip(sc.cameras, phases):
         T0 = cam.T_car_from_cam if cam.T_car_from_cam is not None else nominal[cam.id]
-        phases = rng.uniform(0.0, 2.0 * np.pi, 6)
-        arg = 2.0 * np.pi * cam.vibration_hz * t_s[:, None] + phases[None, :]
-        rotvec = math.radians(cam.vibration_amp_deg) * np.sin(arg[:, :3])
-        trans = cam.vibration_amp_mm * np.sin(arg[:, 3:])
-        V = transform_from(Rotation.from_rotvec(rotvec).as_matrix(), trans)
         shift_x = np.zeros(len(frames)) if cam.mount == "onboard" else sc.car_motion_mm * ramp(u, 0.0, 1.0)
-        S = transform_from(np.broadcast_to(np.eye(3), (len(frames), 3, 3)),
-                           np.column_stack([shift_x, np.zeros((len(frames), 2))]))
-        out[cam.id] = S @ np.asarray(T0, float) @ V
+        out[cam.id] = camera_motion(T0, t_s, ph, cam.vibration_amp_deg, cam.vibration_amp_mm, cam.vibration_hz,
+                                    shift_x)
     return out
 
 
@@ -258,12 +236,12 @@ def _perp_axis(normals, ref):
         alt = np.cross(normals[bad], [0.0, 0.0, 1.0])
         alt[np.linalg.norm(alt, axis=-1) < 1e-6] = [1.0, 0.0, 0.0]
         ex[bad] = alt
-    return _unit(ex)
+    return unit(ex)
 
 
 def _fibonacci_cap(n, axis, cap_deg, twist):
-    axis = _unit(axis)
-    a = _unit(np.cross(axis, [0.0, 0.0, 1.0]))
+    axis = unit(axis)
+    a = unit(np.cross(axis, [0.0, 0.0, 1.0]))
     b = np.cross(axis, a)
     k = np.arange(n) + 0.5
     cos_t = 1.0 - (1.0 - math.cos(math.radians(cap_deg))) * k / n
@@ -273,11 +251,11 @@ def _fibonacci_cap(n, axis, cap_deg, twist):
 
 
 def _near_bumps(dirs, radius_mm):
-    bumps = tuple(synthcase.HEAD_BUMPS) + tuple(_meshes.EAR_BUMPS)
+    bumps = tuple(HEAD_BUMPS) + tuple(EAR_BUMPS)
     near = np.zeros(len(dirs), bool)
     r_ang = math.degrees(radius_mm * CARD_FACTOR_BODY / 80.0)     # card's angular radius on the head
     for d, radius_deg, _ in bumps:
-        ang = np.degrees(np.arccos(np.clip(dirs @ _unit(d), -1, 1)))
+        ang = np.degrees(np.arccos(np.clip(dirs @ unit(d), -1, 1)))
         near |= ang < radius_deg + r_ang + BUMP_CLEARANCE_DEG
     return near
 
@@ -317,8 +295,8 @@ def _head_side_layout(body, mesh, rng):
             raise MdhInputError(f"bodies.{body.name}: the mesh is not hit along the target cap directions "
                                 "(a head_side layout needs a closed mesh around its origin)")
         pts, nrm = pts[ok], nrm[ok]
-    axis = _unit(HEAD_CAP_AXIS)
-    keep = [int(np.argmax(_unit(pts) @ axis))]
+    axis = unit(HEAD_CAP_AXIS)
+    keep = [int(np.argmax(unit(pts) @ axis))]
     gap = np.linalg.norm(pts - pts[keep[0]], axis=1)
     while len(keep) < min(spec.n, len(pts)):
         keep.append(int(np.argmax(gap)))
@@ -438,17 +416,12 @@ def _occluder_blocks(occ, scale, origins, points):
     axes = np.asarray(occ.semi_axes_mm)[None, :] * np.maximum(scale, 1e-9)[:, None]
     c = (origins - np.asarray(occ.centre_car_mm)) / axes
     dvec = (points - origins) / axes
-    a = np.sum(dvec * dvec, axis=1)
-    b = np.sum(c * dvec, axis=1)
-    cc = np.sum(c * c, axis=1) - 1.0
-    disc = b * b - a * cc
-    with np.errstate(invalid="ignore"):
-        s0 = (-b - np.sqrt(disc)) / a
-        s1 = (-b + np.sqrt(disc)) / a
-    return (scale > 0) & (disc > 0) & (s1 > 0) & (s0 < 1)
+    return (scale > 0) & segment_crosses_unit_sphere(c, dvec)
 
 
-def _rim_offsets(ex, ey, radius_mm):
+def rim_offsets(ex, ey, radius_mm):
+    """Offsets (mm) from target centres to ``N_RIM_RAYS`` points on a circle of ``RIM_RAY_FACTOR``
+    pattern radii in the card plane: shape (N_RIM_RAYS,) + ex.shape, for pattern axes ``ex, ey``."""
     ang = 2.0 * np.pi * np.arange(N_RIM_RAYS) / N_RIM_RAYS
     r = RIM_RAY_FACTOR * radius_mm
     return r * (np.cos(ang)[:, None, None] * ex[None] + np.sin(ang)[:, None, None] * ey[None])  # (K, ..., 3)
@@ -496,13 +469,12 @@ def visibility(world_parts, occluder, occluder_scale, camera, T_car_from_cam, pt
     # guard against polynomial distortion folding far-off points into the image
     with np.errstate(divide="ignore", invalid="ignore"):
         xy = np.einsum("fji,fnj->fni", T[:, :3, :2], P - centre) / depth[..., None]
-    half = np.array([w, h]) / 2.0 / np.array([camera.K[0, 0], camera.K[1, 1]])
-    ok &= np.all(np.abs(xy) <= synthcase.IDEAL_EXTENT_FACTOR * (half + 1.0), axis=-1)
-    to_cam = _unit(centre - P)
+    ok &= within_ideal_extent(xy, camera)
+    to_cam = unit(centre - P)
     ok &= np.sum(to_cam * Nn, axis=-1) > math.cos(math.radians(MAX_VIEW_ANGLE_DEG))
     f_i, n_i = np.nonzero(ok)
     if len(f_i):
-        rim = _rim_offsets(EX[f_i, n_i], EY[f_i, n_i], radius_mm)           # (K, M, 3)
+        rim = rim_offsets(EX[f_i, n_i], EY[f_i, n_i], radius_mm)           # (K, M, 3)
         pts = np.concatenate([P[f_i, n_i][None], P[f_i, n_i][None] + rim])   # (K+1, M, 3)
         K1 = pts.shape[0]
         origins = np.broadcast_to(centre[f_i, 0][None], pts.shape).reshape(-1, 3)
@@ -519,15 +491,15 @@ def visibility(world_parts, occluder, occluder_scale, camera, T_car_from_cam, pt
 
 # ----------------------------------------------------------------------------- car targets
 def _car_targets(sc, cameras, T_cams, parts, occ_scale):
-    """Pick ``n`` of synthcase's 52 candidates on the car structures: the most visible over the
-    (camera, frame) pairs, spread by greedy farthest-point selection among equals."""
+    """Pick ``n`` of :func:`synthetic.world.car_target_candidates`: the most visible over the
+    (camera, frame) pairs, spread by :func:`synthetic.world.pick_spread_targets`."""
     spec = sc.car_targets
-    rng = np.random.default_rng([sc.seed, _RNG_LAYOUT, 1])
-    cand = synthcase._car_target_candidates() + rng.uniform(-5.0, 5.0, (len(synthcase._car_target_candidates()), 3))
+    rng = np.random.default_rng([sc.seed, RNG_SCENE_LAYOUT, 1])
+    cand = car_target_candidates() + rng.uniform(-5.0, 5.0, (len(car_target_candidates()), 3))
     if spec.n > len(cand):
         raise MdhInputError(f"car.targets.n = {spec.n}: at most {len(cand)} car targets are available")
     centres = np.stack([T[0, :3, 3] for T in T_cams.values()])
-    normals = _unit(centres.mean(axis=0) - cand)
+    normals = unit(centres.mean(axis=0) - cand)
     ex = _perp_axis(normals, [1.0, 0.0, 0.0])
     ey = np.cross(-normals, ex)
     F = len(next(iter(T_cams.values())))
@@ -539,15 +511,8 @@ def _car_targets(sc, cameras, T_cams, parts, occ_scale):
         _, vis, _ = visibility(parts, sc.occluder, occ_scale, cam, T_cams[cam.id], b(cand), b(normals), b(ex), b(ey),
                                r, frame_idx=fi)
         score += vis.mean(axis=0)
-    order = sorted(range(len(cand)), key=lambda i: (-round(score[i], 6), i))
     n = spec.n
-    eligible = [i for i in order if round(score[i], 6) >= round(score[order[n - 1]], 6)]
-    keep = [i for i in order[:n] if round(score[i], 6) > round(score[order[n - 1]], 6)] or [eligible[0]]
-    while len(keep) < n:
-        rest = [i for i in eligible if i not in keep]
-        gap = [np.min(np.linalg.norm(cand[keep] - cand[i], axis=1)) for i in rest]
-        keep.append(rest[int(np.argmax(gap))])
-    keep = np.sort(keep)
+    keep = pick_spread_targets(cand, score, n)
     ids = tuple(f"C{i + 1:02d}" for i in range(n))
     return TargetSet("car", ids, cand[keep], normals[keep], ex[keep], spec.kind, r, "square", CARD_FACTOR_CAR)
 
@@ -566,7 +531,7 @@ def _place_plate(spec, mesh, body_meshes, T_bodies):
     p = dict(spec.mesh_params)
     size = {k: p.pop(k) for k in ("width_mm", "height_mm", "thickness_mm") if k in p}
     mesh = _meshes.plate_mesh(**size)
-    d = _unit(np.asarray(p.pop("direction_car", (1.0, 0.0, 0.0)), float))
+    d = unit(np.asarray(p.pop("direction_car", (1.0, 0.0, 0.0)), float))
     if "gap_mm" in p:
         body = p.pop("body", "head")
         gap = float(p.pop("gap_mm"))
@@ -626,11 +591,11 @@ def build_world(sc):
 
     occ_scale = np.zeros(len(frames))
     if sc.occluder is not None:
-        occ_scale = ramp(_u(frames, sc.n_frames), sc.occluder.deploy_from, sc.occluder.deploy_full)
+        occ_scale = ramp(normalised_time(frames, sc.n_frames), sc.occluder.deploy_from, sc.occluder.deploy_full)
 
     parts = _Occluders([(body_meshes[n], T_bodies[n]) for n in body_meshes]
                        + [(m, None) for m in object_meshes.values()])
-    rng = np.random.default_rng([sc.seed, _RNG_LAYOUT])
+    rng = np.random.default_rng([sc.seed, RNG_SCENE_LAYOUT])
     targets = {"car": _car_targets(sc, cameras, T_cams, parts, occ_scale)}
     taken = set()
     for b in sc.bodies:
@@ -680,14 +645,14 @@ SHADOW_RAY_LENGTH_MM = 20000.0
 SHADOW_MIN_ELEVATION_DEG = 1.0
 
 
-def _suns(sc):
-    """Unit directions (car) towards the suns the renderer places: the key, and the fill if
-    it has any strength."""
+def suns(sc):
+    """Unit directions (car) towards the suns the renderer places for a scenario: the key, and
+    the fill if it has any strength. List of ndarray (3,)."""
     lit = sc.lighting
-    suns = [np.asarray(lit.key_from_car, float)]
+    dirs = [np.asarray(lit.key_from_car, float)]
     if lit.fill_strength > 0:
-        suns.append(np.asarray(lit.fill_from_car, float))
-    return [d / np.linalg.norm(d) for d in suns]
+        dirs.append(np.asarray(lit.fill_from_car, float))
+    return [d / np.linalg.norm(d) for d in dirs]
 
 
 def partly_shadowed(world, parts, candidates):
@@ -716,12 +681,12 @@ def partly_shadowed(world, parts, candidates):
         P, N = world.target_points_car(owner)
         EX, EY = _pattern_axes_car(world, owner, P.shape)
         part = np.zeros(cand.shape, bool)
-        for sun in _suns(world.scenario):
+        for sun in suns(world.scenario):
             lit_side = cand & (np.einsum("fnj,j->fn", N, sun) > math.sin(math.radians(SHADOW_MIN_ELEVATION_DEG)))
             f_i, n_i = np.nonzero(lit_side)
             if not len(f_i):
                 continue
-            rim = _rim_offsets(EX[f_i, n_i], EY[f_i, n_i], ts.radius_mm)            # (K, M, 3)
+            rim = rim_offsets(EX[f_i, n_i], EY[f_i, n_i], ts.radius_mm)            # (K, M, 3)
             pts = np.concatenate([P[f_i, n_i][None], P[f_i, n_i][None] + rim])      # (K+1, M, 3)
             flat = pts.reshape(-1, 3)
             origins = flat + SHADOW_RAY_LENGTH_MM * sun
@@ -819,20 +784,6 @@ def truth_affines(world, truth, radius_px):
     return out
 
 
-def seeds_from_truth(truth, max_offset_px, seed):
-    """First truth row of every (camera, target), moved by a random offset of at most
-    ``max_offset_px`` (uniform over the disc), like a person's click."""
-    rng = np.random.default_rng([seed, _RNG_SEEDS])
-    first = {}
-    for i in range(len(truth)):
-        first.setdefault((truth.camera[i], truth.target[i]), i)
-    idx = np.sort(np.fromiter(first.values(), dtype=np.int64, count=len(first)))
-    r = max_offset_px * np.sqrt(rng.uniform(0.0, 1.0, len(idx)))
-    ang = rng.uniform(0.0, 2.0 * np.pi, len(idx))
-    uv = truth.uv_px[idx] + r[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
-    return Tracks(truth.frame[idx], truth.camera[idx], truth.target[idx], uv, np.full(len(idx), np.nan))
-
-
 def cmm_points(world, owner):
     """Target positions as a CMM would report them: truth plus Gaussian noise of the stated
     ``measurement_noise_mm`` per coordinate (mm)."""
@@ -840,14 +791,5 @@ def cmm_points(world, owner):
     spec = world.scenario.car_targets if owner == "car" else next(b.targets for b in world.scenario.bodies
                                                                    if b.name == owner)
     k = 0 if owner == "car" else 1 + [b.name for b in world.scenario.bodies].index(owner)
-    rng = np.random.default_rng([world.scenario.seed, _RNG_CMM, k])
+    rng = np.random.default_rng([world.scenario.seed, RNG_CMM, k])
     return ts.centres_mm + rng.normal(0.0, spec.measurement_noise_mm, ts.centres_mm.shape)
-
-
-def target_card_corners(ts):
-    """Card outline helper for renderers: (N, 4, 3) square corners (or the disc's bounding
-    square) in the owner's frame, ordered (-x,-y), (+x,-y), (+x,+y), (-x,+y) in pattern axes."""
-    s = ts.card_factor * ts.radius_mm
-    ex, ey = ts.ex, ts.ey
-    c = ts.centres_mm
-    return np.stack([c - s * ex - s * ey, c + s * ex - s * ey, c + s * ex + s * ey, c - s * ex + s * ey], axis=1)

@@ -31,59 +31,66 @@ from pathlib import Path
 
 import numpy as np
 
-from mdh_core.geometry.camera import Camera, save_camera_json
 from mdh_core.errors import MdhInputError
-from mdh_core.io.tables import (PointSet, PoseTrack, atomic_output_path, atomic_write, write_camera_poses,
-                             write_points, write_poses, write_tracks)
+from mdh_core.io.tables import PointSet, atomic_write, write_points, write_tracks
 
-from .scenario import load_scenario
-from .scene import build_world, cmm_points, seeds_from_truth, truth_affines, truth_tracks
+from synthetic.casefile import (
+    case_toml,
+    write_calibrations,
+    write_case_toml,
+    write_distance_truth,
+    write_meshes,
+    write_motion_truth,
+)
+from synthetic.scenario import load_scenario
+from synthetic.scene import build_world, cmm_points, truth_affines, truth_tracks
+from synthetic.world import seeds_from_truth
 
-__all__ = ["synth_command", "write_case"]
+__all__ = ["synth_command", "write_case", "blender_case_toml", "write_truth_distances"]
 
 
-def _q(v):
-    return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
+def blender_case_toml(world, radius_px, with_video, ext, truth=None):
+    """Text of the ``case.toml`` of a rendered (or truth-only) scenario case.
 
+    Parameters
+    ----------
+    world : synthetic.scene.World
+    radius_px : ndarray, shape (N,)
+        Apparent pattern radius of every truth row (px); their median is the default
+        ``target_radius_px``.
+    with_video : bool
+        Cameras get ``video = "video/<cam>"``.
+    ext : {"png", "tiff"}
+    truth : Tracks, optional
+        The truth rows of ``radius_px``: every target then gets its own median radius (and the
+        car targets their kind when it differs from the head's).
 
-def _case_toml(world, radius_px, with_video, ext, truth=None):
+    Returns
+    -------
+    str
+    """
     sc = world.scenario
     head = next((b for b in sc.bodies if b.name == "head"), sc.bodies[0])
-    lines = [f"# Synthetic case rendered by `mdh synth` from scenario {sc.name!r} (seed {sc.seed}).",
-             "# Frames: car x forward, y right, z down (mm). Truth in truth/.",
-             f"fps = {float(sc.fps)!r}", "first_frame_time_ms = 0.0", ""]
-    for cid in world.cameras:
-        lines += [f"[cameras.{cid}]", f'calibration = "calib/{cid}.json"']
-        if with_video:
-            lines.append(f'video = "video/{cid}"')
-        lines += ['orientation = "dynamic"', ""]
-    lines += ["[car]", 'targets = "targets/car.csv"', ""]
-    for b in sc.bodies:
-        lines += [f"[bodies.{b.name}]", f'targets = "targets/{b.name}.csv"', f'mesh = "meshes/{b.name}.ply"',
-                  'method = "auto"', ""]
-    for name in world.object_meshes:
-        lines += [f"[objects.{name}]", f'mesh = "meshes/{name}.stl"', ""]
-    lines += ["[tracking]", 'algorithm = "correlation_advanced"', 'seeds = "seeds.csv"',
-              f"target_kind = {_q(world.targets[head.name].kind)}",
-              f"target_radius_px = {float(np.round(np.median(radius_px), 2)) if len(radius_px) else 0.0!r}",
-              'polarity = "dark"', ""]
+    tracking = {"target_kind": world.targets[head.name].kind,
+                "target_radius_px": float(np.round(np.median(radius_px), 2)) if len(radius_px) else 0.0,
+                "polarity": "dark"}
     # per-target overrides the tracker understands: car targets' kind (when it differs from the
     # head's) and every target's apparent radius (median over its truth rows)
     car_kind = world.targets["car"].kind
     head_kind = world.targets[head.name].kind
+    per_target = {}
     if truth is not None and len(radius_px):
         for tid in dict.fromkeys(truth.target):
             m = truth.target == tid
-            lines += [f"[tracking.targets.{tid}]",
-                      f"target_radius_px = {float(np.round(np.median(radius_px[m]), 2))!r}"]
+            per_target[tid] = {"target_radius_px": float(np.round(np.median(radius_px[m]), 2))}
             if car_kind != head_kind and tid in world.targets["car"].ids:
-                lines.append(f"target_kind = {_q(car_kind)}")
-            lines.append("")
-    lines += ["# Scenario facts (ignored by the loader).", "[synth]", f"scenario = {_q(sc.name)}",
-              f"seed = {sc.seed}", f"n_frames = {sc.n_frames}", f"engine = {_q(sc.render.engine)}",
-              f"samples = {sc.render.samples}", f"bit_depth = {sc.render.bit_depth}",
-              f"image_format = {_q(ext)}", ""]
-    return "\n".join(lines)
+                per_target[tid]["target_kind"] = car_kind
+    facts = {"scenario": sc.name, "seed": sc.seed, "n_frames": sc.n_frames, "engine": sc.render.engine,
+             "samples": sc.render.samples, "bit_depth": sc.render.bit_depth, "image_format": ext}
+    return case_toml([f"# Synthetic case rendered by `mdh synth` from scenario {sc.name!r} (seed {sc.seed}).",
+                      "# Frames: car x forward, y right, z down (mm). Truth in truth/."],
+                     sc.fps, list(world.cameras), with_video, [b.name for b in sc.bodies], list(world.object_meshes),
+                     tracking, per_target, "# Scenario facts (ignored by the loader).", {"synth": facts})
 
 
 def write_case(world, out_dir):
@@ -91,20 +98,11 @@ def write_case(world, out_dir):
     sc = world.scenario
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    for cid, cam in world.cameras.items():
-        save_camera_json(cam, out / "calib" / f"{cid}.json")
-        posed = Camera(cid, cam.image_size, cam.K, cam.dist, world.T_car_from_cam[cid][0])
-        save_camera_json(posed, out / "calib" / f"{cid}_with_pose.json")
+    write_calibrations(out, world.cameras.values(), world.T_car_from_cam)
     for owner, ts in world.targets.items():
         write_points(out / "targets" / f"{owner}.csv", PointSet(ts.ids, cmm_points(world, owner)))
         write_points(out / "truth" / f"targets_{owner}.csv", PointSet(ts.ids, ts.centres_mm))
-    (out / "meshes").mkdir(exist_ok=True)
-    for name, mesh in world.body_meshes.items():
-        with atomic_output_path(out / "meshes" / f"{name}.ply") as tmp:
-            mesh.export(tmp)
-    for name, mesh in world.object_meshes.items():
-        with atomic_output_path(out / "meshes" / f"{name}.stl") as tmp:
-            mesh.export(tmp)
+    write_meshes(out, world.body_meshes, world.object_meshes)
     truth, radius_px, _ = truth_tracks(world)
     write_tracks(out / "truth" / "tracks.csv", truth)
     aff = truth_affines(world, truth, radius_px)
@@ -115,33 +113,32 @@ def write_case(world, out_dir):
             f.write(f"{truth.frame[i]},{truth.camera[i]},{truth.target[i]},{radius_px[i]:.4f},"
                     f"{a[0]:.6f},{a[1]:.6f},{a[2]:.6f},{a[3]:.6f}\n")
     write_tracks(out / "seeds.csv", seeds_from_truth(truth, sc.seed_offset_max_px, sc.seed))
-    write_poses(out / "truth" / "poses.csv",
-                [PoseTrack(n, world.frames, T, world.time_ms) for n, T in world.T_car_from_body.items()])
-    write_camera_poses(out / "truth" / "cameras.csv",
-                       [PoseTrack(c, world.frames, T, world.time_ms) for c, T in world.T_car_from_cam.items()])
-    _write_distances(world, out / "truth" / "distances.csv")
+    write_motion_truth(out, world.frames, world.time_ms, world.T_car_from_body, world.T_car_from_cam)
+    write_truth_distances(world, out / "truth" / "distances.csv")
     if sc.path is not None:
         shutil.copyfile(sc.path, out / "scenario.toml")
     return truth, radius_px
 
 
-def _write_distances(world, path):
-    """Distances of every body to every object flagged ``distance`` (mdh's own engine)."""
+def write_truth_distances(world, path):
+    """Distances of the head (or the only body) to every object flagged ``distance``.
+
+    mdh's own exact engine on the true poses (:func:`synthetic.casefile.write_distance_truth`).
+
+    Returns
+    -------
+    bool
+        False (nothing written) when no object is flagged or the engine is not in the build.
+    """
     try:
-        from mdh_core.distance.engine import compute_distances
-        from mdh_core.io.tables import DistanceRows, write_distances
+        import mdh_core.distance.engine  # noqa: F401
     except ImportError:       # the engine is an optional part of the build
         return False
     objects = {o.name: world.object_meshes[o.name] for o in world.scenario.objects if o.distance}
     if not objects:
         return False
-    parts = [compute_distances(world.body_meshes[b], objects, world.frames, world.T_car_from_body[b],
-                               time_ms=world.time_ms, body_name=b)
-             for b in world.body_meshes if b == "head" or len(world.body_meshes) == 1]
-    cat = lambda k: np.concatenate([getattr(p, k) for p in parts])  # noqa: E731
-    rows = DistanceRows(cat("frame"), cat("time_ms"), cat("body"), cat("object"), cat("distance_mm"),
-                        cat("body_xyz_mm"), cat("object_xyz_mm"))
-    write_distances(path, rows)
+    bodies = {b: m for b, m in world.body_meshes.items() if b == "head" or len(world.body_meshes) == 1}
+    write_distance_truth(path, bodies, world.T_car_from_body, objects, world.frames, world.time_ms)
     return True
 
 
@@ -183,7 +180,7 @@ def synth_command(scenario_path, out_dir, progress=None, render=True, frames=Non
     if render:
         import importlib.util
 
-        from .render import render_world
+        from synthetic.render import render_world
 
         if importlib.util.find_spec("bpy") is None:
             raise MdhInputError("mdh synth needs Blender as a Python module: pip install 'bpy==5.0.*' "
@@ -195,7 +192,5 @@ def synth_command(scenario_path, out_dir, progress=None, render=True, frames=Non
     info["total_s"] = time.perf_counter() - t0
     with atomic_write(out / "truth" / "render.json") as f:
         json.dump(info, f, indent=2)
-    case_path = out / "case.toml"
-    with atomic_write(case_path) as f:
-        f.write(_case_toml(world, radius_px, render, "png" if sc.render.format == "png" else "tiff", truth_rows))
-    return case_path
+    ext = "png" if sc.render.format == "png" else "tiff"
+    return write_case_toml(out, blender_case_toml(world, radius_px, render, ext, truth_rows))

@@ -40,7 +40,7 @@ from mdh_core.batch.core import (  # noqa: E402
     load_sweep,
 )
 from mdh_core.errors import MdhInputError  # noqa: E402
-from mdh_core.synthcase import SynthSpec, make_case  # noqa: E402
+from synthetic.fastcase import SynthSpec, make_case  # noqa: E402
 from mdh_core.io.tables import read_distances, read_tracks  # noqa: E402
 
 #: Tiny video cases: one camera (6DoF), 40 frames of 640 x 512 px (~2 s per mdh run).

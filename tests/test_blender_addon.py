@@ -34,7 +34,8 @@ from mdh_core.io import tables  # noqa: E402
 from mdh_core.geometry import transforms
 from mdh_core.io.case import load_case  # noqa: E402
 from mdh_core.distance.engine import distance_command  # noqa: E402
-from mdh_core.synthcase import SynthSpec, head_mesh, make_case, steering_wheel_mesh  # noqa: E402
+from synthetic.fastcase import SynthSpec, make_case  # noqa: E402
+from synthetic.meshes import simple_head_mesh, steering_wheel_rim_mesh  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -146,12 +147,12 @@ def test_scene_units_fps_range_and_meshes(scene, built):
     head = scene.objects["mdh_head"]
     v = np.empty(len(head.data.vertices) * 3, np.float32)
     head.data.vertices.foreach_get("co", v)
-    ref = np.asarray(head_mesh().vertices)
+    ref = np.asarray(simple_head_mesh().vertices)
     assert np.abs(v.reshape(-1, 3) - ref).max() < 1e-4  # float32 of mm coordinates
     wheel = scene.objects["mdh_obj_steering_wheel"]
     w = np.empty(len(wheel.data.vertices) * 3, np.float32)
     wheel.data.vertices.foreach_get("co", w)
-    assert np.abs(np.sort(w.reshape(-1, 3), axis=0) - np.sort(steering_wheel_mesh().vertices, axis=0)).max() < 1e-3
+    assert np.abs(np.sort(w.reshape(-1, 3), axis=0) - np.sort(steering_wheel_rim_mesh().vertices, axis=0)).max() < 1e-3
     assert wheel.is_holdout and np.allclose(_matrix(wheel), np.eye(4))
 
 
@@ -286,9 +287,9 @@ def test_rendered_overlay_shows_head_where_projected(scene, built, tmp_path, add
     img = cv2.imread(str(tmp_path / "png" / f"frame_{f:06d}.png"))
     bg = _background(f)
     got = np.abs(img.astype(int) - bg.astype(int)).max(axis=2) > 6
-    expected = _projected_mask(head_mesh(), poses.T_car_from_body[list(poses.frame).index(f)],
+    expected = _projected_mask(simple_head_mesh(), poses.T_car_from_body[list(poses.frame).index(f)],
                                cams["cam_0"].T_car_from_body[f], calib.K, calib.dist, (W, H))
-    wheel = _projected_mask(steering_wheel_mesh(), np.eye(4), cams["cam_0"].T_car_from_body[f], calib.K,
+    wheel = _projected_mask(steering_wheel_rim_mesh(), np.eye(4), cams["cam_0"].T_car_from_body[f], calib.K,
                             calib.dist, (W, H))
     import trimesh
 
@@ -315,7 +316,7 @@ def test_holdout_car_part_hides_the_head(scene, built, tmp_path):
     import trimesh
 
     pillar = trimesh.load(built["case"].parent / "meshes" / "pillar.stl")
-    head_m = _projected_mask(head_mesh(), poses.T_car_from_body[0], T_cam, calib.K, calib.dist, (W, H))
+    head_m = _projected_mask(simple_head_mesh(), poses.T_car_from_body[0], T_cam, calib.K, calib.dist, (W, H))
     pillar_m = _projected_mask(pillar, np.eye(4), T_cam, calib.K, calib.dist, (W, H))
     k5 = np.ones((5, 5), np.uint8)  # 2 px from every edge: Cycles' pixel filter is 1.5 px wide
     covered = cv2.erode((head_m & pillar_m).astype(np.uint8), k5).astype(bool)
@@ -351,7 +352,7 @@ def test_headless_command_writes_mp4(built, tmp_path):
     calib = case.cameras["cam_0"].calibration
     cams = tables.read_camera_poses(built["results"] / "cameras.csv")
     poses = tables.read_poses(built["results"] / "poses.csv")["head"]
-    m = _projected_mask(head_mesh(), poses.T_car_from_body[list(poses.frame).index(2)],
+    m = _projected_mask(simple_head_mesh(), poses.T_car_from_body[list(poses.frame).index(2)],
                         cams["cam_0"].T_car_from_body[2], calib.K, calib.dist, (W, H))
     inner = cv2.erode(m.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
     d = np.abs(frame.astype(int) - _background(2).astype(int)).max(axis=2)
@@ -430,8 +431,8 @@ def test_distorted_camera_overlay_matches_opencv(addon, tmp_path):
     T_cam = tables.read_camera_poses(res / "cameras.csv")["cam_0"].T_car_from_body[f]
     T_head = tables.read_poses(res / "poses.csv")["head"].T_car_from_body[f - len(MISSING)]
     assert tables.read_poses(res / "poses.csv")["head"].frame[f - len(MISSING)] == f
-    expected = _projected_mask(head_mesh(), T_head, T_cam, calib.K, calib.dist, (W, H))
-    pinhole = _projected_mask(head_mesh(), T_head, T_cam, calib.K, np.zeros(5), (W, H))
+    expected = _projected_mask(simple_head_mesh(), T_head, T_cam, calib.K, calib.dist, (W, H))
+    pinhole = _projected_mask(simple_head_mesh(), T_head, T_cam, calib.K, np.zeros(5), (W, H))
     shift = np.abs(np.argwhere(expected).mean(axis=0) - np.argwhere(pinhole).mean(axis=0)).max()
     iou, edge_px, centroid_px = _check_silhouette(got, expected)
     print(f"MEASURED distorted silhouette: IoU {iou:.4f}, edge {edge_px:.2f} px, centroid {centroid_px:.3f} px "

@@ -22,7 +22,7 @@ from mdh_core.geometry import transforms
 from mdh_core.io.case import load_case as core_load_case
 from mdh_core.distance.engine import distance_command
 from mdh_core.errors import MdhInputError
-from mdh_core.synthcase import SynthSpec, make_case
+from synthetic.fastcase import SynthSpec, make_case
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "blender_addon"))

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mdh_core import synthcase as sc
+from synthetic import world as sw
 from mdh_core.crashlab.cfc import cfc_filter
 from mdh_core.errors import MdhInputError
 from mdh_core.crashlab.isomme import (
@@ -47,7 +47,7 @@ def _independent_parse(test_dir):
 
 def _kin_table(cfc=180, n=120):
     fr = np.r_[np.arange(0, 50), np.arange(53, n)]
-    return kinematics_table(sc.head_pose_truth(fr, n), fr * 1.0, fr, cfc=cfc)
+    return kinematics_table(sw.head_pose_truth(fr, n), fr * 1.0, fr, cfc=cfc)
 
 
 def test_codes_and_filter_letters():
@@ -149,14 +149,14 @@ def test_compare_command_end_to_end(tmp_path):
     """Sensor = analytic head acceleration at 10 kHz, shifted by 4.2 ms, noisy, in g; film = truth poses."""
     n, fps = 200, 1000.0
     fr = np.arange(n)
-    tab = kinematics_table(sc.head_pose_truth(fr, n), fr * 1000 / fps, fr, cfc=180)
+    tab = kinematics_table(sw.head_pose_truth(fr, n), fr * 1000 / fps, fr, cfc=180)
     from mdh_core.crashlab.kinematics import write_kinematics_csv
 
     kin_path = tmp_path / "kinematics_cfc180.csv"
     write_kinematics_csv(kin_path, tab)
     # sensor: head-frame acceleration of the closed form sampled at 10 kHz (fine frames)
     fine = np.arange(0, (n - 1) * 10 + 1) / 10.0
-    fine_tab = kinematics_table(sc.head_pose_truth(fine, n), fine, None, cfc=None)
+    fine_tab = kinematics_table(sw.head_pose_truth(fine, n), fine, None, cfc=None)
     a_sens = np.column_stack([fine_tab[f"a{a}_head_m_s2"] for a in "xyz"])
     rng = np.random.default_rng(2)
     a_sens = a_sens + rng.normal(0, 2.0, a_sens.shape)

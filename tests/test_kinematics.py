@@ -1,4 +1,4 @@
-"""Head kinematics from film against analytic trajectories (closed forms, synthcase truth)."""
+"""Head kinematics from film against analytic trajectories (closed forms, synthetic.world truth)."""
 
 import math
 
@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mdh_core import synthcase as sc
+from synthetic import fastcase as fc
+from synthetic import world as sw
 from mdh_core.errors import MdhInputError
 from mdh_core.crashlab.kinematics import (
     G0_M_S2,
@@ -98,14 +99,14 @@ def test_derivatives_are_second_order():
 
 
 # ----------------------------------------------------------------------------- synthetic case
-# analytic acceleration of the closed-form trajectory (second derivative, in synthcase)
-_synth_acc_truth = sc.head_acceleration_truth_m_s2
+# analytic acceleration of the closed-form trajectory (second derivative, in synthetic.world)
+_synth_acc_truth = sw.head_acceleration_truth_m_s2
 
 
 def _synth_w_truth(frames, n, fps, h=1e-4):
     """Head-frame angular velocity (rad/s) of the closed form by 4th-order central differences in u."""
     u = np.asarray(frames, dtype=float) / (n - 1)
-    R = lambda uu: Rotation.from_euler("ZYX", sc.head_motion(uu)[1], degrees=True)  # noqa: E731
+    R = lambda uu: Rotation.from_euler("ZYX", sw.head_motion(uu)[1], degrees=True)  # noqa: E731
     r0 = R(u)
     d = [(r0.inv() * R(u + k * h)).as_rotvec() for k in (-2, -1, 1, 2)]
     dr_du = (d[0] - 8 * d[1] + 8 * d[2] - d[3]) / (12 * h)
@@ -115,7 +116,7 @@ def _synth_w_truth(frames, n, fps, h=1e-4):
 def test_synthetic_case_truth_poses_cfc180_vs_analytic():
     n, fps = 200, 1000.0
     fr = np.arange(n)
-    tab = kinematics_table(sc.head_pose_truth(fr, n), fr * 1000 / fps, fr, cfc=180)
+    tab = kinematics_table(sw.head_pose_truth(fr, n), fr * 1000 / fps, fr, cfc=180)
     a = _vec(tab, "a{}_car_m_s2")
     a_true = _synth_acc_truth(fr, n, fps)
     err_g = np.linalg.norm(a - a_true, axis=1) / G0_M_S2
@@ -128,7 +129,7 @@ def test_synthetic_case_truth_poses_cfc180_vs_analytic():
     assert abs(peak_film - peak_true) < 0.05 * peak_true
     # away from the jumps of the closed-form acceleration (window ends) the error is small
     u = fr / (n - 1)
-    edges = np.r_[sc.LUNGE_WINDOW, sc.PITCH_WINDOW, sc.SIDE_WINDOW]
+    edges = np.r_[sw.LUNGE_WINDOW, sw.PITCH_WINDOW, sw.SIDE_WINDOW]
     far = np.min(np.abs(u[:, None] - edges[None, :]), axis=1) * (n - 1) / fps * 1000 > 4.0  # > 4 ms
     assert err_g[far].max() < 0.3
     w_true = _synth_w_truth(fr, n, fps)
@@ -143,7 +144,7 @@ def test_synthetic_case_solved_poses_noise_figures(tmp_path):
     from mdh_core.io.tables import read_tracks
 
     n, fps = 200, 1000.0
-    case_path = sc.make_case(sc.SynthSpec(n_frames=n, fps=fps), tmp_path / "case")
+    case_path = fc.make_case(fc.SynthSpec(n_frames=n, fps=fps), tmp_path / "case")
     res = solve_case(load_case(case_path), read_tracks(tmp_path / "case" / "tracks.csv"))
     head = next(b for b in res.bodies if b.name == "head")
     a_true = _synth_acc_truth(head.frame, n, fps)
@@ -178,7 +179,7 @@ def test_axes_and_sae_frames():
 def test_csv_round_trip_and_gaps(tmp_path):
     n, fps = 120, 1000.0
     fr = np.r_[np.arange(0, 60), np.arange(62, 120)]
-    T = sc.head_pose_truth(fr, n)
+    T = sw.head_pose_truth(fr, n)
     tab = kinematics_table(T, fr * 1000 / fps, fr, cfc=60)
     assert list(tab) == list(KINEMATICS_COLUMNS)
     whole = kinematics_table(T[:60], fr[:60] * 1000 / fps, fr[:60], cfc=60)

@@ -7,7 +7,7 @@ import pytest
 from PIL import Image
 
 from mdh_core.cli import main
-from mdh_core.synthcase import SynthSpec, make_case
+from synthetic.fastcase import SynthSpec, make_case
 
 OUTPUTS = ("tracks.csv", "poses.csv", "cameras.csv", "distances.csv", "min_distance.png",
            "animation.gif", "overlay.mp4", "summary.json")

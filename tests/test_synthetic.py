@@ -24,8 +24,10 @@ from mdh_core.io.tables import read_distances, read_poses, read_tracks
 from synthetic import SCENARIO_DIR, load_scenario, parse_scenario
 from synthetic import meshes as M
 from synthetic.postprocess import distortion_maps, pattern_texture, render_camera, sensor_image
-from synthetic.scene import build_world, seeds_from_truth, truth_tracks
+from synthetic.scene import build_world, truth_tracks
 from synthetic.synth import synth_command
+from synthetic import world as W
+from synthetic.world import seeds_from_truth
 
 SHIPPED = ("default", "sled_6dof", "onboard", "known_gap", "wand", "panel")
 
@@ -90,12 +92,12 @@ def test_head_mesh():
     assert 95_000 <= len(m.vertices) <= 105_000
     assert m.is_watertight and m.is_winding_consistent and m.volume > 0
     d = m.vertices / np.linalg.norm(m.vertices, axis=1, keepdims=True)
-    assert np.allclose(np.linalg.norm(m.vertices, axis=1), M.head_radius_mm(d), atol=1e-9)
+    assert np.allclose(np.linalg.norm(m.vertices, axis=1), M.blender_head_radius_mm(d), atol=1e-9)
     # Hybrid-III-like extent: ~200 mm long (plus nose), 155 broad (plus ears), 230 high
     ext = m.bounds[1] - m.bounds[0]
     assert 200 < ext[0] < 225 and 155 < ext[1] < 175 and abs(ext[2] - 230) < 1e-6
     # the ears stick out of the ellipsoid
-    assert M.head_radius_mm(np.array([[-0.18, -1.0, 0.30]]))[0] > 1.09 * M.synthcase._head_radius_mm(
+    assert M.blender_head_radius_mm(np.array([[-0.18, -1.0, 0.30]]))[0] > 1.09 * W.head_radius_mm(
         np.array([[-0.18, -1.0, 0.30]]) / np.linalg.norm([-0.18, -1.0, 0.30]))[0]
 
 
@@ -103,7 +105,7 @@ def test_head_surface_normal_is_gradient():
     """On the pure ellipsoid part the normal is the ellipsoid gradient (independent formula)."""
     d = np.array([[0.1, -1.0, -0.6], [0.0, -1.0, -0.2]])
     pts, n = M.head_surface(d)
-    a = np.asarray(M.synthcase.HEAD_SEMI_AXES_MM)
+    a = np.asarray(W.HEAD_SEMI_AXES_MM)
     ref = pts / a**2
     ref /= np.linalg.norm(ref, axis=1, keepdims=True)
     assert np.degrees(np.arccos(np.clip(np.sum(n * ref, axis=1), -1, 1))).max() < 1e-4
@@ -114,13 +116,13 @@ def test_car_part_meshes():
         m = fn()
         assert len(m.faces) > 0 and np.all(np.isfinite(m.vertices))
     w = M.steering_wheel_mesh()
-    c = np.asarray(M.synthcase.WHEEL_CENTRE_CAR_MM)
-    axis = M.synthcase._wheel_axis_car()
+    c = np.asarray(W.WHEEL_CENTRE_CAR_MM)
+    axis = W.wheel_axis_car()
     rel = w.vertices - c
     along = rel @ axis
     radial = np.linalg.norm(rel - along[:, None] * axis, axis=1)
-    r = radial[np.abs(along) <= M.synthcase.WHEEL_MINOR_RADIUS_MM + 1e-9]   # the rim's slab (not the column)
-    assert r.max() == pytest.approx(M.synthcase.WHEEL_MAJOR_RADIUS_MM + M.synthcase.WHEEL_MINOR_RADIUS_MM, abs=1.0)
+    r = radial[np.abs(along) <= W.WHEEL_MINOR_RADIUS_MM + 1e-9]   # the rim's slab (not the column)
+    assert r.max() == pytest.approx(W.WHEEL_MAJOR_RADIUS_MM + W.WHEEL_MINOR_RADIUS_MM, abs=1.0)
 
 
 # ----------------------------------------------------------------------------- world and truth
@@ -323,8 +325,8 @@ def test_known_gap_is_exact(tmp_path):
     x_face = plate.vertices[:, 0].min()
     gap = x_face - head.vertices[:, 0].max()
     assert gap == pytest.approx(14.9, abs=1e-9)
-    from synthetic.synth import _write_distances
-    assert _write_distances(w, tmp_path / "d.csv")
+    from synthetic.synth import write_truth_distances
+    assert write_truth_distances(w, tmp_path / "d.csv")
     d = read_distances(tmp_path / "d.csv")
     assert np.allclose(d.distance_mm, 14.9, atol=1e-6)
 
@@ -333,7 +335,7 @@ def test_targets_crossed_by_a_shadow_edge_have_no_truth_rows():
     """sled_6dof: the B-pillar's shadow crosses car target C03 in every frame (seen in
     the renders: its lower part is dark; detected 1.2 px off). The shadow test flags exactly the
     targets whose centre and rim points trimesh's ray casting finds partly lit by some sun."""
-    from synthetic.scene import N_RIM_RAYS, _rim_offsets, _suns, occluders, partly_shadowed
+    from synthetic.scene import N_RIM_RAYS, occluders, partly_shadowed, rim_offsets, suns
 
     w = build_world(load_scenario(SCENARIO_DIR / "sled_6dof.toml"))
     cand = {o: np.ones((len(w.frames), len(w.targets[o].ids)), bool) for o in w.targets}
@@ -346,10 +348,10 @@ def test_targets_crossed_by_a_shadow_edge_have_no_truth_rows():
     inter = trimesh.ray.ray_triangle.RayMeshIntersector(trimesh.util.concatenate([*w.object_meshes.values(), head]))
     ts = w.targets["car"]
     for n, tid in enumerate(ids):
-        pts = np.vstack([ts.centres_mm[n], ts.centres_mm[n] + _rim_offsets(ts.ex[n][None], ts.ey[n][None], ts.radius_mm)[:, 0]])
+        pts = np.vstack([ts.centres_mm[n], ts.centres_mm[n] + rim_offsets(ts.ex[n][None], ts.ey[n][None], ts.radius_mm)[:, 0]])
         assert len(pts) == N_RIM_RAYS + 1
         mixed = False
-        for sun in _suns(w.scenario):
+        for sun in suns(w.scenario):
             if ts.normals[n] @ sun <= math.sin(math.radians(1.0)):
                 continue  # faces away from this sun: wholly unlit by it
             hit = inter.intersects_any(pts + 0.05 * sun, np.tile(sun, (len(pts), 1)))

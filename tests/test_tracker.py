@@ -530,7 +530,7 @@ def test_split_keeps_owners_together():
     assert [[s.target for s in g] for g in tracker._split(anon, 2)] == [["C1", "C2", "C3"], ["H1", "H2"]]
 
 
-#: Synthetic crash cases (mdh_core.synthvideo): head targets up to 9 px/frame and 1 px/frame^2,
+#: Synthetic crash cases (synthetic.fastvideo): head targets up to 9 px/frame and 1 px/frame^2,
 #: a handover target seeded at 40 % of the sequence at peak head speed.
 CRASH = dict(video=True, n_frames=60, n_cameras=2, image_size=(640, 512), focal_px=1000.0)
 #: Required on them (measured after the neighbour prediction, seeds 0-3: coverage 1.000 of the
@@ -549,7 +549,7 @@ CRASH_EXTRA_ROW_PX = 1.0
 
 @pytest.fixture(scope="module")
 def crash_cases(tmp_path_factory):
-    from mdh_core.synthcase import SynthSpec, make_case
+    from synthetic.fastcase import SynthSpec, make_case
 
     root = tmp_path_factory.mktemp("crash")
     specs = {"handover": SynthSpec(seed=1, **CRASH), "occluder": SynthSpec(seed=2, occluder=True, **CRASH)}
@@ -559,8 +559,8 @@ def crash_cases(tmp_path_factory):
 def _crash_figures(spec, case_path, out_dir, capsys):
     """Track a synthetic crash case through the CLI and compare with its exact truth."""
     from mdh_core.io.case import load_case
-    from mdh_core.synthcase import generate
-    from mdh_core.synthvideo import OCCLUDER_WINDOW
+    from synthetic.fastcase import generate
+    from synthetic.fastvideo import OCCLUDER_WINDOW
 
     assert main(["track", str(case_path), "--out", str(out_dir)]) == 0, capsys.readouterr().err
 
@@ -729,14 +729,14 @@ FAST_MAX_PX = 0.5
 
 @pytest.fixture(scope="module")
 def fast_case(tmp_path_factory):
-    from mdh_core.synthcase import SynthSpec, make_case
+    from synthetic.fastcase import SynthSpec, make_case
 
     spec = SynthSpec(**FAST)
     return spec, make_case(spec, tmp_path_factory.mktemp("fast"), truth_distances=False)
 
 
 def _fast_figures(spec, case_path, out_dir, capsys):
-    from mdh_core.synthcase import generate
+    from synthetic.fastcase import generate
 
     assert main(["track", str(case_path), "--out", str(out_dir)]) == 0, capsys.readouterr().err
 

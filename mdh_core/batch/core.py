@@ -720,7 +720,7 @@ def _read_summary(case_out):
 def _spec_fields():
     from dataclasses import fields
 
-    from mdh_core.synthcase import SynthSpec
+    from synthetic.fastcase import SynthSpec
     return {f.name for f in fields(SynthSpec)}
 
 
@@ -896,7 +896,7 @@ def render_job(job):
     with _captured(out / CASE_LOG_NAME):
         try:
             if job["renderer"] == "numpy":
-                from mdh_core.synthcase import SynthSpec, make_case
+                from synthetic.fastcase import SynthSpec, make_case
                 make_case(SynthSpec(**job["params"]), out)
             else:
                 from mdh_core.io.tables import atomic_write

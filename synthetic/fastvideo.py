@@ -1,15 +1,15 @@
 """Fast numpy rendering of the videos of a synthetic case (``SynthSpec(video=True)``).
 
-This is the quick CI path for ``mdh track`` / ``mdh run`` end to end; the photoreal truth path
-is Blender (``synthetic/``). Everything here is deterministic given ``spec.seed``.
+This is the quick CI path for ``mdh track`` / ``mdh run`` end to end (cases from
+:mod:`synthetic.fastcase`); the photoreal truth path is Blender (:mod:`synthetic.render`). Everything here is deterministic given ``spec.seed``.
 
 What a frame shows (painter's order, far to near)
 -------------------------------------------------
 1. A background: grey with low-frequency structure (a bicubically upsampled random grid and a
    vignette), fixed per camera.
 2. The car targets farther from the camera centre than the head origin.
-3. The head: the silhouette of the occlusion ellipsoid (``synthcase.HEAD_OCCLUSION_INFLATE`` x
-   the head semi-axes, the same ellipsoid that decides which car targets are hidden), a flat
+3. The head: the silhouette of the occlusion ellipsoid (``world.HEAD_OCCLUSION_SEMI_AXES_MM``:
+   ``HEAD_OCCLUSION_INFLATE`` x the head semi-axes, the same ellipsoid that decides which car targets are hidden), a flat
    light grey with a vertical shading gradient. No nose or chin.
 4. The other targets (head targets, nearer car targets), far to near.
 5. With ``spec.occluder``: an airbag-like bright sphere (see :func:`occluder_sphere`) between
@@ -25,7 +25,7 @@ for pixel offsets ``(du, dv)`` from the exact centre projection, the plane coord
 (mm, along ``e1, e2``) are a cubic polynomial without constant term fitted to the exact
 (distorted) projections of a ``MAP_FIT_GRID`` grid over the carrier (:func:`plane_maps`); so the
 centre maps exactly to the pattern centre, and the map matches the exact projection to ~1e-5 px
-(tests/test_synthvideo.py). A plain local affine ``J = d uv / d(a, b)`` would be off by up to
+(tests/test_fastvideo.py). A plain local affine ``J = d uv / d(a, b)`` would be off by up to
 0.034 px at the pattern rim (10 mm targets, 640x512 px, f = 1000 px) and 0.049 px (1024 px,
 f = 1400 px), median 0.013 px (:func:`affine_error_px`): the perspective bending across a target
 is not negligible at the 0.01 px level, hence the cubic map. ``J`` is still used to convert plane
@@ -41,11 +41,11 @@ Phi(-b)`` (exact for perpendicular image lines). Hand-written because
 (supersample 4-8, measured), i.e. 0.1-0.4 s per 20-target frame, while this costs ~0.5 ms; the
 edges sit exactly where the plane map puts them (the quadrant's line crossing exactly at the
 centre projection), only the blur profile across an edge is approximate, and
-tests/test_synthvideo.py bounds its difference from ``render_coverage``. With
+tests/test_fastvideo.py bounds its difference from ``render_coverage``. With
 ``render_supersample = s >= 1`` the targets are rendered with ``targets.render_coverage`` (the
 slow reference path; affine model, with ``J``).
 
-Truth consistency. Drawn = the targets synthcase calls visible (after the handover drops).
+Truth consistency. Drawn = the targets :func:`synthetic.fastcase.visibility` calls visible (after the handover drops).
 A drawn target is *absent from the truth* when it is not whole in the frame or too close to
 the border to be measured: its carrier (plus ``COVER_MARGIN_PX`` and 3 blur sigmas) or a
 template matcher's window (``TRACK_WINDOW_*``) reaches outside the image, or something drawn
@@ -72,15 +72,19 @@ from scipy.special import ndtr
 from mdh_core.geometry.camera import project_car_points, project_points_jacobian
 from mdh_core.track.targets import render_coverage
 
+from synthetic.world import HEAD_OCCLUSION_SEMI_AXES_MM, RNG_BACKGROUND, RNG_FRAME_NOISE, RNG_TARGET_AXES
+
 __all__ = [
     "CameraViews",
     "target_axes",
+    "scene_targets",
     "camera_views",
     "covered_targets",
     "occluder_sphere",
     "silhouette_px",
     "analytic_coverage",
     "plane_maps",
+    "cubic_monomials",
     "render_frame",
     "write_videos",
     "affine_error_px",
@@ -143,10 +147,6 @@ OCCLUDER_FORWARD_MM = 60.0
 LEVELS_DN = {8: (20.0, 230.0), 16: (240.0, 3000.0)}
 MAX_DN = {8: 255, 16: 4095}
 
-# random streams, continuing synthcase's numbering: np.random.default_rng([seed, STREAM, ...])
-_RNG_AXES, _RNG_FRAME_NOISE, _RNG_BACKGROUND = 6, 7, 8
-
-
 def levels(spec):
     """``(black, white, background, max_dn)`` in output DN for a spec."""
     black, white = LEVELS_DN[int(spec.bit_depth)]
@@ -171,7 +171,7 @@ def target_axes(normals, seed, stream):
     normals : ndarray, shape (N, 3)
         Unit normals in the targets' own frame.
     seed, stream : int
-        ``np.random.default_rng([seed, _RNG_AXES, stream])``.
+        ``np.random.default_rng([seed, RNG_TARGET_AXES, stream])``.
 
     Returns
     -------
@@ -179,7 +179,7 @@ def target_axes(normals, seed, stream):
         ``e1, e2`` (same frame as ``normals``), ``e1 x e2 = n``.
     """
     n = np.asarray(normals, dtype=float)
-    rng = np.random.default_rng([int(seed), _RNG_AXES, int(stream)])
+    rng = np.random.default_rng([int(seed), RNG_TARGET_AXES, int(stream)])
     twist = rng.uniform(0.0, 2.0 * np.pi, len(n))
     ref = np.where(np.abs(n[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
     a = np.cross(ref, n)
@@ -191,8 +191,26 @@ def target_axes(normals, seed, stream):
     return np.stack([e1, e2], axis=1)
 
 
-def _scene_targets(car_pts, car_nrm, head_pts, head_nrm, T_car_from_head, seed):
-    """Targets in car per frame: points (F, N, 3), axes (F, N, 2, 3), is_head (N,); car first."""
+def scene_targets(car_pts, car_nrm, head_pts, head_nrm, T_car_from_head, seed):
+    """Every target of a case in ``car`` per frame, car targets first.
+
+    Parameters
+    ----------
+    car_pts, car_nrm : ndarray, shape (Nc, 3)
+        Car targets and unit normals in ``car`` (mm).
+    head_pts, head_nrm : ndarray, shape (Nh, 3)
+        Head targets and unit normals in ``head`` (mm).
+    T_car_from_head : ndarray, shape (F, 4, 4)
+    seed : int
+        For the in-plane axes (:func:`target_axes`, stream 0 car, 1 head).
+
+    Returns
+    -------
+    pts_car_mm : ndarray, shape (F, N, 3)
+    axes_car : ndarray, shape (F, N, 2, 3)
+        In-plane axes ``e1, e2``.
+    is_head : ndarray of bool, shape (N,)
+    """
     F = len(T_car_from_head)
     car_ax = target_axes(car_nrm, seed, 0)
     head_ax = target_axes(head_nrm, seed, 1)
@@ -244,9 +262,9 @@ def _views(pts_car, axes_car, is_head, ids, T_car_from_cam, T_car_from_head, cam
 
 
 def camera_views(sc, cam_id):
-    """:class:`CameraViews` of camera ``cam_id`` of a :class:`~mdh_core.synthcase.SynthCase`."""
+    """:class:`CameraViews` of camera ``cam_id`` of a :class:`~synthetic.fastcase.SynthCase`."""
     cam = next(c for c in sc.cameras if c.id == cam_id)
-    pts, axes, is_head = _scene_targets(sc.car_targets.xyz_mm, sc.car_normals_car, sc.head_targets.xyz_mm,
+    pts, axes, is_head = scene_targets(sc.car_targets.xyz_mm, sc.car_normals_car, sc.head_targets.xyz_mm,
                                         sc.head_normals_head, sc.T_car_from_head, sc.spec.seed)
     ids = tuple(sc.car_targets.ids) + tuple(sc.head_targets.ids)
     return _views(pts, axes, is_head, ids, sc.T_car_from_cam[cam_id], sc.T_car_from_head, cam)
@@ -319,21 +337,6 @@ def occluder_sphere(spec, frames, T_car_from_cam0_nominal, head_origin_mid_car_m
     return centre, radius
 
 
-def _occluder_for(spec, frames, T_head):
-    from mdh_core.synthcase import head_pose_truth, nominal_T_car_from_cam
-
-    n = spec.n_frames
-    mid = 0.5 * (OCCLUDER_WINDOW[0] + OCCLUDER_WINDOW[1]) * (n - 1)
-    head_mid = head_pose_truth(np.array([mid]), n)[0, :3, 3]
-    return occluder_sphere(spec, frames, nominal_T_car_from_cam(spec)[0], head_mid)
-
-
-def _head_axes_mm():
-    from mdh_core.synthcase import HEAD_OCCLUSION_INFLATE, HEAD_SEMI_AXES_MM
-
-    return HEAD_OCCLUSION_INFLATE * np.asarray(HEAD_SEMI_AXES_MM)
-
-
 def _sphere_T(centre):
     T = np.eye(4)
     T[:3, 3] = centre
@@ -342,7 +345,7 @@ def _sphere_T(centre):
 
 # ----------------------------------------------------------------------------- truth hiding
 def covered_targets(spec, cameras, T_car_from_cam, T_car_from_head, car_pts, car_nrm, head_pts, head_nrm,
-                    drawn):
+                    drawn, occluder=None):
     """Which drawn targets are not whole in the frame (absent from the truth in video mode).
 
     Parameters
@@ -357,6 +360,8 @@ def covered_targets(spec, cameras, T_car_from_cam, T_car_from_head, car_pts, car
         Head targets and normals in ``head``.
     drawn : dict cam_id -> ndarray of bool, shape (F, Nc + Nh)
         The targets drawn (car first).
+    occluder : (centre_car_mm (3,), radius_mm (F,)), optional
+        The occluder when ``spec.occluder`` (:func:`synthetic.fastcase.occluder_truth`).
 
     Returns
     -------
@@ -365,12 +370,11 @@ def covered_targets(spec, cameras, T_car_from_cam, T_car_from_head, car_pts, car
         a nearer target's carrier or the occluder (module docstring).
     """
     F = len(T_car_from_head)
-    frames = np.arange(F)
-    pts, axes, is_head = _scene_targets(car_pts, car_nrm, head_pts, head_nrm, T_car_from_head, spec.seed)
+    pts, axes, is_head = scene_targets(car_pts, car_nrm, head_pts, head_nrm, T_car_from_head, spec.seed)
     ids = [str(i) for i in range(len(is_head))]
     margin = _cover_margin_px(spec)
-    occ_centre, occ_radius = _occluder_for(spec, frames, T_car_from_head) if spec.occluder else (None, None)
-    head_axes = _head_axes_mm()
+    occ_centre, occ_radius = occluder if spec.occluder else (None, None)
+    head_axes = np.asarray(HEAD_OCCLUSION_SEMI_AXES_MM)
     out = {}
     for cam in cameras:
         T_cam = T_car_from_cam[cam.id]
@@ -474,8 +478,14 @@ def analytic_coverage(kind, size_wh, centre_uv_px, radius_px, affine, blur_sigma
     return black
 
 
-def _monomials(du, dv):
-    """Cubic monomials without the constant term: shape du.shape + (9,)."""
+def cubic_monomials(du, dv):
+    """Cubic monomials without the constant term, the basis of :func:`plane_maps`.
+
+    Returns
+    -------
+    ndarray, shape du.shape + (9,)
+        ``du, dv, du^2, du dv, dv^2, du^3, du^2 dv, du dv^2, dv^3``.
+    """
     return np.stack([du, dv, du * du, du * dv, dv * dv, du ** 3, du * du * dv, du * dv * dv, dv ** 3], axis=-1)
 
 
@@ -501,7 +511,7 @@ def plane_maps(pts_car, axes_car, T_car_from_cam, camera, extent_mm):
     uv_px : ndarray, shape (N, 2)
         Exact centre projections.
     coef : ndarray, shape (N, 9, 2)
-        ``(a, b) = _monomials(du / scale, dv / scale) @ coef`` in mm.
+        ``(a, b) = cubic_monomials(du / scale, dv / scale) @ coef`` in mm.
     scale : ndarray, shape (N,)
         px, the grid's image extent.
     """
@@ -515,14 +525,14 @@ def plane_maps(pts_car, axes_car, T_car_from_cam, camera, extent_mm):
     uv0, uv = uv_all[:, 0], uv_all[:, 1:]
     d = uv - uv0[:, None]
     scale = np.maximum(np.abs(d).max(axis=(1, 2)), 1e-9)
-    X = _monomials(d[..., 0] / scale[:, None], d[..., 1] / scale[:, None])  # (N, G, 9)
+    X = cubic_monomials(d[..., 0] / scale[:, None], d[..., 1] / scale[:, None])  # (N, G, 9)
     XtX = np.einsum("ngi,ngj->nij", X, X)
     Xty = np.einsum("ngi,gk->nik", X, ab)
     return uv0, np.linalg.solve(XtX, Xty), scale
 
 
 def _cubic(du, dv, c):
-    """``_monomials(du, dv) @ c`` on the grid du (W,) x dv (H, 1), nested in dv (fast)."""
+    """``cubic_monomials(du, dv) @ c`` on the grid du (W,) x dv (H, 1), nested in dv (fast)."""
     p0 = du * (c[0] + du * (c[2] + du * c[5]))
     p1 = c[1] + du * (c[3] + du * c[6])
     p2 = c[4] + du * c[7]
@@ -592,7 +602,7 @@ def _draw_blob(img, poly_px, level, shade):
 
 def _background(spec, cam_index, w, h):
     _, _, bg, _ = levels(spec)
-    rng = np.random.default_rng([spec.seed, _RNG_BACKGROUND, cam_index])
+    rng = np.random.default_rng([spec.seed, RNG_BACKGROUND, cam_index])
     gw, gh = BACKGROUND_GRID
     grid = rng.uniform(-1.0, 1.0, (gh, gw)).astype(np.float32)
     up = cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC)
@@ -610,7 +620,7 @@ class _Renderer:
         self.spec = sc.spec
         self.cam = sc.cameras[cam_index]
         self.index = cam_index
-        self.pts, self.axes, _ = _scene_targets(sc.car_targets.xyz_mm, sc.car_normals_car, sc.head_targets.xyz_mm,
+        self.pts, self.axes, _ = scene_targets(sc.car_targets.xyz_mm, sc.car_normals_car, sc.head_targets.xyz_mm,
                                                 sc.head_normals_head, sc.T_car_from_head, sc.spec.seed)
         self.views = camera_views(sc, self.cam.id)
         col = {t: k for k, t in enumerate(self.views.ids)}
@@ -621,7 +631,7 @@ class _Renderer:
         w, h = self.cam.image_size
         self.background = _background(self.spec, cam_index, w, h)
         if self.spec.occluder:
-            self.occ_centre, self.occ_radius = _occluder_for(self.spec, sc.frames, sc.T_car_from_head)
+            self.occ_centre, self.occ_radius = sc.occluder
 
     def signal(self, f):
         """Noise-free frame ``f`` in DN, float32 (h, w)."""
@@ -638,7 +648,7 @@ class _Renderer:
         rest = [j for j in idx if j not in set(first)]
         for j in first:
             _draw_target(img, spec, v.uv_px[f, j], v.J_px_per_mm[f, j], *maps[j], black, white)
-        poly = silhouette_px(_head_axes_mm(), self.sc.T_car_from_head[f], T_cam, self.cam)
+        poly = silhouette_px(np.asarray(HEAD_OCCLUSION_SEMI_AXES_MM), self.sc.T_car_from_head[f], T_cam, self.cam)
         if poly is not None:
             _draw_blob(img, poly, HEAD_LEVEL * white, HEAD_SHADE)
         for j in rest:
@@ -657,7 +667,7 @@ class _Renderer:
             # OpenCV's generator (thread-local, seeded per frame): 3.5x faster than numpy's for a
             # megapixel frame (10 vs 36 ms measured), deterministic for a given OpenCV build
             noise_img = np.empty_like(img)
-            seed = int(np.random.default_rng([spec.seed, _RNG_FRAME_NOISE, self.index, int(f)]).integers(1, 2**31 - 1))
+            seed = int(np.random.default_rng([spec.seed, RNG_FRAME_NOISE, self.index, int(f)]).integers(1, 2**31 - 1))
             cv2.setRNGSeed(seed)
             cv2.randn(noise_img, 0.0, float(spec.read_noise_dn))
             img += noise_img
@@ -673,7 +683,7 @@ def render_frame(sc, cam_id, frame, noise=True):
     Parameters
     ----------
     sc : SynthCase
-        From ``synthcase.generate`` with ``spec.video = True``.
+        From :func:`synthetic.fastcase.generate` with ``spec.video = True``.
     cam_id : str
     frame : int
     noise : bool
@@ -745,7 +755,7 @@ def affine_error_px(sc, n_angles=32):
     err = np.zeros(len(dr))
     th = np.linspace(0.0, 2.0 * np.pi, n_angles, endpoint=False)
     rim = sc.spec.target_radius_mm * np.column_stack([np.cos(th), np.sin(th)])     # (A, 2) mm
-    pts, axes, _ = _scene_targets(sc.car_targets.xyz_mm, sc.car_normals_car, sc.head_targets.xyz_mm,
+    pts, axes, _ = scene_targets(sc.car_targets.xyz_mm, sc.car_normals_car, sc.head_targets.xyz_mm,
                                   sc.head_normals_head, sc.T_car_from_head, sc.spec.seed)
     for cam in sc.cameras:
         v = camera_views(sc, cam.id)

@@ -1,4 +1,4 @@
-"""Tests of mdh_core.synthcase: written files against independent references.
+"""Tests of synthetic.fastcase: written files against independent references.
 
 References: cv2.projectPoints (projection), the closed-form trajectory re-implemented here with
 explicit rotation matrices, the ellipsoid equation, a brute-force re-evaluation of the
@@ -17,21 +17,23 @@ from scipy.spatial.transform import Rotation
 from mdh_core.geometry.camera import load_camera_json
 from mdh_core.io.case import load_case
 from mdh_core.errors import MdhInputError
-from mdh_core.synthcase import (
-    HEAD_OCCLUSION_INFLATE,
-    HEAD_SEMI_AXES_MM,
+from mdh_core.io.tables import read_camera_poses, read_points, read_poses, read_tracks
+from synthetic.fastcase import (
     IMAGE_MARGIN_PX,
     MAX_VIEW_ANGLE_DEG,
-    SEED_OFFSET_MAX_PX,
-    WHEEL_MAJOR_RADIUS_MM,
-    WHEEL_MINOR_RADIUS_MM,
     SynthSpec,
     generate,
-    head_pose_truth,
     make_case,
     nominal_T_car_from_cam,
 )
-from mdh_core.io.tables import read_camera_poses, read_points, read_poses, read_tracks
+from synthetic.world import (
+    HEAD_OCCLUSION_INFLATE,
+    HEAD_SEMI_AXES_MM,
+    SEED_OFFSET_MAX_PX,
+    WHEEL_MAJOR_RADIUS_MM,
+    WHEEL_MINOR_RADIUS_MM,
+    head_pose_truth,
+)
 
 #: Exact projections must agree with cv2.projectPoints to this (px).
 PROJ_TOL_PX = 1e-9

@@ -1,6 +1,6 @@
-"""Tests of mdh_core.synthvideo: numpy-rendered videos of synthetic cases, end to end.
+"""Tests of synthetic.fastvideo: numpy-rendered videos of synthetic cases, end to end.
 
-References: the truth projections (cv2.projectPoints, via tests/test_synthcase.py), the
+References: the truth projections (cv2.projectPoints, via tests/test_fastcase.py), the
 tracker's measurements against them, the pose solver against the true poses,
 targets.render_coverage (supersampled exact pixel integration) for the analytic renderer,
 cv2.projectPoints / cv2.undistortPoints for the plane maps and silhouettes, a segment-sphere
@@ -14,16 +14,17 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mdh_core import synthvideo as sv
 from mdh_core.io.case import load_case
 from mdh_core.cli import main
 from mdh_core.track.detectors import TargetModel, detect
 from mdh_core.errors import MdhInputError
-from mdh_core.synthcase import SynthSpec, generate, make_case
 from mdh_core.io.tables import read_poses, read_tracks
 from mdh_core.track.targets import render_coverage, tilt_affine
 from mdh_core.track.tracker import resolve_options, seed_target, TargetOptions
 from mdh_core.io.video import open_video
+from synthetic import fastvideo as sv
+from synthetic.fastcase import SynthSpec, generate, make_case, occluder_truth
+from synthetic.world import HEAD_OCCLUSION_SEMI_AXES_MM
 
 #: Tracked centres vs exact projections, RMS over the matched rows (px) (measured 0.014).
 TRACK_RMS_PX = 0.05
@@ -124,7 +125,7 @@ def test_occluder_rows_absent_from_truth():
     plain = generate(SynthSpec(video=True, n_frames=40, **SMALL))
     truth, drawn = _rows(sc.truth_tracks), _rows(sc.drawn_tracks)
     assert set(truth) <= set(drawn) and set(_rows(plain.drawn_tracks)) == set(drawn)
-    centre, radius = sv._occluder_for(spec, sc.frames, sc.T_car_from_head)
+    centre, radius = occluder_truth(spec, sc.frames)
     assert (radius > 0).sum() == round(0.55 * 40) - round(0.30 * 40)
     head = dict(zip(sc.head_targets.ids, sc.head_targets.xyz_mm))
     n_hidden = 0
@@ -228,7 +229,7 @@ def test_supersampled_reference_path_matches():
 
 def test_plane_maps_against_cv2_projection():
     sc = generate(SynthSpec(video=True, n_frames=20, **SMALL))
-    pts, axes, _ = sv._scene_targets(sc.car_targets.xyz_mm, sc.car_normals_car, sc.head_targets.xyz_mm,
+    pts, axes, _ = sv.scene_targets(sc.car_targets.xyz_mm, sc.car_normals_car, sc.head_targets.xyz_mm,
                                      sc.head_normals_head, sc.T_car_from_head, sc.spec.seed)
     rng = np.random.default_rng(0)
     extent = sv.CARRIER_RADIUS_FACTOR * sc.spec.target_radius_mm
@@ -245,7 +246,7 @@ def test_plane_maps_against_cv2_projection():
             pc = P.reshape(-1, 3) @ Tinv[:3, :3].T + Tinv[:3, 3]
             uv, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K, cam.dist)
             d = (uv.reshape(len(pts[f]), 20, 2) - uv0[:, None]) / scale[:, None, None]
-            ab_fit = sv._monomials(d[..., 0], d[..., 1]) @ coef
+            ab_fit = sv.cubic_monomials(d[..., 0], d[..., 1]) @ coef
             # plane error (mm) -> px through the local Jacobian
             err_px = np.linalg.norm(np.einsum("nij,ngj->ngi", views.J_px_per_mm[f], ab_fit - ab), axis=-1)
             worst_px = max(worst_px, err_px.max())
@@ -257,7 +258,7 @@ def test_plane_maps_against_cv2_projection():
 
 def test_silhouette_rays_are_tangent():
     sc = generate(SynthSpec(video=True, n_frames=10, **SMALL))
-    axes_mm = sv._head_axes_mm()
+    axes_mm = np.asarray(HEAD_OCCLUSION_SEMI_AXES_MM)
     cam = sc.cameras[1]
     for f in (0, 5, 9):
         T_cam, T_head = sc.T_car_from_cam[cam.id][f], sc.T_car_from_head[f]

@@ -1,0 +1,187 @@
+"""The one writer of synthetic case folders (contract formats), for both renderers.
+
+:func:`synthetic.fastcase.make_case` (numpy) and :func:`synthetic.synth.write_case` /
+:func:`synthetic.synth.synth_command` (Blender) write the same layout with these functions:
+``calib/<cam>.json`` (no pose) and ``calib/<cam>_with_pose.json`` (true frame-0
+``T_car_from_cam``), ``meshes/<body>.ply``, ``meshes/<object>.stl``, ``truth/poses.csv``,
+``truth/cameras.csv``, ``truth/distances.csv`` and ``case.toml`` (:func:`case_toml`, written last
+by the callers so that an interrupted run leaves no case file).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mdh_core.geometry.camera import Camera, save_camera_json
+from mdh_core.io.tables import (
+    DistanceRows,
+    PoseTrack,
+    atomic_output_path,
+    atomic_write,
+    write_camera_poses,
+    write_distances,
+    write_poses,
+)
+
+__all__ = ["toml_value", "case_toml", "write_case_toml", "write_calibrations", "write_meshes",
+           "write_motion_truth", "write_distance_truth"]
+
+
+def toml_value(v):
+    """TOML literal of a bool, int, float (``repr``), str or (nested) sequence of them.
+
+    Raises
+    ------
+    TypeError
+        Any other type (TOML has no null).
+    """
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    raise TypeError(f"no TOML form for {type(v).__name__}")
+
+
+def _table(name, values):
+    return [f"[{name}]"] + [f"{k} = {toml_value(v)}" for k, v in values.items()] + [""]
+
+
+def case_toml(comments, fps, camera_ids, with_video, bodies, objects, tracking, tracking_targets, facts_comment,
+              facts):
+    """Text of a synthetic ``case.toml``.
+
+    Parameters
+    ----------
+    comments : sequence of str
+        Opening comment lines (with their ``#``).
+    fps : float
+    camera_ids : sequence of str
+        Each gets ``calibration = "calib/<id>.json"``, ``video = "video/<id>"`` when
+        ``with_video``, and ``orientation = "dynamic"``.
+    with_video : bool
+    bodies, objects : sequence of str
+        ``[bodies.<b>]`` with ``targets/<b>.csv``, ``meshes/<b>.ply``, ``method = "auto"``;
+        ``[objects.<o>]`` with ``meshes/<o>.stl``. The car's targets are ``targets/car.csv``.
+    tracking : dict
+        ``[tracking]`` options after ``algorithm = "correlation_advanced"`` and ``seeds = "seeds.csv"``.
+    tracking_targets : dict target_id -> dict
+        ``[tracking.targets.<id>]`` options.
+    facts_comment : str
+        Comment line before the generator facts (ignored by the loader).
+    facts : dict table_name -> dict
+        Generator facts, e.g. ``{"synth": {...}}``; an empty table is left out.
+
+    Returns
+    -------
+    str
+        Ends with a newline.
+    """
+    lines = list(comments) + [f"fps = {toml_value(float(fps))}", "first_frame_time_ms = 0.0", ""]
+    for cid in camera_ids:
+        lines += [f"[cameras.{cid}]", f'calibration = "calib/{cid}.json"']
+        if with_video:
+            lines.append(f'video = "video/{cid}"')
+        lines += ['orientation = "dynamic"', ""]
+    lines += ["[car]", 'targets = "targets/car.csv"', ""]
+    for b in bodies:
+        lines += [f"[bodies.{b}]", f'targets = "targets/{b}.csv"', f'mesh = "meshes/{b}.ply"', 'method = "auto"', ""]
+    for o in objects:
+        lines += [f"[objects.{o}]", f'mesh = "meshes/{o}.stl"', ""]
+    lines += _table("tracking", {"algorithm": "correlation_advanced", "seeds": "seeds.csv", **tracking})
+    for tid, options in tracking_targets.items():
+        lines += _table(f"tracking.targets.{tid}", options)
+    lines.append(facts_comment)
+    for name, values in facts.items():
+        if values:
+            lines += _table(name, values)
+    return "\n".join(lines)
+
+
+def write_case_toml(out_dir, text):
+    """Write ``out_dir / "case.toml"`` atomically and return its path."""
+    case_path = Path(out_dir) / "case.toml"
+    with atomic_write(case_path) as f:
+        f.write(text)
+    return case_path
+
+
+def write_calibrations(out_dir, cameras, T_car_from_cam):
+    """``calib/<id>.json`` (no pose) and ``calib/<id>_with_pose.json`` (frame-0 pose) per camera.
+
+    Parameters
+    ----------
+    out_dir : path-like
+    cameras : iterable of Camera
+        Without pose.
+    T_car_from_cam : dict cam_id -> ndarray (F, 4, 4)
+    """
+    out = Path(out_dir)
+    for cam in cameras:
+        save_camera_json(cam, out / "calib" / f"{cam.id}.json")
+        posed = Camera(cam.id, cam.image_size, cam.K, cam.dist, T_car_from_cam[cam.id][0])
+        save_camera_json(posed, out / "calib" / f"{cam.id}_with_pose.json")
+
+
+def write_meshes(out_dir, body_meshes, object_meshes):
+    """``meshes/<body>.ply`` (own frame) and ``meshes/<object>.stl`` (``car``), mm.
+
+    Parameters
+    ----------
+    out_dir : path-like
+    body_meshes, object_meshes : dict name -> trimesh.Trimesh
+    """
+    folder = Path(out_dir) / "meshes"
+    folder.mkdir(parents=True, exist_ok=True)
+    for meshes, ext in ((body_meshes, "ply"), (object_meshes, "stl")):
+        for name, mesh in meshes.items():
+            with atomic_output_path(folder / f"{name}.{ext}") as tmp:
+                mesh.export(tmp)
+
+
+def write_motion_truth(out_dir, frames, time_ms, T_car_from_body, T_car_from_cam):
+    """``truth/poses.csv`` (every body) and ``truth/cameras.csv`` (every camera).
+
+    Parameters
+    ----------
+    out_dir : path-like
+    frames : ndarray of int, shape (F,)
+    time_ms : ndarray, shape (F,)
+    T_car_from_body, T_car_from_cam : dict name -> ndarray (F, 4, 4)
+    """
+    out = Path(out_dir)
+    write_poses(out / "truth" / "poses.csv", [PoseTrack(n, frames, T, time_ms) for n, T in T_car_from_body.items()])
+    write_camera_poses(out / "truth" / "cameras.csv",
+                       [PoseTrack(c, frames, T, time_ms) for c, T in T_car_from_cam.items()])
+
+
+def write_distance_truth(path, body_meshes, T_car_from_body, object_meshes, frames, time_ms):
+    """mdh's exact distance engine on the true poses: every body of ``body_meshes`` to every object.
+
+    Parameters
+    ----------
+    path : path-like
+        ``truth/distances.csv``.
+    body_meshes : dict name -> trimesh.Trimesh
+        Own frame (mm).
+    T_car_from_body : dict name -> ndarray (F, 4, 4)
+    object_meshes : dict name -> trimesh.Trimesh
+        ``car`` (mm).
+    frames : ndarray of int, shape (F,)
+    time_ms : ndarray, shape (F,)
+    """
+    from mdh_core.distance.engine import compute_distances
+
+    parts = [compute_distances(mesh, object_meshes, frames, T_car_from_body[b], mode="exact", time_ms=time_ms,
+                               body_name=b) for b, mesh in body_meshes.items()]
+    cat = lambda k: np.concatenate([getattr(p, k) for p in parts])  # noqa: E731
+    rows = DistanceRows(cat("frame"), cat("time_ms"), cat("body"), cat("object"), cat("distance_mm"),
+                        cat("body_xyz_mm"), cat("object_xyz_mm"))
+    write_distances(path, rows)
