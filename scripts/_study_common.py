@@ -34,8 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 from mdh_core.io.case import load_case  # noqa: E402
 from mdh_core.pipeline.metrics import pose_errors, surface_error_mm  # noqa: E402
-from synthetic.fastcase import make_case  # noqa: E402
 from mdh_core.io.tables import read_distances, read_poses, read_tracks  # noqa: E402
+from synthetic.fastcase import make_case  # noqa: E402
 
 DEFAULT_WORKDIR = Path("/tmp/mdh_studies")
 #: Figure size of the study plots: 8 x 4.5 in at 100 dpi = 800 x 450 px.

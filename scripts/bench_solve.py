@@ -24,8 +24,8 @@ from mdh_core.solve.baseline import opencv_baseline
 from mdh_core.io.case import load_case
 from mdh_core.pipeline.metrics import pose_errors, surface_error_mm
 from mdh_core.solve.solver import solve_case
-from synthetic.fastcase import SynthSpec, make_case
 from mdh_core.io.tables import read_poses, read_tracks
+from synthetic.fastcase import SynthSpec, make_case
 
 
 def errors_vs_truth(case_dir, frames, T_est):

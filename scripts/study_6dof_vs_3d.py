@@ -33,9 +33,9 @@ import _study_common as sc
 from mdh_core.distance.engine import compute_distances
 from mdh_core.errors import MdhError
 from mdh_core.solve.solver import solve_case
-from synthetic.fastcase import SynthSpec
 from mdh_core.io.tables import read_tracks
 from mdh_core.track.tracker import track_command
+from synthetic.fastcase import SynthSpec
 
 SEEDS = (0, 1, 2)
 N_FRAMES = 200

@@ -34,9 +34,9 @@ import _study_common as sc
 from mdh_core.io.case import load_case
 from mdh_core.errors import MdhError
 from mdh_core.solve.solver import solve_case
-from synthetic.fastcase import SynthSpec
 from mdh_core.io.tables import read_poses, read_tracks
 from mdh_core.distance.engine import compute_distances
+from synthetic.fastcase import SynthSpec
 
 ANGLES_DEG = (5, 10, 15, 20, 30, 45, 60, 75, 90)
 VIDEO_SEEDS = (5, 6, 7)

@@ -16,10 +16,10 @@ import numpy as np
 from mdh_core.io.case import load_case
 from mdh_core.crashlab.kinematics import G0_M_S2, kinematics_table
 from mdh_core.solve.solver import solve_case
-from synthetic.fastcase import SynthSpec, make_case
-from synthetic.world import head_acceleration_truth_m_s2, head_pose_truth
 from mdh_core.io.tables import read_tracks
 from mdh_core.track.tracker import track_command
+from synthetic.fastcase import SynthSpec, make_case
+from synthetic.world import head_acceleration_truth_m_s2, head_pose_truth
 
 
 def accel_errors(T, time_ms, frames, n, fps, cfc):

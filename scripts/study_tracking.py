@@ -22,8 +22,8 @@ import numpy as np
 
 import _study_common as sc
 from mdh_core.errors import MdhError
-from synthetic.fastcase import SynthSpec
 from mdh_core.io.tables import read_poses, read_tracks
+from synthetic.fastcase import SynthSpec
 
 ALGORITHMS = ("correlation", "centre_of_gravity", "quadrant_symmetry", "correlation_advanced")
 PAPER_PCT = {"correlation": "50", "centre_of_gravity": "20", "quadrant_symmetry": "10", "correlation_advanced": "1"}

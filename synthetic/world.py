@@ -438,7 +438,7 @@ def within_ideal_extent(xy, camera):
 
 
 def segment_crosses_unit_sphere(c, d):
-    """True where the segment ``c + s d``, s in [0, 1], crosses the unit sphere (open ends).
+    """True where the segment ``c + s d``, s in [0, 1], passes through the inside of the unit sphere.
 
     Parameters
     ----------

@@ -40,8 +40,8 @@ from mdh_core.batch.core import (  # noqa: E402
     load_sweep,
 )
 from mdh_core.errors import MdhInputError  # noqa: E402
-from synthetic.fastcase import SynthSpec, make_case  # noqa: E402
 from mdh_core.io.tables import read_distances, read_tracks  # noqa: E402
+from synthetic.fastcase import SynthSpec, make_case  # noqa: E402
 
 #: Tiny video cases: one camera (6DoF), 40 frames of 640 x 512 px (~2 s per mdh run).
 TINY = dict(video=True, image_size=(640, 512), focal_px=1000.0, n_frames=40, n_cameras=1)

@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from synthetic import world as sw
 from mdh_core.crashlab.cfc import cfc_filter
 from mdh_core.errors import MdhInputError
 from mdh_core.crashlab.isomme import (
@@ -24,6 +23,7 @@ from mdh_core.crashlab.isomme import (
 )
 from mdh_core.crashlab.kinematics import G0_M_S2, kinematics_table
 from mdh_core.io.tables import DistanceRows
+from synthetic import world as sw
 
 
 def _independent_parse(test_dir):

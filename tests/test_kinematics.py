@@ -6,8 +6,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from synthetic import fastcase as fc
-from synthetic import world as sw
 from mdh_core.errors import MdhInputError
 from mdh_core.crashlab.kinematics import (
     G0_M_S2,
@@ -20,6 +18,8 @@ from mdh_core.crashlab.kinematics import (
     write_kinematics_csv,
 )
 from mdh_core.geometry.transforms import transform_from
+from synthetic import fastcase as fc
+from synthetic import world as sw
 
 
 def _vec(tab, fmt):

@@ -8,8 +8,8 @@ from mdh_core.solve.baseline import opencv_baseline
 from mdh_core.io.case import load_case
 from mdh_core.cli import main
 from mdh_core.pipeline.metrics import surface_error_mm
-from synthetic.fastcase import SynthSpec, make_case
 from mdh_core.io.tables import read_camera_poses, read_poses, read_tracks
+from synthetic.fastcase import SynthSpec, make_case
 
 
 @pytest.fixture(scope="module")
