@@ -1,7 +1,8 @@
 """Fast numpy rendering of the videos of a synthetic case (``SynthSpec(video=True)``).
 
 This is the quick CI path for ``mdh track`` / ``mdh run`` end to end (cases from
-:mod:`synthetic.fastcase`); the photoreal truth path is Blender (:mod:`synthetic.render`). Everything here is deterministic given ``spec.seed``.
+:mod:`synthetic.fastcase`); the photoreal truth path is Blender (:mod:`synthetic.render`).
+Everything here is deterministic given ``spec.seed``.
 
 What a frame shows (painter's order, far to near)
 -------------------------------------------------
@@ -9,8 +10,8 @@ What a frame shows (painter's order, far to near)
    vignette), fixed per camera.
 2. The car targets farther from the camera centre than the head origin.
 3. The head: the silhouette of the occlusion ellipsoid (``world.HEAD_OCCLUSION_SEMI_AXES_MM``:
-   ``HEAD_OCCLUSION_INFLATE`` x the head semi-axes, the same ellipsoid that decides which car targets are hidden), a flat
-   light grey with a vertical shading gradient. No nose or chin.
+   ``HEAD_OCCLUSION_INFLATE`` x the head semi-axes, the same ellipsoid that decides which car
+   targets are hidden), a flat light grey with a vertical shading gradient. No nose or chin.
 4. The other targets (head targets, nearer car targets), far to near.
 5. With ``spec.occluder``: an airbag-like bright sphere (see :func:`occluder_sphere`) between
    ``cam_0`` and the front of the head, inflating during ``OCCLUDER_WINDOW`` of the sequence.

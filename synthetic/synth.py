@@ -34,14 +34,7 @@ import numpy as np
 from mdh_core.errors import MdhInputError
 from mdh_core.io.tables import PointSet, atomic_write, write_points, write_tracks
 
-from synthetic.casefile import (
-    case_toml,
-    write_calibrations,
-    write_case_toml,
-    write_distance_truth,
-    write_meshes,
-    write_motion_truth,
-)
+from synthetic import casefile
 from synthetic.scenario import load_scenario
 from synthetic.scene import build_world, cmm_points, truth_affines, truth_tracks
 from synthetic.world import seeds_from_truth
@@ -87,10 +80,11 @@ def blender_case_toml(world, radius_px, with_video, ext, truth=None):
                 per_target[tid]["target_kind"] = car_kind
     facts = {"scenario": sc.name, "seed": sc.seed, "n_frames": sc.n_frames, "engine": sc.render.engine,
              "samples": sc.render.samples, "bit_depth": sc.render.bit_depth, "image_format": ext}
-    return case_toml([f"# Synthetic case rendered by `mdh synth` from scenario {sc.name!r} (seed {sc.seed}).",
-                      "# Frames: car x forward, y right, z down (mm). Truth in truth/."],
-                     sc.fps, list(world.cameras), with_video, [b.name for b in sc.bodies], list(world.object_meshes),
-                     tracking, per_target, "# Scenario facts (ignored by the loader).", {"synth": facts})
+    comments = [f"# Synthetic case rendered by `mdh synth` from scenario {sc.name!r} (seed {sc.seed}).",
+                "# Frames: car x forward, y right, z down (mm). Truth in truth/."]
+    return casefile.case_toml(comments, sc.fps, list(world.cameras), with_video, [b.name for b in sc.bodies],
+                              list(world.object_meshes), tracking, per_target,
+                              "# Scenario facts (ignored by the loader).", {"synth": facts})
 
 
 def write_case(world, out_dir):
@@ -98,11 +92,11 @@ def write_case(world, out_dir):
     sc = world.scenario
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    write_calibrations(out, world.cameras.values(), world.T_car_from_cam)
+    casefile.write_calibrations(out, world.cameras.values(), world.T_car_from_cam)
     for owner, ts in world.targets.items():
         write_points(out / "targets" / f"{owner}.csv", PointSet(ts.ids, cmm_points(world, owner)))
         write_points(out / "truth" / f"targets_{owner}.csv", PointSet(ts.ids, ts.centres_mm))
-    write_meshes(out, world.body_meshes, world.object_meshes)
+    casefile.write_meshes(out, world.body_meshes, world.object_meshes)
     truth, radius_px, _ = truth_tracks(world)
     write_tracks(out / "truth" / "tracks.csv", truth)
     aff = truth_affines(world, truth, radius_px)
@@ -113,7 +107,7 @@ def write_case(world, out_dir):
             f.write(f"{truth.frame[i]},{truth.camera[i]},{truth.target[i]},{radius_px[i]:.4f},"
                     f"{a[0]:.6f},{a[1]:.6f},{a[2]:.6f},{a[3]:.6f}\n")
     write_tracks(out / "seeds.csv", seeds_from_truth(truth, sc.seed_offset_max_px, sc.seed))
-    write_motion_truth(out, world.frames, world.time_ms, world.T_car_from_body, world.T_car_from_cam)
+    casefile.write_motion_truth(out, world.frames, world.time_ms, world.T_car_from_body, world.T_car_from_cam)
     write_truth_distances(world, out / "truth" / "distances.csv")
     if sc.path is not None:
         shutil.copyfile(sc.path, out / "scenario.toml")
@@ -138,7 +132,7 @@ def write_truth_distances(world, path):
     if not objects:
         return False
     bodies = {b: m for b, m in world.body_meshes.items() if b == "head" or len(world.body_meshes) == 1}
-    write_distance_truth(path, bodies, world.T_car_from_body, objects, world.frames, world.time_ms)
+    casefile.write_distance_truth(path, bodies, world.T_car_from_body, objects, world.frames, world.time_ms)
     return True
 
 
@@ -193,4 +187,4 @@ def synth_command(scenario_path, out_dir, progress=None, render=True, frames=Non
     with atomic_write(out / "truth" / "render.json") as f:
         json.dump(info, f, indent=2)
     ext = "png" if sc.render.format == "png" else "tiff"
-    return write_case_toml(out, blender_case_toml(world, radius_px, render, ext, truth_rows))
+    return casefile.write_case_toml(out, blender_case_toml(world, radius_px, render, ext, truth_rows))
