@@ -54,7 +54,7 @@ DEFAULT_QUALITY_DROP = {"correlation_advanced": 0.03, "quadrant_symmetry": 0.03,
 #: A lost target is re-acquired (within ``coast_frames``) only with a quality at most this fraction
 #: of ``quality_drop`` below its reference: a target emerging from behind an airbag edge is
 #: partly covered for a few frames, and those measurements are biased by up to 0.25 px at
-#: quality drops of 0.015-0.025 (synthvideo occluder cases, seeds 0-3, correlation_advanced);
+#: quality drops of 0.015-0.025 (synthetic.fastvideo occluder cases, seeds 0-3, correlation_advanced);
 #: an uncovered target's quality returns to within ~0.001 of its reference there.
 REACQUIRE_DROP_FRACTION = 1.0 / 3.0
 #: correlation_advanced: a steadily tracked target is first measured with this search radius,
