@@ -19,7 +19,6 @@ Large meshes are generated into a temporary folder, nothing is committed.
 """
 
 import argparse
-import json
 import os
 import resource
 import subprocess
@@ -34,8 +33,9 @@ import trimesh
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from mdh_core.io.tables import PoseTrack, read_distances, write_poses  # noqa: E402
+from mdh_core.io.tables import read_distances  # noqa: E402
 from mdh_core.geometry.transforms import transform_from_rotvec_xyz  # noqa: E402
+from synthetic.casefile import write_mesh_case  # noqa: E402
 
 
 # ----------------------------------------------------------------------------- synthetic scene
@@ -71,22 +71,6 @@ def trajectory(n_frames, z_closest):
     x = 185.0 + 40.0 * (t - 0.5)
     pitch = np.deg2rad(20.0) * (1 - s) * np.sign(t - 0.5)
     return np.stack([transform_from_rotvec_xyz([0.0, p, 0.0], [xi, 0.0, zi]) for p, xi, zi in zip(pitch, x, z)])
-
-
-def write_case(folder, head, rim, frames, T):
-    (folder / "meshes").mkdir(parents=True, exist_ok=True)
-    head.export(folder / "meshes" / "head.ply")          # binary PLY
-    rim.export(folder / "meshes" / "steering_wheel.stl")  # binary STL
-    cam = {"id": "cam_a", "image_size": [1024, 1024], "K": [[2000, 0, 512], [0, 2000, 512], [0, 0, 1]],
-           "dist": [0, 0, 0, 0, 0]}
-    (folder / "cam_a.json").write_text(json.dumps(cam))
-    (folder / "car.csv").write_text("id,x,y,z\nC1,0,0,0\nC2,500,0,0\nC3,0,500,0\nC4,0,0,500\n")
-    (folder / "head.csv").write_text("id,x,y,z\nH1,0,0,100\nH2,50,0,90\nH3,0,50,90\nH4,-50,0,90\n")
-    (folder / "case.toml").write_text(
-        'fps = 1000.0\n[cameras.cam_a]\ncalibration = "cam_a.json"\n[car]\ntargets = "car.csv"\n'
-        '[bodies.head]\ntargets = "head.csv"\nmesh = "meshes/head.ply"\n'
-        '[objects.steering_wheel]\nmesh = "meshes/steering_wheel.stl"\n')
-    write_poses(folder / "poses.csv", [PoseTrack("head", frames, T, frames * 1.0)])
 
 
 # ----------------------------------------------------------------------------- measurements
@@ -235,7 +219,7 @@ def main():
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        write_case(tmp, head, rim, frames, T)
+        write_mesh_case(tmp, head, {"steering_wheel": rim}, frames, T)
         cmd = [sys.executable, "-m", "mdh_core.cli", "distance", str(tmp / "case.toml"),
                "--poses", str(tmp / "poses.csv"), "--out", str(tmp / "out")]
         # the command and the fcl baseline alternate, so that both see the same machine load

@@ -185,3 +185,52 @@ def write_distance_truth(path, body_meshes, T_car_from_body, object_meshes, fram
     rows = DistanceRows(cat("frame"), cat("time_ms"), cat("body"), cat("object"), cat("distance_mm"),
                         cat("body_xyz_mm"), cat("object_xyz_mm"))
     write_distances(path, rows)
+
+
+def write_mesh_case(out_dir, body_mesh, object_meshes, frames, T_car_from_body, fps=1000.0,
+                    first_frame_time_ms=0.0, body="head"):
+    """A case for the distance stage alone: one body with its poses, objects, a nominal camera.
+
+    Writes ``meshes/<body>.ply`` (binary PLY), ``meshes/<object>.stl`` (binary STL, float32),
+    ``cam_a.json`` (a 1024 x 1024 pinhole, no distortion), four car and four body targets,
+    ``case.toml`` and ``poses.csv`` (``time_ms`` on the case's clock). For tests and benchmarks of
+    ``mdh distance``; nothing here is rendered.
+
+    Parameters
+    ----------
+    out_dir : path-like
+    body_mesh : trimesh.Trimesh
+        In the body's frame, mm.
+    object_meshes : dict str -> trimesh.Trimesh
+        In ``car``, mm.
+    frames : array-like of int, shape (F,)
+    T_car_from_body : ndarray, shape (F, 4, 4)
+    fps, first_frame_time_ms : float
+    body : str
+
+    Returns
+    -------
+    pathlib.Path
+        The case file.
+    """
+    import json
+
+    out = Path(out_dir)
+    (out / "meshes").mkdir(parents=True, exist_ok=True)
+    body_mesh.export(out / "meshes" / f"{body}.ply")
+    for name, mesh in object_meshes.items():
+        mesh.export(out / "meshes" / f"{name}.stl")
+    cam = {"id": "cam_a", "image_size": [1024, 1024], "K": [[2000, 0, 512], [0, 2000, 512], [0, 0, 1]],
+           "dist": [0, 0, 0, 0, 0]}
+    (out / "cam_a.json").write_text(json.dumps(cam))
+    (out / "car.csv").write_text("id,x,y,z\nC1,0,0,0\nC2,500,0,0\nC3,0,500,0\nC4,0,0,500\n")
+    (out / f"{body}.csv").write_text("id,x,y,z\nH1,0,0,100\nH2,50,0,90\nH3,0,50,90\nH4,-50,0,90\n")
+    frames = np.asarray(frames, dtype=int)
+    write_poses(out / "poses.csv", [PoseTrack(body, frames, np.asarray(T_car_from_body, float),
+                                              first_frame_time_ms + frames * 1000.0 / fps)])
+    objects = "".join(f'[objects.{name}]\nmesh = "meshes/{name}.stl"\n' for name in object_meshes)
+    text = (f"fps = {toml_value(float(fps))}\nfirst_frame_time_ms = {toml_value(float(first_frame_time_ms))}\n"
+            '[cameras.cam_a]\ncalibration = "cam_a.json"\n[car]\ntargets = "car.csv"\n'
+            f'[bodies.{body}]\ntargets = "{body}.csv"\nmesh = "meshes/{body}.ply"\n' + objects)
+    write_case_toml(out, text)
+    return out / "case.toml"

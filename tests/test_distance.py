@@ -1,6 +1,5 @@
 """Exact mesh-mesh distance engine against brute force and analytic answers (mm)."""
 
-import json
 
 import numpy as np
 import pytest
@@ -333,22 +332,10 @@ def test_distance_path_imports_stay_light():
 
 
 def _write_case(tmp_path, body, obj):
-    from mdh_core.io.tables import PoseTrack, write_poses
-    (tmp_path / "meshes").mkdir()
-    body.export(tmp_path / "meshes" / "head.ply")
-    obj.export(tmp_path / "meshes" / "wheel.stl")
-    cam = {"id": "cam_a", "image_size": [640, 480], "K": [[800, 0, 320], [0, 800, 240], [0, 0, 1]],
-           "dist": [0, 0, 0, 0, 0]}
-    (tmp_path / "cam_a.json").write_text(json.dumps(cam))
-    (tmp_path / "car.csv").write_text("id,x,y,z\nC1,0,0,0\nC2,100,0,0\nC3,0,100,0\nC4,0,0,100\n")
-    (tmp_path / "head.csv").write_text("id,x,y,z\nH1,0,0,0\nH2,50,0,0\nH3,0,50,0\nH4,0,0,50\n")
-    (tmp_path / "case.toml").write_text(
-        'fps = 2000.0\nfirst_frame_time_ms = -10.0\n[cameras.cam_a]\ncalibration = "cam_a.json"\n'
-        '[car]\ntargets = "car.csv"\n[bodies.head]\ntargets = "head.csv"\nmesh = "meshes/head.ply"\n'
-        '[objects.wheel]\nmesh = "meshes/wheel.stl"\n')
+    from synthetic.casefile import write_mesh_case
     frames = np.array([0, 1, 2, 5, 6])  # 3 and 4 missing
     T = np.stack([transform_from_rotvec_xyz([0.0, 0.1 * f, 0.0], [0.0, 0.0, 120.0 - 8.0 * f]) for f in frames])
-    write_poses(tmp_path / "poses.csv", [PoseTrack("head", frames, T, frames * 0.5 - 10.0)])
+    write_mesh_case(tmp_path, body, {"wheel": obj}, frames, T, fps=2000.0, first_frame_time_ms=-10.0)
     return frames, T
 
 
