@@ -21,7 +21,6 @@ import tempfile
 import time
 from contextlib import suppress
 from pathlib import Path
-from unittest import mock
 
 import numpy as np
 import pytest
@@ -393,62 +392,111 @@ algorithm = ["correlation_advanced", "quadrant_symmetry"]
 
 
 # ----------------------------------------------------------------------------- cluster
+#: A token for the token-authenticated test cluster (Ray's tokens are 32 hex characters).
+TEST_TOKEN = "0123456789abcdef" * 2
+#: Ray's own message for a driver without a token (kept by mdh as the one-line error).
+NO_TOKEN_MESSAGE = "Token authentication is enabled on this client, but it has no token"
+
+
 def _free_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
+def _clean_env(home, **extra):
+    """This machine's environment without Ray's address and auth variables, HOME = ``home``.
+
+    Ray reads ``RAY_AUTH_MODE`` and the token once per process, so every driver of the cluster
+    test is a new process (as a user's ``mdh`` is): a local Ray that an earlier test started in
+    the pytest process cannot leave it a stale mode or token.
+    """
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("RAY_ADDRESS", "RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH")}
+    return dict(env, HOME=str(home), **extra)
+
+
+def _mdh_process(env, *argv):
+    """``mdh ARGV`` in a new process; (exit code, stderr)."""
+    r = subprocess.run([sys.executable, "-m", "mdh_core.cli", *map(str, argv)], env=env,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=600)
+    return r.returncode, r.stderr
+
+
+def _cluster_node_ids(env, address):
+    code = ("import json, ray; ray.init(address=%r, log_to_driver=False, logging_level='ERROR'); "
+            "print(json.dumps([n['NodeID'] for n in ray.nodes()])); ray.shutdown()" % address)
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-500:]
+    return set(json.loads(r.stdout.strip().splitlines()[-1]))
+
+
 @pytest.mark.slow
-def test_same_batch_on_a_ray_cluster(cases, first_batch, tmp_path):
-    """A 2-CPU head started with ``ray start --head`` on loopback; --address ray://, RAY_ADDRESS."""
-    if ray.is_initialized():
-        ray.shutdown()                     # this test's driver must connect to the cluster
+@pytest.mark.parametrize("auth", ["disabled", "token"])
+def test_same_batch_on_a_ray_cluster(cases, first_batch, tmp_path, auth):
+    """A 2-CPU head started with ``ray start --head`` on loopback; --address ray://, RAY_ADDRESS.
+
+    ``disabled``: the cluster and the drivers run with ``RAY_AUTH_MODE=disabled``. ``token``:
+    Ray's default token authentication; the head reads the token from ``RAY_AUTH_TOKEN_PATH``,
+    the ``ray://`` driver from ``RAY_AUTH_TOKEN_PATH``, the GCS driver from ``RAY_AUTH_TOKEN``
+    (as Ray documents); a driver without a token fails with Ray's one-line message. Every
+    driver has an empty HOME (no ``~/.ray/auth_token``).
+    """
     ray_bin = Path(sys.executable).with_name("ray")
     if not ray_bin.is_file():
         pytest.skip("no ray executable beside the Python interpreter")
     gcs, client = _free_port(), _free_port()
     temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")       # short: Ray's socket paths are limited
-    env = dict(os.environ, RAY_AUTH_MODE="disabled")        # loopback test cluster: no token auth
+    home = tmp_path / "home"                                 # no ~/.ray for the drivers
+    home.mkdir()
+    token_file = Path(temp) / "auth_token"
+    token_file.write_text(TEST_TOKEN)
+    if auth == "disabled":
+        head_auth = by_path = by_value = {"RAY_AUTH_MODE": "disabled"}  # loopback test cluster
+    else:
+        head_auth = by_path = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token_file)}
+        by_value = {"RAY_AUTH_TOKEN": TEST_TOKEN}
     log = open(Path(temp) / "start.log", "w")
     proc = subprocess.Popen([str(ray_bin), "start", "--head", "--block", f"--port={gcs}", "--num-cpus=2",
                              "--include-dashboard=false", "--node-ip-address=127.0.0.1",
                              f"--ray-client-server-port={client}", f"--temp-dir={temp}",
-                             "--disable-usage-stats"], stdout=log, stderr=subprocess.STDOUT, env=env,
-                            start_new_session=True)
+                             "--disable-usage-stats"], stdout=log, stderr=subprocess.STDOUT,
+                            env=_clean_env(home, **head_auth), start_new_session=True)
     try:
         t0 = time.time()
         while "Ray runtime started" not in (Path(temp) / "start.log").read_text():
             if proc.poll() is not None or time.time() - t0 > 60:
                 pytest.skip(f"ray start failed in this sandbox: {(Path(temp) / 'start.log').read_text()[-300:]}")
             time.sleep(0.5)
-        with mock.patch.dict(os.environ, {"RAY_AUTH_MODE": "disabled"}):
-            out = tmp_path / "cluster"
-            argv = ("batch", "run", cases["good1"], "--out", out, "--address", f"ray://127.0.0.1:{client}",
-                    "--no-progress")
-            rc = _mdh(*argv)
-            if rc != 0:
-                # Ray's client proxier starts a per-driver server on a port of a fixed range (23000+);
-                # another Ray on the machine can hold it for a moment: one retry, then a real failure
-                time.sleep(3)
-                rc = _mdh(*argv)
-            assert rc == 0
-            assert not ray.is_initialized()
-            for name in ("tracks.csv", "poses.csv", "distances.csv"):
-                assert same_table(out / "good1" / name, first_batch["ref"] / name), name
-            stamp = json.loads((out / "good1" / STAMP_NAME).read_text())
-            # the same work through RAY_ADDRESS (GCS address), solve-only on the case's tracks
-            nv = make_case(SynthSpec(n_frames=20, seed=4), tmp_path / "nv")
-            with mock.patch.dict(os.environ, {"RAY_ADDRESS": f"127.0.0.1:{gcs}"}):
-                res = batch_run([nv], tmp_path / "cluster2", from_tracks=True, log=None)
-            assert res["failed"] == [] and res["ran"] == 1
-            ray.init(address=f"127.0.0.1:{gcs}", log_to_driver=False, logging_level="ERROR")
-            try:
-                cluster_nodes = {n["NodeID"] for n in ray.nodes()}
-            finally:
-                ray.shutdown()
-            assert stamp["node_id"] in cluster_nodes
-            assert res["results"]["nv"]["node_id"] in cluster_nodes
+        out = tmp_path / "cluster"
+        argv = ("batch", "run", cases["good1"], "--out", out, "--address", f"ray://127.0.0.1:{client}",
+                "--no-progress")
+        if auth == "token":
+            rc, err = _mdh_process(_clean_env(home), *argv)
+            assert rc == 2 and NO_TOKEN_MESSAGE in err and err.count("\n") == 1, err
+            assert not (out / "good1").exists()
+        rc, err = _mdh_process(_clean_env(home, **by_path), *argv)
+        if rc != 0:
+            # Ray's client proxier starts a per-driver server on a port of a fixed range (23000+);
+            # another Ray on the machine can hold it for a moment: one retry, then a real failure
+            time.sleep(3)
+            rc, err = _mdh_process(_clean_env(home, **by_path), *argv)
+        assert rc == 0, err
+        for name in ("tracks.csv", "poses.csv", "distances.csv"):
+            assert same_table(out / "good1" / name, first_batch["ref"] / name), name
+        stamp = json.loads((out / "good1" / STAMP_NAME).read_text())
+        # the same work through RAY_ADDRESS (GCS address), solve-only on the case's tracks
+        nv = make_case(SynthSpec(n_frames=20, seed=4), tmp_path / "nv")
+        env_gcs = _clean_env(home, RAY_ADDRESS=f"127.0.0.1:{gcs}", **by_value)
+        rc, err = _mdh_process(env_gcs, "batch", "run", nv, "--from-tracks", "--out", tmp_path / "cluster2",
+                               "--no-progress")
+        assert rc == 0, err
+        rows = _read_csv(tmp_path / "cluster2" / "summary.csv")
+        assert [(r["case"], r["status"], r["reused"]) for r in rows] == [("nv", "ok", "0")]
+        stamp2 = json.loads((tmp_path / "cluster2" / "nv" / STAMP_NAME).read_text())
+        cluster_nodes = _cluster_node_ids(env_gcs, f"127.0.0.1:{gcs}")
+        assert stamp["node_id"] in cluster_nodes and stamp2["node_id"] in cluster_nodes
+        assert not (home / ".ray").exists()                 # no driver made itself a token
     finally:
         with suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGINT)              # ray start --block stops its processes
@@ -459,4 +507,3 @@ def test_same_batch_on_a_ray_cluster(cases, first_batch, tmp_path):
             proc.wait(10)
         log.close()
         shutil.rmtree(temp, ignore_errors=True)
-
