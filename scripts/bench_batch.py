@@ -2,7 +2,7 @@
 
 Baseline: ``mdh_core.pipeline.run.run_case`` on each case in turn in one process (what ``for c in ...;
 mdh run`` does, minus the interpreter start-ups, so the baseline is favoured). Batch: the same
-cases through :func:`mdh_core.batch.core.batch_run` with an in-process local Ray, measured twice:
+cases through :func:`mdh_core.batch.batch_run` with an in-process local Ray, measured twice:
 including Ray's start-up (a cold ``mdh batch run``) and with Ray already up (the steady state
 of a long batch). Every case is a tiny numpy-rendered video case (one camera, 640 x 512 px).
 
@@ -21,7 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mdh_core.batch.core import batch_run  # noqa: E402
+from mdh_core.batch import batch_run  # noqa: E402
 from mdh_core.pipeline.run import run_case  # noqa: E402
 from mdh_core.synthcase import SynthSpec, make_case  # noqa: E402
 
@@ -65,7 +65,7 @@ def main():
         t_cold = time.perf_counter() - t0
 
         import ray
-        from mdh_core.batch.core import LOCAL_WORKER_NICENESS
+        from mdh_core.batch.cluster import LOCAL_WORKER_NICENESS
         ray.init(address="local", num_cpus=args.num_cpus, include_dashboard=False, log_to_driver=False,
                  logging_level="ERROR", _system_config={"worker_niceness": LOCAL_WORKER_NICENESS})
         try:

@@ -1,4 +1,4 @@
-"""Tests of mdh_core.batch.core: ``mdh batch run`` / ``mdh batch synth`` on Ray.
+"""Tests of mdh_core.batch: ``mdh batch run`` / ``mdh batch synth`` on Ray.
 
 References: ``mdh run`` / ``mdh solve`` / ``mdh distance`` on the same case (per-case outputs
 must be byte-identical), numpy minima over ``distances.csv`` and the mean of ``tracks.csv``'s
@@ -28,11 +28,11 @@ import pytest
 ray = pytest.importorskip("ray")
 
 from mdh_core import cli  # noqa: E402
-from mdh_core.batch.core import (  # noqa: E402
+from mdh_core.batch import (  # noqa: E402
     STAMP_NAME,
-    _case_with_algorithm,
     batch_run,
     batch_synth,
+    case_with_algorithm,
     dump_toml,
     input_files,
     inputs_digest,
@@ -278,14 +278,14 @@ def test_dump_toml_round_trip():
 
 def test_case_with_algorithm(cases):
     import tomllib
-    p = _case_with_algorithm(cases["good1"], "correlation")
+    p = case_with_algorithm(cases["good1"], "correlation")
     a, b = tomllib.loads(cases["good1"].read_text()), tomllib.loads(p.read_text())
     assert p.parent == cases["good1"].parent and b["tracking"]["algorithm"] == "correlation"
     b["tracking"]["algorithm"] = a["tracking"]["algorithm"]
     assert a == b
-    assert _case_with_algorithm(cases["good1"], None) == cases["good1"]
+    assert case_with_algorithm(cases["good1"], None) == cases["good1"]
     with pytest.raises(MdhInputError, match="algorithm"):
-        _case_with_algorithm(cases["good1"], "magic")
+        case_with_algorithm(cases["good1"], "magic")
 
 
 # ----------------------------------------------------------------------------- sweeps

@@ -32,10 +32,10 @@ def test_distance_default_workers_follow_the_cap(monkeypatch):
 
 
 def test_batch_task_sets_the_cap_from_its_cpus(monkeypatch):
-    from mdh_core.batch.core import _limit_threads
+    from mdh_core.batch.isolation import limit_threads
 
     monkeypatch.setenv(MAX_WORKERS_ENV, "")  # restored by monkeypatch after the test
-    _limit_threads(0.5)
+    limit_threads(0.5)
     assert os.environ[MAX_WORKERS_ENV] == "1"
-    _limit_threads(3)
+    limit_threads(3)
     assert os.environ[MAX_WORKERS_ENV] == "3"

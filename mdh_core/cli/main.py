@@ -224,7 +224,7 @@ def build_parser(verb=None):
         add_calibrate_parser(sub)
     else:
         sub.add_parser("calibrate", help="camera calibration: panel (chessboard, circles, ChArUco), stereo, wand")
-    from mdh_core.batch.core import add_batch_parser
+    from mdh_core.cli.batch import add_batch_parser
     add_batch_parser(sub)
     return p
 
