@@ -38,6 +38,7 @@ from mdh_core.batch import (  # noqa: E402
     inputs_digest,
     load_sweep,
 )
+from mdh_core.batch.isolation import run_isolated  # noqa: E402
 from mdh_core.errors import MdhInputError  # noqa: E402
 from mdh_core.synthcase import SynthSpec, make_case  # noqa: E402
 from mdh_core.io.tables import read_distances, read_tracks  # noqa: E402
@@ -239,6 +240,36 @@ def test_bad_batch_input(cases, tmp_path, capsys):
     assert "would both write" in capsys.readouterr().err
     res = batch_run([tmp_path / "nope.toml"], tmp_path / "o2", log=None)     # isolated, no Ray
     assert res["failed"] == ["nope"] and "case file not found" in res["results"]["nope"]["error"]
+
+
+# ----------------------------------------------------------------------------- isolation
+def test_run_isolated_one_line_errors_and_log(tmp_path):
+    """Value, bad input (no traceback) and internal error (traceback) of one task, all in its log."""
+    log_path = tmp_path / "task.log"
+
+    def fine(log):
+        log("step 1")
+        print("a third-party print")
+        return {"x": 1}
+
+    assert run_isolated(log_path, fine) == ({"x": 1}, None, None)
+    assert log_path.read_text() == "step 1\na third-party print\n"
+
+    def bad_input(log):
+        raise MdhInputError("seeds.csv: missing column(s) v")
+
+    assert run_isolated(log_path, bad_input) == (None, "seeds.csv: missing column(s) v", "input")
+    assert log_path.read_text() == "mdh: error: seeds.csv: missing column(s) v\n"    # written anew
+
+    def bug(log):
+        log("working")
+        raise ZeroDivisionError("division\nby zero")
+
+    value, error, kind = run_isolated(log_path, bug)
+    assert (value, error, kind) == (None, "internal error: ZeroDivisionError: division by zero", "internal")
+    text = log_path.read_text()
+    assert text.startswith(f"working\nmdh: error: {error}\nTraceback (most recent call last):\n")
+    assert "in bug" in text and text.endswith("ZeroDivisionError: division\nby zero\n")
 
 
 # ----------------------------------------------------------------------------- hashing, TOML
