@@ -57,11 +57,11 @@ def test_plot_process_draws_the_same_png_as_in_process(tmp_path, start):
     plot_min_distance(_curves(), ref, title="t")
     out = tmp_path / "out.png"
     with PlotProcess(start=start) as plotter:
-        assert (plotter._proc is not None) == start
+        assert (plotter.process is not None) == start
         minima = plotter.plot_min_distance(_curves(), out, title="t")
     assert minima["steering_wheel"] == pytest.approx((20.0, 30.0))
     np.testing.assert_array_equal(mpimg.imread(out), mpimg.imread(ref))
-    assert plotter._proc is None  # stopped on leaving the block
+    assert plotter.process is None  # stopped on leaving the block
 
 
 def test_plot_process_reraises_errors_and_survives_a_dead_process(tmp_path):
@@ -70,8 +70,8 @@ def test_plot_process_reraises_errors_and_survives_a_dead_process(tmp_path):
     with PlotProcess() as plotter:
         with pytest.raises(TypeError):  # a bad argument fails in the process, raised here
             plotter.plot_min_distance({"x": (1, 2, 3)}, tmp_path / "bad.png")
-        plotter._proc.kill()
-        plotter._proc.join()
+        plotter.process.kill()
+        plotter.process.join()
         out = tmp_path / "after_kill.png"
         plotter.plot_min_distance(_curves(), out)  # drawn in this process instead
         assert out.is_file()
@@ -85,8 +85,8 @@ def test_plot_process_that_hangs_is_stopped_and_the_graph_drawn_here(tmp_path, m
 
     monkeypatch.setattr(plotproc, "PLOT_TIMEOUT_S", 0.5)
     with plotproc.PlotProcess() as plotter:
-        os.kill(plotter._proc.pid, signal.SIGSTOP)  # stuck: never answers
-        proc = plotter._proc
+        os.kill(plotter.process.pid, signal.SIGSTOP)  # stuck: never answers
+        proc = plotter.process
         out = tmp_path / "p.png"
         plotter.plot_min_distance(_curves(), out)
-        assert out.is_file() and plotter._proc is None and not proc.is_alive()
+        assert out.is_file() and plotter.process is None and not proc.is_alive()

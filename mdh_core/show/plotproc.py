@@ -95,6 +95,12 @@ class PlotProcess:
             child.close()
         self._proc, self._conn = proc, parent
 
+    @property
+    def process(self):
+        """The graph process (``multiprocessing.Process``), or None when graphs are drawn in this
+        process (not started, stopped, or given up on)."""
+        return self._proc
+
     def plot_min_distance(self, curves, out_png, title=None):
         """Same as :func:`mdh_core.show.plots.plot_min_distance`; exceptions are re-raised here."""
         kwargs = {"curves": curves, "out_png": str(out_png), "title": title}
