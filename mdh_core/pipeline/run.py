@@ -102,8 +102,7 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
     if from_tracks:
         summary["cameras"] = given_tracks_summary(tracks)
     else:
-        seeds = read_tracks(case.tracking.seeds)
-        summary["cameras"] = tracking_summary(tracks, seeds, _frame_counts(case))
+        summary["cameras"] = tracking_summary(tracks, seeded.seeds, seeded.n_frames)
     summary["bodies"] = bodies_summary(solution)
     if not from_tracks:
         summary.update(_kinematics(case, solution, rows, out, cfc, isomme_test, log))
@@ -119,17 +118,6 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
     with atomic_write(out / "summary.json") as f:
         json.dump(summary, f, indent=2)
     return summary
-
-
-def _frame_counts(case):
-    """Frames of each camera's video."""
-    from mdh_core.io.video import open_video
-
-    n_frames = {}
-    for c, spec in case.cameras.items():
-        with open_video(spec.video) as r:
-            n_frames[c] = len(r)
-    return n_frames
 
 
 def _kinematics(case, solution, rows, out, cfc, isomme_test, log):

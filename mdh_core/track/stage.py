@@ -50,11 +50,19 @@ class SeededCase:
         Per camera with seeds: camera id, ``open_reader()`` (picklable), number of frames, its
         seeded targets (empty when every seed of the camera failed), as
         :func:`mdh_core.track.workers.run_jobs` takes them.
+    seeds : Tracks
+        The seeds file's rows, as read.
     """
 
     algorithm: str
     options: TrackOptions
     jobs: tuple
+    seeds: Tracks
+
+    @property
+    def n_frames(self) -> dict:
+        """Frames of each seeded camera's video: camera id -> int."""
+        return {cam_id: n for cam_id, _, n, _ in self.jobs}
 
     @property
     def n_targets(self) -> int:
@@ -115,7 +123,7 @@ def seed_case(case, algorithm=None) -> SeededCase:
             reader.close()
     if not any(seeded for *_, seeded in jobs):
         raise MdhInputError(f"{case.tracking.seeds}: no seed could be measured in any camera (see the warnings)")
-    return SeededCase(algorithm, opts, tuple(jobs))
+    return SeededCase(algorithm, opts, tuple(jobs), seeds)
 
 
 def track_seeded_case(seeded_case, progress=None) -> Tracks:
