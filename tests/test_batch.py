@@ -454,6 +454,21 @@ def _mdh_process(env, *argv):
     return r.returncode, r.stderr
 
 
+def _mdh_on_cluster(env, *argv, attempts=3):
+    """``mdh ARGV`` against the test cluster, retried: Ray's client proxier starts a per-driver
+    server on a port of a fixed range (23000+) and a just-freed port can be taken for a moment
+    by another process; a real failure fails every attempt. Returns (exit code, stderr of
+    every attempt)."""
+    errors = []
+    for k in range(attempts):
+        rc, err = _mdh_process(env, *argv)
+        errors.append(err)
+        if rc == 0:
+            break
+        time.sleep(3 * (k + 1))
+    return rc, "\n---\n".join(errors)
+
+
 def _cluster_node_ids(env, address):
     code = ("import json, ray; ray.init(address=%r, log_to_driver=False, logging_level='ERROR'); "
             "print(json.dumps([n['NodeID'] for n in ray.nodes()])); ray.shutdown()" % address)
@@ -506,12 +521,7 @@ def test_same_batch_on_a_ray_cluster(cases, first_batch, tmp_path, auth):
             rc, err = _mdh_process(_clean_env(home), *argv)
             assert rc == 2 and NO_TOKEN_MESSAGE in err and err.count("\n") == 1, err
             assert not (out / "good1").exists()
-        rc, err = _mdh_process(_clean_env(home, **by_path), *argv)
-        if rc != 0:
-            # Ray's client proxier starts a per-driver server on a port of a fixed range (23000+);
-            # another Ray on the machine can hold it for a moment: one retry, then a real failure
-            time.sleep(3)
-            rc, err = _mdh_process(_clean_env(home, **by_path), *argv)
+        rc, err = _mdh_on_cluster(_clean_env(home, **by_path), *argv)
         assert rc == 0, err
         for name in ("tracks.csv", "poses.csv", "distances.csv"):
             assert same_table(out / "good1" / name, first_batch["ref"] / name), name
@@ -519,8 +529,8 @@ def test_same_batch_on_a_ray_cluster(cases, first_batch, tmp_path, auth):
         # the same work through RAY_ADDRESS (GCS address), solve-only on the case's tracks
         nv = make_case(SynthSpec(n_frames=20, seed=4), tmp_path / "nv")
         env_gcs = _clean_env(home, RAY_ADDRESS=f"127.0.0.1:{gcs}", **by_value)
-        rc, err = _mdh_process(env_gcs, "batch", "run", nv, "--from-tracks", "--out", tmp_path / "cluster2",
-                               "--no-progress")
+        rc, err = _mdh_on_cluster(env_gcs, "batch", "run", nv, "--from-tracks", "--out", tmp_path / "cluster2",
+                                  "--no-progress")
         assert rc == 0, err
         rows = _read_csv(tmp_path / "cluster2" / "summary.csv")
         assert [(r["case"], r["status"], r["reused"]) for r in rows] == [("nv", "ok", "0")]
