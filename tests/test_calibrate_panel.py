@@ -1,7 +1,6 @@
 """Panel and stereo calibration: real OpenCV sample images (against OpenCV's own pipeline)
 and synthetic renderings (against the truth)."""
 
-import argparse
 import glob
 import json
 from pathlib import Path
@@ -12,9 +11,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from mdh_core.calibrate import panel as cp
-from mdh_core.cli.calibrate import add_calibrate_parser
 from mdh_core.geometry.camera import load_camera_json, project_points, undistort_points
-from mdh_core.errors import MdhError
 from mdh_core.geometry.transforms import apply_transform, invert_transform, rotation_angle_deg, transform_from
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "chessboard_stereo"
@@ -29,26 +26,10 @@ CV_CRIT = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.01)
 
 # ----------------------------------------------------------------------------- CLI helper
 def run_cli(argv, capsys=None):
-    """Run ``mdh calibrate ...`` through mdh_core.cli.main once wired, else a local parser.
-
-    Returns (exit code, stderr text).
-    """
+    """Run ``mdh calibrate ...`` through the ``mdh`` command line; returns (exit code, stderr text)."""
     from mdh_core import cli
 
-    parser = cli.build_parser()
-    wired = "calibrate" in parser._subparsers._group_actions[0].choices
-    if wired:
-        code = cli.main(argv)
-    else:
-        p = argparse.ArgumentParser(prog="mdh")
-        add_calibrate_parser(p.add_subparsers(dest="verb"))
-        args = p.parse_args(argv)
-        try:
-            code = args.func(args)
-        except MdhError as exc:
-            import sys
-            print(f"mdh: error: {exc}", file=sys.stderr)
-            code = 2
+    code = cli.main(argv)
     err = capsys.readouterr().err if capsys is not None else ""
     return code, err
 
