@@ -220,6 +220,8 @@ def build_parser(verb=None):
 
     from mdh_core.cli.compare import add_compare_parser
     add_compare_parser(sub)
+    from mdh_core.cli.video import add_video_parsers
+    add_video_parsers(sub)
     if verb == "calibrate":
         from mdh_core.cli.calibrate import add_calibrate_parser
         add_calibrate_parser(sub)

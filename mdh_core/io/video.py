@@ -528,6 +528,9 @@ class CineReader(_ReaderBase):
         Phantom's own number of frame 0 (relative to the trigger).
     black_level, white_level : int
         From the setup, in the file's raw code values (informative; no rescaling is done).
+    header : dict
+        ``pycine.file.read_header``'s structures: ``cinefileheader``, ``bitmapinfoheader``,
+        ``setup`` (read by :mod:`mdh_core.io.video_info`).
     """
 
     def __init__(self, path):
@@ -540,6 +543,8 @@ class CineReader(_ReaderBase):
         except (struct.error, ValueError, OSError) as exc:
             raise MdhInputError(f"{self.path}: truncated or corrupt CINE header ({exc})") from None
         cfh, bih, setup = hdr["cinefileheader"], hdr["bitmapinfoheader"], hdr["setup"]
+        #: The headers as parsed by ``pycine.file.read_header`` (ctypes structures).
+        self.header = hdr
         if cfh.Type != 0x4943:  # b"CI" little endian
             raise MdhInputError(f"{self.path}: not a Phantom CINE file (no 'CI' signature)")
         if cfh.Compression == _CINE_COMPRESSION_JPEG:
