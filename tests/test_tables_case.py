@@ -131,7 +131,8 @@ def test_case_loads(tmp_path):
     (lambda t: t.replace("calib/cam_left.json", "calib/nope.json"), "calibration = 'calib/nope.json': file not found"),
     (lambda t: t.replace('"dynamic"', '"wobbly"'), "orientation = 'wobbly'"),
     (lambda t: t.replace('method = "auto"', 'method = "4d"'), "method = '4d'"),
-    (lambda t: t.replace("[car]", "[carx]"), r"no \[car\] table"),
+    (lambda t: t.replace("[car]", "[carx]"), r"unknown top-level key\(s\) or table\(s\) carx"),
+    (lambda t: t.replace("[car]\ntargets = \"targets/car.csv\"\n", ""), r"no \[car\] table"),
     (lambda t: t + "\n[tracking]\nalgorithm = \"magic\"\n", "algorithm = 'magic'"),
     (lambda t: t + "\nnot toml ===\n", "invalid TOML"),
 ])

@@ -19,6 +19,20 @@ METHODS = ("auto", "3d", "6dof")
 TRACKING_ALGORITHMS = ("correlation_advanced", "correlation", "centre_of_gravity", "quadrant_symmetry")
 VIDEO_SUFFIXES = (".cine", ".mraw", ".avi", ".mp4", ".mov", ".mkv")
 
+# The keys a case accepts, table by table: the one list that ``docs/case-reference.md`` documents
+# and ``tests/test_case_reference.py`` checks. Any other key or table is an error naming it.
+TOP_LEVEL_KEYS = ("fps", "first_frame_time_ms")
+CASE_TABLES = ("cameras", "car", "bodies", "objects", "tracking")
+#: Tables the loader accepts with any content and does not read (generator facts of synthetic cases).
+IGNORED_TABLES = ("synth",)
+CAMERA_KEYS = ("calibration", "video", "orientation", "time_offset_ms")
+CAR_KEYS = ("targets",)
+BODY_KEYS = ("targets", "mesh", "method")
+OBJECT_KEYS = ("mesh",)
+#: ``[tracking]`` keys read here; its other keys are tracker options, checked by
+#: ``mdh_core.track.options.resolve_options`` (``mdh track``, ``mdh run``, ``mdh seed``).
+TRACKING_KEYS = ("algorithm", "seeds")
+
 
 @dataclass(frozen=True)
 class CameraSpec:
@@ -122,6 +136,19 @@ def _table(raw, key, case_path, required=False):
     return val
 
 
+def _check_keys(spec, allowed, case_path, where):
+    unknown = sorted(set(spec) - set(allowed))
+    if unknown:
+        raise MdhInputError(f"{case_path}: {where} unknown key(s) {', '.join(unknown)}; use {', '.join(allowed)}")
+
+
+def _number(spec, key, default, case_path, where):
+    val = spec.get(key, default)
+    if not isinstance(val, (int, float)) or isinstance(val, bool) or not np.isfinite(val):
+        raise MdhInputError(f"{case_path}: {where}{key} must be a number (got {val!r})")
+    return float(val)
+
+
 def load_case(path, need_videos=False, need_meshes=False):
     """Load and validate a case file.
 
@@ -155,18 +182,21 @@ def load_case(path, need_videos=False, need_meshes=False):
     except UnicodeDecodeError:
         raise MdhInputError(f"{case_path}: not a UTF-8 text file")
 
+    unknown = sorted(set(raw) - set(TOP_LEVEL_KEYS) - set(CASE_TABLES) - set(IGNORED_TABLES))
+    if unknown:
+        raise MdhInputError(f"{case_path}: unknown top-level key(s) or table(s) {', '.join(unknown)}; "
+                            f"use {', '.join(TOP_LEVEL_KEYS)}, [{'], ['.join(CASE_TABLES + IGNORED_TABLES)}]")
     fps = raw.get("fps")
     if not isinstance(fps, (int, float)) or isinstance(fps, bool) or not np.isfinite(fps) or fps <= 0:
         raise MdhInputError(f"{case_path}: fps must be a positive number (got {fps!r})")
-    t0 = raw.get("first_frame_time_ms", 0.0)
-    if not isinstance(t0, (int, float)) or isinstance(t0, bool) or not np.isfinite(t0):
-        raise MdhInputError(f"{case_path}: first_frame_time_ms must be a number (got {t0!r})")
+    t0 = _number(raw, "first_frame_time_ms", 0.0, case_path, "")
 
     cameras = {}
     for cam_id, spec in _table(raw, "cameras", case_path, required=True).items():
         where = f"[cameras.{cam_id}]"
         if not isinstance(spec, dict):
             raise MdhInputError(f"{case_path}: {where} must be a table")
+        _check_keys(spec, CAMERA_KEYS, case_path, where)
         if "calibration" not in spec:
             raise MdhInputError(f"{case_path}: {where} has no calibration")
         calib = load_camera_json(_resolve(case_path, spec["calibration"], f"{where} calibration"))
@@ -178,9 +208,13 @@ def load_case(path, need_videos=False, need_meshes=False):
         orientation = spec.get("orientation", "dynamic")
         if orientation not in ORIENTATIONS:
             raise MdhInputError(f"{case_path}: {where} orientation = {orientation!r}; use one of {', '.join(ORIENTATIONS)}")
+        if _number(spec, "time_offset_ms", 0.0, case_path, f"{where} ") != 0.0:
+            raise MdhInputError(f"{case_path}: {where} time_offset_ms = {spec['time_offset_ms']!r}: per-camera time "
+                                f"offsets are not supported yet (every camera's frame 0 is at first_frame_time_ms; use 0)")
         cameras[cam_id] = CameraSpec(cam_id, calib, video, orientation)
 
     car = _table(raw, "car", case_path, required=True)
+    _check_keys(car, CAR_KEYS, case_path, "[car]")
     if "targets" not in car:
         raise MdhInputError(f"{case_path}: [car] has no targets")
     car_targets = read_points(_resolve(case_path, car["targets"], "[car] targets"), "car targets")
@@ -191,7 +225,10 @@ def load_case(path, need_videos=False, need_meshes=False):
     all_ids = {t: "car" for t in car_targets.ids}
     for name, spec in _table(raw, "bodies", case_path).items():
         where = f"[bodies.{name}]"
-        if not isinstance(spec, dict) or "targets" not in spec:
+        if not isinstance(spec, dict):
+            raise MdhInputError(f"{case_path}: {where} must be a table")
+        _check_keys(spec, BODY_KEYS, case_path, where)
+        if "targets" not in spec:
             raise MdhInputError(f"{case_path}: {where} has no targets")
         targets = read_points(_resolve(case_path, spec["targets"], f"{where} targets"), f"{name} targets")
         if len(targets) < 3:
@@ -213,7 +250,10 @@ def load_case(path, need_videos=False, need_meshes=False):
     objects = {}
     for name, spec in _table(raw, "objects", case_path).items():
         where = f"[objects.{name}]"
-        if not isinstance(spec, dict) or "mesh" not in spec:
+        if not isinstance(spec, dict):
+            raise MdhInputError(f"{case_path}: {where} must be a table")
+        _check_keys(spec, OBJECT_KEYS, case_path, where)
+        if "mesh" not in spec:
             raise MdhInputError(f"{case_path}: {where} has no mesh")
         objects[name] = ObjectSpec(name, _resolve(case_path, spec["mesh"], f"{where} mesh", must_exist=need_meshes, kind="mesh"))
 
@@ -222,7 +262,13 @@ def load_case(path, need_videos=False, need_meshes=False):
     if algorithm not in TRACKING_ALGORITHMS:
         raise MdhInputError(f"{case_path}: [tracking] algorithm = {algorithm!r}; use one of {', '.join(TRACKING_ALGORITHMS)}")
     seeds = _resolve(case_path, tr["seeds"], "[tracking] seeds", must_exist=need_videos) if "seeds" in tr else None
-    options = {k: v for k, v in tr.items() if k not in ("algorithm", "seeds")}
+    options = {k: v for k, v in tr.items() if k not in TRACKING_KEYS}
+    per_target = options.get("targets", {})
+    if isinstance(per_target, dict):
+        stray = sorted(set(per_target) - set(all_ids))
+        if stray:
+            raise MdhInputError(f"{case_path}: [tracking.targets.{stray[0]}]: no target {stray[0]!r} in the case "
+                                f"(its car and body target files)")
 
     return Case(case_path, float(fps), float(t0), cameras, car_targets, bodies, objects,
                 TrackingSpec(algorithm, seeds, options), raw)

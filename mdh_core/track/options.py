@@ -1,5 +1,7 @@
 """Tracking options: the case's ``[tracking]`` table, per-target overrides, checked.
 
+The reference table for users is ``docs/case-reference.md``.
+
 Options (case file ``[tracking]`` table, all optional)
 -----------------------------------------------------
 ``target_kind``           ``"quadrant"`` (default) or ``"dot"``.
@@ -89,6 +91,10 @@ class TrackOptions:
 
 _TARGET_KEYS = {f.name for f in fields(TargetOptions)}
 _JOB_KEYS = {"coast_frames", "prediction", "workers", "on_seed_failure"}
+#: Keys of ``[tracking.targets.<id>]`` and of ``[tracking]`` besides ``algorithm`` and ``seeds``
+#: (read by ``load_case``); ``docs/case-reference.md`` documents them, its test checks that.
+PER_TARGET_KEYS = frozenset(_TARGET_KEYS)
+OPTION_KEYS = frozenset(_TARGET_KEYS | _JOB_KEYS | {"targets"})
 
 
 def _check_target_option(key, value, where):
