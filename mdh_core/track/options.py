@@ -2,10 +2,13 @@
 
 Options (case file ``[tracking]`` table, all optional)
 -----------------------------------------------------
-``target_kind``           ``"quadrant"`` (default) or ``"dot"``.
-``target_radius_px``      Apparent target radius, px; default: estimated per target from its
-                          seed frame.
-``polarity``              ``"dark"`` (default: black pattern on a light ground) or ``"bright"``.
+``target_kind``           ``"quadrant"`` or ``"dot"``; default: measured per target from its seed
+                          frame (the better NCC of both kinds, :mod:`mdh_core.track.shape`).
+``target_radius_px``      Apparent target radius, px; default: measured per target from its
+                          seed frame (quadrants 2.5-48 px, dots 2-150 px).
+``polarity``              ``"dark"`` (black pattern on a light ground) or ``"bright"``; default:
+                          a dot's measured per target from its seed frame, a quadrant's dark.
+                          A kind, radius or polarity given always wins over the measured one.
 ``template``              ``"rendered"`` (default) or ``"image"`` (cut from the seed frame).
 ``min_quality``           Measurements below this quality in [0, 1] count as lost (default 0.6).
 ``quality_drop``          A measurement whose quality lies more than this below the median of
@@ -50,9 +53,9 @@ POLARITIES = ("dark", "bright")
 class TargetOptions:
     """Tracking options of one target (case ``[tracking]`` keys, see the module docstring)."""
 
-    target_kind: str = "quadrant"
+    target_kind: str | None = None
     target_radius_px: float | None = None
-    polarity: str = "dark"
+    polarity: str | None = None
     template: str = "rendered"
     min_quality: float = 0.6
     quality_drop: float | None = None
@@ -95,13 +98,13 @@ def _check_target_option(key, value, where):
     def bad(expect):
         return MdhInputError(f"{where}: {key} = {value!r}; {expect}")
 
+    if key in ("target_kind", "polarity", "target_radius_px", "quality_drop") and value is None:
+        return None                       # measured from the seed frame / automatic
     if key in ("target_kind", "polarity", "template"):
         allowed = {"target_kind": KINDS, "polarity": POLARITIES, "template": TEMPLATES}[key]
         if value not in allowed:
             raise bad(f"use one of {', '.join(allowed)}")
         return value
-    if key in ("target_radius_px", "quality_drop") and value is None:
-        return None
     if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
         raise bad("a number is needed")
     value = float(value)

@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
-from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -30,23 +29,26 @@ from mdh_core.errors import MdhInputError
 from mdh_core.track.detectors import (ALGORITHMS, Detection, TargetModel, parabola_peak, warp_template, affine_disc_mask,
                                       detect, make_template, template_size_px)
 from mdh_core.track.options import TargetOptions, resolve_options
-from mdh_core.track.targets import render_target, tilt_affine
+from mdh_core.track.shape import (ANGLE_GRID_DEG, QUADRANT_RADII_PX, DOT_RADII_PX, measure_target_shape,
+                                  search_template)
+from mdh_core.track.targets import tilt_affine
 
-#: Radii tried when estimating a target's apparent radius from its seed frame, px
-#: (geometric steps of ~9 %; correlation_advanced's affine fit absorbs the rest).
-RADIUS_GRID_PX = tuple(float(r) for r in np.geomspace(2.5, 48.0, 34))
-#: In-plane angles tried for quadrant targets, degrees (the pattern repeats every 180 deg);
-#: the largest angle error, 7.5 deg, is well inside correlation_advanced's ~20 deg reach.
-ANGLE_GRID_DEG = tuple(float(a) for a in np.arange(0.0, 180.0, 15.0))
-#: Supersampling of the cheap templates used only for the radius/angle grid search.
-SHAPE_SEARCH_SUPERSAMPLE = 2
-#: Blur of those templates, px (as detectors.TEMPLATE_BLUR_PX).
-SHAPE_SEARCH_BLUR_PX = 0.7
+#: Radii tried when estimating a quadrant target's apparent radius from its seed frame, px
+#: (geometric steps of ~9 %; correlation_advanced's affine fit absorbs the rest); dots: see
+#: :mod:`mdh_core.track.shape`.
+RADIUS_GRID_PX = QUADRANT_RADII_PX
+#: When no target is found within the seed search radius, the error names the best fit within
+#: this many seed search radii (at least WIDE_SEARCH_MIN_PX), px.
+WIDE_SEARCH_FACTOR = 4.0
+WIDE_SEARCH_MIN_PX = 16.0
 #: A seed whose untilted model, measured from the click, reaches this quality is accepted without
 #: the hypothesis search (speed: ~0.05 s a seed with a known radius, ~0.3 s without; rendered
 #: synthetic targets reach 0.99, Blender-rendered car targets 0.99-0.998, head targets on the
 #: curved head 0.97-0.985).
 SEED_ACCEPT_QUALITY = 0.98
+#: Targets of a larger radius are not searched for foreshortening, px (at full resolution a
+#: 150 px dot's hypotheses take seconds; so large a target is seen close up, little tilted).
+SEED_HYPOTHESES_MAX_RADIUS_PX = 48.0
 #: A seed refined from a hypothesis may end this far beyond ``seed_search_radius_px`` from the
 #: click, px (the detectors' own allowance for the final subpixel step).
 SEED_REFINE_SLACK_PX = 0.5
@@ -72,18 +74,6 @@ SEED_REFINE_COUNT = 3
 #: ... starting at the hypothesis' NCC peak with this search radius, px (below
 #: detectors.COARSE_SEARCH_MIN_RADIUS_PX: no coarse, unmasked search again).
 SEED_REFINE_RADIUS_PX = 0.99
-
-
-@lru_cache(maxsize=2048)
-def _search_template(kind: str, radius_px: float, angle_deg: float, polarity: str) -> np.ndarray:
-    """Cheap rendered template (coarse supersampling) for the radius/angle grid search."""
-    s = template_size_px(radius_px)
-    black, white = (0.0, 1.0) if polarity == "dark" else (1.0, 0.0)
-    t = render_target(kind, (s, s), (s // 2, s // 2), radius_px, angle_deg=angle_deg,
-                      supersample=SHAPE_SEARCH_SUPERSAMPLE, blur_sigma_px=SHAPE_SEARCH_BLUR_PX,
-                      black=black, white=white, dtype=np.float32)
-    t.setflags(write=False)
-    return t
 
 
 def estimate_target_shape(image, uv_px, kind="quadrant", polarity="dark", radius_px=None,
@@ -131,7 +121,7 @@ def estimate_target_shape(image, uv_px, kind="quadrant", polarity="dark", radius
             continue
         win = img[v0:iv + half + 1, u0:iu + half + 1].astype(np.float32)
         for a in angles:
-            res = cv2.matchTemplate(win, _search_template(kind, r, a, polarity), cv2.TM_CCOEFF_NORMED)
+            res = cv2.matchTemplate(win, search_template(kind, r, a, polarity), cv2.TM_CCOEFF_NORMED)
             peak = float(res.max())
             if math.isfinite(peak) and peak > best[2]:
                 best = (r, a, peak)
@@ -148,7 +138,7 @@ def _seed_affines():
 
 
 def seed_shape_hypotheses(image, uv_px, kind="quadrant", polarity="dark", radius_px=None,
-                          search_radius_px=4.0):
+                          search_radius_px=4.0, radius_grid_px=None):
     """Shape hypotheses of the target near ``uv_px``, best first, by a masked NCC grid search.
 
     Every radius (``radius_px``, or the untilted estimate of :func:`estimate_target_shape`
@@ -164,6 +154,9 @@ def seed_shape_hypotheses(image, uv_px, kind="quadrant", polarity="dark", radius
         As for :func:`estimate_target_shape`.
     radius_px : float, optional
         Known radius, px (default: estimated, see above).
+    radius_grid_px : tuple of float, optional
+        Radii of the untilted estimate when ``radius_px`` is None, px (default
+        :data:`RADIUS_GRID_PX`; one radius already measured: only the factors are searched).
 
     Returns
     -------
@@ -179,7 +172,7 @@ def seed_shape_hypotheses(image, uv_px, kind="quadrant", polarity="dark", radius
     angles = ANGLE_GRID_DEG if kind == "quadrant" else (0.0,)
     if radius_px is None:
         untilted = _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity,
-                                  RADIUS_GRID_PX, angles, [np.eye(2)])
+                                  radius_grid_px or RADIUS_GRID_PX, angles, [np.eye(2)])
         if not untilted:
             return []
         radii = tuple(untilted[0][1] * f for f in SEED_RADIUS_FACTORS)
@@ -202,7 +195,7 @@ def _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity
             continue
         win = img[v0:iv + half + 1, u0:iu + half + 1].astype(np.float32)
         for a in angles:
-            base = _search_template(kind, r, a, polarity)
+            base = search_template(kind, r, a, polarity)
             for aff in affines:
                 mask = affine_disc_mask(s, SEED_MASK_RADII * r, tuple(aff.ravel().tolist()))
                 res = cv2.matchTemplate(win, warp_template(base, aff), cv2.TM_CCOEFF_NORMED, mask=mask)
@@ -295,20 +288,25 @@ def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOp
     at = f"{where}target {target_id!r}, frame {frame0}"
     if not (-0.5 <= u <= w - 0.5 and -0.5 <= v <= h - 0.5):
         raise MdhInputError(f"{at}: seed ({u:.2f}, {v:.2f}) px is outside the {w}x{h} image")
-    radius, angle, score = estimate_target_shape(image, (u, v), topts.target_kind, topts.polarity,
-                                                 topts.target_radius_px, topts.seed_search_radius_px)
-    if not math.isfinite(score):
+    fit = measure_target_shape(image, (u, v), topts.target_kind, topts.polarity, topts.target_radius_px,
+                               topts.seed_search_radius_px)
+    if not math.isfinite(fit.score):
         raise MdhInputError(f"{at}: seed ({u:.2f}, {v:.2f}) px is too close to the image border to measure a target")
+    kind, polarity, radius = fit.kind, fit.polarity, fit.radius_px
     # Candidates: the untilted model measured from the click, and the best foreshortening
     # hypotheses refined from their peaks; the best quality within the seed radius wins.
-    model = TargetModel(topts.target_kind, radius, polarity=topts.polarity, angle_deg=angle)
+    model = TargetModel(kind, radius, polarity=polarity, angle_deg=fit.angle_deg)
     det = detect(image, (u, v), model, algorithm, search_radius_px=topts.seed_search_radius_px)
     best = (model, det) if det is not None else None
-    hyps = [] if det is not None and det.quality >= SEED_ACCEPT_QUALITY else seed_shape_hypotheses(
-        image, (u, v), topts.target_kind, topts.polarity, topts.target_radius_px, topts.seed_search_radius_px)
+    # A measured dot radius is kept as the base of the radius factors (its grid reaches beyond
+    # the quadrant grid's 48 px); a measured quadrant radius is searched again over the disc only.
+    grid = (radius,) if topts.target_radius_px is None and kind == "dot" else None
+    accepted = det is not None and det.quality >= SEED_ACCEPT_QUALITY
+    hyps = [] if accepted or radius > SEED_HYPOTHESES_MAX_RADIUS_PX else seed_shape_hypotheses(
+        image, (u, v), kind, polarity, topts.target_radius_px, topts.seed_search_radius_px, grid)
     reach = topts.seed_search_radius_px + SEED_REFINE_SLACK_PX
     for _, r_h, a_h, aff_h, uv_h in _distinct(hyps, SEED_REFINE_COUNT):
-        m_h = TargetModel(topts.target_kind, r_h, polarity=topts.polarity, angle_deg=a_h)
+        m_h = TargetModel(kind, r_h, polarity=polarity, angle_deg=a_h)
         d_h = detect(image, uv_h, m_h, algorithm, SEED_REFINE_RADIUS_PX, aff_h)
         if d_h is None or math.hypot(d_h.u - u, d_h.v - v) > reach:
             continue
@@ -317,9 +315,7 @@ def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOp
     model, det = best if best is not None else (model, None)
     radius = model.radius_px
     if det is None or not det.quality >= topts.min_quality:
-        q = "no measurement" if det is None else f"quality {det.quality:.2f} < min_quality {topts.min_quality:g}"
-        raise MdhInputError(f"{at}: no {topts.target_kind} target found within {topts.seed_search_radius_px:g} px "
-                            f"of the seed ({u:.2f}, {v:.2f}) px with {algorithm} ({q})")
+        raise MdhInputError(_no_target_message(image, at, (u, v), algorithm, topts, fit, det))
     if topts.template == "image":
         scale = 1.0 if det.affine is None else float(np.linalg.norm(det.affine, 2))
         r_img = max(1.0, radius * scale)
@@ -327,9 +323,35 @@ def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOp
         if cut is None:
             raise MdhInputError(f"{at}: the target at ({det.u:.2f}, {det.v:.2f}) px is too close to the border "
                                 f"to cut a template (use template = \"rendered\")")
-        model = TargetModel(topts.target_kind, r_img, template=cut, polarity=topts.polarity)
+        model = TargetModel(kind, r_img, template=cut, polarity=polarity)
         det = Detection(det.u, det.v, det.quality, None)
     return SeededTarget(str(target_id), int(frame0), model, det, topts, None if owner is None else str(owner))
+
+
+def _no_target_message(image, at, uv_px, algorithm, topts, fit, det):
+    """One line: what was tried near the seed, the best fit there and the best fit a little farther."""
+    u, v = uv_px
+    sr = topts.seed_search_radius_px
+
+    def looked_for(kind):
+        if topts.target_radius_px is not None:
+            return f"{kind} (radius {topts.target_radius_px:g} px)"
+        grid = RADIUS_GRID_PX if kind == "quadrant" else DOT_RADII_PX
+        return f"{kind} (radius {grid[0]:.3g}-{grid[-1]:.3g} px)"
+
+    pol = f"{topts.polarity} " if topts.polarity else ""
+    kinds = [topts.target_kind] if topts.target_kind else ["dot", "quadrant"]
+    q = "no measurement" if det is None else f"quality {det.quality:.2f} < min_quality {topts.min_quality:g}"
+    wide_px = max(WIDE_SEARCH_FACTOR * sr, WIDE_SEARCH_MIN_PX)
+    wide = measure_target_shape(image, uv_px, topts.target_kind, topts.polarity, topts.target_radius_px, wide_px)
+    far = (f"best within {wide_px:g} px: {_describe(wide)} {math.hypot(wide.u - u, wide.v - v):.1f} px away"
+           if math.isfinite(wide.score) else f"nothing fits within {wide_px:g} px")
+    return (f"{at}: no {pol}{' or '.join(looked_for(k) for k in kinds)} target centred within {sr:g} px of the "
+            f"seed ({u:.2f}, {v:.2f}) px with {algorithm}: best there {_describe(fit)}, {q}; {far}")
+
+
+def _describe(fit):
+    return f"{fit.polarity} {fit.kind} r={fit.radius_px:.1f} px (NCC {fit.score:.2f})"
 
 
 def _fits(image, det, radius_px):
