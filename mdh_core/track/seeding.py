@@ -333,21 +333,22 @@ def _no_target_message(image, at, uv_px, algorithm, topts, fit, det):
     u, v = uv_px
     sr = topts.seed_search_radius_px
 
-    def looked_for(kind):
+    def tried(kind):
+        pol = topts.polarity or ("dark" if kind == "quadrant" else "dark or bright")
         if topts.target_radius_px is not None:
-            return f"{kind} (radius {topts.target_radius_px:g} px)"
+            return f"{pol} {kind}s of radius {topts.target_radius_px:g} px"
         grid = RADIUS_GRID_PX if kind == "quadrant" else DOT_RADII_PX
-        return f"{kind} (radius {grid[0]:.3g}-{grid[-1]:.3g} px)"
+        return f"{pol} {kind}s of radius {grid[0]:.3g}-{grid[-1]:.3g} px"
 
-    pol = f"{topts.polarity} " if topts.polarity else ""
-    kinds = [topts.target_kind] if topts.target_kind else ["dot", "quadrant"]
+    what = (f"no {topts.target_kind} target found: tried {tried(topts.target_kind)}" if topts.target_kind else
+            f"no quadrant target found, nor a dot: tried {tried('quadrant')} and {tried('dot')}")
     q = "no measurement" if det is None else f"quality {det.quality:.2f} < min_quality {topts.min_quality:g}"
     wide_px = max(WIDE_SEARCH_FACTOR * sr, WIDE_SEARCH_MIN_PX)
     wide = measure_target_shape(image, uv_px, topts.target_kind, topts.polarity, topts.target_radius_px, wide_px)
     far = (f"best within {wide_px:g} px: {_describe(wide)} {math.hypot(wide.u - u, wide.v - v):.1f} px away"
            if math.isfinite(wide.score) else f"nothing fits within {wide_px:g} px")
-    return (f"{at}: no {pol}{' or '.join(looked_for(k) for k in kinds)} target centred within {sr:g} px of the "
-            f"seed ({u:.2f}, {v:.2f}) px with {algorithm}: best there {_describe(fit)}, {q}; {far}")
+    return (f"{at}: {what} centred within {sr:g} px of the seed ({u:.2f}, {v:.2f}) px with {algorithm}: "
+            f"best there {_describe(fit)}, {q}; {far}")
 
 
 def _describe(fit):
