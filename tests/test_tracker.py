@@ -509,7 +509,7 @@ def test_error_camera_without_video_and_bad_options(sequence, tmp_path, capsys):
 
 def test_resolve_options_defaults_and_overrides():
     o = resolve_options({"min_quality": 0.7, "targets": {"A": {"target_kind": "dot", "target_radius_px": 5}}})
-    assert o.default.min_quality == 0.7 and o.default.target_kind == "quadrant"
+    assert o.default.min_quality == 0.7 and o.default.target_kind is None     # None: measured per seed
     assert o.for_target("A").target_kind == "dot" and o.for_target("A").target_radius_px == 5.0
     assert o.for_target("A").min_quality == 0.7 and o.for_target("B") is o.default
     with pytest.raises(MdhInputError, match="targets.A"):

@@ -31,12 +31,21 @@ from mdh_core.track.detectors import (ALGORITHMS, Detection, TargetModel, parabo
 from mdh_core.track.options import TargetOptions, resolve_options
 from mdh_core.track.shape import (ANGLE_GRID_DEG, QUADRANT_RADII_PX, DOT_RADII_PX, measure_target_shape,
                                   search_template)
-from mdh_core.track.targets import tilt_affine
+from mdh_core.track.targets import KINDS, tilt_affine
 
 #: Radii tried when estimating a quadrant target's apparent radius from its seed frame, px
 #: (geometric steps of ~9 %; correlation_advanced's affine fit absorbs the rest); dots: see
 #: :mod:`mdh_core.track.shape`.
 RADIUS_GRID_PX = QUADRANT_RADII_PX
+#: A seed whose kind is not given is measured as each kind; the best detector quality wins, but a
+#: dot must beat a quadrant by this much (dimensionless): a quadrant pattern holds dot-like parts
+#: (its black quarter discs), a dot no quadrant. On a foreshortened quadrant on a light card (the
+#: Blender head target H02) the untilted NCC favours a bright or a tiny dark dot (0.44-0.51 vs
+#: 0.07-0.31) and a 1.8 px dark dot on a black quarter still reaches quality 0.951 vs 0.955.
+QUADRANT_PREFERENCE = 0.02
+#: ... unless the kind of the better NCC reaches this quality: the other kind is not measured
+#: (speed; rendered dots and quadrants reach 0.99-0.999, the Photron ball 0.993).
+KIND_ACCEPT_QUALITY = 0.99
 #: When no target is found within the seed search radius, the error names the best fit within
 #: this many seed search radii (at least WIDE_SEARCH_MIN_PX), px.
 WIDE_SEARCH_FACTOR = 4.0
@@ -46,7 +55,7 @@ WIDE_SEARCH_MIN_PX = 16.0
 #: synthetic targets reach 0.99, Blender-rendered car targets 0.99-0.998, head targets on the
 #: curved head 0.97-0.985).
 SEED_ACCEPT_QUALITY = 0.98
-#: Targets of a larger radius are not searched for foreshortening, px (at full resolution a
+#: Dots of a larger radius are not searched for foreshortening, px (at full resolution a
 #: 150 px dot's hypotheses take seconds; so large a target is seen close up, little tilted).
 SEED_HYPOTHESES_MAX_RADIUS_PX = 48.0
 #: A seed refined from a hypothesis may end this far beyond ``seed_search_radius_px`` from the
@@ -255,6 +264,35 @@ class SeededTarget:
     owner: str | None = None
 
 
+def _measure_seed(image, uv_px, fit, algorithm, topts):
+    """The best (model, detection) of a shape fit near the click: untilted, else foreshortened.
+
+    Candidates: the untilted model of ``fit`` measured from the click, and (unless it reaches
+    :data:`SEED_ACCEPT_QUALITY`) the best foreshortening hypotheses refined from their peaks; the
+    best quality within the seed radius wins. Detection None: nothing measured.
+    """
+    u, v = uv_px
+    kind, polarity, radius = fit.kind, fit.polarity, fit.radius_px
+    model = TargetModel(kind, radius, polarity=polarity, angle_deg=fit.angle_deg)
+    det = detect(image, (u, v), model, algorithm, search_radius_px=topts.seed_search_radius_px)
+    best = (model, det) if det is not None else None
+    # A measured dot radius is kept as the base of the radius factors (its grid reaches beyond
+    # the quadrant grid's 48 px); a measured quadrant radius is searched again over the disc only.
+    grid = (radius,) if topts.target_radius_px is None and kind == "dot" else None
+    accepted = det is not None and det.quality >= SEED_ACCEPT_QUALITY
+    hyps = [] if accepted or (kind == "dot" and radius > SEED_HYPOTHESES_MAX_RADIUS_PX) else seed_shape_hypotheses(
+        image, (u, v), kind, polarity, topts.target_radius_px, topts.seed_search_radius_px, grid)
+    reach = topts.seed_search_radius_px + SEED_REFINE_SLACK_PX
+    for _, r_h, a_h, aff_h, uv_h in _distinct(hyps, SEED_REFINE_COUNT):
+        m_h = TargetModel(kind, r_h, polarity=polarity, angle_deg=a_h)
+        d_h = detect(image, uv_h, m_h, algorithm, SEED_REFINE_RADIUS_PX, aff_h)
+        if d_h is None or math.hypot(d_h.u - u, d_h.v - v) > reach:
+            continue
+        if best is None or d_h.quality > best[1].quality:
+            best = (m_h, d_h)
+    return best if best is not None else (model, None)
+
+
 def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOptions, where="", owner=None):
     """Build a target's fixed model from its seed frame and measure its seed position.
 
@@ -288,31 +326,21 @@ def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOp
     at = f"{where}target {target_id!r}, frame {frame0}"
     if not (-0.5 <= u <= w - 0.5 and -0.5 <= v <= h - 0.5):
         raise MdhInputError(f"{at}: seed ({u:.2f}, {v:.2f}) px is outside the {w}x{h} image")
-    fit = measure_target_shape(image, (u, v), topts.target_kind, topts.polarity, topts.target_radius_px,
-                               topts.seed_search_radius_px)
-    if not math.isfinite(fit.score):
+    # Kind not given: both kinds' best fits are measured; the best detector quality wins (a light card
+    # holding a foreshortened quadrant pattern is also a bright dot: the NCC alone cannot tell).
+    fits = [measure_target_shape(image, (u, v), k, topts.polarity, topts.target_radius_px, topts.seed_search_radius_px)
+            for k in ((topts.target_kind,) if topts.target_kind else KINDS)]
+    fits = sorted((f for f in fits if math.isfinite(f.score)), key=lambda f: -f.score)
+    if not fits:
         raise MdhInputError(f"{at}: seed ({u:.2f}, {v:.2f}) px is too close to the image border to measure a target")
-    kind, polarity, radius = fit.kind, fit.polarity, fit.radius_px
-    # Candidates: the untilted model measured from the click, and the best foreshortening
-    # hypotheses refined from their peaks; the best quality within the seed radius wins.
-    model = TargetModel(kind, radius, polarity=polarity, angle_deg=fit.angle_deg)
-    det = detect(image, (u, v), model, algorithm, search_radius_px=topts.seed_search_radius_px)
-    best = (model, det) if det is not None else None
-    # A measured dot radius is kept as the base of the radius factors (its grid reaches beyond
-    # the quadrant grid's 48 px); a measured quadrant radius is searched again over the disc only.
-    grid = (radius,) if topts.target_radius_px is None and kind == "dot" else None
-    accepted = det is not None and det.quality >= SEED_ACCEPT_QUALITY
-    hyps = [] if accepted or radius > SEED_HYPOTHESES_MAX_RADIUS_PX else seed_shape_hypotheses(
-        image, (u, v), kind, polarity, topts.target_radius_px, topts.seed_search_radius_px, grid)
-    reach = topts.seed_search_radius_px + SEED_REFINE_SLACK_PX
-    for _, r_h, a_h, aff_h, uv_h in _distinct(hyps, SEED_REFINE_COUNT):
-        m_h = TargetModel(kind, r_h, polarity=polarity, angle_deg=a_h)
-        d_h = detect(image, uv_h, m_h, algorithm, SEED_REFINE_RADIUS_PX, aff_h)
-        if d_h is None or math.hypot(d_h.u - u, d_h.v - v) > reach:
-            continue
-        if best is None or d_h.quality > best[1].quality:
-            best = (m_h, d_h)
-    model, det = best if best is not None else (model, None)
+    tried = []
+    for f in fits:
+        tried.append((f, *_measure_seed(image, (u, v), f, algorithm, topts)))
+        if tried[-1][2] is not None and tried[-1][2].quality >= KIND_ACCEPT_QUALITY:
+            break
+    fit, model, det = max(tried, key=lambda t: -math.inf if t[2] is None else
+                          t[2].quality + (QUADRANT_PREFERENCE if t[1].kind == "quadrant" else 0.0))
+    kind, polarity = model.kind, model.polarity
     radius = model.radius_px
     if det is None or not det.quality >= topts.min_quality:
         raise MdhInputError(_no_target_message(image, at, (u, v), algorithm, topts, fit, det))
