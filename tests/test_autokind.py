@@ -36,10 +36,8 @@ SYNTH_CENTRE_TOL_PX = 0.1
 
 
 def _raw(name):
-    p = RAW / name
-    if not p.exists():
-        pytest.skip(f"real camera file {p} absent (set MDH_SHARED_DATA to the shared data folder)")
-    return p
+    """The shared-data file ``name``; the test is skipped without it."""
+    return RAW / name if (RAW / name).is_file() else pytest.skip(f"{RAW / name} absent (set MDH_SHARED_DATA)")
 
 
 def _synthetic(kind, radius_px, polarity, rng):
@@ -98,20 +96,11 @@ def _one_camera_case(root, video, size_wh, seed_uv_px, algorithm):
         "dist": [0, 0, 0, 0, 0]}))
     (root / "car.csv").write_text("id,x,y,z\nP,0,0,0\n")
     (root / "seeds.csv").write_text(f"frame,camera,target,u,v\n0,cam_0,P,{seed_uv_px[0]!r},{seed_uv_px[1]!r}\n")
-    (root / "case.toml").write_text(f"""fps = 1000.0
-
-[cameras.cam_0]
-calibration = "cam.json"
-video = "{video}"
-orientation = "static"
-
-[car]
-targets = "car.csv"
-
-[tracking]
-algorithm = "{algorithm}"
-seeds = "seeds.csv"
-""")
+    tables = {"cameras.cam_0": {"calibration": "cam.json", "video": str(video), "orientation": "static"},
+              "car": {"targets": "car.csv"}, "tracking": {"algorithm": algorithm, "seeds": "seeds.csv"}}
+    toml = ["fps = 1000.0"] + [f"\n[{name}]\n" + "\n".join(f"{k} = {json.dumps(v)}" for k, v in keys.items())
+                               for name, keys in tables.items()]
+    (root / "case.toml").write_text("\n".join(toml) + "\n")
     return root / "case.toml"
 
 
