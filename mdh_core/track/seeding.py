@@ -1,15 +1,18 @@
-"""Seeding a target: its shape (radius, in-plane angle, foreshortening) and fixed model.
+"""Seeding a target: its kind, shape (radius, in-plane angle, foreshortening) and fixed model.
 
 A person's click (a row of the case's seeds file, up to ~2 px off) gives the target's
-position in the frame where its tracking starts. In that frame the target's apparent radius
-(unless given) and in-plane angle are estimated by normalised cross-correlation with rendered
-targets over a grid of radii and angles (:func:`estimate_target_shape`), and the centre is
-measured with the chosen algorithm. The shape is also searched over foreshortening hypotheses
+position in the frame where its tracking starts. In that frame the target's kind, a dot's
+polarity and the apparent radius (each unless the case gives it) and the in-plane angle are
+estimated by normalised cross-correlation with rendered targets over a grid of radii and angles
+(:func:`mdh_core.track.shape.measure_target_shape`: quadrants 2.5-48 px, dots 2-150 px coarse to
+fine), and the centre is measured with the chosen algorithm. Without a given kind both kinds are
+measured and the better detector quality wins (:data:`QUADRANT_PREFERENCE`,
+:data:`KIND_ACCEPT_QUALITY`). The shape is also searched over foreshortening hypotheses
 (:func:`seed_shape_hypotheses`: tilts about several axes, scored by NCC over the target's disc
 only) and the best of them refined by the detector, unless the untilted model already fits
 (:data:`SEED_ACCEPT_QUALITY`). A seed where no target reaches ``min_quality`` (or outside the
-image or video) is skipped with a warning naming camera, target, frame and why
-(``on_seed_failure = "skip"``, default) or is an error (``"error"``).
+image or video) is skipped with a warning naming camera, target, frame, what was tried and the
+best fits near the click (``on_seed_failure = "skip"``, default) or is an error (``"error"``).
 
 The target model (:class:`mdh_core.track.detectors.TargetModel`) is fixed from then on: a
 rendered pattern of the estimated kind/radius/angle (``template = "rendered"``, default) or a
