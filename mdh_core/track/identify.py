@@ -1,0 +1,367 @@
+"""Identifying targets in one frame from a few clicks (hints) or a calibrated orientation: ``mdh seed``.
+
+For each camera of a case, in one frame (default 0):
+
+1. The pose of the car in the camera, ``T_cam_from_car``: by PnP (OpenCV SQPnP + Levenberg-Marquardt)
+   from >= :data:`MIN_HINTS` hints of car targets (``camera,target,u,v``: clicks, about 1 px off),
+   else from the calibration JSON's ``T_car_from_cam``. A body's pose in the camera
+   (``T_cam_from_body``) comes from >= :data:`MIN_HINTS` hints of that body's targets; a body
+   without them is reported as not identified.
+2. Every target of the car (body) is projected with that pose; the targets whose projection lies
+   in the image are measured near the prediction (:func:`mdh_core.track.seeding.seed_target`: kind,
+   polarity and radius measured unless the case gives them, then the centre with the case's
+   algorithm); measurements of quality below :data:`CONFIDENT_QUALITY` are dropped.
+3. The pose is re-solved from all measured targets, robustly (the worst reprojection residual
+   above :data:`OUTLIER_PX` is dropped and the pose solved again, until none is left), and
+   steps 2-3 are repeated once with the tighter prediction (:data:`ROUNDS`).
+
+The result per camera (:class:`CameraSeeding`) holds the identified targets (measured centre,
+residual to the final pose's projection, kind, polarity, radius), the predicted targets not found,
+and the pose RMS per owner. Nothing here prints or writes; :mod:`mdh_core.track.seed_outputs`
+writes the seeds file, the case's per-target tables, the pictures and the report.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+
+from mdh_core.errors import MdhInputError
+from mdh_core.geometry.camera import project_points
+from mdh_core.geometry.transforms import apply_transform, invert_transform, transform_from
+from mdh_core.io.tables import _read_rows, _floats, _strings
+from mdh_core.track.options import resolve_options
+from mdh_core.track.seeding import seed_target
+
+#: Hints (clicks) of an owner's targets needed to orient it in a camera (PnP).
+MIN_HINTS = 4
+#: Measured targets of an owner needed for its pose (PnP).
+MIN_MEASURED = 4
+#: A measurement counts as confident at this detector quality or better (dimensionless, [0, 1]);
+#: rendered synthetic targets reach 0.95-0.999, chessboard corners 0.9-0.99.
+CONFIDENT_QUALITY = 0.8
+#: Search radius around the prediction, px, per round: the first prediction (from 4 clicks about
+#: 1 px off, extrapolated across the image) may be several px off; the second comes from every
+#: measured target.
+ROUND_SEARCH_RADIUS_PX = (6.0, 2.5)
+#: Rounds of predict -> measure -> re-solve.
+ROUNDS = len(ROUND_SEARCH_RADIUS_PX)
+#: A measured target whose reprojection residual exceeds this is rejected as a wrong match, px.
+OUTLIER_PX = 1.5
+#: Two targets measured closer than this are both rejected (one image target, two ids), px.
+DUPLICATE_PX = 2.0
+#: A target is predicted in view when its projection lies this far inside the image, px.
+BORDER_MARGIN_PX = 3.0
+
+
+@dataclass(frozen=True)
+class IdentifiedTarget:
+    """One target identified in one camera image.
+
+    Attributes
+    ----------
+    target, owner : str
+        Target id; ``"car"`` or the body name.
+    uv_px : (float, float)
+        Measured centre, px.
+    predicted_uv_px : (float, float)
+        Projection with the final pose of its owner, px.
+    residual_px : float
+        ``|uv_px - predicted_uv_px|``, px.
+    quality : float
+        Detector quality in [0, 1].
+    kind, polarity : str
+    radius_px : float
+        Measured (or given) apparent radius, px.
+    """
+
+    target: str
+    owner: str
+    uv_px: tuple
+    predicted_uv_px: tuple
+    residual_px: float
+    quality: float
+    kind: str
+    polarity: str
+    radius_px: float
+
+
+@dataclass
+class CameraSeeding:
+    """The identification in one camera.
+
+    Attributes
+    ----------
+    camera : str
+    frame : int
+    image : ndarray, shape (h, w)
+        The frame (grey), for the picture.
+    identified : dict target -> IdentifiedTarget
+    not_found : dict target -> (u, v) px
+        Predicted in view but not measured confidently (or rejected as an outlier).
+    not_in_view : list of str
+        Predicted outside the image (or behind the camera).
+    not_identified : dict owner -> str
+        Owners (car, bodies) without a pose in this camera, and why.
+    T_cam_from_owner : dict owner -> ndarray (4, 4)
+        Final pose of the car / each body in the camera frame (mm).
+    rms_px : dict owner -> float
+        RMS reprojection residual of the owner's identified targets, px.
+    pose_source : dict owner -> str
+        ``"hints"`` or ``"calibration"``.
+    """
+
+    camera: str
+    frame: int
+    image: np.ndarray
+    identified: dict = field(default_factory=dict)
+    not_found: dict = field(default_factory=dict)
+    not_in_view: list = field(default_factory=list)
+    not_identified: dict = field(default_factory=dict)
+    T_cam_from_owner: dict = field(default_factory=dict)
+    rms_px: dict = field(default_factory=dict)
+    pose_source: dict = field(default_factory=dict)
+
+    @property
+    def oriented(self):
+        """True when the car's pose in this camera was found."""
+        return "car" in self.T_cam_from_owner
+
+
+def read_hints(path, case, image_sizes=None):
+    """Read a hints file ``camera,target,u,v`` (clicks, px) and check it against the case.
+
+    Parameters
+    ----------
+    path : path-like
+    case : Case
+    image_sizes : dict camera -> (width, height) px, optional
+        Default: each camera calibration's ``image_size``.
+
+    Returns
+    -------
+    dict camera -> dict target -> (u, v) px
+
+    Raises
+    ------
+    MdhInputError
+        One line naming the file and row: an unknown camera or target, a point outside the image,
+        a target hinted twice in one camera.
+    """
+    cols, lines = _read_rows(path, ("camera", "target", "u", "v"), "hints")
+    cams = _strings(path, cols, "camera", lines)
+    tgts = _strings(path, cols, "target", lines)
+    u = _floats(path, cols, "u", lines)
+    v = _floats(path, cols, "v", lines)
+    known = case.all_target_ids()
+    out = {}
+    for row, c, t, uu, vv in zip(lines, cams, tgts, u, v):
+        c, t = str(c), str(t)
+        if c not in case.cameras:
+            raise MdhInputError(f"{path}: row {row}: unknown camera {c!r} (the case has {', '.join(sorted(case.cameras))})")
+        if t not in known:
+            raise MdhInputError(f"{path}: row {row}: unknown target {t!r} (not in the case's target files)")
+        w, h = (image_sizes or {}).get(c) or case.cameras[c].calibration.image_size
+        if not (-0.5 <= uu <= w - 0.5 and -0.5 <= vv <= h - 0.5):
+            raise MdhInputError(f"{path}: row {row}: camera {c!r}, target {t!r}: hint ({uu:g}, {vv:g}) px is "
+                                f"outside the {w}x{h} image")
+        cam = out.setdefault(c, {})
+        if t in cam:
+            raise MdhInputError(f"{path}: row {row}: target {t!r} is hinted twice in camera {c!r}")
+        cam[t] = (float(uu), float(vv))
+    return out
+
+
+def _rt(T):
+    rvec, _ = cv2.Rodrigues(np.asarray(T[:3, :3], dtype=np.float64))
+    return rvec, np.asarray(T[:3, 3], dtype=np.float64).reshape(3, 1)
+
+
+def pnp_pose(pts_mm, uv_px, K, dist, T_init=None):
+    """``T_cam_from_obj`` (4, 4) fitted to ``uv_px`` (N, 2) px of ``pts_mm`` (N, 3) mm, N >= 4.
+
+    SQPnP (or ``T_init``) refined by OpenCV's Levenberg-Marquardt on all points.
+    """
+    obj = np.ascontiguousarray(pts_mm, dtype=np.float64).reshape(-1, 1, 3)
+    img = np.ascontiguousarray(uv_px, dtype=np.float64).reshape(-1, 1, 2)
+    K = np.asarray(K, dtype=np.float64)
+    dist = np.asarray(dist, dtype=np.float64)
+    if T_init is None:
+        ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_SQPNP)
+        if not ok:
+            return None
+    else:
+        rvec, tvec = _rt(T_init)
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, dist, rvec.copy(), tvec.copy())
+    return transform_from(cv2.Rodrigues(rvec)[0], tvec.ravel())
+
+
+def _project(T_cam_from_obj, pts_mm, K, dist):
+    """Projections (N, 2) px and depths (N,) mm of ``pts_mm`` (N, 3) given in the object frame."""
+    p_cam = apply_transform(T_cam_from_obj, np.asarray(pts_mm, dtype=float).reshape(-1, 3))
+    return project_points(p_cam, K, dist), p_cam[:, 2]
+
+
+def robust_pose(T_init, ids, pts_mm, uv_px, K, dist):
+    """Pose from measured targets, rejecting reprojection outliers one at a time.
+
+    Starting at ``T_init`` (4, 4) the pose is refined on all measurements; while the largest
+    residual exceeds :data:`OUTLIER_PX` that measurement is dropped and the pose refined again.
+
+    Returns
+    -------
+    T_cam_from_obj : ndarray (4, 4) or None
+        None when fewer than :data:`MIN_MEASURED` measurements remain.
+    kept : list of str
+        Ids of the inliers.
+    """
+    ids = list(ids)
+    pts = np.asarray(pts_mm, dtype=float).reshape(-1, 3)
+    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+    keep = np.ones(len(ids), bool)
+    T = T_init
+    while keep.sum() >= MIN_MEASURED:
+        T = pnp_pose(pts[keep], uv[keep], K, dist, T)
+        res = np.linalg.norm(_project(T, pts, K, dist)[0] - uv, axis=1)
+        res[~keep] = -1.0
+        worst = int(np.argmax(res))
+        if res[worst] <= OUTLIER_PX:
+            return T, [i for i, k in zip(ids, keep) if k]
+        keep[worst] = False
+    return None, []
+
+
+def _measure(image, tid, frame, uv_pred, algorithm, topts, radius_px, where, owner):
+    """Measure target ``tid`` near ``uv_pred``: (Detection, model) or None when not confident."""
+    try:
+        st = seed_target(image, tid, frame, uv_pred, algorithm, replace(topts, seed_search_radius_px=radius_px),
+                         where, owner)
+    except MdhInputError:
+        return None
+    if not st.seed.quality >= max(CONFIDENT_QUALITY, topts.min_quality):
+        return None
+    return st
+
+
+def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts):
+    """Predict, measure and re-solve the targets of one owner in one camera (fills ``seeding``)."""
+    K, dist = cam.K, cam.dist
+    w, h = cam.image_size
+    image = seeding.image
+    ids = list(points.ids)
+    pts = np.asarray(points.xyz_mm, dtype=float)
+    where = f"camera {cam.id!r}, "
+    T = T0
+    measured = {}
+    fixed = {}
+    for rnd, search_px in enumerate(ROUND_SEARCH_RADIUS_PX):
+        uv_pred, z = _project(T, pts, K, dist)
+        measured = {}
+        for i, tid in enumerate(ids):
+            u, v = uv_pred[i]
+            if not (z[i] > 0 and BORDER_MARGIN_PX <= u <= w - 1 - BORDER_MARGIN_PX
+                    and BORDER_MARGIN_PX <= v <= h - 1 - BORDER_MARGIN_PX):
+                continue
+            topts = fixed.get(tid) or opts.for_target(tid)
+            st = _measure(image, tid, seeding.frame, (u, v), algorithm, topts, search_px, where, owner)
+            if st is not None:
+                measured[tid] = st
+                if rnd == 0:     # the shape measured once is kept for the next round (speed, stability)
+                    m = st.model
+                    fixed[tid] = replace(topts, target_kind=m.kind, polarity=m.polarity, target_radius_px=m.radius_px)
+        measured = _drop_duplicates(measured)
+        if len(measured) < MIN_MEASURED:
+            break
+        sel = [ids.index(t) for t in measured]
+        T_new, kept = robust_pose(T, list(measured), pts[sel], [(s.seed.u, s.seed.v) for s in measured.values()], K, dist)
+        if T_new is None:
+            break
+        T = T_new
+        measured = {t: measured[t] for t in kept}
+    uv_pred, z = _project(T, pts, K, dist)
+    in_view = [(z[i] > 0 and BORDER_MARGIN_PX <= uv_pred[i, 0] <= w - 1 - BORDER_MARGIN_PX
+                and BORDER_MARGIN_PX <= uv_pred[i, 1] <= h - 1 - BORDER_MARGIN_PX) for i in range(len(ids))]
+    oriented = len(measured) >= MIN_MEASURED
+    res = []
+    for i, tid in enumerate(ids):
+        if tid in measured and oriented:
+            st = measured[tid]
+            r = math.hypot(st.seed.u - uv_pred[i, 0], st.seed.v - uv_pred[i, 1])
+            res.append(r)
+            seeding.identified[tid] = IdentifiedTarget(
+                tid, owner, (float(st.seed.u), float(st.seed.v)), (float(uv_pred[i, 0]), float(uv_pred[i, 1])),
+                float(r), float(st.seed.quality), st.model.kind, st.model.polarity, float(st.model.radius_px))
+        elif in_view[i]:
+            seeding.not_found[tid] = (float(uv_pred[i, 0]), float(uv_pred[i, 1]))
+        else:
+            seeding.not_in_view.append(tid)
+    if oriented:
+        seeding.T_cam_from_owner[owner] = T
+        seeding.rms_px[owner] = float(np.sqrt(np.mean(np.square(res))))
+        seeding.pose_source[owner] = source
+    else:
+        seeding.not_identified[owner] = (f"{len(measured)} {owner} targets identified, {MIN_MEASURED} needed")
+    return len(measured)
+
+
+def _drop_duplicates(measured):
+    """Remove every pair of targets measured at the same image point (two ids, one target)."""
+    tids = list(measured)
+    bad = set()
+    for a in range(len(tids)):
+        for b in range(a + 1, len(tids)):
+            sa, sb = measured[tids[a]].seed, measured[tids[b]].seed
+            if math.hypot(sa.u - sb.u, sa.v - sb.v) < DUPLICATE_PX:
+                bad |= {tids[a], tids[b]}
+    return {t: s for t, s in measured.items() if t not in bad}
+
+
+def identify_camera(case, cam_id, image, frame=0, hints=None, options=None, algorithm=None):
+    """Identify the car's and the bodies' targets in one camera image.
+
+    Parameters
+    ----------
+    case : Case
+    cam_id : str
+    image : ndarray, shape (h, w)
+        The frame, grey.
+    frame : int
+    hints : dict target -> (u, v) px, optional
+        This camera's clicks.
+    options : TrackOptions or dict, optional
+        Default: the case's ``[tracking]`` options.
+    algorithm : str, optional
+        Default: the case's tracking algorithm.
+
+    Returns
+    -------
+    CameraSeeding
+        ``oriented`` False when the car could not be oriented (``not_identified["car"]`` says why).
+    """
+    spec = case.cameras[cam_id]
+    cam = spec.calibration
+    opts = resolve_options(case.tracking.options if options is None else options)
+    algorithm = algorithm or case.tracking.algorithm
+    hints = dict(hints or {})
+    seeding = CameraSeeding(cam_id, int(frame), np.asarray(image))
+    owners = [("car", case.car_targets)] + [(b.name, b.targets) for b in case.bodies.values()]
+    for owner, points in owners:
+        hinted = [t for t in points.ids if t in hints]
+        T0, source = None, None
+        if len(hinted) >= MIN_HINTS:
+            sel = [list(points.ids).index(t) for t in hinted]
+            T0 = pnp_pose(np.asarray(points.xyz_mm)[sel], [hints[t] for t in hinted], cam.K, cam.dist)
+            source = "hints"
+        elif owner == "car" and cam.T_car_from_cam is not None:
+            T0, source = invert_transform(np.asarray(cam.T_car_from_cam, dtype=float)), "calibration"
+        if T0 is None:
+            why = f"{len(hinted)} hints, {MIN_HINTS} needed"
+            if owner == "car":
+                why += " (and no T_car_from_cam in the calibration)"
+            seeding.not_identified[owner] = why
+            continue
+        _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts)
+    return seeding
