@@ -229,6 +229,8 @@ def build_parser(verb=None):
         sub.add_parser("calibrate", help="camera calibration: panel (chessboard, circles, ChArUco), stereo, wand")
     from mdh_core.cli.batch import add_batch_parser
     add_batch_parser(sub)
+    from mdh_core.cli.seed import add_seed_parser
+    add_seed_parser(sub)
     return p
 
 

@@ -1,0 +1,275 @@
+"""``mdh seed``: identify the targets of one frame and write the seeds, the case's target tables,
+pictures and a report (see ``docs/seeding.md``).
+
+:func:`seed_command` runs :func:`mdh_core.track.identify.identify_camera` on every camera and writes,
+beside the case file:
+
+- the seeds file that ``[tracking] seeds`` names (``seeds.csv``, added to ``[tracking]``, when the
+  case names none): one row ``frame,camera,target,u,v,quality`` per identified target and camera;
+  the file is replaced (the tracker takes one seed per target and camera);
+- per target, into ``[tracking.targets.<id>]``: the measured ``target_kind`` and ``polarity`` when
+  every camera agrees, and ``target_radius_px`` when the cameras' radii agree within
+  :data:`RADIUS_AGREEMENT` (the case format has no per-camera option: otherwise the radius is
+  left to the tracker, which measures it per camera from the seed). Keys the case gives are kept;
+  the rest of the case file is kept as it is;
+- ``seeds_<camera>.png``: the frame, each identified target (green: id and residual px), each
+  target predicted in view but not found (red), the hints (yellow);
+- ``seed_report.json``: per camera the identified targets with residuals, the not found, the pose
+  RMS and source per owner.
+
+A camera whose car targets cannot be identified stops the command after its picture and the
+report are written (the seeds file and the case are then left unchanged).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from mdh_core.errors import MdhInputError
+from mdh_core.io.case import load_case
+from mdh_core.io.tables import Tracks, atomic_write, write_tracks
+from mdh_core.io.video import open_video
+from mdh_core.track.identify import read_hints, identify_camera
+from mdh_core.track.options import resolve_options
+
+#: Radii measured in several cameras are written as one ``target_radius_px`` when max/min stays
+#: below this ratio (else the tracker measures the radius per camera).
+RADIUS_AGREEMENT = 1.15
+_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+@dataclass
+class SeedRun:
+    """What :func:`seed_command` did.
+
+    Attributes
+    ----------
+    cameras : list of CameraSeeding
+    seeds_path, report_path : Path
+    pictures : list of Path
+    case_keys_added : dict target -> dict key -> value
+        Per-target keys written into the case.
+    seeds_added_to_case : bool
+        ``seeds = "seeds.csv"`` was added to ``[tracking]``.
+    """
+
+    cameras: list
+    seeds_path: Path
+    report_path: Path
+    pictures: list
+    case_keys_added: dict
+    seeds_added_to_case: bool
+
+
+def _toml_key(tid):
+    return tid if _BARE_KEY.match(tid) else json.dumps(tid)
+
+
+def _toml_value(v):
+    return json.dumps(v) if isinstance(v, str) else repr(float(v))
+
+
+def update_case_text(text, seeds_name=None, per_target=None):
+    """The case file's text with ``[tracking] seeds`` and per-target keys added, the rest as it is.
+
+    Parameters
+    ----------
+    text : str
+        The case TOML.
+    seeds_name : str, optional
+        Add ``seeds = "<seeds_name>"`` to ``[tracking]`` (the table is appended when missing).
+    per_target : dict target -> dict key -> str or float, optional
+        Keys added to ``[tracking.targets.<id>]`` (inserted under an existing header, else the
+        table is appended).
+
+    Returns
+    -------
+    str
+        Valid TOML (checked).
+    """
+    lines = text.splitlines()
+    appended = []
+
+    def header_index(pattern):
+        rx = re.compile(r"^\s*\[\s*" + pattern + r"\s*\]\s*(#.*)?$")
+        return next((i for i, ln in enumerate(lines) if rx.match(ln)), None)
+
+    if seeds_name is not None:
+        i = header_index(r"tracking")
+        line = f"seeds = {json.dumps(seeds_name)}"
+        if i is None:
+            appended += ["", "[tracking]", line]
+        else:
+            lines.insert(i + 1, line)
+    for tid, keys in (per_target or {}).items():
+        if not keys:
+            continue
+        body = [f"{k} = {_toml_value(v)}" for k, v in keys.items()]
+        pat = r"tracking\s*\.\s*targets\s*\.\s*(" + re.escape(tid) + "|" + re.escape(json.dumps(tid)) + ")"
+        i = header_index(pat)
+        if i is None:
+            appended += ["", f"[tracking.targets.{_toml_key(tid)}]", *body]
+        else:
+            lines[i + 1:i + 1] = body
+    out = "\n".join(lines + appended) + "\n"
+    tomllib.loads(out)   # a bug here must not leave a broken case: raises before anything is written
+    return out
+
+
+def _case_keys(case, cameras):
+    """Per-target keys to add to the case: kind, polarity, radius measured (see module docstring)."""
+    given_default = {k for k in ("target_kind", "polarity", "target_radius_px") if case.tracking.options.get(k) is not None}
+    per_raw = case.tracking.options.get("targets", {}) or {}
+    out = {}
+    ids = sorted({t for s in cameras for t in s.identified})
+    for tid in ids:
+        seen = [s.identified[tid] for s in cameras if tid in s.identified]
+        given = given_default | {k for k, v in per_raw.get(tid, {}).items() if v is not None}
+        keys = {}
+        kinds, pols = {t.kind for t in seen}, {t.polarity for t in seen}
+        if "target_kind" not in given and len(kinds) == 1:
+            keys["target_kind"] = kinds.pop()
+        if "polarity" not in given and len(pols) == 1:
+            keys["polarity"] = pols.pop()
+        radii = [t.radius_px for t in seen]
+        if "target_radius_px" not in given and max(radii) <= RADIUS_AGREEMENT * min(radii):
+            keys["target_radius_px"] = round(float(np.mean(radii)), 2)
+        out[tid] = keys
+    return out
+
+
+def draw_seeding(seeding, hints=None):
+    """The picture of one camera's identification: BGR uint8 image (h, w, 3)."""
+    img = np.asarray(seeding.image, dtype=float)
+    hi = float(np.percentile(img, 99.9)) or 1.0
+    grey = np.clip(img * (255.0 / hi), 0, 255).astype(np.uint8)
+    out = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+    scale = max(0.4, min(out.shape[:2]) / 1400.0)
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    green, red, yellow = (60, 220, 60), (40, 40, 255), (0, 230, 255)
+    for tid, (u, v) in (hints or {}).items():
+        p = (int(round(u)), int(round(v)))
+        cv2.drawMarker(out, p, yellow, cv2.MARKER_CROSS, 10, 1, cv2.LINE_AA)
+    for t in seeding.identified.values():
+        p = (int(round(t.uv_px[0])), int(round(t.uv_px[1])))
+        cv2.circle(out, p, int(max(6, t.radius_px * 1.3)), green, 1, cv2.LINE_AA)
+        cv2.putText(out, f"{t.target} {t.residual_px:.2f}", (p[0] + 8, p[1] - 8), font, scale, green, 1, cv2.LINE_AA)
+    for tid, (u, v) in seeding.not_found.items():
+        p = (int(round(u)), int(round(v)))
+        cv2.drawMarker(out, p, red, cv2.MARKER_TILTED_CROSS, 14, 2, cv2.LINE_AA)
+        cv2.putText(out, f"{tid} ?", (p[0] + 8, p[1] + 16), font, scale, red, 1, cv2.LINE_AA)
+    rms = ", ".join(f"{o} {r:.2f} px" for o, r in seeding.rms_px.items()) or "no pose"
+    title = (f"{seeding.camera} frame {seeding.frame}: {len(seeding.identified)} identified, "
+             f"{len(seeding.not_found)} not found (red); RMS {rms}")
+    cv2.putText(out, title, (8, int(22 * scale / 0.5)), font, scale, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(out, title, (8, int(22 * scale / 0.5)), font, scale, (255, 255, 255), 1, cv2.LINE_AA)
+    return out
+
+
+def seeding_report(seeding):
+    """JSON-ready dict of one camera's identification (px, dimensionless quality)."""
+    return {
+        "frame": seeding.frame,
+        "oriented": seeding.oriented,
+        "pose_source": seeding.pose_source,
+        "pose_rms_px": seeding.rms_px,
+        "n_identified": len(seeding.identified),
+        "identified": {t.target: {"owner": t.owner, "u": t.uv_px[0], "v": t.uv_px[1], "residual_px": t.residual_px,
+                                  "quality": t.quality, "kind": t.kind, "polarity": t.polarity,
+                                  "radius_px": t.radius_px} for t in seeding.identified.values()},
+        "not_found": {t: {"predicted_u": uv[0], "predicted_v": uv[1]} for t, uv in seeding.not_found.items()},
+        "not_in_view": sorted(seeding.not_in_view),
+        "not_identified": seeding.not_identified,
+    }
+
+
+def _write_png(path, bgr):
+    ok, buf = cv2.imencode(".png", bgr)
+    if not ok:
+        raise MdhInputError(f"{path}: OpenCV could not encode the picture")
+    with atomic_write(path, "wb") as f:
+        f.write(buf.tobytes())
+
+
+def seed_command(case_path, frame=0, hints_path=None):
+    """``mdh seed``: identify every camera's targets in ``frame`` and write the outputs.
+
+    Parameters
+    ----------
+    case_path : path-like
+        The case TOML; outputs are written beside it.
+    frame : int
+        Frame number (from 0).
+    hints_path : path-like, optional
+        Clicks ``camera,target,u,v`` (px).
+
+    Returns
+    -------
+    SeedRun
+
+    Raises
+    ------
+    MdhInputError
+        A bad hint, a frame past the end of a video, a camera without video; a camera that cannot
+        be oriented (after its picture and the report are written).
+    """
+    case = load_case(case_path)
+    case_path = case.path
+    opts = resolve_options(case.tracking.options, f"{case_path}: [tracking]")
+    if not isinstance(frame, int) or frame < 0:
+        raise MdhInputError(f"--frame {frame!r}: a frame number >= 0 is needed")
+    images = {}
+    for cam_id, spec in case.cameras.items():
+        if spec.video is None or not spec.video.exists():
+            raise MdhInputError(f"{case_path}: [cameras.{cam_id}] video: "
+                                f"{'none given' if spec.video is None else f'not found ({spec.video})'}")
+        reader = open_video(spec.video)
+        try:
+            n = len(reader)
+            if frame >= n:
+                raise MdhInputError(f"{spec.video}: camera {cam_id!r}: frame {frame} is past the end of the video "
+                                    f"(frames 0..{n - 1})")
+            images[cam_id] = reader.read_gray(frame)
+        finally:
+            reader.close()
+    sizes = {c: (im.shape[1], im.shape[0]) for c, im in images.items()}
+    hints = read_hints(hints_path, case, sizes) if hints_path is not None else {}
+    results = [identify_camera(case, c, images[c], frame, hints.get(c), opts) for c in case.cameras]
+    folder = case_path.parent
+    pictures = []
+    for s in results:
+        p = folder / f"seeds_{s.camera}.png"
+        _write_png(p, draw_seeding(s, hints.get(s.camera)))
+        pictures.append(p)
+    report_path = folder / "seed_report.json"
+    report = {"case": str(case_path), "frame": frame, "hints": None if hints_path is None else str(hints_path),
+              "cameras": {s.camera: seeding_report(s) for s in results}}
+    failed = [s for s in results if not s.oriented]
+    seeds_path = case.tracking.seeds or folder / "seeds.csv"
+    keys = {} if failed else _case_keys(case, results)
+    report["case_keys_added"] = keys
+    with atomic_write(report_path) as f:
+        json.dump(report, f, indent=2)
+        f.write("\n")
+    if failed:
+        s = failed[0]
+        raise MdhInputError(f"{s.camera}: {s.not_identified['car']}; see {folder / f'seeds_{s.camera}.png'}")
+    rows = [(frame, s.camera, t.target, t.uv_px, t.quality) for s in results for t in s.identified.values()]
+    tracks = Tracks(np.array([r[0] for r in rows], dtype=int), np.array([r[1] for r in rows], dtype=object),
+                    np.array([r[2] for r in rows], dtype=object),
+                    np.array([r[3] for r in rows], dtype=float).reshape(-1, 2),
+                    np.array([r[4] for r in rows], dtype=float), str(seeds_path))
+    write_tracks(seeds_path, tracks)
+    add_seeds = case.tracking.seeds is None
+    new_text = update_case_text(case_path.read_text(encoding="utf-8"), "seeds.csv" if add_seeds else None, keys)
+    with atomic_write(case_path) as f:
+        f.write(new_text)
+    load_case(case_path)   # the written case still loads
+    return SeedRun(results, Path(seeds_path), report_path, pictures, keys, add_seeds)
