@@ -7,7 +7,8 @@ from __future__ import annotations
 def cmd_seed(args):
     from mdh_core.track.seed_outputs import seed_command
 
-    run = seed_command(args.case, frame=args.frame, hints_path=args.hints)
+    run = seed_command(args.case, frame=args.frame, hints_path=args.hints,
+                       corner_half_window_px=args.chessboard_window)
     for s in run.cameras:
         rms = ", ".join(f"{o} {r:.3f} px ({s.pose_source[o]})" for o, r in s.rms_px.items())
         line = f"{s.camera}: {len(s.identified)} targets identified, {len(s.not_found)} predicted but not found"
@@ -31,4 +32,7 @@ def add_seed_parser(sub):
     s.add_argument("--frame", type=int, default=0, help="frame number (default 0)")
     s.add_argument("--hints", default=None, help="clicks CSV camera,target,u,v (px); >= 4 per camera for the car "
                                                  "(unless its calibration has T_car_from_cam) and per body")
+    s.add_argument("--chessboard-window", type=int, default=None, metavar="HALF_PX",
+                   help="the targets are chessboard X-corners: measure them with OpenCV cornerSubPix, "
+                        "this half window in px (5: 11x11)")
     s.set_defaults(func=cmd_seed)

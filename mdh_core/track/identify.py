@@ -55,6 +55,70 @@ OUTLIER_PX = 1.5
 DUPLICATE_PX = 2.0
 #: A target is predicted in view when its projection lies this far inside the image, px.
 BORDER_MARGIN_PX = 3.0
+#: Chessboard X-corners (``corner_half_window_px``): OpenCV ``cornerSubPix`` stops after this
+#: many iterations or a step below this, px (as in OpenCV's calibration samples).
+CORNER_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.01)
+
+
+@dataclass(frozen=True)
+class _Measured:
+    """A measurement: ``seed`` (u, v px, quality) and ``model`` (kind, polarity, radius_px)."""
+
+    seed: object
+    model: object
+
+
+@dataclass(frozen=True)
+class _Point:
+    u: float
+    v: float
+    quality: float
+
+
+@dataclass(frozen=True)
+class _Shape:
+    kind: str
+    polarity: str
+    radius_px: float
+
+
+def measure_x_corner(image, uv_px, half_window_px=5, search_radius_px=4.0):
+    """A chessboard X-corner near ``uv_px``: OpenCV ``cornerSubPix`` and a point-symmetry quality.
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w)
+        Grey image.
+    uv_px : (float, float)
+        Predicted corner, px.
+    half_window_px : int
+        ``cornerSubPix`` half window, px (5: an 11 x 11 window).
+    search_radius_px : float
+        The corner must end within this distance of ``uv_px``, px.
+
+    Returns
+    -------
+    (u, v, quality) or None
+        Corner, px; quality = NCC of the window around it with the window turned by 180 deg
+        (1 for an X-corner, -1 for a straight edge, ~0 for texture), clipped to [0, 1]. None when
+        the corner leaves the search radius or the window the image.
+    """
+    img = np.ascontiguousarray(image, dtype=np.float32)
+    h, w = img.shape[:2]
+    hw = int(half_window_px)
+    u0, v0 = float(uv_px[0]), float(uv_px[1])
+    if not (hw + 1 <= u0 <= w - hw - 2 and hw + 1 <= v0 <= h - hw - 2):
+        return None
+    c = cv2.cornerSubPix(img, np.array([[[u0, v0]]], np.float32), (hw, hw), (-1, -1), CORNER_CRITERIA)
+    u, v = (float(x) for x in c.reshape(2))
+    if not (math.hypot(u - u0, v - v0) <= search_radius_px and hw + 1 <= u <= w - hw - 2 and hw + 1 <= v <= h - hw - 2):
+        return None
+    patch = cv2.getRectSubPix(img, (2 * hw + 1, 2 * hw + 1), (u, v)).astype(float)
+    a = patch - patch.mean()
+    b = a[::-1, ::-1]
+    den = math.sqrt(float((a * a).sum() * (b * b).sum()))
+    q = float((a * b).sum() / den) if den > 0 else 0.0
+    return u, v, max(0.0, q)
 
 
 @dataclass(frozen=True)
@@ -234,8 +298,13 @@ def robust_pose(T_init, ids, pts_mm, uv_px, K, dist):
     return None, []
 
 
-def _measure(image, tid, frame, uv_pred, algorithm, topts, radius_px, where, owner):
+def _measure(image, tid, frame, uv_pred, algorithm, topts, radius_px, where, owner, corner_half_window_px=None):
     """Measure target ``tid`` near ``uv_pred``: (Detection, model) or None when not confident."""
+    if corner_half_window_px is not None:
+        m = measure_x_corner(image, uv_pred, corner_half_window_px, radius_px)
+        if m is None or not m[2] >= max(CONFIDENT_QUALITY, topts.min_quality):
+            return None
+        return _Measured(_Point(*m), _Shape("quadrant", "dark", float(corner_half_window_px)))
     try:
         st = seed_target(image, tid, frame, uv_pred, algorithm, replace(topts, seed_search_radius_px=radius_px),
                          where, owner)
@@ -246,7 +315,7 @@ def _measure(image, tid, frame, uv_pred, algorithm, topts, radius_px, where, own
     return st
 
 
-def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts):
+def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, corner_half_window_px=None):
     """Predict, measure and re-solve the targets of one owner in one camera (fills ``seeding``)."""
     K, dist = cam.K, cam.dist
     w, h = cam.image_size
@@ -266,10 +335,11 @@ def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts):
                     and BORDER_MARGIN_PX <= v <= h - 1 - BORDER_MARGIN_PX):
                 continue
             topts = fixed.get(tid) or opts.for_target(tid)
-            st = _measure(image, tid, seeding.frame, (u, v), algorithm, topts, search_px, where, owner)
+            st = _measure(image, tid, seeding.frame, (u, v), algorithm, topts, search_px, where, owner,
+                          corner_half_window_px)
             if st is not None:
                 measured[tid] = st
-                if rnd == 0:     # the shape measured once is kept for the next round (speed, stability)
+                if rnd == 0 and corner_half_window_px is None:     # the shape measured once is kept for the next round (speed, stability)
                     m = st.model
                     fixed[tid] = replace(topts, target_kind=m.kind, polarity=m.polarity, target_radius_px=m.radius_px)
         measured = _drop_duplicates(measured)
@@ -319,7 +389,8 @@ def _drop_duplicates(measured):
     return {t: s for t, s in measured.items() if t not in bad}
 
 
-def identify_camera(case, cam_id, image, frame=0, hints=None, options=None, algorithm=None):
+def identify_camera(case, cam_id, image, frame=0, hints=None, options=None, algorithm=None,
+                    corner_half_window_px=None):
     """Identify the car's and the bodies' targets in one camera image.
 
     Parameters
@@ -335,6 +406,11 @@ def identify_camera(case, cam_id, image, frame=0, hints=None, options=None, algo
         Default: the case's ``[tracking]`` options.
     algorithm : str, optional
         Default: the case's tracking algorithm.
+    corner_half_window_px : int, optional
+        Measure every target as a chessboard X-corner (:func:`measure_x_corner`, OpenCV
+        ``cornerSubPix`` with this half window, px) instead of the tracker's detector: a
+        chessboard corner is not a quadrant target on a light carrier (the squares continue
+        past its disc), the tracker's detectors miss or bias it.
 
     Returns
     -------
@@ -363,5 +439,5 @@ def identify_camera(case, cam_id, image, frame=0, hints=None, options=None, algo
                 why += " (and no T_car_from_cam in the calibration)"
             seeding.not_identified[owner] = why
             continue
-        _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts)
+        _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, corner_half_window_px)
     return seeding

@@ -198,7 +198,7 @@ def _write_png(path, bgr):
         f.write(buf.tobytes())
 
 
-def seed_command(case_path, frame=0, hints_path=None):
+def seed_command(case_path, frame=0, hints_path=None, corner_half_window_px=None):
     """``mdh seed``: identify every camera's targets in ``frame`` and write the outputs.
 
     Parameters
@@ -209,6 +209,8 @@ def seed_command(case_path, frame=0, hints_path=None):
         Frame number (from 0).
     hints_path : path-like, optional
         Clicks ``camera,target,u,v`` (px).
+    corner_half_window_px : int, optional
+        Measure the targets as chessboard X-corners (see ``identify_camera``), half window px.
 
     Returns
     -------
@@ -241,7 +243,8 @@ def seed_command(case_path, frame=0, hints_path=None):
             reader.close()
     sizes = {c: (im.shape[1], im.shape[0]) for c, im in images.items()}
     hints = read_hints(hints_path, case, sizes) if hints_path is not None else {}
-    results = [identify_camera(case, c, images[c], frame, hints.get(c), opts) for c in case.cameras]
+    results = [identify_camera(case, c, images[c], frame, hints.get(c), opts,
+                               corner_half_window_px=corner_half_window_px) for c in case.cameras]
     folder = case_path.parent
     pictures = []
     for s in results:
