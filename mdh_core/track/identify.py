@@ -304,7 +304,7 @@ def _measure(image, tid, frame, uv_pred, algorithm, topts, radius_px, where, own
         m = measure_x_corner(image, uv_pred, corner_half_window_px, radius_px)
         if m is None or not m[2] >= max(CONFIDENT_QUALITY, topts.min_quality):
             return None
-        return _Measured(_Point(*m), _Shape("quadrant", "dark", float(corner_half_window_px)))
+        return _Measured(_Point(*m), _Shape("x_corner", "dark", float(corner_half_window_px)))
     try:
         st = seed_target(image, tid, frame, uv_pred, algorithm, replace(topts, seed_search_radius_px=radius_px),
                          where, owner)

@@ -10,7 +10,8 @@ beside the case file:
 - per target, into ``[tracking.targets.<id>]``: the measured ``target_kind`` and ``polarity`` when
   every camera agrees, and ``target_radius_px`` when the cameras' radii agree within
   :data:`RADIUS_AGREEMENT` (the case format has no per-camera option: otherwise the radius is
-  left to the tracker, which measures it per camera from the seed). Keys the case gives are kept;
+  left to the tracker, which measures it per camera from the seed); nothing for chessboard corners
+  (``corner_half_window_px``). Keys the case gives are kept;
   the rest of the case file is kept as it is;
 - ``seeds_<camera>.png``: the frame, each identified target (green: id and residual px), each
   target predicted in view but not found (red), the hints (yellow);
@@ -256,7 +257,8 @@ def seed_command(case_path, frame=0, hints_path=None, corner_half_window_px=None
               "cameras": {s.camera: seeding_report(s) for s in results}}
     failed = [s for s in results if not s.oriented]
     seeds_path = case.tracking.seeds or folder / "seeds.csv"
-    keys = {} if failed else _case_keys(case, results)
+    # chessboard X-corners are measured by cornerSubPix, not as tracker targets: no kind/radius to write
+    keys = {} if failed or corner_half_window_px is not None else _case_keys(case, results)
     report["case_keys_added"] = keys
     with atomic_write(report_path) as f:
         json.dump(report, f, indent=2)
