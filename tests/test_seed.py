@@ -184,6 +184,17 @@ def test_error_camera_not_oriented(err_case, capsys):
     assert (err_case / "seeds.csv").read_text() == seeds_before     # left unchanged
 
 
+def test_error_too_few_targets_measured(err_case, capsys):
+    """4 car hints orient cam_1, but its frame is blank: nothing measured, one line naming the count."""
+    frame0 = err_case / "video" / "cam_1" / "frame_000000.png"
+    img = cv2.imread(str(frame0), cv2.IMREAD_UNCHANGED)
+    cv2.imwrite(str(frame0), np.full_like(img, 128))
+    msg = _one_line_error(capsys, ["seed", str(err_case / "case.toml"), "--hints", str(err_case / "hints.csv")])
+    assert msg.startswith("mdh: error: cam_1: 0 car targets identified, 4 needed; see ") and msg.endswith("seeds_cam_1.png")
+    rep = json.loads((err_case / "seed_report.json").read_text())
+    assert rep["cameras"]["cam_0"]["oriented"] and not rep["cameras"]["cam_1"]["oriented"]
+
+
 @pytest.mark.parametrize("row, expect", [
     ("cam_0,NOPE,100,100", "unknown target 'NOPE'"),
     ("cam_0,C01,1030,100", "outside the 1024x1024 image"),
