@@ -231,6 +231,8 @@ def build_parser(verb=None):
     add_batch_parser(sub)
     from mdh_core.cli.seed import add_seed_parser
     add_seed_parser(sub)
+    from mdh_core.cli.init import add_init_parser
+    add_init_parser(sub)
     return p
 
 

@@ -9,6 +9,12 @@ def cmd_seed(args):
 
     run = seed_command(args.case, frame=args.frame, hints_path=args.hints,
                        corner_half_window_px=args.chessboard_window)
+    print_seed_run(run)
+    return 0
+
+
+def print_seed_run(run):
+    """Print what a :class:`mdh_core.track.seed_outputs.SeedRun` did (also used by ``mdh init``)."""
     for s in run.cameras:
         rms = ", ".join(f"{o} {r:.3f} px ({s.pose_source[o]})" for o, r in s.rms_px.items())
         line = f"{s.camera}: {len(s.identified)} targets identified, {len(s.not_found)} predicted but not found"
@@ -21,7 +27,6 @@ def cmd_seed(args):
     added = " (added to [tracking])" if run.seeds_added_to_case else ""
     print(f"wrote {run.seeds_path}{added}, {run.report_path}, {', '.join(p.name for p in run.pictures)}; "
           f"{n_keys} per-target keys added to the case")
-    return 0
 
 
 def add_seed_parser(sub):
