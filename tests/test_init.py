@@ -111,6 +111,13 @@ def test_init_without_hints_names_the_car_targets(src, tmp_path, capsys):
     assert "head: not identified (0 hints, 4 needed)" in capsys.readouterr().out
     err = _seed_errors(src, out / "seeds.csv", owners=("C",))
     assert max(err.values()) < SEED_TOL_PX, err
+    # the same seeding as mdh seed: init --no-seed, then mdh seed, gives the same seeds and case
+    other = tmp_path / "other"
+    assert main(_argv(src, other, extra=["--no-seed"])) == 0
+    assert not (other / "seeds.csv").exists()
+    assert main(["seed", str(other / "case.toml")]) == 0
+    assert (other / "seeds.csv").read_text() == (out / "seeds.csv").read_text()
+    assert (other / "case.toml").read_text() == (out / "case.toml").read_text()
 
 
 def test_init_no_seed_writes_only_the_case(src, tmp_path):
@@ -181,6 +188,9 @@ def test_fps_from_headers_and_disagreement(src, tmp_path, capsys):
     assert main(argv(a, a)) == 0
     assert load_case(out / "case.toml").fps == 1000.0
     assert "fps 1000 from the header of cam_0" in capsys.readouterr().out
+    # --fps overrides disagreeing headers, with a warning naming them
+    assert main(argv(a, b, ["--fps", "1000", "--force"])) == 0
+    assert "overrides the header frame rate of cam_1 (500)" in capsys.readouterr().err
 
 
 def test_error_existing_case_and_force(src, tmp_path, capsys):

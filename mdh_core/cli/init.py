@@ -35,7 +35,7 @@ def cmd_init(args):
                     hints_path=args.hints, seed=not args.no_seed, frame=args.frame,
                     corner_half_window_px=args.chessboard_window, force=args.force)
     for cam, h in run.headers.items():
-        print(f"{cam}: {h.width_px} x {h.height_px} px, {h.n_frames} frames, "
+        print(f"{cam}: {h.width_px} x {h.height_px} px, {h.n_frames} frame(s), "
               f"{'no fps in header' if h.fps is None else f'{h.fps:g} frames/s'} ({h.path})")
     targets = ", ".join(f"{o} {n}" for o, n in run.n_targets.items())
     print(f"wrote {run.case_path} (fps {run.fps:g} from the {run.fps_source}; targets: {targets}; "
