@@ -147,13 +147,30 @@ def test_car_oriented_from_calibration_without_car_hints(tmp_path):
     _check_seeds_against_truth(tmp_path, tmp_path / "seeds.csv")
 
 
-def test_head_without_hints_is_reported(tmp_path):
+def test_head_with_two_hints_is_found_by_the_search(tmp_path):
+    """Two head hints (< 4): the head's pose comes from the hint-free search, the hints agree with it."""
     make_case(SynthSpec(video=True, n_frames=2, n_cameras=1), tmp_path)
     _write_hints(tmp_path / "hints.csv", read_tracks(tmp_path / "truth" / "tracks.csv"), ("cam_0",), n_head=2)
     run = seed_command(tmp_path / "case.toml", hints_path=tmp_path / "hints.csv")
     s = run.cameras[0]
-    assert s.oriented and "head" in s.not_identified and "2 hints, 4 needed" in s.not_identified["head"]
-    assert not any(t.startswith("H") for t in s.identified) and len(s.identified) >= 10
+    assert s.pose_source == {"car": "hints", "head": "search"} and not s.not_identified
+    _check_seeds_against_truth(tmp_path, tmp_path / "seeds.csv")
+
+
+def test_head_hint_contradicting_the_search_is_reported(tmp_path):
+    """A head hint 30 px off the searched pose: the head is not identified, the report says which hint."""
+    make_case(SynthSpec(video=True, n_frames=2, n_cameras=1), tmp_path)
+    truth = read_tracks(tmp_path / "truth" / "tracks.csv")
+    _write_hints(tmp_path / "hints.csv", truth, ("cam_0",), n_head=2)
+    lines = (tmp_path / "hints.csv").read_text().splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.startswith("cam_0,H"))
+    c, t, u, v = lines[i].split(",")
+    lines[i] = f"{c},{t},{float(u) + 30.0:.3f},{v}"
+    (tmp_path / "hints.csv").write_text("\n".join(lines) + "\n")
+    run = seed_command(tmp_path / "case.toml", hints_path=tmp_path / "hints.csv")
+    s = run.cameras[0]
+    assert s.oriented and f"hint {t} lies" in s.not_identified["head"]
+    assert not any(k.startswith("H") for k in s.identified) and len(s.identified) >= 10
 
 
 # ----------------------------------------------------------------------------- errors
@@ -172,14 +189,23 @@ def _one_line_error(capsys, argv):
 
 
 def test_error_camera_not_oriented(err_case, capsys):
+    """3 car hints in cam_1 (< 4), no T_car_from_cam, and cam_1's frame shows only 3 targets: the
+    pose search cannot orient it; one line naming the counts."""
     truth = read_tracks(err_case / "truth" / "tracks.csv")
     _write_hints(err_case / "h3.csv", truth, ("cam_0", "cam_1"), n_car=4)
     lines = (err_case / "h3.csv").read_text().splitlines()
     cam1_car = [ln for ln in lines if ln.startswith("cam_1,C")]
     (err_case / "h3.csv").write_text("\n".join(ln for ln in lines if ln != cam1_car[0]) + "\n")
+    frame0 = err_case / "video" / "cam_1" / "frame_000000.png"
+    img = cv2.imread(str(frame0), cv2.IMREAD_UNCHANGED)
+    keep = np.zeros(img.shape, bool)
+    for ln in cam1_car[1:]:                        # keep the 3 hinted targets, blank the rest
+        u, v = (int(round(float(x))) for x in ln.split(",")[2:])
+        keep[max(0, v - 20):v + 21, max(0, u - 20):u + 21] = True
+    cv2.imwrite(str(frame0), np.where(keep, img, np.median(img)).astype(img.dtype))
     seeds_before = (err_case / "seeds.csv").read_text()
     msg = _one_line_error(capsys, ["seed", str(err_case / "case.toml"), "--hints", str(err_case / "h3.csv")])
-    assert "cam_1: 3 hints, 4 needed" in msg and "seeds_cam_1.png" in msg
+    assert "cam_1: 0 car targets identified, 4 needed; 3 candidates unmatched" in msg and "seeds_cam_1.png" in msg
     assert (err_case / "seeds_cam_1.png").exists()
     assert (err_case / "seeds.csv").read_text() == seeds_before     # left unchanged
 

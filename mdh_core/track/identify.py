@@ -33,7 +33,9 @@ from mdh_core.errors import MdhInputError
 from mdh_core.geometry.camera import project_points
 from mdh_core.geometry.transforms import apply_transform, invert_transform, transform_from
 from mdh_core.io.tables import _read_rows, _floats, _strings
+from mdh_core.track.candidates import find_candidates
 from mdh_core.track.options import resolve_options
+from mdh_core.track.pose_search import search_pose
 from mdh_core.track.seeding import seed_target
 
 #: Hints (clicks) of an owner's targets needed to orient it in a camera (PnP).
@@ -55,6 +57,14 @@ OUTLIER_PX = 1.5
 DUPLICATE_PX = 2.0
 #: A target is predicted in view when its projection lies this far inside the image, px.
 BORDER_MARGIN_PX = 3.0
+#: Without hints or a calibrated pose, a few hints (1-3) must agree with the searched pose this
+#: well, px (clicks are ~1 px off, the searched pose is refined on its inliers).
+HINT_AGREEMENT_PX = 5.0
+#: Hint-free pose search: inlier distance for the car's and for a body's targets, px. A body's
+#: targets lie close together (a head's within ~100 px), where 3 px let poses that assign
+#: differently gather 6-7 inliers; the candidates are within ~0.4 px of the targets.
+SEARCH_INLIER_PX = 3.0
+BODY_SEARCH_INLIER_PX = 1.5
 #: Chessboard X-corners (``corner_half_window_px``): OpenCV ``cornerSubPix`` stops after this
 #: many iterations or a step below this, px (as in OpenCV's calibration samples).
 CORNER_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.01)
@@ -175,7 +185,9 @@ class CameraSeeding:
     rms_px : dict owner -> float
         RMS reprojection residual of the owner's identified targets, px.
     pose_source : dict owner -> str
-        ``"hints"`` or ``"calibration"``.
+        ``"hints"``, ``"calibration"`` or ``"search"`` (hint-free pose search).
+    candidates : list of Candidate
+        The whole-frame candidates, when the pose search ran (else empty).
     """
 
     camera: str
@@ -188,6 +200,7 @@ class CameraSeeding:
     T_cam_from_owner: dict = field(default_factory=dict)
     rms_px: dict = field(default_factory=dict)
     pose_source: dict = field(default_factory=dict)
+    candidates: list = field(default_factory=list)
 
     @property
     def oriented(self):
@@ -433,6 +446,12 @@ def identify_camera(case, cam_id, image, frame=0, hints=None, options=None, algo
             source = "hints"
         elif owner == "car" and cam.T_car_from_cam is not None:
             T0, source = invert_transform(np.asarray(cam.T_car_from_cam, dtype=float)), "calibration"
+        elif corner_half_window_px is None and (owner == "car" or seeding.oriented):
+            T0, why = _search_owner_pose(seeding, owner, points, cam, {t: hints[t] for t in hinted})
+            if T0 is None:
+                seeding.not_identified[owner] = why
+                continue
+            source = "search"
         if T0 is None:
             why = f"{len(hinted)} hints, {MIN_HINTS} needed"
             if owner == "car":
@@ -441,3 +460,34 @@ def identify_camera(case, cam_id, image, frame=0, hints=None, options=None, algo
             continue
         _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, corner_half_window_px)
     return seeding
+
+
+def _search_owner_pose(seeding, owner, points, cam, hints):
+    """An owner's pose by the hint-free search: (T_cam_from_owner, "") or (None, why).
+
+    The candidates within :data:`DUPLICATE_PX` of a target already identified (the car's, for a
+    body) are left out.
+    """
+    if not seeding.candidates:
+        seeding.candidates = find_candidates(seeding.image)
+    taken = np.array([t.uv_px for t in seeding.identified.values()], dtype=float).reshape(-1, 2)
+    cands = [c for c in seeding.candidates
+             if not len(taken) or np.min(np.hypot(taken[:, 0] - c.u, taken[:, 1] - c.v)) >= DUPLICATE_PX]
+    uv = np.array([(c.u, c.v) for c in cands], dtype=float).reshape(-1, 2)
+    pts = np.asarray(points.xyz_mm, dtype=float)
+    res = search_pose(uv, pts, cam.K, cam.dist, cam.image_size,
+                      inlier_px=SEARCH_INLIER_PX if owner == "car" else BODY_SEARCH_INLIER_PX)
+    n_unmatched = len(cands) - len(res.assignment)
+    if res.T_cam_from_car is None:
+        pose = "T_car_from_cam" if owner == "car" else f"{MIN_HINTS} hints"
+        return None, (f"{res.n_inliers} {owner} targets identified, {MIN_MEASURED} needed; {n_unmatched} candidates "
+                      f"unmatched (no hints, no {pose}; pose search: {res.why})")
+    sel = sorted(res.assignment)
+    T = pnp_pose(pts[sel], uv[[res.assignment[i] for i in sel]], cam.K, cam.dist, res.T_cam_from_car)
+    ids = list(points.ids)
+    for t, (u, v) in hints.items():
+        p = _project(T, pts[ids.index(t)][None], cam.K, cam.dist)[0][0]
+        if math.hypot(p[0] - u, p[1] - v) > HINT_AGREEMENT_PX:
+            return None, (f"{res.n_inliers} {owner} targets identified by the pose search, but hint {t} lies "
+                          f"{math.hypot(p[0] - u, p[1] - v):.1f} px from its prediction; {MIN_HINTS} hints needed")
+    return T, ""

@@ -1,0 +1,264 @@
+"""Hint-free orientation of the car in a camera: robust pose search over candidates and the CMM list.
+
+Given the candidates of a frame (:func:`mdh_core.track.candidates.find_candidates`), the car's
+targets (CMM, mm) and the camera's intrinsics, every correspondence of three well spread
+candidates (:data:`BASE_CANDIDATES` chosen by farthest-point sampling, so that a cluster such as
+the head's targets gives few) with three car targets gives up to four poses (P3P, Grunert's
+quartic solved for all hypotheses at once as companion-matrix eigenvalues; the pose of each
+solution by Kabsch). Each pose is scored by its inliers: car targets in front of the camera whose
+projection lies within :data:`INLIER_PX` of a candidate (looked up in a label image of
+the candidates, undistorted). The best pose wins unless a pose with a conflicting assignment has
+nearly as many inliers (:data:`AMBIGUITY_MARGIN`) or it has fewer than :data:`MIN_INLIERS`.
+
+Frames: ``T_cam_from_car`` maps car mm to camera mm (x right, y down, z forward).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import combinations, permutations
+
+import cv2
+import numpy as np
+
+#: Candidates used to form the three-point hypotheses (the rest only score them).
+BASE_CANDIDATES = 10
+#: A car target whose projection lies this close to a candidate is an inlier, px.
+INLIER_PX = 3.0
+#: A pose needs this many inliers (3 of them are its own hypothesis).
+MIN_INLIERS = 6
+#: The best pose must have this many more inliers than any pose that assigns differently.
+AMBIGUITY_MARGIN = 2
+#: Hypotheses whose image triangle is smaller than this (any side), px, are skipped.
+MIN_BASE_SIDE_PX = 20.0
+#: Hypotheses processed per batch (memory); the search stops after a batch once the best pose has
+#: been found, without a rival within AMBIGUITY_MARGIN, from this many different candidate triples.
+BATCH = 20000
+CONFIRMATIONS = 3
+
+
+def _conflicts(a, b):
+    """True when two assignments (candidate index per target, -1 none) disagree on a target or candidate."""
+    seen = {}
+    for i, (x, y) in enumerate(zip(a, b)):
+        if x >= 0 and y >= 0 and x != y:
+            return True
+        if x >= 0:
+            seen[x] = i
+    return any(y >= 0 and y in seen and seen[y] != i for i, y in enumerate(b))
+
+
+@dataclass
+class PoseSearchResult:
+    """Outcome of :func:`search_pose`.
+
+    Attributes
+    ----------
+    T_cam_from_car : ndarray (4, 4) or None
+        Best pose (camera mm from car mm); None when none is accepted.
+    assignment : dict target -> candidate index
+        The best pose's inliers.
+    n_inliers, n_second : int
+        Inliers of the best pose and of the best pose that assigns differently.
+    n_hypotheses : int
+        Three-point hypotheses tried.
+    why : str
+        Empty when accepted, else why not.
+    """
+
+    T_cam_from_car: np.ndarray | None
+    assignment: dict
+    n_inliers: int
+    n_second: int
+    n_hypotheses: int
+    why: str
+
+
+def _farthest_points(xy, k):
+    """Indices of ``k`` points of ``xy`` (N, 2) by farthest-point sampling from point 0."""
+    n = len(xy)
+    if n <= k:
+        return list(range(n))
+    chosen = [0]
+    d = np.linalg.norm(xy - xy[0], axis=1)
+    while len(chosen) < k:
+        i = int(np.argmax(d))
+        chosen.append(i)
+        d = np.minimum(d, np.linalg.norm(xy - xy[i], axis=1))
+    return chosen
+
+
+def p3p_grunert(bearings, points):
+    """All P3P solutions of many hypotheses at once (Grunert 1841, as in Haralick et al. 1994).
+
+    Parameters
+    ----------
+    bearings : ndarray, shape (N, 3, 3)
+        Unit viewing rays of the three image points per hypothesis (camera frame).
+    points : ndarray, shape (N, 3, 3)
+        The three object points per hypothesis, mm (object frame).
+
+    Returns
+    -------
+    R : ndarray, shape (K, 3, 3)
+    t : ndarray, shape (K, 3)
+        ``x_cam = R @ x_obj + t`` (mm) for each real solution with positive depths.
+    hyp : ndarray, shape (K,) int
+        The hypothesis each solution belongs to.
+    """
+    j1, j2, j3 = bearings[:, 0], bearings[:, 1], bearings[:, 2]
+    P1, P2, P3 = points[:, 0], points[:, 1], points[:, 2]
+    ca = np.einsum("ij,ij->i", j2, j3)
+    cb = np.einsum("ij,ij->i", j1, j3)
+    cg = np.einsum("ij,ij->i", j1, j2)
+    a2 = np.sum((P2 - P3) ** 2, axis=1)
+    b2 = np.sum((P1 - P3) ** 2, axis=1)
+    c2 = np.sum((P1 - P2) ** 2, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        amc = (a2 - c2) / b2
+        apc = (a2 + c2) / b2
+        A4 = (amc - 1) ** 2 - 4 * c2 / b2 * ca ** 2
+        A3 = 4 * (amc * (1 - amc) * cb - (1 - apc) * ca * cg + 2 * c2 / b2 * ca ** 2 * cb)
+        A2 = 2 * (amc ** 2 - 1 + 2 * amc ** 2 * cb ** 2 + 2 * (b2 - c2) / b2 * ca ** 2
+                  - 4 * apc * ca * cb * cg + 2 * (b2 - a2) / b2 * cg ** 2)
+        A1 = 4 * (-amc * (1 + amc) * cb + 2 * a2 / b2 * cg ** 2 * cb - (1 - apc) * ca * cg)
+        A0 = (1 + amc) ** 2 - 4 * a2 / b2 * cg ** 2
+        n = len(A4)
+        ok = np.isfinite(A4) & (np.abs(A4) > 1e-12)
+        comp = np.zeros((n, 4, 4))
+        comp[:, 0, :] = -np.stack([A3, A2, A1, A0], axis=1) / np.where(ok, A4, 1.0)[:, None]
+        comp[:, 1, 0] = comp[:, 2, 1] = comp[:, 3, 2] = 1.0
+        comp[~ok] = 0.0
+        roots = np.linalg.eigvals(comp)                     # (n, 4)
+        real = ok[:, None] & (np.abs(roots.imag) < 1e-6 * np.maximum(1.0, np.abs(roots.real)))
+        v = roots.real
+        hyp = np.broadcast_to(np.arange(n)[:, None], v.shape)[real]
+        v = v[real]
+        amc_, ca_, cb_, cg_, c2_ = amc[hyp], ca[hyp], cb[hyp], cg[hyp], c2[hyp]
+        u = ((-1 + amc_) * v ** 2 - 2 * amc_ * cb_ * v + 1 + amc_) / (2 * (cg_ - v * ca_))
+        s1sq = c2_ / (1 + u ** 2 - 2 * u * cg_)
+        good = np.isfinite(u) & (s1sq > 0) & (u > 0) & (v > 0)
+    hyp, u, v, s1 = hyp[good], u[good], v[good], np.sqrt(s1sq[good])
+    Xc = np.stack([s1[:, None] * bearings[hyp, 0], (u * s1)[:, None] * bearings[hyp, 1],
+                   (v * s1)[:, None] * bearings[hyp, 2]], axis=1)        # (K, 3, 3) camera mm
+    Xo = points[hyp]
+    mc, mo = Xc.mean(axis=1), Xo.mean(axis=1)
+    H = np.einsum("kia,kib->kab", Xo - mo[:, None], Xc - mc[:, None])
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.einsum("kab,kbc->kac", U, Vt)))
+    D = np.zeros_like(H)
+    D[:, 0, 0] = D[:, 1, 1] = 1.0
+    D[:, 2, 2] = d
+    R = np.einsum("kba,kbc,kdc->kad", Vt, D, U)                    # V D U^T
+    t = mc - np.einsum("kab,kb->ka", R, mo)
+    return R, t, hyp
+
+
+def _undistort(uv_px, K, dist):
+    """Normalised image coordinates (N, 2) of pixel points (N, 2)."""
+    p = np.asarray(uv_px, dtype=np.float64).reshape(-1, 1, 2)
+    return cv2.undistortPoints(p, np.asarray(K, float), np.asarray(dist, float)).reshape(-1, 2)
+
+
+def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX,
+                base_candidates=BASE_CANDIDATES):
+    """Best ``T_cam_from_car`` from candidates and car targets without any correspondence given.
+
+    Parameters
+    ----------
+    cand_uv_px : ndarray, shape (N, 2)
+        Candidates, px, best first (the first ``base_candidates`` spread ones form hypotheses).
+    targets_mm : ndarray, shape (M, 3)
+        Car targets (CMM), car frame, mm.
+    K : ndarray (3, 3)
+    dist : sequence of float
+        OpenCV distortion coefficients.
+    image_size : (int, int)
+        (width, height) px.
+    inlier_px : float
+        Inlier distance, px (on the undistorted image).
+    base_candidates : int
+
+    Returns
+    -------
+    PoseSearchResult
+    """
+    cand = np.asarray(cand_uv_px, dtype=float).reshape(-1, 2)
+    tgt = np.asarray(targets_mm, dtype=float).reshape(-1, 3)
+    K = np.asarray(K, dtype=float)
+    n_c, n_t = len(cand), len(tgt)
+    if n_c < 3 or n_t < 3:
+        return PoseSearchResult(None, {}, 0, 0, 0, f"{n_c} candidates and {n_t} car targets, 3 of each needed")
+    xn = _undistort(cand, K, dist)
+    f = float(np.sqrt(K[0, 0] * K[1, 1]))
+    ideal = xn * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    # label image of the candidates (undistorted px), margin for undistortion
+    w, h = image_size
+    pad = int(max(w, h) * 0.25)
+    lab = np.full((h + 2 * pad, w + 2 * pad), -1, np.int32)
+    for i in range(n_c - 1, -1, -1):          # weakest first, so the best candidate wins overlaps
+        cv2.circle(lab, (int(round((ideal[i, 0] + pad) * 16)), int(round((ideal[i, 1] + pad) * 16))),
+                   int(round(inlier_px * 16)), int(i), -1, cv2.LINE_8, 4)
+    bear = np.concatenate([xn, np.ones((n_c, 1))], axis=1)
+    bear /= np.linalg.norm(bear, axis=1, keepdims=True)
+    base = _farthest_points(cand[: max(base_candidates * 2, base_candidates)], base_candidates)
+    ctrip = [c for c in combinations(base, 3)
+             if min(np.linalg.norm(cand[c[0]] - cand[c[1]]), np.linalg.norm(cand[c[1]] - cand[c[2]]),
+                    np.linalg.norm(cand[c[0]] - cand[c[2]])) >= MIN_BASE_SIDE_PX]
+    ttrip = np.array(list(permutations(range(n_t), 3)), dtype=np.int64)
+    if not ctrip or not len(ttrip):
+        return PoseSearchResult(None, {}, 0, 0, 0, "no well spread triple of candidates")
+    d1 = [cand[c[1]] - cand[c[0]] for c in ctrip]
+    d2 = [cand[c[2]] - cand[c[0]] for c in ctrip]
+    area = [abs(a[0] * b[1] - a[1] * b[0]) for a, b in zip(d1, d2)]
+    ctrip = np.array(ctrip, dtype=np.int64)[np.argsort(area)[::-1]]      # large triangles first
+    K_ = K[:2, :2].diagonal()
+    best = []                  # (n_inliers, assignment per target (-1 none), R, t, candidate triple index)
+    n_h = 0
+    per_batch = max(1, BATCH // len(ttrip))
+    n1 = 0
+    for s in range(0, len(ctrip), per_batch):
+        ci = np.arange(s, min(s + per_batch, len(ctrip)))
+        hc = np.repeat(ctrip[ci], len(ttrip), axis=0)
+        hci = np.repeat(ci, len(ttrip))
+        ht = np.tile(ttrip, (len(ci), 1))
+        n_h += len(hc)
+        R, t, hyp = p3p_grunert(bear[hc], tgt[ht])
+        if len(R):
+            pc = np.einsum("kab,mb->kma", R, tgt) + t[:, None, :]          # (K, M, 3)
+            z = pc[..., 2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                uu = pc[..., 0] / z * K_[0] + K[0, 2] + pad
+                vv = pc[..., 1] / z * K_[1] + K[1, 2] + pad
+            inside = (z > 0) & (uu >= 0) & (uu < lab.shape[1] - 1) & (vv >= 0) & (vv < lab.shape[0] - 1)
+            iu = np.where(inside, uu, 0).astype(np.int64)
+            iv = np.where(inside, vv, 0).astype(np.int64)
+            a = np.where(inside, lab[iv, iu], -1)                          # (K, M) candidate per target
+            n_in = (a >= 0).sum(axis=1)
+            for k in np.nonzero(n_in >= MIN_INLIERS)[0]:
+                best.append((int(n_in[k]), tuple(int(x) for x in a[k]), R[k], t[k], int(hci[hyp[k]])))
+        if best:
+            best.sort(key=lambda b: -b[0])
+            n1, a1 = best[0][0], best[0][1]
+            confirmed = {b[4] for b in best if b[0] >= max(MIN_INLIERS, n1 - AMBIGUITY_MARGIN) and not _conflicts(a1, b[1])}
+            rivals = [b for b in best if _conflicts(a1, b[1])]
+            if len(confirmed) >= CONFIRMATIONS and not any(b[0] > n1 - AMBIGUITY_MARGIN for b in rivals):
+                break
+    if not best:
+        return PoseSearchResult(None, {}, 0, 0, n_h, f"no pose with {MIN_INLIERS} inliers")
+    n1, a1, R1, t1, _ = best[0]
+    n2 = max((b[0] for b in best[1:] if _conflicts(a1, b[1])), default=0)
+    # one candidate serving two targets counts once
+    used = {}
+    for i, x in enumerate(a1):
+        if x >= 0:
+            used.setdefault(x, []).append(i)
+    assignment = {i: x for x, ii in used.items() if len(ii) == 1 for i in ii}
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R1, t1
+    why = ""
+    if len(assignment) < MIN_INLIERS:
+        why = f"best pose has {len(assignment)} inliers, {MIN_INLIERS} needed"
+    elif n2 > len(assignment) - AMBIGUITY_MARGIN:
+        why = f"ambiguous: best pose {len(assignment)} inliers, a different one {n2}"
+    return PoseSearchResult(T if not why else None, assignment, len(assignment), n2, n_h, why)
