@@ -7,8 +7,10 @@ the head's targets gives few) with three car targets gives up to four poses (P3P
 quartic solved for all hypotheses at once as companion-matrix eigenvalues; the pose of each
 solution by Kabsch). Each pose is scored by its inliers: car targets in front of the camera whose
 projection lies within :data:`INLIER_PX` of a candidate (looked up in a label image of
-the candidates, undistorted). The best pose wins unless a pose with a conflicting assignment has
-nearly as many inliers (:data:`AMBIGUITY_MARGIN`) or it has fewer than :data:`MIN_INLIERS`.
+the candidates, undistorted). The leading poses are refined on their inliers and recounted within
+:data:`REFINED_INLIER_PX`, scored by inliers minus targets projected in the image without a
+candidate. The best pose wins unless a pose with a conflicting assignment scores nearly as well
+(:data:`AMBIGUITY_MARGIN`) or it has fewer than :data:`MIN_INLIERS` inliers.
 
 Frames: ``T_cam_from_car`` maps car mm to camera mm (x right, y down, z forward).
 """
@@ -31,10 +33,58 @@ MIN_INLIERS = 6
 AMBIGUITY_MARGIN = 2
 #: Hypotheses whose image triangle is smaller than this (any side), px, are skipped.
 MIN_BASE_SIDE_PX = 20.0
+#: The leading distinct poses (by inliers) are refined on their inliers and recounted within
+#: REFINED_INLIER_PX, px; the result and the ambiguity test use the refined counts.
+REFINE_TOP = 30
+REFINED_INLIER_PX = 1.0
 #: Hypotheses processed per batch (memory); the search stops after a batch once the best pose has
 #: been found, without a rival within AMBIGUITY_MARGIN, from this many different candidate triples.
 BATCH = 20000
 CONFIRMATIONS = 3
+
+
+def _assign(R, t, tgt, ideal, K, tol_px, image_size=None):
+    """Candidate per target (-1 none) within ``tol_px`` of its projection; a candidate nearest to
+    two targets serves neither. With ``image_size`` also the number of targets projected inside
+    the image (undistorted, 3 px in)."""
+    pc = tgt @ R.T + t
+    a = np.full(len(tgt), -1, np.int64)
+    ok = pc[:, 2] > 0
+    uv = pc[:, :2] / np.where(ok, pc[:, 2], 1.0)[:, None] * K.diagonal()[:2] + K[:2, 2]
+    if image_size is not None:
+        w, h = image_size
+        n_view = int((ok & (uv[:, 0] >= 3) & (uv[:, 0] <= w - 4) & (uv[:, 1] >= 3) & (uv[:, 1] <= h - 4)).sum())
+    if not ok.any() or not len(ideal):
+        return a if image_size is None else (a, n_view)
+    d = np.linalg.norm(uv[:, None, :] - ideal[None], axis=2)
+    j = d.argmin(axis=1)
+    hit = ok & (d[np.arange(len(tgt)), j] <= tol_px)
+    a[hit] = j[hit]
+    vals, counts = np.unique(a[a >= 0], return_counts=True)
+    a[np.isin(a, vals[counts > 1])] = -1
+    return a if image_size is None else (a, n_view)
+
+
+def _refine(a, R, t, tgt, xn, ideal, K, image_size):
+    """(score, assignment tuple, R, t, n_inliers) after refining the pose on its inliers (twice,
+    reassigning within REFINED_INLIER_PX), or None when fewer than MIN_INLIERS remain.
+
+    score = inliers - targets projected in the image without a candidate (a pose that fits a
+    dense pattern of other targets by shrinking the car into it predicts targets where none is)."""
+    a = np.asarray(a, dtype=np.int64)
+    a = np.where(np.isin(a, np.unique(a[a >= 0])[np.unique(a[a >= 0], return_counts=True)[1] > 1]), -1, a)
+    for _ in range(2):
+        sel = np.nonzero(a >= 0)[0]
+        if len(sel) < MIN_INLIERS:
+            return None
+        rvec, _ = cv2.Rodrigues(R)
+        rvec, tvec = cv2.solvePnPRefineLM(tgt[sel].reshape(-1, 1, 3).astype(np.float64),
+                                          xn[a[sel]].reshape(-1, 1, 2).astype(np.float64), np.eye(3), None,
+                                          rvec.copy(), np.asarray(t, np.float64).reshape(3, 1).copy())
+        R, t = cv2.Rodrigues(rvec)[0], tvec.ravel()
+        a, n_view = _assign(R, t, tgt, ideal, K, REFINED_INLIER_PX, image_size)
+    n = int((a >= 0).sum())
+    return (n - max(0, n_view - n), tuple(int(x) for x in a), R, t, n) if n >= MIN_INLIERS else None
 
 
 def _conflicts(a, b):
@@ -59,7 +109,9 @@ class PoseSearchResult:
     assignment : dict target -> candidate index
         The best pose's inliers.
     n_inliers, n_second : int
-        Inliers of the best pose and of the best pose that assigns differently.
+        Inliers (within REFINED_INLIER_PX after refinement) of the best pose and of the best pose
+        that assigns differently. Poses are ranked by inliers minus the targets they project into
+        the image without a candidate.
     n_hypotheses : int
         Three-point hypotheses tried.
     why : str
@@ -246,19 +298,31 @@ def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX
                 break
     if not best:
         return PoseSearchResult(None, {}, 0, 0, n_h, f"no pose with {MIN_INLIERS} inliers")
-    n1, a1, R1, t1, _ = best[0]
-    n2 = max((b[0] for b in best[1:] if _conflicts(a1, b[1])), default=0)
-    # one candidate serving two targets counts once
-    used = {}
-    for i, x in enumerate(a1):
-        if x >= 0:
-            used.setdefault(x, []).append(i)
-    assignment = {i: x for x, ii in used.items() if len(ii) == 1 for i in ii}
+    # refine the leading poses on their inliers and recount them tightly: a pose that fits by
+    # chance within inlier_px (a dense grid of other targets) cannot fit them all within REFINED_INLIER_PX
+    refined, seen = [], set()
+    for n_in, a, R, t, _ in best:
+        if a in seen:
+            continue
+        seen.add(a)
+        r = _refine(a, R, t, tgt, xn, ideal, K, image_size)
+        if r is not None:
+            refined.append(r)
+        if len(seen) >= REFINE_TOP:
+            break
+    if not refined:
+        return PoseSearchResult(None, {}, 0, 0, n_h, f"no pose with {MIN_INLIERS} inliers after refinement")
+    refined.sort(key=lambda b: (-b[0], -b[4]))
+    s1, a1, R1, t1, n1 = refined[0]
+    rival = max((b for b in refined[1:] if _conflicts(a1, b[1])), key=lambda b: b[0], default=None)
+    s2, n2 = (rival[0], rival[4]) if rival is not None else (-len(tgt), 0)
+    assignment = {i: x for i, x in enumerate(a1) if x >= 0}
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R1, t1
     why = ""
     if len(assignment) < MIN_INLIERS:
         why = f"best pose has {len(assignment)} inliers, {MIN_INLIERS} needed"
-    elif n2 > len(assignment) - AMBIGUITY_MARGIN:
-        why = f"ambiguous: best pose {len(assignment)} inliers, a different one {n2}"
+    elif s2 > s1 - AMBIGUITY_MARGIN:
+        why = (f"ambiguous: best pose {n1} inliers ({n1 - s1} predicted in view unmatched), a different one "
+               f"{n2} ({n2 - s2})")
     return PoseSearchResult(T if not why else None, assignment, len(assignment), n2, n_h, why)
