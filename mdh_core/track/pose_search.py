@@ -240,7 +240,7 @@ def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX
     K = np.asarray(K, dtype=float)
     n_c, n_t = len(cand), len(tgt)
     if n_c < 3 or n_t < 3:
-        return PoseSearchResult(None, {}, 0, 0, 0, f"{n_c} candidates and {n_t} car targets, 3 of each needed")
+        return PoseSearchResult(None, {}, 0, 0, 0, f"{n_c} candidates and {n_t} targets, 3 of each needed")
     xn = _undistort(cand, K, dist)
     f = float(np.sqrt(K[0, 0] * K[1, 1]))
     ideal = xn * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
