@@ -206,7 +206,11 @@ def test_error_camera_not_oriented(err_case, capsys):
     seeds_before = (err_case / "seeds.csv").read_text()
     msg = _one_line_error(capsys, ["seed", str(err_case / "case.toml"), "--hints", str(err_case / "h3.csv")])
     assert "cam_1: 0 car targets identified, 4 needed; 3 candidates unmatched" in msg and "seeds_cam_1.png" in msg
-    assert (err_case / "seeds_cam_1.png").exists()
+    png = cv2.imread(str(err_case / "seeds_cam_1.png")).astype(int)
+    blue = (png[..., 0] > 200) & (png[..., 2] < 80) & (np.abs(png[..., 1] - 160) < 40)   # unmatched candidates
+    for ln in cam1_car[1:]:
+        u, v = (int(round(float(x))) for x in ln.split(",")[2:])
+        assert blue[v - 8:v + 9, u - 8:u + 9].any()
     assert (err_case / "seeds.csv").read_text() == seeds_before     # left unchanged
 
 

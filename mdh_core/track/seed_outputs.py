@@ -13,7 +13,8 @@ beside the case file:
   left to the tracker, which measures it per camera from the seed); nothing for chessboard corners
   (``corner_half_window_px``). Keys the case gives are kept;
   the rest of the case file is kept as it is;
-- ``seeds_<camera>.png``: the frame, each identified target (green: id and residual px), each
+- ``seeds_<camera>.png``: the frame, each identified target (green: id and residual px), the
+  hint-free search's unmatched candidates (blue circles), each
   target predicted in view but not found (red), the hints (yellow);
 - ``seed_report.json``: per camera the identified targets with residuals, the not found, the pose
   RMS and source per owner.
@@ -158,6 +159,10 @@ def draw_seeding(seeding, hints=None):
     for tid, (u, v) in (hints or {}).items():
         p = (int(round(u)), int(round(v)))
         cv2.drawMarker(out, p, yellow, cv2.MARKER_CROSS, 10, 1, cv2.LINE_AA)
+    taken = np.array([t.uv_px for t in seeding.identified.values()], dtype=float).reshape(-1, 2)
+    for c in getattr(seeding, "candidates", ()):       # hint-free search: candidates left unmatched (blue)
+        if not len(taken) or np.min(np.hypot(taken[:, 0] - c.u, taken[:, 1] - c.v)) >= 2.0:
+            cv2.circle(out, (int(round(c.u)), int(round(c.v))), 5, (255, 160, 0), 1, cv2.LINE_AA)
     for t in seeding.identified.values():
         p = (int(round(t.uv_px[0])), int(round(t.uv_px[1])))
         cv2.circle(out, p, int(max(6, t.radius_px * 1.3)), green, 1, cv2.LINE_AA)
