@@ -106,10 +106,13 @@ def test_init_seeds_from_calibrated_poses_and_runs(src, tmp_path, capsys):
 
 
 def test_init_without_hints_names_the_car_targets(src, tmp_path, capsys):
+    """No hints: the car from the calibrated poses, the head by the hint-free pose search."""
     out = tmp_path / "case"
     assert main(_argv(src, out)) == 0
-    assert "head: not identified (0 hints, 4 needed)" in capsys.readouterr().out
-    err = _seed_errors(src, out / "seeds.csv", owners=("C",))
+    rep = json.loads((out / "seed_report.json").read_text())
+    for cam in CAMS:
+        assert rep["cameras"][cam]["pose_source"]["car"] == "calibration"
+    err = _seed_errors(src, out / "seeds.csv")   # the head's targets too, found without hints
     assert max(err.values()) < SEED_TOL_PX, err
     # the same seeding as mdh seed: init --no-seed, then mdh seed, gives the same seeds and case
     other = tmp_path / "other"
@@ -211,8 +214,10 @@ def test_error_existing_case_and_force(src, tmp_path, capsys):
 
 def test_error_failed_seeding_leaves_no_case(src, tmp_path, capsys):
     out = tmp_path / "case"
-    _one_line_error(capsys, _argv(src, out, calib="{}.json"), out)   # no pose, no hints: cannot orient
-    assert (out / "seed_report.json").is_file()                       # the diagnosis stays
+    hints = tmp_path / "bad_hints.csv"
+    hints.write_text("camera,target,u,v\ncam_0,NOPE,10,10\n")       # the seeding fails on it
+    msg = _one_line_error(capsys, _argv(src, out, extra=["--hints", str(hints)]), out)
+    assert "unknown target 'NOPE'" in msg
 
 
 def test_error_duplicate_ids_and_static_without_pose(src, tmp_path, capsys):
