@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mdh_core.geometry.camera import Camera, save_camera_json
+from mdh_core.io.toml_text import toml_value
 from mdh_core.io.tables import (
     DistanceRows,
     PoseTrack,
@@ -25,29 +26,8 @@ from mdh_core.io.tables import (
     write_poses,
 )
 
-__all__ = ["toml_value", "case_toml", "write_case_toml", "write_calibrations", "write_meshes",
+__all__ = ["case_toml", "write_case_toml", "write_calibrations", "write_meshes",
            "write_motion_truth", "write_distance_truth"]
-
-
-def toml_value(v):
-    """TOML literal of a bool, int, float (``repr``), str or (nested) sequence of them.
-
-    Raises
-    ------
-    TypeError
-        Any other type (TOML has no null).
-    """
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        return repr(float(v))
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, (tuple, list)):
-        return "[" + ", ".join(toml_value(x) for x in v) + "]"
-    raise TypeError(f"no TOML form for {type(v).__name__}")
 
 
 def _table(name, values):

@@ -33,7 +33,6 @@ from mdh_core.batch import (  # noqa: E402
     batch_run,
     batch_synth,
     case_with_algorithm,
-    dump_toml,
     input_files,
     inputs_digest,
     load_sweep,
@@ -299,12 +298,6 @@ def test_input_files_of_a_video_case(cases):
     assert {"case.toml", "calib/cam_0.json", "targets/car.csv", "targets/head.csv", "meshes/head.ply",
             "meshes/steering_wheel.stl", "seeds.csv"} <= rel
     assert not any(r.startswith("truth/") for r in rel)
-
-
-def test_dump_toml_round_trip():
-    import tomllib
-    tree = {"name": 'a "q"', "n": 3, "x": 0.1, "ok": True, "l": [1, 2.5], "t": {"u": [[1, 2], [3, 4]], "v": {"w": "z"}}}
-    assert tomllib.loads(dump_toml(tree)) == tree
 
 
 def test_case_with_algorithm(cases):

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mdh_core.batch.sweep import dump_toml
+from mdh_core.io.toml_text import dump_toml
 from mdh_core.cli.main import main
 from mdh_core.errors import MdhInputError
 from mdh_core.geometry.camera import Camera, save_camera_json

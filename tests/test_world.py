@@ -124,5 +124,3 @@ def test_case_toml_reads_back():
     assert d["bodies"]["head"]["mesh"] == "meshes/head.ply" and d["objects"]["wheel"]["mesh"] == "meshes/wheel.stl"
     assert d["tracking"]["target_kind"] == "dot" and d["tracking"]["targets"]["C01"]["target_radius_px"] == 4.5
     assert d["synth"] == {"seed": 3, "dist": [0.1, -0.2], "name": 'a "b"'}
-    with pytest.raises(TypeError):
-        casefile.toml_value(None)

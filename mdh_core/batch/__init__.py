@@ -13,7 +13,7 @@ from mdh_core.batch.driver import batch_run, batch_synth, case_name
 from mdh_core.batch.hashing import STAMP_NAME, input_files, inputs_digest, read_stamp
 from mdh_core.batch.jobs import analyse_point_job, case_with_algorithm, render_job, run_case_job
 from mdh_core.batch.summary import SUMMARY_COLUMNS, summary_rows
-from mdh_core.batch.sweep import SWEEP_METRIC_COLUMNS, dump_toml, load_sweep, sweep_metrics
+from mdh_core.batch.sweep import SWEEP_METRIC_COLUMNS, load_sweep, sweep_metrics
 
 __all__ = [
     "batch_run",
@@ -24,7 +24,6 @@ __all__ = [
     "read_stamp",
     "case_name",
     "case_with_algorithm",
-    "dump_toml",
     "run_case_job",
     "render_job",
     "analyse_point_job",

@@ -16,7 +16,8 @@ from pathlib import Path
 
 from mdh_core.batch.hashing import CASE_LOG_NAME, write_stamp
 from mdh_core.batch.isolation import node_id, run_isolated, start_task
-from mdh_core.batch.sweep import dump_toml, sweep_metrics
+from mdh_core.batch.sweep import sweep_metrics
+from mdh_core.io.toml_text import dump_toml
 from mdh_core.errors import MdhInputError
 
 __all__ = [

@@ -16,7 +16,7 @@ from pathlib import Path
 from mdh_core.batch.hashing import read_toml, sha256_json
 from mdh_core.errors import MdhInputError
 
-__all__ = ["load_sweep", "dump_toml", "sweep_metrics", "SWEEP_METRIC_COLUMNS", "ANALYSIS_KEYS", "RENDERERS"]
+__all__ = ["load_sweep", "sweep_metrics", "SWEEP_METRIC_COLUMNS", "ANALYSIS_KEYS", "RENDERERS"]
 
 #: Longest point/scenario folder name built from the swept values before a hash is used.
 MAX_NAME_CHARS = 80
@@ -143,34 +143,6 @@ def load_sweep(path):
     if len(set(names)) != len(names):
         raise MdhInputError(f"{path}: the sweep has repeated points (same values twice in a list?)")
     return {"path": path, "renderer": renderer, "keys": keys, "run": run, "points": points}
-
-
-def _toml_value(v):
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)  # a JSON string is a valid TOML basic string
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise MdhInputError(f"sweep: no TOML form for value {v!r}")
-
-
-def dump_toml(tree, prefix=""):
-    """A nested dict as TOML text (scalars and arrays first, then sub-tables).
-
-    Hand-written (about 15 lines) rather than adding a TOML-writer dependency: the trees are
-    plain parsed TOML (str, int, float, bool, arrays, tables), re-read by ``tomllib``.
-    """
-    lines = [f"{k} = {_toml_value(v)}" for k, v in tree.items() if not isinstance(v, dict)]
-    for k, v in tree.items():
-        if isinstance(v, dict):
-            name = f"{prefix}.{k}" if prefix else k
-            lines += ["", f"[{name}]", dump_toml(v, name)]
-    return "\n".join(lines)
 
 
 def sweep_metrics(report):

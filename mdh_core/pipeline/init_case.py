@@ -28,7 +28,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,8 +35,8 @@ from pathlib import Path
 from mdh_core.errors import MdhInputError
 from mdh_core.io.case import ORIENTATIONS, TRACKING_ALGORITHMS, load_case
 from mdh_core.io.tables import atomic_write, read_points
+from mdh_core.io.toml_text import toml_key
 
-_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 #: Relative difference below which two frame rates count as equal.
 FPS_RTOL = 1e-6
 
@@ -91,7 +90,7 @@ class InitRun:
 def _key(name, what):
     if not isinstance(name, str) or not name or any(c in name for c in '"\\\n\r\t'):
         raise MdhInputError(f"{what} {name!r}: a non-empty name without quotes, backslashes or line breaks is needed")
-    return name if _BARE_KEY.match(name) else json.dumps(name)
+    return toml_key(name)
 
 
 def _rel(path, case_dir):

@@ -37,6 +37,7 @@ import numpy as np
 from mdh_core.errors import MdhInputError
 from mdh_core.io.case import load_case
 from mdh_core.io.tables import Tracks, atomic_write, write_tracks
+from mdh_core.io.toml_text import toml_key, toml_value
 from mdh_core.io.video import open_video
 from mdh_core.track.identify import read_hints, identify_camera
 from mdh_core.track.options import resolve_options
@@ -44,7 +45,6 @@ from mdh_core.track.options import resolve_options
 #: Radii measured in several cameras are written as one ``target_radius_px`` when max/min stays
 #: below this ratio (else the tracker measures the radius per camera).
 RADIUS_AGREEMENT = 1.15
-_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
 @dataclass
@@ -68,14 +68,6 @@ class SeedRun:
     pictures: list
     case_keys_added: dict
     seeds_added_to_case: bool
-
-
-def _toml_key(tid):
-    return tid if _BARE_KEY.match(tid) else json.dumps(tid)
-
-
-def _toml_value(v):
-    return json.dumps(v) if isinstance(v, str) else repr(float(v))
 
 
 def update_case_text(text, seeds_name=None, per_target=None):
@@ -113,11 +105,11 @@ def update_case_text(text, seeds_name=None, per_target=None):
     for tid, keys in (per_target or {}).items():
         if not keys:
             continue
-        body = [f"{k} = {_toml_value(v)}" for k, v in keys.items()]
+        body = [f"{k} = {toml_value(v)}" for k, v in keys.items()]
         pat = r"tracking\s*\.\s*targets\s*\.\s*(" + re.escape(tid) + "|" + re.escape(json.dumps(tid)) + ")"
         i = header_index(pat)
         if i is None:
-            appended += ["", f"[tracking.targets.{_toml_key(tid)}]", *body]
+            appended += ["", f"[tracking.targets.{toml_key(tid)}]", *body]
         else:
             lines[i + 1:i + 1] = body
     out = "\n".join(lines + appended) + "\n"
