@@ -45,6 +45,9 @@ def cmd_solve(args):
                   f"{np.nanmedian(b.extra['sigma_mm']):>10.3f}{np.nanmedian(b.extra['sigma_deg']):>11.4f}")
         else:
             print(f"{b.name:<14}{0:>8}  (no frame solved)")
+    if res.corrections is not None:
+        from mdh_core.io.corrections import format_corrections
+        print(format_corrections(res.corrections))
     print(f"wrote {out / 'poses.csv'} and {out / 'cameras.csv'}")
     if cfc is not None:
         print(f"wrote {out / names[-1]} (CFC {cfc:g} filtered; poses.csv stays unfiltered)")

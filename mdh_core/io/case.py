@@ -31,7 +31,7 @@ BODY_KEYS = ("targets", "mesh", "method")
 OBJECT_KEYS = ("mesh",)
 #: ``[tracking]`` keys read here; its other keys are tracker options, checked by
 #: ``mdh_core.track.options.resolve_options`` (``mdh track``, ``mdh run``, ``mdh seed``).
-TRACKING_KEYS = ("algorithm", "seeds")
+TRACKING_KEYS = ("algorithm", "seeds", "corrections")
 
 
 @dataclass(frozen=True)
@@ -67,6 +67,8 @@ class TrackingSpec:
     algorithm: str = "correlation_advanced"
     seeds: Path | None = None
     options: dict = field(default_factory=dict)
+    #: ``[tracking] corrections`` (read and applied before solving: :mod:`mdh_core.io.corrections`).
+    corrections: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -262,6 +264,8 @@ def load_case(path, need_videos=False, need_meshes=False):
     if algorithm not in TRACKING_ALGORITHMS:
         raise MdhInputError(f"{case_path}: [tracking] algorithm = {algorithm!r}; use one of {', '.join(TRACKING_ALGORITHMS)}")
     seeds = _resolve(case_path, tr["seeds"], "[tracking] seeds", must_exist=need_videos) if "seeds" in tr else None
+    corrections = _resolve(case_path, tr["corrections"], "[tracking] corrections", must_exist=False) \
+        if "corrections" in tr else None
     options = {k: v for k, v in tr.items() if k not in TRACKING_KEYS}
     per_target = options.get("targets", {})
     if isinstance(per_target, dict):
@@ -271,4 +275,4 @@ def load_case(path, need_videos=False, need_meshes=False):
                                 f"(its car and body target files)")
 
     return Case(case_path, float(fps), float(t0), cameras, car_targets, bodies, objects,
-                TrackingSpec(algorithm, seeds, options), raw)
+                TrackingSpec(algorithm, seeds, options, corrections=corrections), raw)

@@ -52,6 +52,7 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
     """
     from mdh_core.distance.stage import distance_case
     from mdh_core.io.case import load_case
+    from mdh_core.io.corrections import format_corrections
     from mdh_core.io.tables import atomic_write, read_tracks, write_tracks
     from mdh_core.show.plotproc import PlotProcess
     from mdh_core.solve.solver import solve_case
@@ -84,7 +85,11 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
         timings["track_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         log("2/4 solving camera orientations and head poses")
-    solution = solve_case(case, tracks, smooth=smooth, progress=progress)
+    # tracks.csv stays what the tracker measured; the case's corrections are applied by solve_case
+    solution = solve_case(case, tracks, smooth=smooth, progress=progress,
+                          n_frames=None if from_tracks else seeded.n_frames)
+    if solution.corrections is not None:
+        log(format_corrections(solution.corrections))
     outputs.write_solution(out, solution, cfc)
     timings["solve_s"] = time.perf_counter() - t0
 
@@ -104,6 +109,7 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
     else:
         summary["cameras"] = tracking_summary(tracks, seeded.seeds, seeded.n_frames)
     summary["bodies"] = bodies_summary(solution)
+    summary["corrections"] = solution.corrections
     if not from_tracks:
         summary.update(_kinematics(case, solution, rows, out, cfc, isomme_test, log))
     summary["outlier_observations"] = solution.n_outliers

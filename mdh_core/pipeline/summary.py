@@ -144,6 +144,9 @@ def format_summary(summary, out_dir):
     for b, v in summary["bodies"].items():
         lines.append(f"body {b}: {v['frames_solved']} frames solved, median rms {v['median_rms_px']:.3f} px, "
                      f"median sigma {v['median_sigma_mm']:.3f} mm")
+    if summary.get("corrections"):
+        from mdh_core.io.corrections import format_corrections
+        lines.append(format_corrections(summary["corrections"]))
     for w in summary.get("warnings", []):
         lines.append(f"warning: {w}")
     t = summary["timings_s"]

@@ -41,6 +41,8 @@ class SolveResult:
     covariances : dict body -> ndarray (F_b, 6, 6)
         Covariance of each body pose row (perturbation ``(w rad, v mm)`` about the body origin, in
         ``car``), NaN for the two-step estimator.
+    corrections : dict or None
+        What the case's ``[tracking] corrections`` changed (:func:`mdh_core.io.corrections.apply_corrections`).
     """
 
     bodies: list
@@ -48,6 +50,7 @@ class SolveResult:
     warnings: list
     n_outliers: int
     covariances: dict
+    corrections: dict | None = None
 
 
 def _pnp(pts_mm, uv_px, K, dist, name):
@@ -141,13 +144,15 @@ def _stereo_angles(T_car_from_cam, cam_ok, body_pos_car, body_ok):
 
 
 def solve_case(case, tracks, method=None, estimator="joint", static_frames=None, progress=None,
-               smooth=False):
+               smooth=False, n_frames=None):
     """Solve every camera orientation and body pose of a case, frame by frame.
 
     Parameters
     ----------
     case : mdh_core.io.case.Case
     tracks : mdh_core.io.tables.Tracks
+        As measured; the case's ``[tracking] corrections`` are applied here (every verb that
+        solves comes through this function).
     method : {"auto", "3d", "6dof"}, optional
         Overrides every body's ``method`` from the case.
     estimator : {"joint", "two_step"}
@@ -160,6 +165,9 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     smooth : bool
         Apply the RTS smoother of :mod:`mdh_core.solve.smooth` to each body's poses (joint estimator
         only); the per-frame solution stays the default.
+    n_frames : dict camera -> int, optional
+        Frames of each camera's video, for checking the corrections (default: from the video
+        headers where the videos exist).
 
     Returns
     -------
@@ -168,6 +176,8 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     if estimator not in ESTIMATORS:
         raise MdhInputError(f"unknown estimator {estimator!r}; use one of {', '.join(ESTIMATORS)}")
     prog = progress or (lambda it, **kw: it)
+    from mdh_core.io.corrections import correct_case_tracks
+    tracks, corrections = correct_case_tracks(case, tracks, n_frames=n_frames)
     if len(tracks) == 0:
         raise MdhInputError(f"{tracks.source}: no observations")
     frames = np.unique(tracks.frame)
@@ -298,7 +308,7 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     for m in msgs:
         warnings.warn(m, stacklevel=2)
     n_out = int((~res.inlier).sum() - (~(cam_ok[obs.frame, obs.camera])).sum()) if len(res.inlier) == len(obs) else 0
-    return SolveResult(bodies_out, cameras_out, msgs, max(n_out, 0), covariances)
+    return SolveResult(bodies_out, cameras_out, msgs, max(n_out, 0), covariances, corrections)
 
 
 def _frame_camera_groups(obs, n_cams):
