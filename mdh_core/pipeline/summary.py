@@ -90,12 +90,15 @@ def tracking_summary(tracks, seeds, n_frames_by_camera):
         ms = seeds.camera == cam
         n = n_frames_by_camera.get(cam)
         lost = 0
+        first = {}                     # target -> its first seed frame (later rows re-seed it)
         for t, f0 in zip(seeds.target[ms], seeds.frame[ms]):
+            first[t] = min(int(f0), first.get(t, int(f0)))
+        for t, f0 in first.items():
             seen = np.count_nonzero(m & (tracks.target == t))
             if n is not None:
                 lost += max(0, int(n - f0) - seen)
         q = tracks.quality[m]
-        out[cam] = {"rows": int(m.sum()), "targets_seeded": int(ms.sum()),
+        out[cam] = {"rows": int(m.sum()), "targets_seeded": len(first),
                     "mean_quality": float(np.nanmean(q)) if m.any() else None,
                     "lost_target_frames": int(lost)}
     return out

@@ -82,6 +82,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     reader : VideoReader
         ``read_gray(i)``, ``len()``, ``image_size``.
     seeded : list of SeededTarget
+        A target may have several (re-seeds, :mod:`mdh_core.track.reseed`): its track from one
+        seed ends at the frame of its next seed, where tracking restarts from that seed.
     algorithm : str
     options : TrackOptions or dict, optional
     camera_id : str
@@ -110,11 +112,13 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     acceleration = opts.prediction == "acceleration"
     coast = opts.coast_frames
     fast_ok = algorithm == "correlation_advanced"
-    use_neighbours = predict.NEIGHBOUR_COUNT > 0 and len(seeded) > 1   # 0: neighbour prediction off
+    # 0: neighbour prediction off; a re-seeded target is one target
+    use_neighbours = predict.NEIGHBOUR_COUNT > 0 and len({s.target for s in seeded}) > 1
     # Per-target state, in plain Python lists (cheaper than numpy scalars at this size).
     active = []                        # indices into the lists below
     names, models, tops, hists, affines, lost, last_err, quals = [], [], [], [], [], [], [], []
     owners, starts, anchors = [], [], []   # anchors: (frame, neighbours, affine) or None
+    current = {}                       # target -> index of its state from its latest seed
     retry_ok = [False]                 # set by measure(): the failed target may be retried
 
     def fail(k):
@@ -223,7 +227,9 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     for i, img in it:
         measured = []                  # (u, v) of targets measured in this frame
         for s in by_start.get(i, ()):
-            k = len(names)
+            if s.target in current:    # re-seeded: its earlier track ends before this frame
+                active.remove(current[s.target])
+            k = current[s.target] = len(names)
             names.append(s.target)
             models.append(s.model)
             tops.append(s.options)

@@ -20,20 +20,8 @@ from mdh_core.io.video import open_video
 from mdh_core.track.detectors import ALGORITHMS
 from mdh_core.track.loop import concat_tracks
 from mdh_core.track.options import TrackOptions, resolve_options
-from mdh_core.track.seeding import seed_targets
+from mdh_core.track.reseed import camera_seed_generations, seed_generations
 from mdh_core.track.workers import run_jobs
-
-
-def _camera_seeds(seeds, cam_id, seeds_path):
-    """The seeds of camera ``cam_id``: dict target -> (frame0, (u, v) px); one per target."""
-    m = seeds.camera == cam_id
-    cam_seeds = {}
-    for f, t, uv in zip(seeds.frame[m], seeds.target[m], seeds.uv_px[m]):
-        if t in cam_seeds:
-            raise MdhInputError(f"{seeds_path}: target {t!r} has more than one seed in camera {cam_id!r} "
-                                f"(frames {cam_seeds[t][0]} and {f}); give one seed per target and camera")
-        cam_seeds[str(t)] = (int(f), (float(uv[0]), float(uv[1])))
-    return cam_seeds
 
 
 @dataclass(frozen=True)
@@ -66,8 +54,8 @@ class SeededCase:
 
     @property
     def n_targets(self) -> int:
-        """Seeded targets, summed over the cameras."""
-        return sum(len(seeded) for *_, seeded in self.jobs)
+        """Seeded targets, summed over the cameras (a re-seeded target counts once)."""
+        return sum(len({s.target for s in seeded}) for *_, seeded in self.jobs)
 
 
 def seed_case(case, algorithm=None) -> SeededCase:
@@ -107,7 +95,7 @@ def seed_case(case, algorithm=None) -> SeededCase:
         if not (seeds.camera == cam_id).any():
             warnings.warn(f"camera {cam_id!r} has no seeds in {case.tracking.seeds}; it is not tracked")
             continue
-        cam_seeds = _camera_seeds(seeds, cam_id, case.tracking.seeds)
+        cam_seeds = camera_seed_generations(seeds, cam_id)
         if spec.video is None:
             raise MdhInputError(f"{case.path}: camera {cam_id!r} has seeds but no video")
         reader = open_video(spec.video)
@@ -116,8 +104,8 @@ def seed_case(case, algorithm=None) -> SeededCase:
             if tuple(reader.image_size) != cal_size:
                 warnings.warn(f"camera {cam_id!r}: video {spec.video} is {reader.image_size[0]}x{reader.image_size[1]} "
                               f"but its calibration says {cal_size[0]}x{cal_size[1]}")
-            seeded = seed_targets(reader, cam_seeds, algorithm, opts,
-                                  where=f"{case.tracking.seeds}: camera {cam_id!r}, ", owners=owners)
+            seeded = seed_generations(reader, cam_seeds, algorithm, opts,
+                                      where=f"{case.tracking.seeds}: camera {cam_id!r}, ", owners=owners)
             jobs.append((cam_id, partial(open_video, spec.video), len(reader), seeded))
         finally:
             reader.close()

@@ -60,14 +60,14 @@ def split_targets(seeded, n_groups):
 
     With at least ``n_groups`` known owners, whole owners go to one group each (largest owner
     first into the smallest group), so every target keeps all its neighbours for the
-    neighbour prediction and the rows equal a single process's. Otherwise round robin by seed
-    order.
+    neighbour prediction and the rows equal a single process's. Otherwise round robin by target
+    (in seed order; all seeds of a re-seeded target go to the same group).
 
     Parameters
     ----------
     seeded : list of SeededTarget
     n_groups : int
-        Wanted number of groups (at most ``len(seeded)`` are made, at least 1).
+        Wanted number of groups (at most one per target are made, at least 1).
 
     Returns
     -------
@@ -78,7 +78,13 @@ def split_targets(seeded, n_groups):
     for s in seeded:
         by_owner.setdefault(s.owner, []).append(s)
     if n_groups == 1 or None in by_owner or len(by_owner) < n_groups:
-        return [seeded[g::n_groups] for g in range(n_groups)]
+        # round robin by target: a re-seeded target's seeds stay in one group (one track)
+        by_target = {}
+        for s in seeded:
+            by_target.setdefault(s.target, []).append(s)
+        n_groups = min(n_groups, len(by_target))
+        targets = list(by_target)
+        return [[s for t in targets[g::n_groups] for s in by_target[t]] for g in range(n_groups)]
     groups = [[] for _ in range(n_groups)]
     for members in sorted(by_owner.values(), key=len, reverse=True):
         min(groups, key=len).extend(members)
