@@ -128,3 +128,18 @@ def test_seed_generations_and_split_keep_a_target_together():
     assert [[(s.target, s.frame0) for s in g] for g in groups] == [[("A", 0), ("A", 10), ("C", 0)],
                                                                   [("B", 0), ("B", 12)]]
     assert len(split_targets([st("A", 0), st("A", 5)], 2)) == 1     # one target: one group
+
+
+def test_solve_checks_correction_frames_against_the_video(video_case, tmp_path, capsys):
+    """``mdh solve`` on a case with videos: a correction past the video's last frame (read from
+    its header) is a one-line error naming file and row."""
+    case_path, truth, *_ = video_case
+    (case_path.parent / "corr_late.csv").write_text("frame,camera,target,action,u,v\n23,cam_0,C01,drop,,\n"
+                                                   "24,cam_0,C01,drop,,\n")
+    text = case_path.read_text().replace("[tracking]\n", '[tracking]\ncorrections = "corr_late.csv"\n')
+    bad = case_path.parent / "case_late.toml"
+    bad.write_text(text)
+    assert main(["solve", str(bad), "--tracks", str(case_path.parent / "tracks.csv"), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"mdh: error: {case_path.parent / 'corr_late.csv'}: row 3: frame 24 is past the last frame of "
+                   f"camera 'cam_0' (frames 0..23)"), err

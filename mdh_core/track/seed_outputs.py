@@ -6,7 +6,7 @@ beside the case file:
 
 - the seeds file that ``[tracking] seeds`` names (``seeds.csv``, added to ``[tracking]``, when the
   case names none): one row ``frame,camera,target,u,v,quality`` per identified target and camera;
-  the file is replaced (the tracker takes one seed per target and camera);
+  the file is replaced (re-seed rows added by hand are not kept);
 - per target, into ``[tracking.targets.<id>]``: the measured ``target_kind`` and ``polarity`` when
   every camera agrees, and ``target_radius_px`` when the cameras' radii agree within
   :data:`RADIUS_AGREEMENT` (the case format has no per-camera option: otherwise the radius is
