@@ -133,7 +133,7 @@ def test_seed_generations_and_split_keep_a_target_together():
 def test_solve_checks_correction_frames_against_the_video(video_case, tmp_path, capsys):
     """``mdh solve`` on a case with videos: a correction past the video's last frame (read from
     its header) is a one-line error naming file and row."""
-    case_path, truth, *_ = video_case
+    case_path = video_case[0]
     (case_path.parent / "corr_late.csv").write_text("frame,camera,target,action,u,v\n23,cam_0,C01,drop,,\n"
                                                    "24,cam_0,C01,drop,,\n")
     text = case_path.read_text().replace("[tracking]\n", '[tracking]\ncorrections = "corr_late.csv"\n')
