@@ -35,7 +35,7 @@ def _table(name, values):
 
 
 def case_toml(comments, fps, camera_ids, with_video, bodies, objects, tracking, tracking_targets, facts_comment,
-              facts):
+              facts, static_ids=()):
     """Text of a synthetic ``case.toml``.
 
     Parameters
@@ -45,7 +45,7 @@ def case_toml(comments, fps, camera_ids, with_video, bodies, objects, tracking, 
     fps : float
     camera_ids : sequence of str
         Each gets ``calibration = "calib/<id>.json"``, ``video = "video/<id>"`` when
-        ``with_video``, and ``orientation = "dynamic"``.
+        ``with_video``, and ``orientation = "dynamic"`` (``"static"`` for those in ``static_ids``).
     with_video : bool
     bodies, objects : sequence of str
         ``[bodies.<b>]`` with ``targets/<b>.csv``, ``meshes/<b>.ply``, ``method = "auto"``;
@@ -58,6 +58,8 @@ def case_toml(comments, fps, camera_ids, with_video, bodies, objects, tracking, 
         Comment line before the generator facts (ignored by the loader).
     facts : dict table_name -> dict
         Generator facts, e.g. ``{"synth": {...}}``; an empty table is left out.
+    static_ids : sequence of str
+        Camera ids written with ``orientation = "static"``.
 
     Returns
     -------
@@ -69,7 +71,7 @@ def case_toml(comments, fps, camera_ids, with_video, bodies, objects, tracking, 
         lines += [f"[cameras.{cid}]", f'calibration = "calib/{cid}.json"']
         if with_video:
             lines.append(f'video = "video/{cid}"')
-        lines += ['orientation = "dynamic"', ""]
+        lines += [f'orientation = "{"static" if cid in static_ids else "dynamic"}"', ""]
     lines += ["[car]", 'targets = "targets/car.csv"', ""]
     for b in bodies:
         lines += [f"[bodies.{b}]", f'targets = "targets/{b}.csv"', f'mesh = "meshes/{b}.ply"', 'method = "auto"', ""]

@@ -150,6 +150,10 @@ class SynthSpec:
         Cameras fixed to the car (only vibration moves them).
     vibration_amp_deg, vibration_amp_mm, vibration_hz : float
         Camera vibration amplitude per axis (deg, mm) and frequency (Hz).
+    static_cameras : tuple of int
+        Indices of the cameras that do not vibrate (fixed in ``car``: needs ``onboard`` or
+        ``car_motion_mm = 0``); ``case.toml`` gives them ``orientation = "static"`` (with
+        ``calib/cam_<i>.json``, without pose: the solver fits their ``T_car_from_cam``).
     car_motion_mm : float
         Off-board cameras: how far the car (sled) moves along car -x in the world over the
         sequence (mm); must be 0 for ``onboard``.
@@ -193,6 +197,7 @@ class SynthSpec:
     vibration_amp_deg: float = 0.05
     vibration_amp_mm: float = 0.3
     vibration_hz: float = 35.0
+    static_cameras: tuple = ()
     car_motion_mm: float = 0.0
     pixel_noise_px: float = 0.08
     n_car_targets: int = 12
@@ -231,6 +236,10 @@ class SynthSpec:
             bad("camera_angle_deg", "the cameras must span between 0 and 170 degrees")
         if len(tuple(self.image_size)) != 2 or min(self.image_size) < 64:
             bad("image_size", "(width, height) of at least 64 px is needed")
+        if not all(isinstance(i, (int, np.integer)) and 0 <= i < self.n_cameras for i in self.static_cameras):
+            bad("static_cameras", f"camera indices in 0..{self.n_cameras - 1} are needed")
+        if self.static_cameras and not self.onboard and self.car_motion_mm != 0:
+            bad("static_cameras", "static cameras need onboard cameras or car_motion_mm = 0 (fixed in car)")
         if self.onboard and self.car_motion_mm != 0:
             bad("car_motion_mm", "must be 0 for onboard cameras (they move with the car)")
         if self.n_car_targets < 4 or self.n_car_targets > len(car_target_candidates()):
@@ -358,8 +367,9 @@ def camera_poses_truth(spec, frames):
     t_s = frames / spec.fps
     shift = _car_shift_mm(spec, normalised_time(frames, spec.n_frames))
     phases = vibration_phases(spec.seed, spec.n_cameras)
-    return {f"cam_{i}": camera_motion(T_nom, t_s, phases[i], spec.vibration_amp_deg, spec.vibration_amp_mm,
-                                      spec.vibration_hz, shift)
+    still = set(spec.static_cameras)
+    return {f"cam_{i}": camera_motion(T_nom, t_s, phases[i], 0.0 if i in still else spec.vibration_amp_deg,
+                                      0.0 if i in still else spec.vibration_amp_mm, spec.vibration_hz, shift)
             for i, T_nom in enumerate(nominal_T_car_from_cam(spec))}
 
 
@@ -623,7 +633,8 @@ def _case_toml(sc):
     return case_toml([comment, "# Frames: car x forward, y right, z down (mm); head frame = meshes/head.ply frame."],
                      spec.fps, [c.id for c in sc.cameras], spec.video, ["head"], ["steering_wheel"], tracking,
                      per_target, "# Generator parameters and truth facts (ignored by the loader).",
-                     {"synth": params, "synth.truth": facts})
+                     {"synth": params, "synth.truth": facts},
+                     static_ids=[f"cam_{i}" for i in spec.static_cameras])
 
 
 def make_case(spec, out_dir, truth_distances=True):

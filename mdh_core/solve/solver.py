@@ -108,7 +108,8 @@ def _static_camera_pose(case, cam_id, c, obs, static_frames):
     sub = obs.select(m)
     check_not_collinear(sub.pts_mm, f"camera {cam_id}: car targets it sees")
     T0 = _pnp(sub.pts_mm, sub.uv_px, calib.K, calib.dist, f"camera {cam_id}")
-    sub.frame = np.zeros(len(sub), dtype=int)
+    sub.frame = np.zeros(len(sub), dtype=int)   # one pose for all frames ...
+    sub.camera = np.zeros(len(sub), dtype=int)  # ... of this one camera: index 0 of [calib.K]
     res = solve_joint(sub, T0[None, None], np.zeros((1, 0, 4, 4)), np.array([True]),
                       np.array([[True]]), np.zeros((1, 0), dtype=bool), [calib.K], [calib.dist])
     return res.T_cam_from_car[0, 0]
