@@ -18,3 +18,32 @@ class MdhInputError(MdhError):
 
 class MdhGeometryError(MdhError):
     """The geometry cannot give an answer: too few points, degenerate (collinear) layout."""
+
+
+def did_you_mean(name, allowed):
+    """``" (did you mean 'x'?)"`` for the entry of ``allowed`` closest to ``name``, else ``""``.
+
+    Parameters
+    ----------
+    name : object
+        The unknown key or value as written (only a string gets a suggestion).
+    allowed : iterable of str
+        The accepted keys or values.
+
+    Returns
+    -------
+    str
+        To append to a one-line message; closeness is :func:`difflib.get_close_matches`'s
+        (ratio >= 0.6: one edit of a name of three or more letters always qualifies).
+    """
+    import difflib
+
+    if not isinstance(name, str):
+        return ""
+    close = difflib.get_close_matches(name, [str(a) for a in allowed], n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def unknown_names(names, allowed):
+    """``"a (did you mean 'b'?), c"``: the unknown ``names``, sorted, each with its suggestion."""
+    return ", ".join(f"{n}{did_you_mean(n, allowed)}" for n in sorted(names, key=str))

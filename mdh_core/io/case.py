@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mdh_core.errors import MdhInputError
+from mdh_core.errors import MdhInputError, did_you_mean, unknown_names
 from mdh_core.io.tables import PointSet, read_points
 
 ORIENTATIONS = ("dynamic", "static")
@@ -29,8 +29,8 @@ CAMERA_KEYS = ("calibration", "video", "orientation", "time_offset_ms")
 CAR_KEYS = ("targets",)
 BODY_KEYS = ("targets", "mesh", "method")
 OBJECT_KEYS = ("mesh",)
-#: ``[tracking]`` keys read here; its other keys are tracker options, checked by
-#: ``mdh_core.track.options.resolve_options`` (``mdh track``, ``mdh run``, ``mdh seed``).
+#: ``[tracking]`` keys read here; its other keys are tracker options, checked (when the case is
+#: loaded, and again by the verbs that track) by ``mdh_core.track.options.resolve_options``.
 TRACKING_KEYS = ("algorithm", "seeds")
 
 
@@ -130,16 +130,39 @@ def _resolve(case_path, value, where, must_exist=True, kind="file"):
 def _table(raw, key, case_path, required=False):
     val = raw.get(key, {})
     if not isinstance(val, dict):
-        raise MdhInputError(f"{case_path}: [{key}] must be a table")
-    if required and not val:
+        raise MdhInputError(f"{case_path}: [{key}] must be a table (got {val!r})")
+    if required and key not in raw:
         raise MdhInputError(f"{case_path}: no [{key}] table")
+    if required and not val:
+        raise MdhInputError(f"{case_path}: [{key}] is empty")
     return val
 
 
 def _check_keys(spec, allowed, case_path, where):
     unknown = sorted(set(spec) - set(allowed))
     if unknown:
-        raise MdhInputError(f"{case_path}: {where} unknown key(s) {', '.join(unknown)}; use {', '.join(allowed)}")
+        raise MdhInputError(f"{case_path}: {where} unknown key(s) {unknown_names(unknown, allowed)}; "
+                            f"use {', '.join(allowed)}")
+
+
+def _one_of(value, allowed, case_path, where, key):
+    """``value`` if it is one of ``allowed``, else a one-line error naming the table and key."""
+    if isinstance(value, str) and value in allowed:
+        return value
+    raise MdhInputError(f"{case_path}: {where} {key} = {value!r}; use one of {', '.join(allowed)}"
+                        f"{did_you_mean(value, allowed)}")
+
+
+def _toml_error(case_path, text, exc):
+    """One line for a TOML syntax error: tomllib's message and the offending line's text."""
+    import re
+
+    m = re.search(r"at line (\d+)", str(exc))
+    lines = text.splitlines()
+    if m and 1 <= int(m.group(1)) <= len(lines):
+        n = int(m.group(1))
+        return MdhInputError(f"{case_path}: invalid TOML ({exc}): {lines[n - 1].strip()!r}")
+    return MdhInputError(f"{case_path}: invalid TOML ({exc})")
 
 
 def _number(spec, key, default, case_path, where):
@@ -171,20 +194,23 @@ def load_case(path, need_videos=False, need_meshes=False):
         One line naming the file and the problem.
     """
     from mdh_core.geometry.camera import load_camera_json  # camera model lives in its own module
+    from mdh_core.track.options import OPTION_KEYS, resolve_options
 
     case_path = Path(path).resolve()
     if not case_path.is_file():
         raise MdhInputError(f"{path}: case file not found")
     try:
-        raw = tomllib.loads(case_path.read_text(encoding="utf-8"))
+        text = case_path.read_text(encoding="utf-8")
+        raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise MdhInputError(f"{case_path}: invalid TOML ({exc})")
+        raise _toml_error(case_path, text, exc)
     except UnicodeDecodeError:
         raise MdhInputError(f"{case_path}: not a UTF-8 text file")
 
     unknown = sorted(set(raw) - set(TOP_LEVEL_KEYS) - set(CASE_TABLES) - set(IGNORED_TABLES))
     if unknown:
-        raise MdhInputError(f"{case_path}: unknown top-level key(s) or table(s) {', '.join(unknown)}; "
+        raise MdhInputError(f"{case_path}: unknown top-level key(s) or table(s) "
+                            f"{unknown_names(unknown, TOP_LEVEL_KEYS + CASE_TABLES + IGNORED_TABLES)}; "
                             f"use {', '.join(TOP_LEVEL_KEYS)}, [{'], ['.join(CASE_TABLES + IGNORED_TABLES)}]")
     fps = raw.get("fps")
     if not isinstance(fps, (int, float)) or isinstance(fps, bool) or not np.isfinite(fps) or fps <= 0:
@@ -195,7 +221,7 @@ def load_case(path, need_videos=False, need_meshes=False):
     for cam_id, spec in _table(raw, "cameras", case_path, required=True).items():
         where = f"[cameras.{cam_id}]"
         if not isinstance(spec, dict):
-            raise MdhInputError(f"{case_path}: {where} must be a table")
+            raise MdhInputError(f"{case_path}: {where} must be a table (got {spec!r})")
         _check_keys(spec, CAMERA_KEYS, case_path, where)
         if "calibration" not in spec:
             raise MdhInputError(f"{case_path}: {where} has no calibration")
@@ -205,9 +231,7 @@ def load_case(path, need_videos=False, need_meshes=False):
             video = _resolve(case_path, spec["video"], f"{where} video", must_exist=need_videos, kind="video")
         elif need_videos:
             raise MdhInputError(f"{case_path}: {where} has no video")
-        orientation = spec.get("orientation", "dynamic")
-        if orientation not in ORIENTATIONS:
-            raise MdhInputError(f"{case_path}: {where} orientation = {orientation!r}; use one of {', '.join(ORIENTATIONS)}")
+        orientation = _one_of(spec.get("orientation", "dynamic"), ORIENTATIONS, case_path, where, "orientation")
         if _number(spec, "time_offset_ms", 0.0, case_path, f"{where} ") != 0.0:
             raise MdhInputError(f"{case_path}: {where} time_offset_ms = {spec['time_offset_ms']!r}: per-camera time "
                                 f"offsets are not supported yet (every camera's frame 0 is at first_frame_time_ms; use 0)")
@@ -226,7 +250,7 @@ def load_case(path, need_videos=False, need_meshes=False):
     for name, spec in _table(raw, "bodies", case_path).items():
         where = f"[bodies.{name}]"
         if not isinstance(spec, dict):
-            raise MdhInputError(f"{case_path}: {where} must be a table")
+            raise MdhInputError(f"{case_path}: {where} must be a table (got {spec!r})")
         _check_keys(spec, BODY_KEYS, case_path, where)
         if "targets" not in spec:
             raise MdhInputError(f"{case_path}: {where} has no targets")
@@ -242,25 +266,23 @@ def load_case(path, need_videos=False, need_meshes=False):
             mesh = _resolve(case_path, spec["mesh"], f"{where} mesh", must_exist=need_meshes, kind="mesh")
         elif need_meshes:
             raise MdhInputError(f"{case_path}: {where} has no mesh")
-        method = spec.get("method", "auto")
-        if method not in METHODS:
-            raise MdhInputError(f"{case_path}: {where} method = {method!r}; use one of {', '.join(METHODS)}")
+        method = _one_of(spec.get("method", "auto"), METHODS, case_path, where, "method")
         bodies[name] = BodySpec(name, targets, mesh, method)
 
     objects = {}
     for name, spec in _table(raw, "objects", case_path).items():
         where = f"[objects.{name}]"
         if not isinstance(spec, dict):
-            raise MdhInputError(f"{case_path}: {where} must be a table")
+            raise MdhInputError(f"{case_path}: {where} must be a table (got {spec!r})")
         _check_keys(spec, OBJECT_KEYS, case_path, where)
         if "mesh" not in spec:
             raise MdhInputError(f"{case_path}: {where} has no mesh")
         objects[name] = ObjectSpec(name, _resolve(case_path, spec["mesh"], f"{where} mesh", must_exist=need_meshes, kind="mesh"))
 
     tr = _table(raw, "tracking", case_path)
-    algorithm = tr.get("algorithm", "correlation_advanced")
-    if algorithm not in TRACKING_ALGORITHMS:
-        raise MdhInputError(f"{case_path}: [tracking] algorithm = {algorithm!r}; use one of {', '.join(TRACKING_ALGORITHMS)}")
+    _check_keys(tr, TRACKING_KEYS + tuple(sorted(OPTION_KEYS)), case_path, "[tracking]")
+    algorithm = _one_of(tr.get("algorithm", "correlation_advanced"), TRACKING_ALGORITHMS, case_path, "[tracking]",
+                        "algorithm")
     seeds = _resolve(case_path, tr["seeds"], "[tracking] seeds", must_exist=need_videos) if "seeds" in tr else None
     options = {k: v for k, v in tr.items() if k not in TRACKING_KEYS}
     per_target = options.get("targets", {})
@@ -268,7 +290,8 @@ def load_case(path, need_videos=False, need_meshes=False):
         stray = sorted(set(per_target) - set(all_ids))
         if stray:
             raise MdhInputError(f"{case_path}: [tracking.targets.{stray[0]}]: no target {stray[0]!r} in the case "
-                                f"(its car and body target files)")
+                                f"(its car and body target files){did_you_mean(stray[0], sorted(all_ids))}")
+    resolve_options(options, f"{case_path}: [tracking]")  # every tracker option checked now, for every verb
 
     return Case(case_path, float(fps), float(t0), cameras, car_targets, bodies, objects,
                 TrackingSpec(algorithm, seeds, options), raw)

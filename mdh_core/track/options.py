@@ -42,7 +42,7 @@ import math
 import os
 from dataclasses import dataclass, fields, replace
 
-from mdh_core.errors import MdhInputError
+from mdh_core.errors import MdhInputError, did_you_mean, unknown_names
 from mdh_core.track.targets import KINDS
 
 TEMPLATES = ("rendered", "image")
@@ -109,7 +109,7 @@ def _check_target_option(key, value, where):
     if key in ("target_kind", "polarity", "template"):
         allowed = {"target_kind": KINDS, "polarity": POLARITIES, "template": TEMPLATES}[key]
         if value not in allowed:
-            raise bad(f"use one of {', '.join(allowed)}")
+            raise bad(f"use one of {', '.join(allowed)}{did_you_mean(value, allowed)}")
         return value
     if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
         raise bad("a number is needed")
@@ -151,8 +151,8 @@ def resolve_options(raw=None, where="[tracking]") -> TrackOptions:
         raise MdhInputError(f"{where}: targets must be a table of per-target tables")
     unknown = sorted(set(raw) - _TARGET_KEYS - _JOB_KEYS)
     if unknown:
-        raise MdhInputError(f"{where}: unknown option(s) {', '.join(unknown)} "
-                            f"(known: {', '.join(sorted(_TARGET_KEYS | _JOB_KEYS | {'targets'}))})")
+        known = sorted(_TARGET_KEYS | _JOB_KEYS | {"targets"})
+        raise MdhInputError(f"{where}: unknown option(s) {unknown_names(unknown, known)}; known: {', '.join(known)}")
     default = TargetOptions(**{k: _check_target_option(k, v, where) for k, v in raw.items() if k in _TARGET_KEYS})
     per_target = {}
     for tid, spec in per_raw.items():
@@ -161,18 +161,21 @@ def resolve_options(raw=None, where="[tracking]") -> TrackOptions:
             raise MdhInputError(f"{w}: must be a table")
         bad = sorted(set(spec) - _TARGET_KEYS)
         if bad:
-            raise MdhInputError(f"{w}: unknown option(s) {', '.join(bad)} (known: {', '.join(sorted(_TARGET_KEYS))})")
+            raise MdhInputError(f"{w}: unknown option(s) {unknown_names(bad, _TARGET_KEYS)}; "
+                                f"known: {', '.join(sorted(_TARGET_KEYS))}")
         per_target[str(tid)] = replace(default, **{k: _check_target_option(k, v, w) for k, v in spec.items()})
     coast = raw.get("coast_frames", 25)
     if not isinstance(coast, int) or isinstance(coast, bool) or coast < 0:
         raise MdhInputError(f"{where}: coast_frames = {coast!r}; an integer >= 0 is needed")
     prediction = raw.get("prediction", "velocity")
     if prediction not in PREDICTIONS:
-        raise MdhInputError(f"{where}: prediction = {prediction!r}; use one of {', '.join(PREDICTIONS)}")
+        raise MdhInputError(f"{where}: prediction = {prediction!r}; use one of {', '.join(PREDICTIONS)}"
+                            f"{did_you_mean(prediction, PREDICTIONS)}")
     workers = raw.get("workers", min(2, os.cpu_count() or 1))
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise MdhInputError(f"{where}: workers = {workers!r}; an integer >= 1 is needed")
     on_fail = raw.get("on_seed_failure", "skip")
     if on_fail not in SEED_FAILURES:
-        raise MdhInputError(f"{where}: on_seed_failure = {on_fail!r}; use one of {', '.join(SEED_FAILURES)}")
+        raise MdhInputError(f"{where}: on_seed_failure = {on_fail!r}; use one of {', '.join(SEED_FAILURES)}"
+                            f"{did_you_mean(on_fail, SEED_FAILURES)}")
     return TrackOptions(default, per_target, coast, prediction, workers, on_fail)
