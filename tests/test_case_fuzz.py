@@ -32,7 +32,7 @@ NAMED = {("cameras",), ("bodies",), ("objects",), ("tracking", "targets")}
 MAY_BE_EMPTY = {("bodies",), ("objects",), ("tracking",), ("tracking", "targets")}
 #: Paths that need not exist for ``load_case`` (only for the verbs that read them): any
 #: non-empty string is valid.
-UNCHECKED_PATHS = {"video", "mesh", "seeds"}
+UNCHECKED_PATHS = {"video", "mesh", "seeds", "corrections"}
 #: Keys whose range the other options' work may change (per-camera offsets): only wrong types here.
 TYPES_ONLY = {"time_offset_ms", "first_frame_time_ms"}
 #: A tracker option of every key, set in the base case (values valid and unlike the defaults).
@@ -67,7 +67,7 @@ def base(tmp_path_factory):
     for cam_id, cam in tree["cameras"].items():
         cam.update(video=f"video/{cam_id}", time_offset_ms=0.0)  # need not exist for load_case
     head_id = (folder / "targets" / "head.csv").read_text().splitlines()[1].split(",")[0]
-    tree["tracking"].update(TRACKING_OPTIONS, targets={head_id: dict(PER_TARGET)})
+    tree["tracking"].update(TRACKING_OPTIONS, corrections="corrections.csv", targets={head_id: dict(PER_TARGET)})
     load_case(write(folder, tree))
     for path, value in walk(tree):                # every table has every key it accepts
         if isinstance(value, dict) and path not in NAMED:
