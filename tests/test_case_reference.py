@@ -161,8 +161,6 @@ def test_documented_defaults_are_the_code_defaults(case_dir):
             obj = opts.default if heading == "[tracking]" and key in PER_TARGET_KEYS else got[heading]
             if heading == "[tracking]" and key == "algorithm":
                 obj = case.tracking
-            if key == "time_offset_ms":              # accepted, only 0 (the default) is supported
-                continue
             assert getattr(obj, key) == default, f"{heading} {key}: doc default {default!r}, code {getattr(obj, key)!r}"
             checked += 1
     assert checked >= 12

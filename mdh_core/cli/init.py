@@ -38,8 +38,12 @@ def cmd_init(args):
         print(f"{cam}: {h.width_px} x {h.height_px} px, {h.n_frames} frame(s), "
               f"{'no fps in header' if h.fps is None else f'{h.fps:g} frames/s'} ({h.path})")
     targets = ", ".join(f"{o} {n}" for o, n in run.n_targets.items())
-    print(f"wrote {run.case_path} (fps {run.fps:g} from the {run.fps_source}; targets: {targets}; "
-          f"no time_offset_ms: per-camera time offsets are not supported yet)")
+    if run.time_offsets_ms is None:
+        timing = "no time_offset_ms (no trigger position in every video header)"
+    else:
+        timing = (f"first_frame_time_ms {run.first_frame_time_ms:g} and time_offset_ms "
+                  + ", ".join(f"{c} {t:g}" for c, t in run.time_offsets_ms.items()) + " from the video headers")
+    print(f"wrote {run.case_path} (fps {run.fps:g} from the {run.fps_source}; targets: {targets}; {timing})")
     if run.seed is None:
         print(f"not seeded (--no-seed); next: mdh seed {run.case_path} --hints HINTS.csv")
     else:
@@ -65,7 +69,9 @@ def add_init_parser(sub):
                    help="this camera's orientation is static (its calibration's T_car_from_cam); default dynamic")
     s.add_argument("--fps", type=float, default=None,
                    help="frame rate, frames/s (default: the video headers, which must agree; needed for image folders)")
-    s.add_argument("--first-frame-time-ms", type=float, default=0.0, metavar="MS", help="time of frame 0, ms (default 0)")
+    s.add_argument("--first-frame-time-ms", type=float, default=None, metavar="MS",
+                   help="time of case frame 0, ms (default: from the CINE/MRAW headers' trigger position, "
+                        "so that time_ms is the time since the trigger; else 0)")
     s.add_argument("--algorithm", default=None, help="[tracking] algorithm (default correlation_advanced)")
     s.add_argument("--hints", default=None, help="clicks CSV camera,target,u,v (px) for the seeding (see mdh seed)")
     s.add_argument("--frame", type=int, default=0, help="frame to seed (default 0)")

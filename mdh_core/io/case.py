@@ -21,7 +21,7 @@ VIDEO_SUFFIXES = (".cine", ".mraw", ".avi", ".mp4", ".mov", ".mkv")
 
 # The keys a case accepts, table by table: the one list that ``docs/case-reference.md`` documents
 # and ``tests/test_case_reference.py`` checks. Any other key or table is an error naming it.
-TOP_LEVEL_KEYS = ("fps", "first_frame_time_ms")
+TOP_LEVEL_KEYS = ("fps", "first_frame_time_ms", "check_video_fps")
 CASE_TABLES = ("cameras", "car", "bodies", "objects", "tracking")
 #: Tables the loader accepts with any content and does not read (generator facts of synthetic cases).
 IGNORED_TABLES = ("synth",)
@@ -36,12 +36,20 @@ TRACKING_KEYS = ("algorithm", "seeds")
 
 @dataclass(frozen=True)
 class CameraSpec:
-    """One camera of a case: its calibration (``mdh_core.geometry.camera.Camera``), video and orientation mode."""
+    """One camera of a case: its calibration (``mdh_core.geometry.camera.Camera``), video and orientation mode.
+
+    ``time_offset_ms``: its video frame 0 is at ``first_frame_time_ms + time_offset_ms`` (ms);
+    ``frame_shift``: its video frame ``f`` is case frame ``f + frame_shift`` (see
+    :mod:`mdh_core.io.timing`); ``time_offset_source``: ``"case"``, ``"video header"`` or ``"default"``.
+    """
 
     id: str
     calibration: object
     video: Path | None
     orientation: str
+    time_offset_ms: float = 0.0
+    frame_shift: int = 0
+    time_offset_source: str = "default"
 
 
 @dataclass(frozen=True)
@@ -87,6 +95,8 @@ class Case:
     tracking : TrackingSpec
     raw : dict
         The parsed TOML, for options added by later versions.
+    check_video_fps : bool
+        ``fps`` was checked against the CINE/MRAW video headers (:mod:`mdh_core.io.timing`).
     """
 
     path: Path
@@ -98,10 +108,19 @@ class Case:
     objects: dict
     tracking: TrackingSpec
     raw: dict
+    check_video_fps: bool = True
 
     def time_ms(self, frame):
         """``time_ms = first_frame_time_ms + frame * 1000 / fps`` (array-like frame)."""
         return self.first_frame_time_ms + np.asarray(frame, dtype=float) * 1000.0 / self.fps
+
+    def case_frame(self, camera, video_frame):
+        """Case frame(s) of a camera's video frame(s): ``video_frame + frame_shift`` (array-like)."""
+        return np.asarray(video_frame) + self.cameras[camera].frame_shift
+
+    def video_frame(self, camera, case_frame):
+        """A camera's video frame(s) at case frame(s): ``case_frame - frame_shift`` (array-like)."""
+        return np.asarray(case_frame) - self.cameras[camera].frame_shift
 
     def all_target_ids(self):
         """Every target id of the case (car and bodies)."""
@@ -190,6 +209,9 @@ def load_case(path, need_videos=False, need_meshes=False):
     if not isinstance(fps, (int, float)) or isinstance(fps, bool) or not np.isfinite(fps) or fps <= 0:
         raise MdhInputError(f"{case_path}: fps must be a positive number (got {fps!r})")
     t0 = _number(raw, "first_frame_time_ms", 0.0, case_path, "")
+    check_fps = raw.get("check_video_fps", True)
+    if not isinstance(check_fps, bool):
+        raise MdhInputError(f"{case_path}: check_video_fps must be true or false (got {check_fps!r})")
 
     cameras = {}
     for cam_id, spec in _table(raw, "cameras", case_path, required=True).items():
@@ -208,10 +230,10 @@ def load_case(path, need_videos=False, need_meshes=False):
         orientation = spec.get("orientation", "dynamic")
         if orientation not in ORIENTATIONS:
             raise MdhInputError(f"{case_path}: {where} orientation = {orientation!r}; use one of {', '.join(ORIENTATIONS)}")
-        if _number(spec, "time_offset_ms", 0.0, case_path, f"{where} ") != 0.0:
-            raise MdhInputError(f"{case_path}: {where} time_offset_ms = {spec['time_offset_ms']!r}: per-camera time "
-                                f"offsets are not supported yet (every camera's frame 0 is at first_frame_time_ms; use 0)")
-        cameras[cam_id] = CameraSpec(cam_id, calib, video, orientation)
+        offset_ms = _number(spec, "time_offset_ms", 0.0, case_path, f"{where} ") if "time_offset_ms" in spec else None
+        cameras[cam_id] = CameraSpec(cam_id, calib, video, orientation, offset_ms or 0.0, 0,
+                                     "default" if offset_ms is None else "case")
+    cameras = _camera_times(case_path, raw, float(fps), cameras, check_fps)
 
     car = _table(raw, "car", case_path, required=True)
     _check_keys(car, CAR_KEYS, case_path, "[car]")
@@ -271,4 +293,23 @@ def load_case(path, need_videos=False, need_meshes=False):
                                 f"(its car and body target files)")
 
     return Case(case_path, float(fps), float(t0), cameras, car_targets, bodies, objects,
-                TrackingSpec(algorithm, seeds, options), raw)
+                TrackingSpec(algorithm, seeds, options), raw, check_fps)
+
+
+def _camera_times(case_path, raw, fps, cameras, check_fps):
+    """The cameras with their time offsets and frame shifts (:mod:`mdh_core.io.timing`): the CINE/MRAW
+    headers' frame rates checked against ``fps``, their trigger positions as the default offsets."""
+    from dataclasses import replace
+
+    from mdh_core.io.timing import check_header_fps, frame_shift, header_of, header_offsets_ms
+
+    headers = {c: header_of(spec.video) for c, spec in cameras.items()}
+    if check_fps:
+        check_header_fps(case_path, fps, headers)
+    if all(spec.time_offset_source == "default" for spec in cameras.values()):
+        defaults = header_offsets_ms(fps, headers)
+        if defaults is not None:
+            cameras = {c: replace(spec, time_offset_ms=defaults[c], time_offset_source="video header")
+                       for c, spec in cameras.items()}
+    return {c: replace(spec, frame_shift=frame_shift(case_path, c, spec.time_offset_ms, fps))
+            for c, spec in cameras.items()}

@@ -19,8 +19,13 @@ required) and, unless ``seed=False``, runs :func:`mdh_core.track.seed_outputs.se
 file that was there before (``force=True``) is put back; the seeding's picture and report stay
 for inspection.
 
-No ``time_offset_ms`` is written: the loader accepts only 0, so every camera's frame 0 is at
-``first_frame_time_ms`` (a warning names cameras whose headers report different trigger positions).
+Time (:mod:`mdh_core.io.timing`): when every camera's header gives the trigger position of its
+frame 0 (Phantom CINE ``FirstImageNo``, Photron MRAW ``startFrame``), ``case.toml`` gets
+``first_frame_time_ms = min_c first_image_no_c * 1000 / fps`` (unless given) and per camera
+``time_offset_ms = (first_image_no_c - min_c first_image_no) * 1000 / fps``, each commented with
+the header it came from, so that ``time_ms`` is the time since the trigger. Otherwise no
+``time_offset_ms`` is written (the loader's default applies). An ``fps`` that overrides a CINE/MRAW
+header rate also writes ``check_video_fps = false`` (else the loader would refuse the case).
 """
 
 from __future__ import annotations
@@ -77,6 +82,10 @@ class InitRun:
         Target count of the car and of each body.
     seed : SeedRun or None
         The seeding's result (None with ``seed=False``).
+    time_offsets_ms : dict camera -> float or None
+        The ``time_offset_ms`` written from the video headers (None: none written).
+    first_frame_time_ms : float
+        The ``first_frame_time_ms`` written, ms.
     """
 
     case_path: Path
@@ -85,6 +94,8 @@ class InitRun:
     headers: dict
     n_targets: dict
     seed: object = None
+    time_offsets_ms: dict | None = None
+    first_frame_time_ms: float = 0.0
 
 
 def _key(name, what):
@@ -154,6 +165,29 @@ def _choose_fps(headers, fps):
     return float(have[first]), f"header of {first}"
 
 
+def _header_times(headers, fps, first_frame_time_ms):
+    """``first_frame_time_ms``, ``time_offset_ms`` per camera (or None), comments and
+    ``check_video_fps`` for the case text, from the headers (see the module docstring)."""
+    from mdh_core.io.timing import HEADER_SUFFIXES, VIDEO_FPS_RTOL, header_offsets_ms, trigger_time_ms
+
+    timed = {c: (h if Path(h.path).suffix.lower() in HEADER_SUFFIXES else None) for c, h in headers.items()}
+    notes = {}
+    offsets = header_offsets_ms(fps, timed)
+    if offsets is not None:
+        for c, h in timed.items():
+            notes[c] = (f"from the video header: frame 0 is image {h.first_image_no:+d} relative to the trigger "
+                        f"(earliest camera: image {min(x.first_image_no for x in timed.values()):+d}), at {fps:g} fps")
+        if first_frame_time_ms is None:
+            first_frame_time_ms = trigger_time_ms(fps, timed)
+            notes["first_frame_time_ms"] = ("from the video headers: the earliest camera's frame 0 relative to the "
+                                            "trigger, so time_ms is the time since the trigger")
+    off = [c for c, h in timed.items() if h is not None and h.fps is not None and abs(h.fps - fps) > VIDEO_FPS_RTOL * h.fps]
+    if off:
+        notes["check_video_fps"] = ("fps given to mdh init overrides the header frame rate of "
+                                    + ", ".join(f"{c} ({timed[c].fps:g} fps)" for c in off))
+    return (0.0 if first_frame_time_ms is None else first_frame_time_ms), offsets, notes, not off
+
+
 def _check_points(car_targets, bodies):
     owners, counts, names = {}, {}, {"car"}
     lists = [("car", _must_exist(car_targets, "car targets"), "car targets")]
@@ -193,7 +227,7 @@ def _check_meshes(bodies, objects):
 
 
 def case_text(case_dir, cameras, car_targets, bodies=(), objects=(), fps=1000.0, first_frame_time_ms=0.0,
-              algorithm=None):
+              algorithm=None, time_offsets_ms=None, notes=None, check_video_fps=True):
     """The TOML text of a case; every path relative to ``case_dir``.
 
     Parameters
@@ -210,6 +244,13 @@ def case_text(case_dir, cameras, car_targets, bodies=(), objects=(), fps=1000.0,
         ms.
     algorithm : str, optional
         ``[tracking] algorithm`` (default: none written, the loader's default).
+    time_offsets_ms : dict camera id -> float, optional
+        ``time_offset_ms`` per camera, ms (default: none written).
+    notes : dict, optional
+        Comments written above keys: ``"first_frame_time_ms"``, ``"check_video_fps"`` or a camera id
+        (above its ``time_offset_ms``).
+    check_video_fps : bool
+        False writes ``check_video_fps = false``.
 
     Returns
     -------
@@ -217,13 +258,23 @@ def case_text(case_dir, cameras, car_targets, bodies=(), objects=(), fps=1000.0,
     """
     d = Path(case_dir).resolve()
     s = json.dumps
-    lines = ["# written by mdh init; paths are relative to this file",
-             f"fps = {float(fps)!r}", f"first_frame_time_ms = {float(first_frame_time_ms)!r}",
-             "# no time_offset_ms: per-camera time offsets are not supported yet (frame 0 of every camera "
-             "is at first_frame_time_ms)", ""]
+    notes = notes or {}
+    offsets = time_offsets_ms or {}
+
+    def note(key):
+        return [f"# {notes[key]}"] if key in notes else []
+
+    lines = ["# written by mdh init; paths are relative to this file", f"fps = {float(fps)!r}",
+             *note("first_frame_time_ms"), f"first_frame_time_ms = {float(first_frame_time_ms)!r}"]
+    if not check_video_fps:
+        lines += [*note("check_video_fps"), "check_video_fps = false"]
+    lines.append("")
     for c in cameras:
         lines += [f"[cameras.{_key(c.id, '--camera')}]", f"calibration = {s(_rel(c.calibration, d))}",
-                  f"video = {s(_rel(c.video, d))}", f"orientation = {s(c.orientation)}", ""]
+                  f"video = {s(_rel(c.video, d))}", f"orientation = {s(c.orientation)}"]
+        if c.id in offsets:
+            lines += [*note(c.id), f"time_offset_ms = {float(offsets[c.id])!r}"]
+        lines.append("")
     lines += ["[car]", f"targets = {s(_rel(car_targets, d))}", ""]
     for b in bodies:
         lines += [f"[bodies.{_key(b.name, '--body')}]", f"targets = {s(_rel(b.targets, d))}"]
@@ -237,7 +288,7 @@ def case_text(case_dir, cameras, car_targets, bodies=(), objects=(), fps=1000.0,
     return "\n".join(lines)
 
 
-def init_case(case_dir, cameras, car_targets, bodies=(), objects=(), *, fps=None, first_frame_time_ms=0.0,
+def init_case(case_dir, cameras, car_targets, bodies=(), objects=(), *, fps=None, first_frame_time_ms=None,
               algorithm=None, hints_path=None, seed=True, frame=0, corner_half_window_px=None, force=False):
     """``mdh init``: check the inputs, write ``case_dir/case.toml``, load it back, seed it.
 
@@ -253,8 +304,9 @@ def init_case(case_dir, cameras, car_targets, bodies=(), objects=(), *, fps=None
         Static car parts, meshes in the car frame (mm).
     fps : float, optional
         frames/s; default: the videos' headers (which must agree).
-    first_frame_time_ms : float
-        ms.
+    first_frame_time_ms : float, optional
+        ms; default: the trigger time of the earliest camera's frame 0 when every header has the
+        trigger position (see the module docstring), else 0.
     algorithm : str, optional
         Tracking algorithm written to ``[tracking]``.
     hints_path : path-like, optional
@@ -289,8 +341,9 @@ def init_case(case_dir, cameras, car_targets, bodies=(), objects=(), *, fps=None
         raise MdhInputError(f"{case_path}: a case file is already there (give --force to replace it)")
     if algorithm is not None and algorithm not in TRACKING_ALGORITHMS:
         raise MdhInputError(f"--algorithm {algorithm!r}: use one of {', '.join(TRACKING_ALGORITHMS)}")
-    if not isinstance(first_frame_time_ms, (int, float)) or first_frame_time_ms != first_frame_time_ms \
-            or abs(first_frame_time_ms) == float("inf"):
+    if first_frame_time_ms is not None and (
+            not isinstance(first_frame_time_ms, (int, float)) or first_frame_time_ms != first_frame_time_ms
+            or abs(first_frame_time_ms) == float("inf")):
         raise MdhInputError(f"--first-frame-time-ms {first_frame_time_ms!r}: a finite number (ms) is needed")
     cameras, bodies = list(cameras), list(bodies)
     objects = [(n, Path(m)) for n, m in objects]
@@ -300,14 +353,11 @@ def init_case(case_dir, cameras, car_targets, bodies=(), objects=(), *, fps=None
     _check_meshes(bodies, objects)
     if hints_path is not None:
         _must_exist(hints_path, "--hints file")
-    trig = {c: h.first_image_no for c, h in headers.items() if h.first_image_no is not None}
-    if len(set(trig.values())) > 1:
-        warnings.warn("the video headers place frame 0 at different trigger positions ("
-                      + ", ".join(f"{c}: image {n}" for c, n in trig.items())
-                      + "); mdh treats frame k of every camera as the same instant (no per-camera time offsets yet)")
+    first_frame_time_ms, offsets, notes, check_fps = _header_times(headers, fps_value, first_frame_time_ms)
 
     case_dir.mkdir(parents=True, exist_ok=True)
-    text = case_text(case_dir, cameras, car_targets, bodies, objects, fps_value, first_frame_time_ms, algorithm)
+    text = case_text(case_dir, cameras, car_targets, bodies, objects, fps_value, first_frame_time_ms, algorithm,
+                     offsets, notes, check_fps)
     previous = case_path.read_bytes() if case_path.exists() else None
     with atomic_write(case_path) as f:
         f.write(text)
@@ -325,4 +375,4 @@ def init_case(case_dir, cameras, car_targets, bodies=(), objects=(), *, fps=None
             with atomic_write(case_path, "wb") as f:
                 f.write(previous)
         raise
-    return InitRun(case_path, fps_value, fps_source, headers, counts, run)
+    return InitRun(case_path, fps_value, fps_source, headers, counts, run, offsets, first_frame_time_ms)

@@ -99,6 +99,12 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
     out_path : path of the MP4
     frame_step : int
         Draw every this many frames.
+
+    Returns
+    -------
+    int
+        Frames written: the case frames every camera's video has (camera ``c`` shows its video
+        frame ``case frame - frame_shift_c``, :mod:`mdh_core.io.timing`).
     """
     from mdh_core.io.video import open_video
 
@@ -126,19 +132,20 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
             cam_idx = {c: {int(f): i for i, f in enumerate(camera_poses[c].frame)} for c in cams}
             rows = _closest_rows(distances, body)
             colours = _object_colours(case)
-            n_frames = min(len(r) for r in readers.values())
-            frames = range(0, n_frames, frame_step)
+            shift = {c: case.cameras[c].frame_shift for c in cams}
+            first = max(shift.values())
+            frames = range(first, min(shift[c] + len(readers[c]) for c in cams), frame_step)
             it = progress(frames, total=len(frames), desc="overlay") if progress else frames
             import cv2
             for f in it:
                 tiles = []
                 for c in cams:
-                    img = _to_bgr8(readers[c].read(f), readers[c].bit_depth)
+                    img = _to_bgr8(readers[c].read(f - shift[c]), readers[c].bit_depth)
                     sc = widths[c] / img.shape[1]
                     img = cv2.resize(img, (widths[c], h), interpolation=cv2.INTER_AREA)
                     cal = case.cameras[c].calibration
                     K = scaled_K(cal.K, sc)
-                    lines = [f"{c}  frame {f}  t = {float(case.time_ms(f)):.1f} ms"]
+                    lines = [f"{c}  frame {f - shift[c]}  t = {float(case.time_ms(f)):.1f} ms"]
                     if f in pose_idx and f in cam_idx[c]:
                         T_cam_from_car = invert_transform(camera_poses[c].T_car_from_body[cam_idx[c][f]])
                         T = T_cam_from_car @ pose.T_car_from_body[pose_idx[f]]

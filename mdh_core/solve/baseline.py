@@ -36,8 +36,12 @@ def opencv_baseline(case, tracks, body="head", method="auto"):
     Returns
     -------
     frames : ndarray (F,)
+        Case frames (each camera's video frame + its ``frame_shift``).
     T_car_from_body : ndarray (F, 4, 4)  (NaN where not solvable)
     """
+    from mdh_core.io.timing import tracks_in_case_frames
+
+    tracks, _ = tracks_in_case_frames(case, tracks)         # video frames -> case frames
     frames = np.unique(tracks.frame)
     obs, cam_ids, body_names = build_observations(case, tracks, frames)
     b = body_names.index(body)

@@ -148,6 +148,8 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     ----------
     case : mdh_core.io.case.Case
     tracks : mdh_core.io.tables.Tracks
+        ``frame`` = each camera's video frame; mapped to case frames by the cameras'
+        ``frame_shift`` (:mod:`mdh_core.io.timing`). The poses' ``frame`` is the case frame.
     method : {"auto", "3d", "6dof"}, optional
         Overrides every body's ``method`` from the case.
     estimator : {"joint", "two_step"}
@@ -168,6 +170,9 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     if estimator not in ESTIMATORS:
         raise MdhInputError(f"unknown estimator {estimator!r}; use one of {', '.join(ESTIMATORS)}")
     prog = progress or (lambda it, **kw: it)
+    from mdh_core.io.timing import tracks_in_case_frames
+
+    tracks, msgs = tracks_in_case_frames(case, tracks)     # video frames -> case frames (time_offset_ms)
     if len(tracks) == 0:
         raise MdhInputError(f"{tracks.source}: no observations")
     frames = np.unique(tracks.frame)
@@ -177,7 +182,6 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     K = [case.cameras[c].calibration.K for c in cam_ids]
     dist = [case.cameras[c].calibration.dist for c in cam_ids]
     cam_free = np.array([case.cameras[c].orientation == "dynamic" for c in cam_ids])
-    msgs = []
 
     check_not_collinear(case.car_targets.xyz_mm, f"{case.car_targets.source}: car targets")
     methods = []
