@@ -182,3 +182,42 @@ def tracks_in_case_frames(case, tracks):
         msgs.append(f"{tracks.source}: camera {c}: {n} row(s) before case frame 0 (time_offset_ms = "
                     f"{case.cameras[c].time_offset_ms:g}) left out; set first_frame_time_ms earlier to keep them")
     return (out.select(~early) if early.any() else out), msgs
+
+
+#: A body seen by two or more cameras whose median reprojection rms exceeds this many times the
+#: car targets' median rms (dimensionless) ...
+TIMING_SUSPECT_RMS_RATIO = 4.0
+#: ... and this many px gets a warning that the cameras' frames may not be simultaneous (a
+#: missing or wrong ``time_offset_ms``). On the synthetic two-camera case (0.08 px noise) a
+#: 5-frame offset left out gives 1.2 px against 0.17 px of the car; with it 0.10 against 0.09.
+TIMING_SUSPECT_RMS_MIN_PX = 0.5
+
+
+def timing_suspect_message(body, cam_ids, body_rms_px, car_rms_px):
+    """One warning line when a multi-camera body fits much worse than the car targets, else None.
+
+    Parameters
+    ----------
+    body : str
+    cam_ids : list of str
+        The case's cameras (two or more).
+    body_rms_px : ndarray (F,)
+        The body's reprojection rms per frame, px (NaN where not solved).
+    car_rms_px : ndarray (F, C)
+        Each camera's car-target reprojection rms per frame, px (NaN where not solved).
+
+    Returns
+    -------
+    str or None
+    """
+    import numpy as np
+
+    b, c = body_rms_px[np.isfinite(body_rms_px)], car_rms_px[np.isfinite(car_rms_px)]
+    if len(cam_ids) < 2 or not len(b) or not len(c):
+        return None
+    b_px, c_px = float(np.median(b)), float(np.median(c))
+    if b_px <= TIMING_SUSPECT_RMS_MIN_PX or b_px <= TIMING_SUSPECT_RMS_RATIO * c_px:
+        return None
+    return (f"body {body!r}: median reprojection rms {b_px:.2f} px in cameras {', '.join(cam_ids)} against "
+            f"{c_px:.2f} px of the car targets: the cameras' frames may not be simultaneous (check each "
+            f"[cameras.<id>] time_offset_ms) or a calibration is off")

@@ -168,20 +168,20 @@ def _choose_fps(headers, fps):
 def _header_times(headers, fps, first_frame_time_ms):
     """``first_frame_time_ms``, ``time_offset_ms`` per camera (or None), comments and
     ``check_video_fps`` for the case text, from the headers (see the module docstring)."""
-    from mdh_core.io.timing import HEADER_SUFFIXES, VIDEO_FPS_RTOL, header_offsets_ms, trigger_time_ms
+    from mdh_core.io import timing
 
-    timed = {c: (h if Path(h.path).suffix.lower() in HEADER_SUFFIXES else None) for c, h in headers.items()}
+    timed = {c: (h if Path(h.path).suffix.lower() in timing.HEADER_SUFFIXES else None) for c, h in headers.items()}
     notes = {}
-    offsets = header_offsets_ms(fps, timed)
+    offsets = timing.header_offsets_ms(fps, timed)
     if offsets is not None:
         for c, h in timed.items():
             notes[c] = (f"from the video header: frame 0 is image {h.first_image_no:+d} relative to the trigger "
                         f"(earliest camera: image {min(x.first_image_no for x in timed.values()):+d}), at {fps:g} fps")
         if first_frame_time_ms is None:
-            first_frame_time_ms = trigger_time_ms(fps, timed)
+            first_frame_time_ms = timing.trigger_time_ms(fps, timed)
             notes["first_frame_time_ms"] = ("from the video headers: the earliest camera's frame 0 relative to the "
                                             "trigger, so time_ms is the time since the trigger")
-    off = [c for c, h in timed.items() if h is not None and h.fps is not None and abs(h.fps - fps) > VIDEO_FPS_RTOL * h.fps]
+    off = [c for c, h in timed.items() if h is not None and h.fps is not None and abs(h.fps - fps) > timing.VIDEO_FPS_RTOL * h.fps]
     if off:
         notes["check_video_fps"] = ("fps given to mdh init overrides the header frame rate of "
                                     + ", ".join(f"{c} ({timed[c].fps:g} fps)" for c in off))
@@ -342,8 +342,7 @@ def init_case(case_dir, cameras, car_targets, bodies=(), objects=(), *, fps=None
     if algorithm is not None and algorithm not in TRACKING_ALGORITHMS:
         raise MdhInputError(f"--algorithm {algorithm!r}: use one of {', '.join(TRACKING_ALGORITHMS)}")
     if first_frame_time_ms is not None and (
-            not isinstance(first_frame_time_ms, (int, float)) or first_frame_time_ms != first_frame_time_ms
-            or abs(first_frame_time_ms) == float("inf")):
+            not isinstance(first_frame_time_ms, (int, float)) or not abs(first_frame_time_ms) < float("inf")):
         raise MdhInputError(f"--first-frame-time-ms {first_frame_time_ms!r}: a finite number (ms) is needed")
     cameras, bodies = list(cameras), list(bodies)
     objects = [(n, Path(m)) for n, m in objects]

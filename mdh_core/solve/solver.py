@@ -294,6 +294,12 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
             "rms_px": res.body_rms_px[ok, b], "sigma_mm": sigma_mm[ok, b], "sigma_deg": sigma_deg[ok, b],
             "n_obs": n_obs[ok, b]}))
         if C >= 2 and methods[b] != "6dof":
+            from mdh_core.io.timing import timing_suspect_message
+
+            suspect = timing_suspect_message(name, cam_ids, res.body_rms_px[ok, b],
+                                             np.where(res.cam_ok, res.cam_rms_px, np.nan))
+            if suspect:
+                msgs.append(suspect)
             angles = _stereo_angles(T_car_from_cam, res.cam_ok, res.T_car_from_body[:, b, :3, 3], ok)
             for (i, j), a in angles.items():
                 if a < MIN_STEREO_ANGLE_DEG:
