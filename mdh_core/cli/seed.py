@@ -34,7 +34,7 @@ def add_seed_parser(sub):
     s = sub.add_parser("seed", help="identify the targets of one frame from hints or calibrated orientations "
                                     "-> seeds file, seeds_<camera>.png, seed_report.json beside the case")
     s.add_argument("case", help="case TOML")
-    s.add_argument("--frame", type=int, default=0, help="frame number (default 0)")
+    s.add_argument("--frame", type=int, default=0, help="video frame number, the same in every camera whatever its time_offset_ms (default 0)")
     s.add_argument("--hints", default=None, help="clicks CSV camera,target,u,v (px); >= 4 per camera for the car "
                                                  "(unless its calibration has T_car_from_cam) and per body")
     s.add_argument("--chessboard-window", type=int, default=None, metavar="HALF_PX",

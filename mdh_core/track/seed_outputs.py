@@ -204,7 +204,8 @@ def seed_command(case_path, frame=0, hints_path=None, corner_half_window_px=None
     case_path : path-like
         The case TOML; outputs are written beside it.
     frame : int
-        Frame number (from 0).
+        Video frame number (from 0), the same in every camera: with per-camera ``time_offset_ms``
+        each camera seeds its own video frame ``frame`` (seeds rows carry video frames).
     hints_path : path-like, optional
         Clicks ``camera,target,u,v`` (px).
     corner_half_window_px : int, optional
