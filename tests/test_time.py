@@ -20,7 +20,14 @@ from mdh_core.cli.main import main
 from mdh_core.errors import MdhInputError
 from mdh_core.geometry.camera import Camera, save_camera_json
 from mdh_core.io.case import load_case
-from mdh_core.io.tables import PointSet, Tracks, read_poses, read_tracks, write_points
+from mdh_core.io.tables import (
+    PointSet,
+    Tracks,
+    read_poses,
+    read_tracks,
+    write_points,
+    write_tracks,
+)
 from mdh_core.io.timing import FRAME_SHIFT_TOL_FRAMES, tracks_in_case_frames
 from mdh_core.pipeline.metrics import surface_error_mm
 from mdh_core.solve.solver import solve_case
@@ -234,3 +241,49 @@ def test_init_fps_override_writes_check_video_fps_false(tmp_path, capsys):
     assert raw["check_video_fps"] is False and raw["fps"] == 1000.0
     assert load_case(out / "case.toml").check_video_fps is False
 
+
+
+# ----------------------------------------------------------------------------- end to end, with video
+#: Video frames cut from the start of cam_1 (it started recording this many frames late).
+VIDEO_SHIFT_FRAMES = 3
+
+
+def test_run_on_a_camera_started_late(tmp_path_factory, tmp_path):
+    """``mdh run`` + ``mdh validate`` on a video case whose cam_1 lacks its first frames: tracks
+    and seeds in cam_1's own video frames, the offset in the case, poses as accurate as test_run's
+    (with ``time_offset_ms = 0`` instead the head's surface p95 is about 96 mm)."""
+    import json
+
+    import cv2
+
+    d = tmp_path_factory.mktemp("late")
+    case_path = make_case(SynthSpec(video=True, n_frames=60, n_cameras=2, image_size=(640, 512), focal_px=1000.0,
+                                    seed=5), d)
+    n = VIDEO_SHIFT_FRAMES
+    for p in sorted((d / "video" / "cam_1").iterdir())[:n]:   # cam_1's video frame f is case frame f + n
+        p.unlink()
+    late = shifted(read_tracks(d / "truth" / "tracks.csv"), "cam_1", n)
+    write_tracks(d / "truth" / "tracks.csv", late)          # truth tracks in video frames, as mdh writes them
+    seeds = read_tracks(d / "seeds.csv")
+    order = np.flatnonzero(late.camera == "cam_1")
+    order = order[np.argsort(late.frame[order], kind="stable")]
+    _, at = np.unique(late.target[order].astype(str), return_index=True)
+    rows = order[at]                                        # cam_1's seeds: each target's first truth row
+    keep = np.flatnonzero(seeds.camera != "cam_1")
+    write_tracks(d / "seeds.csv", Tracks(np.r_[seeds.frame[keep], late.frame[rows]],
+                                         np.r_[seeds.camera[keep], late.camera[rows]],
+                                         np.r_[seeds.target[keep], late.target[rows]],
+                                         np.r_[seeds.uv_px[keep], late.uv_px[rows]],
+                                         np.full(len(keep) + len(rows), np.nan)))
+    with_camera_key(case_path, "cam_1", f"time_offset_ms = {float(n)}", "case.toml")
+    out = tmp_path / "results"
+    assert main(["run", str(case_path), "--out", str(out)]) == 0
+    poses = read_poses(out / "poses.csv")["head"]
+    assert poses.frame.max() == 59 and len(poses) >= 60 - n   # case frames, as the truth
+    assert int(cv2.VideoCapture(str(out / "overlay.mp4")).get(cv2.CAP_PROP_FRAME_COUNT)) == 60 - n
+    assert main(["validate", str(d), "--results", str(out)]) == 0
+    v = json.loads((out / "validation.json").read_text())
+    assert v["poses"]["head"]["surface_mm"]["p95"] < 1.0      # mm, test_run's bound without offset
+    for k, t in v["tracking"].items():
+        if isinstance(t, dict) and t.get("n"):
+            assert t["rms"] < 0.05, k                         # px, against the truth in video frames
