@@ -156,6 +156,14 @@ def test_scene_units_fps_range_and_meshes(scene, built):
     assert wheel.is_holdout and np.allclose(_matrix(wheel), np.eye(4))
 
 
+def test_video_clip_starts_at_the_cameras_case_frame(addon, built):
+    """Scene frames are case frames: a camera whose video frame 0 is case frame 3 (time_offset_ms)
+    has its clip start at scene frame 3; without an offset at 0."""
+    video = built["case"].parent / "video" / "cam_0"
+    assert addon.scene.load_video_clip(video, 3).frame_start == 3
+    assert addon.scene.load_video_clip(video).frame_start == 0
+
+
 def test_head_world_matrix_equals_poses(scene, built):
     poses = tables.read_poses(built["results"] / "poses.csv")["head"]
     head = scene.objects["mdh_head"]

@@ -1,7 +1,7 @@
 """Where the add-on gets the mdh_core contract layer it uses (all numpy only).
 
 The layer: ``errors``, ``tolerances``, ``geometry.frames``, ``geometry.transforms``,
-``geometry.blender_camera``, ``geometry.camera``, ``io.tables``, ``io.case`` (case TOML,
+``geometry.blender_camera``, ``geometry.camera``, ``io.tables``, ``io.case``, ``io.timing`` (case TOML,
 camera JSON, CSV tables, quaternions). In the zip built by ``scripts/build_addon.py`` it is
 vendored under ``_vendor/mdh_core`` (imports rewritten to relative ones), because Blender's
 bundled Python has numpy but neither scipy, OpenCV nor trimesh. Run from the repository

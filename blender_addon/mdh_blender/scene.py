@@ -290,8 +290,11 @@ def find_image_sequence(folder):
     return min(numbered)[1]
 
 
-def load_video_clip(video):
-    """A MovieClip of the case's video whose first image shows at scene frame 0, or None.
+def load_video_clip(video, frame_shift=0):
+    """A MovieClip of the case's video whose first image shows at scene frame ``frame_shift``, or None.
+
+    Scene frames are case frames; a camera's video frame ``f`` is case frame ``f + frame_shift``
+    (its ``time_offset_ms``, :mod:`mdh_core.io.timing`).
 
     Image folders and AVI/MP4/MOV/MKV load directly; Phantom .cine and Photron .mraw cannot be
     read by Blender (convert them to an image folder first, e.g. with ``mdh blender``).
@@ -305,8 +308,8 @@ def load_video_clip(video):
         first = video
     else:
         return None
-    clip = bpy.data.movieclips.load(str(first), check_existing=True)
-    clip.frame_start = 0  # contract frame 0 = scene frame 0
+    clip = bpy.data.movieclips.load(str(first), check_existing=frame_shift == 0)
+    clip.frame_start = int(frame_shift)  # video frame 0 = case frame frame_shift = scene frame
     clip.frame_offset = 0
     return clip
 
@@ -350,7 +353,7 @@ def make_cameras(scene, case, results):
             loc, quat = data.loc_quat_from_T(M[None])
             ob.rotation_mode = "QUATERNION"
             ob.location, ob.rotation_quaternion = loc[0], quat[0]
-        clip = load_video_clip(spec.video)
+        clip = load_video_clip(spec.video, getattr(spec, "frame_shift", 0))
         if clip is not None:
             bg = cd.background_images.new()
             bg.source = "MOVIE_CLIP"

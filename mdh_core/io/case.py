@@ -301,15 +301,15 @@ def _camera_times(case_path, raw, fps, cameras, check_fps):
     headers' frame rates checked against ``fps``, their trigger positions as the default offsets."""
     from dataclasses import replace
 
-    from mdh_core.io import timing
+    from mdh_core.io.timing import check_header_fps, frame_shift, header_of, header_offsets_ms
 
-    headers = {c: timing.header_of(spec.video) for c, spec in cameras.items()}
+    headers = {c: header_of(spec.video) for c, spec in cameras.items()}
     if check_fps:
-        timing.check_header_fps(case_path, fps, headers)
+        check_header_fps(case_path, fps, headers)
     if all(spec.time_offset_source == "default" for spec in cameras.values()):
-        defaults = timing.header_offsets_ms(fps, headers)
+        defaults = header_offsets_ms(fps, headers)
         if defaults is not None:
             cameras = {c: replace(spec, time_offset_ms=defaults[c], time_offset_source="video header")
                        for c, spec in cameras.items()}
-    return {c: replace(spec, frame_shift=timing.frame_shift(case_path, c, spec.time_offset_ms, fps))
+    return {c: replace(spec, frame_shift=frame_shift(case_path, c, spec.time_offset_ms, fps))
             for c, spec in cameras.items()}

@@ -73,12 +73,21 @@ def frame_shift(case_path, cam_id, time_offset_ms, fps):
 
 
 def header_of(video):
-    """The :class:`~mdh_core.io.video_info.VideoHeader` of a CINE/MRAW video that exists, else None."""
+    """The :class:`~mdh_core.io.video_info.VideoHeader` of a CINE/MRAW video that exists, else None.
+
+    Also None where the video readers are not installed: in the Blender add-on's vendored core
+    (no OpenCV), which cannot show CINE/MRAW videos anyway (write offsets into the case, as
+    ``mdh init`` does, to keep them there).
+    """
     if video is None or Path(video).suffix.lower() not in HEADER_SUFFIXES or not Path(video).is_file():
         return None
-    from mdh_core.io.video_info import read_video_header
+    import importlib
 
-    return read_video_header(video)
+    try:   # imported by name: the add-on's build (scripts/build_addon.py) vendors no video reader
+        video_info = importlib.import_module("mdh_core.io.video_info")
+    except ImportError:
+        return None
+    return video_info.read_video_header(video)
 
 
 def check_header_fps(case_path, fps, headers):
