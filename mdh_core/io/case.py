@@ -301,7 +301,12 @@ def _camera_times(case_path, raw, fps, cameras, check_fps):
     headers' frame rates checked against ``fps``, their trigger positions as the default offsets."""
     from dataclasses import replace
 
-    from mdh_core.io.timing import check_header_fps, frame_shift, header_of, header_offsets_ms
+    from mdh_core.io.timing import (
+        check_header_fps,
+        frame_shift,
+        header_of,
+        header_offsets_ms,
+    )
 
     headers = {c: header_of(spec.video) for c, spec in cameras.items()}
     if check_fps:
