@@ -152,8 +152,10 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     ----------
     case : mdh_core.io.case.Case
     tracks : mdh_core.io.tables.Tracks
-        As measured; the case's ``[tracking] corrections`` are applied here (every verb that
-        solves comes through this function).
+        As measured; ``frame`` = each camera's video frame. The case's ``[tracking] corrections``
+        are applied here (every verb that solves comes through this function), then the rows are
+        mapped to case frames by the cameras' ``frame_shift`` (:mod:`mdh_core.io.timing`). The
+        poses' ``frame`` is the case frame.
     method : {"auto", "3d", "6dof"}, optional
         Overrides every body's ``method`` from the case.
     estimator : {"joint", "two_step"}
@@ -179,6 +181,9 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     prog = progress or (lambda it, **kw: it)
     from mdh_core.io.corrections import correct_case_tracks
     tracks, corrections = correct_case_tracks(case, tracks, n_frames=n_frames)
+
+    from mdh_core.io.timing import tracks_in_case_frames
+    tracks, msgs = tracks_in_case_frames(case, tracks)     # video frames -> case frames (time_offset_ms)
     if len(tracks) == 0:
         raise MdhInputError(f"{tracks.source}: no observations")
     frames = np.unique(tracks.frame)
@@ -188,7 +193,6 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     K = [case.cameras[c].calibration.K for c in cam_ids]
     dist = [case.cameras[c].calibration.dist for c in cam_ids]
     cam_free = np.array([case.cameras[c].orientation == "dynamic" for c in cam_ids])
-    msgs = []
 
     check_not_collinear(case.car_targets.xyz_mm, f"{case.car_targets.source}: car targets")
     methods = []
@@ -301,6 +305,12 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
             "rms_px": res.body_rms_px[ok, b], "sigma_mm": sigma_mm[ok, b], "sigma_deg": sigma_deg[ok, b],
             "n_obs": n_obs[ok, b]}))
         if C >= 2 and methods[b] != "6dof":
+            from mdh_core.io.timing import timing_suspect_message
+
+            suspect = timing_suspect_message(name, cam_ids, res.body_rms_px[ok, b],
+                                             np.where(res.cam_ok, res.cam_rms_px, np.nan))
+            if suspect:
+                msgs.append(suspect)
             angles = _stereo_angles(T_car_from_cam, res.cam_ok, res.T_car_from_body[:, b, :3, 3], ok)
             for (i, j), a in angles.items():
                 if a < MIN_STEREO_ANGLE_DEG:
