@@ -21,6 +21,8 @@ def print_seed_run(run):
         print(f"{line}; pose RMS {rms}")
         for owner, why in s.not_identified.items():
             print(f"  {owner}: not identified ({why})")
+        for owner, sym in getattr(s, "symmetry", {}).items():
+            print(f"  {owner}: {sym['message']}")
         if s.not_found:
             print(f"  not found: {', '.join(sorted(s.not_found))}")
     n_keys = sum(len(k) for k in run.case_keys_added.values())

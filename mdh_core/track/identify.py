@@ -15,6 +15,15 @@ For each camera of a case, in one frame (default 0):
    above :data:`OUTLIER_PX` is dropped and the pose solved again, until none is left), and
    steps 2-3 are repeated once with the tighter prediction (:data:`ROUNDS`).
 
+A symmetric target layout (a grid, a ring; :func:`mdh_core.geometry.symmetry.rigid_symmetries`)
+fits the image equally in every relabelling by a self-symmetry. For a body the search then labels
+its targets by the **nearest-to-car-axes** convention (:func:`choose_nearest_car_axes`): the
+relabelling whose ``R_car_from_body`` is nearest the identity, i.e. the body's CMM frame most
+nearly aligned with the car's (bodies are usually measured in place, in car coordinates). Every
+camera sees the same body in the same car frame, so every camera picks the same labelling. Hints
+(1-3 of the body's targets) decide instead. For the car there is no such reference: a symmetric
+car layout is refused (hints or ``T_car_from_cam`` needed).
+
 The result per camera (:class:`CameraSeeding`) holds the identified targets (measured centre,
 residual to the final pose's projection, kind, polarity, radius), the predicted targets not found,
 and the pose RMS per owner. Nothing here prints or writes; :mod:`mdh_core.track.seed_outputs`
@@ -31,7 +40,8 @@ import numpy as np
 
 from mdh_core.errors import MdhInputError
 from mdh_core.geometry.camera import project_points
-from mdh_core.geometry.transforms import apply_transform, invert_transform, transform_from
+from mdh_core.geometry.symmetry import rigid_symmetries
+from mdh_core.geometry.transforms import apply_transform, invert_transform, rotation_angle_deg, transform_from
 from mdh_core.io.tables import _read_rows, _floats, _strings
 from mdh_core.track.candidates import find_candidates
 from mdh_core.track.options import resolve_options
@@ -65,6 +75,10 @@ HINT_AGREEMENT_PX = 5.0
 #: differently gather 6-7 inliers; the candidates are within ~0.4 px of the targets.
 SEARCH_INLIER_PX = 3.0
 BODY_SEARCH_INLIER_PX = 1.5
+#: Nearest-to-car-axes convention for a symmetric body: the chosen labelling's ``R_car_from_body``
+#: must be this much nearer the identity than the next one, deg; else the cameras could choose
+#: differently (pose noise ~0.1-1 deg) and the body is refused (hints needed).
+CONVENTION_MARGIN_DEG = 10.0
 #: Chessboard X-corners (``corner_half_window_px``): OpenCV ``cornerSubPix`` stops after this
 #: many iterations or a step below this, px (as in OpenCV's calibration samples).
 CORNER_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.01)
@@ -188,6 +202,11 @@ class CameraSeeding:
         ``"hints"``, ``"calibration"`` or ``"search"`` (hint-free pose search).
     candidates : list of Candidate
         The whole-frame candidates, when the pose search ran (else empty).
+    symmetry : dict owner -> dict
+        Owners identified up to a symmetry of their layout by the pose search: ``n_fold``
+        (labellings that fit equally), ``labelled_by`` (``"nearest_car_axes"`` or ``"hints"``),
+        ``angle_deg`` / ``next_angle_deg`` (rotation of ``R_car_from_body`` from the identity of
+        the chosen and of the next labelling, deg; convention only) and ``message``.
     """
 
     camera: str
@@ -201,6 +220,7 @@ class CameraSeeding:
     rms_px: dict = field(default_factory=dict)
     pose_source: dict = field(default_factory=dict)
     candidates: list = field(default_factory=list)
+    symmetry: dict = field(default_factory=dict)
 
     @property
     def oriented(self):
@@ -459,11 +479,140 @@ def identify_camera(case, cam_id, image, frame=0, hints=None, options=None, algo
             seeding.not_identified[owner] = why
             continue
         _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, corner_half_window_px)
+        if owner not in seeding.T_cam_from_owner:
+            seeding.symmetry.pop(owner, None)
     return seeding
 
 
+def choose_nearest_car_axes(T_cam_from_body_options, T_cam_from_car, front_normal_body=None, centroid_body_mm=None):
+    """The nearest-to-car-axes labelling of a symmetric body: index into the options and the angles.
+
+    Parameters
+    ----------
+    T_cam_from_body_options : sequence of ndarray (4, 4)
+        Poses of the body in the camera that fit the image equally (camera mm from body mm), one
+        per labelling.
+    T_cam_from_car : ndarray (4, 4)
+        The car's pose in the same camera (camera mm from car mm).
+    front_normal_body : ndarray (3,), optional
+        The side of a planar layout its targets face (body frame): options that put the camera
+        behind it (camera centre on the other side of the plane through ``centroid_body_mm``) are
+        dropped. The case format has no target normals, so ``mdh seed`` passes none.
+    centroid_body_mm : ndarray (3,), optional
+        A point of that plane, body mm (default: the origin).
+
+    Returns
+    -------
+    best : int or None
+        Index of the option whose ``R_car_from_body`` (``inv(T_cam_from_car) @ T_cam_from_body``)
+        has the smallest rotation angle; None when every option is dropped.
+    angles_deg : ndarray (len(options),)
+        Rotation angle of each option's ``R_car_from_body`` from the identity, deg (inf: dropped).
+    """
+    T_car_from_cam = invert_transform(np.asarray(T_cam_from_car, dtype=float))
+    angles = []
+    for T in T_cam_from_body_options:
+        T = np.asarray(T, dtype=float)
+        a = float(rotation_angle_deg(np.eye(4), T_car_from_cam @ T))
+        if front_normal_body is not None:
+            cam_centre_body = -T[:3, :3].T @ T[:3, 3]
+            c0 = np.zeros(3) if centroid_body_mm is None else np.asarray(centroid_body_mm, dtype=float)
+            if float(np.dot(cam_centre_body - c0, front_normal_body)) <= 0:
+                a = math.inf
+        angles.append(a)
+    angles = np.array(angles)
+    if not len(angles) or not np.isfinite(angles).any():
+        return None, angles
+    return int(np.argmin(angles)), angles
+
+
+def search_owner_pose(uv_px, points, cam, owner, hints=None, T_cam_from_car=None):
+    """An owner's pose by the hint-free search on candidates: (T_cam_from_owner, why, symmetry).
+
+    Parameters
+    ----------
+    uv_px : ndarray, shape (N, 2)
+        Candidates, px, best first (those of targets already identified left out).
+    points : PointSet
+        The owner's targets (``ids``, ``xyz_mm`` in the owner's frame, mm).
+    cam : calibration
+        ``K``, ``dist``, ``image_size``.
+    owner : str
+        ``"car"`` or the body's name.
+    hints : dict target -> (u, v) px, optional
+        1-3 clicks of the owner's targets: they must agree with the pose, and choose among the
+        labellings of a symmetric layout.
+    T_cam_from_car : ndarray (4, 4), optional
+        The car's pose in this camera (for a body: the nearest-to-car-axes convention).
+
+    Returns
+    -------
+    T_cam_from_owner : ndarray (4, 4) or None
+    why : str
+        Empty when found, else why not (one line).
+    symmetry : dict or None
+        See :attr:`CameraSeeding.symmetry`; None for a layout without self-symmetry.
+    """
+    hints = dict(hints or {})
+    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+    pts = np.asarray(points.xyz_mm, dtype=float)
+    ids = list(points.ids)
+    syms = rigid_symmetries(pts)
+    res = search_pose(uv, pts, cam.K, cam.dist, cam.image_size,
+                      inlier_px=SEARCH_INLIER_PX if owner == "car" else BODY_SEARCH_INLIER_PX, symmetries=syms)
+    n_unmatched = len(uv) - len(res.assignment)
+    pose = "T_car_from_cam" if owner == "car" else f"{MIN_HINTS} hints"
+    if res.T_cam_from_car is None:
+        if "ambiguous" in res.why or res.n_inliers >= MIN_MEASURED:
+            return None, (f"pose search {res.why}; {n_unmatched} candidates unmatched (no hints, no "
+                          f"{pose})"), None
+        return None, (f"{res.n_inliers} {owner} targets identified, {MIN_MEASURED} needed; {n_unmatched} candidates "
+                      f"unmatched (no hints, no {pose}; pose search: {res.why})"), None
+    options = [(res.T_cam_from_car, res.assignment)] + list(res.symmetric)
+    symmetry = None
+    T0, assignment = options[0]
+    if len(options) > 1:
+        n_fold = len(options)
+        hinted = [t for t in hints if t in ids]
+        if hinted:
+            def worst_px(T):
+                p = _project(T, pts[[ids.index(t) for t in hinted]], cam.K, cam.dist)[0]
+                return max(math.hypot(p[k, 0] - hints[t][0], p[k, 1] - hints[t][1]) for k, t in enumerate(hinted))
+            k = int(np.argmin([worst_px(T) for T, _ in options]))
+            T0, assignment = options[k]
+            symmetry = {"n_fold": n_fold, "labelled_by": "hints",
+                        "message": f"identified up to symmetry ({n_fold}-fold), labelled by the hints"}
+        elif owner == "car" or T_cam_from_car is None:
+            return None, (f"the {owner}'s {len(pts)} targets are laid out symmetrically ({n_fold} labellings fit "
+                          f"the image equally, {res.n_inliers} targets each) and there is no frame to tell them "
+                          f"apart: give hints (one click of a target that the symmetry moves can decide, "
+                          f"{MIN_HINTS} give the pose) or T_car_from_cam in the calibration"), None
+        else:
+            k, angles = choose_nearest_car_axes([T for T, _ in options], T_cam_from_car)
+            nxt = float(np.sort(angles)[1])
+            if nxt - angles[k] < CONVENTION_MARGIN_DEG:
+                return None, (f"the {owner}'s targets are laid out symmetrically ({n_fold} labellings fit equally) "
+                              f"and two labellings are about as near the car's axes ({angles[k]:.1f} and "
+                              f"{nxt:.1f} deg): give hints of {owner} targets"), None
+            T0, assignment = options[k]
+            symmetry = {"n_fold": n_fold, "labelled_by": "nearest_car_axes", "angle_deg": round(float(angles[k]), 2),
+                        "next_angle_deg": round(nxt, 2),
+                        "message": (f"identified up to symmetry ({n_fold}-fold), labelled by the nearest-to-car-axes "
+                                    f"convention (R_car_from_body {angles[k]:.1f} deg from the identity, the next "
+                                    f"labelling {nxt:.1f} deg); give hints to override")}
+    sel = sorted(assignment)
+    T = pnp_pose(pts[sel], uv[[assignment[i] for i in sel]], cam.K, cam.dist, T0)
+    for t, (u, v) in hints.items():
+        p = _project(T, pts[ids.index(t)][None], cam.K, cam.dist)[0][0]
+        if math.hypot(p[0] - u, p[1] - v) > HINT_AGREEMENT_PX:
+            return None, (f"{res.n_inliers} {owner} targets identified by the pose search, but hint {t} lies "
+                          f"{math.hypot(p[0] - u, p[1] - v):.1f} px from its prediction; {MIN_HINTS} hints needed"), None
+    return T, "", symmetry
+
+
 def _search_owner_pose(seeding, owner, points, cam, hints):
-    """An owner's pose by the hint-free search: (T_cam_from_owner, "") or (None, why).
+    """An owner's pose by the hint-free search (:func:`search_owner_pose`): (T_cam_from_owner, "")
+    or (None, why); a symmetric layout's labelling is noted in ``seeding.symmetry``.
 
     The candidates within :data:`DUPLICATE_PX` of a target already identified (the car's, for a
     body) are left out.
@@ -474,20 +623,8 @@ def _search_owner_pose(seeding, owner, points, cam, hints):
     cands = [c for c in seeding.candidates
              if not len(taken) or np.min(np.hypot(taken[:, 0] - c.u, taken[:, 1] - c.v)) >= DUPLICATE_PX]
     uv = np.array([(c.u, c.v) for c in cands], dtype=float).reshape(-1, 2)
-    pts = np.asarray(points.xyz_mm, dtype=float)
-    res = search_pose(uv, pts, cam.K, cam.dist, cam.image_size,
-                      inlier_px=SEARCH_INLIER_PX if owner == "car" else BODY_SEARCH_INLIER_PX)
-    n_unmatched = len(cands) - len(res.assignment)
-    if res.T_cam_from_car is None:
-        pose = "T_car_from_cam" if owner == "car" else f"{MIN_HINTS} hints"
-        return None, (f"{res.n_inliers} {owner} targets identified, {MIN_MEASURED} needed; {n_unmatched} candidates "
-                      f"unmatched (no hints, no {pose}; pose search: {res.why})")
-    sel = sorted(res.assignment)
-    T = pnp_pose(pts[sel], uv[[res.assignment[i] for i in sel]], cam.K, cam.dist, res.T_cam_from_car)
-    ids = list(points.ids)
-    for t, (u, v) in hints.items():
-        p = _project(T, pts[ids.index(t)][None], cam.K, cam.dist)[0][0]
-        if math.hypot(p[0] - u, p[1] - v) > HINT_AGREEMENT_PX:
-            return None, (f"{res.n_inliers} {owner} targets identified by the pose search, but hint {t} lies "
-                          f"{math.hypot(p[0] - u, p[1] - v):.1f} px from its prediction; {MIN_HINTS} hints needed")
-    return T, ""
+    T, why, symmetry = search_owner_pose(uv, points, cam, owner, hints,
+                                         None if owner == "car" else seeding.T_cam_from_owner.get("car"))
+    if symmetry is not None:
+        seeding.symmetry[owner] = symmetry
+    return T, why

@@ -12,12 +12,18 @@ the candidates, undistorted). The leading poses are refined on their inliers and
 candidate. The best pose wins unless a pose with a conflicting assignment scores nearly as well
 (:data:`AMBIGUITY_MARGIN`) or it has fewer than :data:`MIN_INLIERS` inliers.
 
+A symmetric layout (``symmetries``, :func:`mdh_core.geometry.symmetry.rigid_symmetries`) fits
+``T_cam_from_car @ T_sym`` as well as ``T_cam_from_car``: a rival whose assignment is the best's
+relabelled by a self-symmetry is not a different scene and does not make the search ambiguous;
+the result lists every symmetric pose instead (``symmetric``), for the caller to choose by a
+convention or by hints.
+
 Frames: ``T_cam_from_car`` maps car mm to camera mm (x right, y down, z forward).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import combinations, permutations
 
 import cv2
@@ -87,6 +93,13 @@ def _refine(a, R, t, tgt, xn, ideal, K, image_size):
     return (n - max(0, n_view - n), tuple(int(x) for x in a), R, t, n) if n >= MIN_INLIERS else None
 
 
+def _symmetric_to(a, b, perms):
+    """True when assignment ``b`` is assignment ``a`` relabelled by one of the permutations
+    ``perms`` (``b[i] == a[p[i]]`` wherever both assign, and no candidate serves two targets)."""
+    a = np.asarray(a, dtype=np.int64)
+    return any(not _conflicts(tuple(int(x) for x in a[np.asarray(p)]), b) for p in perms)
+
+
 def _conflicts(a, b):
     """True when two assignments (candidate index per target, -1 none) disagree on a target or candidate."""
     seen = {}
@@ -116,6 +129,11 @@ class PoseSearchResult:
         Three-point hypotheses tried.
     why : str
         Empty when accepted, else why not.
+    symmetric : list of (ndarray (4, 4), dict target -> candidate index)
+        With ``symmetries`` given and the pose accepted: the other poses that fit exactly as well,
+        ``T_cam_from_car @ T_sym`` with the assignment relabelled (one per self-symmetry).
+    n_symmetric_found : int
+        Leading poses the search itself found that are such relabellings of the best.
     """
 
     T_cam_from_car: np.ndarray | None
@@ -124,6 +142,8 @@ class PoseSearchResult:
     n_second: int
     n_hypotheses: int
     why: str
+    symmetric: list = field(default_factory=list)
+    n_symmetric_found: int = 0
 
 
 def _farthest_points(xy, k):
@@ -213,7 +233,7 @@ def _undistort(uv_px, K, dist):
 
 
 def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX,
-                base_candidates=BASE_CANDIDATES):
+                base_candidates=BASE_CANDIDATES, symmetries=()):
     """Best ``T_cam_from_car`` from candidates and car targets without any correspondence given.
 
     Parameters
@@ -230,6 +250,9 @@ def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX
     inlier_px : float
         Inlier distance, px (on the undistorted image).
     base_candidates : int
+    symmetries : sequence of Symmetry, optional
+        The targets' rigid self-symmetries (``perm`` (M,), ``T_body_from_body`` (4, 4) mm): poses
+        related by one are not rivals; the accepted result lists them in ``symmetric``.
 
     Returns
     -------
@@ -264,6 +287,7 @@ def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX
     area = [abs(a[0] * b[1] - a[1] * b[0]) for a, b in zip(d1, d2)]
     ctrip = np.array(ctrip, dtype=np.int64)[np.argsort(area)[::-1]]      # large triangles first
     K_ = K[:2, :2].diagonal()
+    perms = [np.asarray(sym.perm, dtype=np.int64) for sym in symmetries]
     best = []                  # (n_inliers, assignment per target (-1 none), R, t, candidate triple index)
     n_h = 0
     per_batch = max(1, BATCH // len(ttrip))
@@ -292,8 +316,9 @@ def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX
             best.sort(key=lambda b: -b[0])
             n1, a1 = best[0][0], best[0][1]
             confirmed = {b[4] for b in best if b[0] >= max(MIN_INLIERS, n1 - AMBIGUITY_MARGIN) and not _conflicts(a1, b[1])}
-            rivals = [b for b in best if _conflicts(a1, b[1])]
-            if len(confirmed) >= CONFIRMATIONS and not any(b[0] > n1 - AMBIGUITY_MARGIN for b in rivals):
+            rivals = [b for b in best if b[0] > n1 - AMBIGUITY_MARGIN and _conflicts(a1, b[1])
+                      and not _symmetric_to(a1, b[1], perms)]
+            if len(confirmed) >= CONFIRMATIONS and not rivals:
                 break
     if not best:
         return PoseSearchResult(None, {}, 0, 0, n_h, f"no pose with {MIN_INLIERS} inliers")
@@ -313,7 +338,9 @@ def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX
         return PoseSearchResult(None, {}, 0, 0, n_h, f"no pose with {MIN_INLIERS} inliers after refinement")
     refined.sort(key=lambda b: (-b[0], -b[4]))
     s1, a1, R1, t1, n1 = refined[0]
-    rival = max((b for b in refined[1:] if _conflicts(a1, b[1])), key=lambda b: b[0], default=None)
+    conflicting = [b for b in refined[1:] if _conflicts(a1, b[1])]
+    relabelled = [b for b in conflicting if _symmetric_to(a1, b[1], perms)]
+    rival = max((b for b in conflicting if not any(b is r for r in relabelled)), key=lambda b: b[0], default=None)
     s2, n2 = (rival[0], rival[4]) if rival is not None else (-len(tgt), 0)
     assignment = {i: x for i, x in enumerate(a1) if x >= 0}
     T = np.eye(4)
@@ -322,6 +349,14 @@ def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX
     if len(assignment) < MIN_INLIERS:
         why = f"best pose has {len(assignment)} inliers, {MIN_INLIERS} needed"
     elif s2 > s1 - AMBIGUITY_MARGIN:
-        why = (f"ambiguous: best pose {n1} inliers ({n1 - s1} predicted in view unmatched), a different one "
-               f"{n2} ({n2 - s2})")
-    return PoseSearchResult(T if not why else None, assignment, len(assignment), n2, n_h, why)
+        why = (f"ambiguous: two poses that label the targets differently fit {n1} and {n2} targets "
+               f"({n1 - s1} and {n2 - s2} more predicted in view without a candidate)")
+    symmetric = []
+    if not why:
+        a1_ = np.asarray(a1, dtype=np.int64)
+        for sym, p in zip(symmetries, perms):
+            a_sym = a1_[p]
+            symmetric.append((T @ np.asarray(sym.T_body_from_body, dtype=float),
+                              {i: int(x) for i, x in enumerate(a_sym) if x >= 0}))
+    return PoseSearchResult(T if not why else None, assignment, len(assignment), n2, n_h, why, symmetric,
+                            len(relabelled))

@@ -185,6 +185,7 @@ def seeding_report(seeding):
         "not_found": {t: {"predicted_u": uv[0], "predicted_v": uv[1]} for t, uv in seeding.not_found.items()},
         "not_in_view": sorted(seeding.not_in_view),
         "not_identified": seeding.not_identified,
+        "symmetry": getattr(seeding, "symmetry", {}),
     }
 
 
