@@ -14,7 +14,11 @@ import numpy as np
 import pytest
 
 from mdh_core.geometry.camera import project_points
-from mdh_core.geometry.transforms import apply_transform, invert_transform, transform_from
+from mdh_core.geometry.transforms import (
+    apply_transform,
+    invert_transform,
+    transform_from,
+)
 from mdh_core.track.identify import choose_nearest_car_axes, search_owner_pose
 
 #: A target's prediction must lie this close to its true projection, px.
@@ -55,7 +59,8 @@ def _T_car_from_body(angle_about_normal_deg=6.0):
 def _candidates(T_cam_from_body, seed):
     rng = np.random.default_rng(seed)
     uv = project_points(apply_transform(T_cam_from_body, GRID_MM), K, DIST)
-    cands = np.concatenate([uv + rng.normal(0, 0.1, uv.shape), rng.uniform(50, 970, (5, 2))])
+    false_uv = uv.mean(axis=0) + rng.uniform(-150.0, 150.0, (3, 2))         # false candidates near the grid
+    cands = np.concatenate([uv + rng.normal(0, 0.1, uv.shape), false_uv])
     return cands[rng.permutation(len(cands))], dict(zip(IDS, uv))
 
 
@@ -115,7 +120,7 @@ def test_irregular_body_has_no_symmetry_note():
     T_cam_from_body = T_cam_from_car @ _T_car_from_body()
     uv = project_points(apply_transform(T_cam_from_body, body.xyz_mm), K, DIST)
     T, why, sym = search_owner_pose(uv, body, CAM, "panel", {}, T_cam_from_car)
-    assert T is not None and sym is None
+    assert T is not None and sym is None, why
     assert np.abs(project_points(apply_transform(T, body.xyz_mm), K, DIST) - uv).max() < LABEL_TOL_PX
 
 

@@ -55,7 +55,7 @@ class Symmetry:
 def _collinear(c, tol_mm):
     """Unit direction (3,) of the line through centred points ``c`` (N, 3) when all lie within
     ``tol_mm`` of it, else None."""
-    _, s, vt = np.linalg.svd(c, full_matrices=False)
+    vt = np.linalg.svd(c, full_matrices=False)[2]
     d = vt[0]
     off = np.linalg.norm(c - np.outer(c @ d, d), axis=1)
     return d if off.max() <= tol_mm else None

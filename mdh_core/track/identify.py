@@ -564,7 +564,7 @@ def search_owner_pose(uv_px, points, cam, owner, hints=None, T_cam_from_car=None
     pose = "T_car_from_cam" if owner == "car" else f"{MIN_HINTS} hints"
     if res.T_cam_from_car is None:
         if "ambiguous" in res.why or res.n_inliers >= MIN_MEASURED:
-            return None, (f"pose search {res.why}; {n_unmatched} candidates unmatched (no hints, no "
+            return None, (f"pose search: {res.why}; {n_unmatched} candidates unmatched (no hints, no "
                           f"{pose})"), None
         return None, (f"{res.n_inliers} {owner} targets identified, {MIN_MEASURED} needed; {n_unmatched} candidates "
                       f"unmatched (no hints, no {pose}; pose search: {res.why})"), None

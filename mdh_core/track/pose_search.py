@@ -315,7 +315,8 @@ def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX
         if best:
             best.sort(key=lambda b: -b[0])
             n1, a1 = best[0][0], best[0][1]
-            confirmed = {b[4] for b in best if b[0] >= max(MIN_INLIERS, n1 - AMBIGUITY_MARGIN) and not _conflicts(a1, b[1])}
+            confirmed = {b[4] for b in best if b[0] >= max(MIN_INLIERS, n1 - AMBIGUITY_MARGIN)
+                         and (not _conflicts(a1, b[1]) or _symmetric_to(a1, b[1], perms))}
             rivals = [b for b in best if b[0] > n1 - AMBIGUITY_MARGIN and _conflicts(a1, b[1])
                       and not _symmetric_to(a1, b[1], perms)]
             if len(confirmed) >= CONFIRMATIONS and not rivals:
