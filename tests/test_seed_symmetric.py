@@ -132,3 +132,29 @@ def test_nearest_car_axes_drops_options_seen_from_behind():
     assert k == 0 and angles[1] == pytest.approx(180.0)
     k, angles = choose_nearest_car_axes([front, flip], T_cam_from_car, front_normal_body=np.array([0.0, 0.0, 1.0]))
     assert k == 1 and np.isinf(angles[0])
+
+
+def test_a_symmetric_visible_part_of_an_irregular_layout_is_ambiguous_with_a_clear_message():
+    """One extra target far outside the image makes the layout irregular; the visible grid still
+    fits two labellings: refused, and the message says so without 'N identified, 4 needed'."""
+    body = SimpleNamespace(ids=IDS + ["P21"], xyz_mm=np.vstack([GRID_MM, [[3000.0, 0.0, 0.0]]]))
+    T_cam_from_car = _T_cam_from_car(0.0)
+    cands, _ = _candidates(T_cam_from_car @ _T_car_from_body(), 6)
+    T, why, sym = search_owner_pose(cands, body, CAM, "panel", {}, T_cam_from_car)
+    assert T is None and sym is None
+    assert why.startswith("pose search: ambiguous: two poses that label the targets differently fit 20 and 20")
+    assert "needed" not in why
+
+
+def test_report_and_summary_say_up_to_symmetry(capsys):
+    from mdh_core.cli.seed import print_seed_run
+    from mdh_core.track.identify import CameraSeeding
+    from mdh_core.track.seed_outputs import seeding_report
+
+    msg = "identified up to symmetry (4-fold), labelled by the nearest-to-car-axes convention (...)"
+    s = CameraSeeding("cam_0", 0, np.zeros((4, 4)), symmetry={"panel": {"n_fold": 4, "labelled_by": "nearest_car_axes",
+                                                                        "message": msg}})
+    assert seeding_report(s)["symmetry"]["panel"]["n_fold"] == 4
+    print_seed_run(SimpleNamespace(cameras=[s], case_keys_added={}, seeds_added_to_case=False, seeds_path="seeds.csv",
+                                   report_path="seed_report.json", pictures=[]))
+    assert f"  panel: {msg}" in capsys.readouterr().out
