@@ -7,7 +7,9 @@ negative; a dot's centre is a blob, ``D`` strongly positive (``Lxx + Lyy < 0``: 
 dark). Straight edges and smooth shading give ``D`` near 0. Local extrema of ``|D|`` above
 :data:`MIN_RESPONSE` are kept, refined to subpixel by a parabola over the 3 x 3 neighbourhood,
 and merged across scales and kinds within :data:`MERGE_PX` (the strongest kept; a saddle wins
-over a blob at the same spot: a quadrant target's light carrier is itself a bright blob).
+over a blob at the same spot: a quadrant target's light carrier is itself a bright blob). Only a
+candidate that passes the contrast and symmetry tests suppresses its neighbours: the faint rim
+saddles of a dark dot on a light carrier would otherwise hide the dot.
 
 The candidates are positions for the hint-free pose search (:mod:`mdh_core.track.identify`),
 good to about a pixel; each identified target is measured afterwards by the tracker's seeding.
@@ -39,8 +41,6 @@ REFINE_STEP_PX = 1.0
 REFINE_ITERATIONS = 4
 #: Candidates closer than this are one candidate, px.
 MERGE_PX = 3.0
-#: A blob must reach this fraction of the strongest saddle within MERGE_PX to beat it.
-SADDLE_PREFERENCE = 1.0
 
 
 @dataclass(frozen=True)
@@ -129,17 +129,16 @@ def find_candidates(image, scales_px=SCALES_PX, min_response=MIN_RESPONSE, min_s
                     found.append((float(r[i, j]), True, u, v, "quadrant", "dark", 2.0 * s))
                 else:
                     found.append((float(r[i, j]), False, u, v, "dot", "bright" if tr[i, j] < 0 else "dark", 2.0 * s))
-    # merge: saddles first (strongest first), then blobs not near a kept candidate
+    # merge: saddles first (strongest first), then blobs; a candidate suppresses the others within
+    # MERGE_PX only once it passed the contrast and symmetry tests (a weak saddle at the rim of a
+    # dark dot on a light carrier must not hide the dot's strong blob, then fail the tests itself)
     found.sort(key=lambda f: (not f[1], -f[0]))
-    kept = []
-    for f in found:
-        if any((f[2] - k[2]) ** 2 + (f[3] - k[3]) ** 2 < MERGE_PX ** 2 for k in kept):
-            continue
-        kept.append(f)
     out = []
-    for f in kept:
-        half = max(3, int(round(1.5 * f[6])))
+    for f in found:
         u, v = f[2], f[3]
+        if any((u - c.u) ** 2 + (v - c.v) ** 2 < MERGE_PX ** 2 for c in out):
+            continue
+        half = max(3, int(round(1.5 * f[6])))
         sym, contrast = point_symmetry(img, u, v, half)
         if contrast < min_contrast:
             continue

@@ -34,6 +34,7 @@ from mdh_core.geometry.camera import project_points
 from mdh_core.geometry.transforms import apply_transform, invert_transform, transform_from
 from mdh_core.io.tables import _read_rows, _floats, _strings
 from mdh_core.track.candidates import find_candidates
+from mdh_core.track.line_search import identify_line_in_camera, is_few_target_body
 from mdh_core.track.options import resolve_options
 from mdh_core.track.pose_search import search_pose
 from mdh_core.track.seeding import seed_target
@@ -185,7 +186,12 @@ class CameraSeeding:
     rms_px : dict owner -> float
         RMS reprojection residual of the owner's identified targets, px.
     pose_source : dict owner -> str
-        ``"hints"``, ``"calibration"`` or ``"search"`` (hint-free pose search).
+        ``"hints"``, ``"calibration"``, ``"search"`` (hint-free pose search), ``"line"`` (one-camera
+        line search of a wand) or ``"multiview"`` (triangulated between cameras), see
+        :mod:`mdh_core.track.line_search`.
+    notes : dict owner -> str
+        Remarks on an owner's identification, e.g. "identified up to symmetry" (a wand with equal
+        spacings, labelled by the convention of :mod:`mdh_core.track.line_search`).
     candidates : list of Candidate
         The whole-frame candidates, when the pose search ran (else empty).
     """
@@ -200,6 +206,7 @@ class CameraSeeding:
     T_cam_from_owner: dict = field(default_factory=dict)
     rms_px: dict = field(default_factory=dict)
     pose_source: dict = field(default_factory=dict)
+    notes: dict = field(default_factory=dict)
     candidates: list = field(default_factory=list)
 
     @property
@@ -448,6 +455,12 @@ def identify_camera(case, cam_id, image, frame=0, hints=None, options=None, algo
             T0, source = invert_transform(np.asarray(cam.T_car_from_cam, dtype=float)), "calibration"
         elif corner_half_window_px is None and (owner == "car" or seeding.oriented):
             T0, why = _search_owner_pose(seeding, owner, points, cam, {t: hints[t] for t in hinted})
+            if T0 is None and owner != "car" and is_few_target_body(points):     # wands, few targets
+                why_line = identify_line_in_camera(seeding, owner, points, cam, algorithm, opts,
+                                                   {t: hints[t] for t in hinted})
+                if not why_line:
+                    continue
+                why = f"{why}; line search: {why_line}"
             if T0 is None:
                 seeding.not_identified[owner] = why
                 continue

@@ -40,6 +40,7 @@ from mdh_core.io.tables import Tracks, atomic_write, write_tracks
 from mdh_core.io.toml_text import toml_key, toml_value
 from mdh_core.io.video import open_video
 from mdh_core.track.identify import read_hints, identify_camera
+from mdh_core.track.line_search import identify_bodies_multiview
 from mdh_core.track.options import resolve_options
 
 #: Radii measured in several cameras are written as one ``target_radius_px`` when max/min stays
@@ -178,6 +179,7 @@ def seeding_report(seeding):
         "oriented": seeding.oriented,
         "pose_source": seeding.pose_source,
         "pose_rms_px": seeding.rms_px,
+        "notes": seeding.notes,
         "n_identified": len(seeding.identified),
         "identified": {t.target: {"owner": t.owner, "u": t.uv_px[0], "v": t.uv_px[1], "residual_px": t.residual_px,
                                   "quality": t.quality, "kind": t.kind, "polarity": t.polarity,
@@ -243,6 +245,12 @@ def seed_command(case_path, frame=0, hints_path=None, corner_half_window_px=None
     hints = read_hints(hints_path, case, sizes) if hints_path is not None else {}
     results = [identify_camera(case, c, images[c], frame, hints.get(c), opts,
                                corner_half_window_px=corner_half_window_px) for c in case.cameras]
+    if corner_half_window_px is None:      # wands and few-target bodies: triangulated between oriented cameras
+        why_multiview = identify_bodies_multiview(case, results, hints, options=opts)
+        for s in results:
+            for owner, why in why_multiview.items():
+                if why and owner in s.not_identified:
+                    s.not_identified[owner] += f"; multiview: {why}"
     folder = case_path.parent
     pictures = []
     for s in results:
