@@ -148,8 +148,8 @@ def test_case_target_id_clash_and_too_few(tmp_path):
     p = make_case(tmp_path, head="id,x,y,z\nC1,0,0,0\nH2,1,0,0\nH3,0,1,0\n")
     with pytest.raises(MdhInputError, match="'C1' is also a target of 'car'"):
         load_case(p)
-    p = make_case(tmp_path, head="id,x,y,z\nH1,0,0,0\nH2,1,0,0\n")
-    with pytest.raises(MdhInputError, match="2 targets, at least 3"):
+    p = make_case(tmp_path, head="id,x,y,z\nH1,0,0,0\n")
+    with pytest.raises(MdhInputError, match="1 targets, at least 2"):
         load_case(p)
 
 

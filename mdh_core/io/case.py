@@ -28,6 +28,8 @@ IGNORED_TABLES = ("synth",)
 CAMERA_KEYS = ("calibration", "video", "orientation", "time_offset_ms")
 CAR_KEYS = ("targets",)
 BODY_KEYS = ("targets", "mesh", "method")
+#: Targets a body needs: 2 (a calibration wand, identified and tracked per target in 2+ cameras).
+MIN_BODY_TARGETS = 2
 OBJECT_KEYS = ("mesh",)
 #: ``[tracking]`` keys read here; its other keys are tracker options, checked by
 #: ``mdh_core.track.options.resolve_options`` (``mdh track``, ``mdh run``, ``mdh seed``).
@@ -231,8 +233,9 @@ def load_case(path, need_videos=False, need_meshes=False):
         if "targets" not in spec:
             raise MdhInputError(f"{case_path}: {where} has no targets")
         targets = read_points(_resolve(case_path, spec["targets"], f"{where} targets"), f"{name} targets")
-        if len(targets) < 3:
-            raise MdhInputError(f"{targets.source}: body {name!r} has {len(targets)} targets, at least 3 are needed (4 for 6DoF)")
+        if len(targets) < MIN_BODY_TARGETS:
+            raise MdhInputError(f"{targets.source}: body {name!r} has {len(targets)} targets, at least "
+                                f"{MIN_BODY_TARGETS} are needed (a 2-target wand; 4 for 6DoF)")
         for t in targets.ids:
             if t in all_ids:
                 raise MdhInputError(f"{targets.source}: target id {t!r} is also a target of {all_ids[t]!r}; ids must be unique in a case")

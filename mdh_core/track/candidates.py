@@ -7,9 +7,9 @@ negative; a dot's centre is a blob, ``D`` strongly positive (``Lxx + Lyy < 0``: 
 dark). Straight edges and smooth shading give ``D`` near 0. Local extrema of ``|D|`` above
 :data:`MIN_RESPONSE` are kept, refined to subpixel by a parabola over the 3 x 3 neighbourhood,
 and merged across scales and kinds within :data:`MERGE_PX` (the strongest kept; a saddle wins
-over a blob at the same spot: a quadrant target's light carrier is itself a bright blob). Only a
-candidate that passes the contrast and symmetry tests suppresses its neighbours: the faint rim
-saddles of a dark dot on a light carrier would otherwise hide the dot.
+over a blob at the same spot: a quadrant target's light carrier is itself a bright blob). A
+candidate that fails the contrast or symmetry tests does not suppress a much stronger neighbour
+(:data:`RESCUE_RATIO`): the faint rim saddles of a dark dot on a light carrier would hide the dot.
 
 The candidates are positions for the hint-free pose search (:mod:`mdh_core.track.identify`),
 good to about a pixel; each identified target is measured afterwards by the tracker's seeding.
@@ -41,6 +41,10 @@ REFINE_STEP_PX = 1.0
 REFINE_ITERATIONS = 4
 #: Candidates closer than this are one candidate, px.
 MERGE_PX = 3.0
+#: A candidate that fails the contrast or symmetry test still suppresses its neighbours within
+#: MERGE_PX unless they respond this many times more strongly (dimensionless): the weak rim
+#: saddles of a dark dot on a light carrier (|D| ~0.02) beside the dot's blob (|D| ~1).
+RESCUE_RATIO = 10.0
 
 
 @dataclass(frozen=True)
@@ -130,22 +134,25 @@ def find_candidates(image, scales_px=SCALES_PX, min_response=MIN_RESPONSE, min_s
                 else:
                     found.append((float(r[i, j]), False, u, v, "dot", "bright" if tr[i, j] < 0 else "dark", 2.0 * s))
     # merge: saddles first (strongest first), then blobs; a candidate suppresses the others within
-    # MERGE_PX only once it passed the contrast and symmetry tests (a weak saddle at the rim of a
-    # dark dot on a light carrier must not hide the dot's strong blob, then fail the tests itself)
+    # MERGE_PX, except that one failing the contrast or symmetry test does not suppress a
+    # neighbour RESCUE_RATIO times stronger (the faint rim saddles of a dark dot on a light
+    # carrier must not hide the dot's strong blob)
     found.sort(key=lambda f: (not f[1], -f[0]))
-    out = []
+    out, failed = [], []           # failed: (u, v, response)
     for f in found:
         u, v = f[2], f[3]
-        if any((u - c.u) ** 2 + (v - c.v) ** 2 < MERGE_PX ** 2 for c in out):
+        if any((u - c.u) ** 2 + (v - c.v) ** 2 < MERGE_PX ** 2 for c in out) or any(
+                (u - g[0]) ** 2 + (v - g[1]) ** 2 < MERGE_PX ** 2 and f[0] < RESCUE_RATIO * g[2] for g in failed):
             continue
         half = max(3, int(round(1.5 * f[6])))
         sym, contrast = point_symmetry(img, u, v, half)
-        if contrast < min_contrast:
-            continue
-        if REFINE_FROM_SYMMETRY <= sym < REFINE_BELOW_SYMMETRY:        # a flat-topped blob's peak may lie a few px off its centre
-            u, v, sym = _refine_symmetry(img, u, v, half)
-        if sym >= min_symmetry and not any((u - c.u) ** 2 + (v - c.v) ** 2 < MERGE_PX ** 2 for c in out):
-            out.append(Candidate(u, v, f[4], f[5], f[6], sym))
+        if contrast >= min_contrast and REFINE_FROM_SYMMETRY <= sym < REFINE_BELOW_SYMMETRY:
+            u, v, sym = _refine_symmetry(img, u, v, half)     # a flat-topped blob's peak may lie a few px off its centre
+        if contrast >= min_contrast and sym >= min_symmetry:
+            if not any((u - c.u) ** 2 + (v - c.v) ** 2 < MERGE_PX ** 2 for c in out):
+                out.append(Candidate(u, v, f[4], f[5], f[6], sym))
+        else:
+            failed.append((f[2], f[3], f[0]))
     out.sort(key=lambda c: -c.quality)
     return out
 

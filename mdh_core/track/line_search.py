@@ -37,7 +37,12 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from mdh_core.geometry.camera import undistort_points
-from mdh_core.geometry.transforms import apply_transform, invert_transform, rigid_fit, transform_from
+from mdh_core.geometry.transforms import (
+    apply_transform,
+    invert_transform,
+    rigid_fit,
+    transform_from,
+)
 from mdh_core.geometry.triangulate import triangulate_points
 from mdh_core.track.pose_search import MIN_INLIERS
 
@@ -95,7 +100,7 @@ def body_line(pts_body_mm, tol_mm=COLLINEAR_TOL_MM):
     if len(p) < 2:
         return None
     c = p.mean(axis=0)
-    _, sv, vt = np.linalg.svd(p - c)
+    vt = np.linalg.svd(p - c)[2]
     d = vt[0]
     if np.dot(p[-1] - p[0], d) < 0:
         d = -d
@@ -217,7 +222,12 @@ def _clear_owner(seeding, owner, ids):
 
 def _measure_targets(seeding, owner, points, T_cam_from_body, cam, algorithm, opts):
     """Measure every target of ``owner`` predicted in view: dict target -> measurement."""
-    from mdh_core.track.identify import BORDER_MARGIN_PX, _drop_duplicates, _measure, _project
+    from mdh_core.track.identify import (
+        BORDER_MARGIN_PX,
+        _drop_duplicates,
+        _measure,
+        _project,
+    )
     ids = list(points.ids)
     w, h = cam.image_size
     uv, z = _project(T_cam_from_body, np.asarray(points.xyz_mm, float), cam.K, cam.dist)
