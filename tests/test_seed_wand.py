@@ -17,7 +17,12 @@ from mdh_core.geometry.transforms import apply_transform, invert_transform
 from mdh_core.io.case import load_case
 from mdh_core.io.tables import read_camera_poses, read_tracks
 from mdh_core.track.candidates import find_candidates
-from mdh_core.track.line_search import SYMMETRY_NOTE, body_line, solve_line_from_rays
+from mdh_core.track.line_search import (
+    SYMMETRY_NOTE,
+    body_line,
+    min_rotation,
+    solve_line_from_rays,
+)
 from mdh_core.track.seed_outputs import seed_command
 from synthetic.fastcase import SynthSpec, make_case
 
@@ -99,21 +104,30 @@ def _draw_dots(img, uv_px, radius_px):
 
 
 def _add_wand(d, s_mm, direction_car, name="wand"):
-    """Draw a wand (targets at ``s_mm`` along the body x axis) into frame 0 of every camera.
+    """Draw a wand (targets at ``s_mm`` along the body x axis, pointing along ``direction_car`` in the
+    car frame) into frame 0 of every camera: see :func:`_add_body`."""
+    s_mm = np.asarray(s_mm, float)
+    pts_body = np.column_stack([s_mm, np.zeros((len(s_mm), 2))])
+    return _add_body(d, pts_body, min_rotation([1.0, 0.0, 0.0], direction_car), name)
 
-    Returns the car-frame target positions (N, 3) mm and the targets' ids.
+
+def _add_body(d, pts_body_mm, R_car_from_body, name="wand"):
+    """Draw a body's targets (N, 3) mm, turned by ``R_car_from_body``, into frame 0 of every camera.
+
+    The body is placed where every target projects into both images, clear of the other targets.
+    Returns the car-frame target positions (N, 3) mm, the projections per camera (N, 2) px and
+    the targets' ids.
     """
     case = load_case(d / "case.toml")
     poses = read_camera_poses(d / "truth" / "cameras.csv")
     truth = read_tracks(d / "truth" / "tracks.csv")
     cams = {c: (case.cameras[c].calibration, invert_transform(poses[c].T_car_from_body[0])) for c in case.cameras}
-    s_mm = np.asarray(s_mm, float)
-    dir_car = np.asarray(direction_car, float) / np.linalg.norm(direction_car)
+    pts_body_mm = np.asarray(pts_body_mm, float)
     car = np.asarray(case.car_targets.xyz_mm, float)
     rng = np.random.default_rng(11)
     for _ in range(2000):
         centre = car.mean(axis=0) + rng.uniform(-400.0, 400.0, 3)
-        X = centre + s_mm[:, None] * dir_car
+        X = centre + pts_body_mm @ np.asarray(R_car_from_body, float).T
         ok = True
         proj = {}
         for c, (cal, T_cam_from_car) in cams.items():
@@ -137,8 +151,9 @@ def _add_wand(d, s_mm, direction_car, name="wand"):
         path = d / "video" / c / "frame_000000.png"
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         cv2.imwrite(str(path), _draw_dots(img, uv, DOT_RADIUS_PX))
-    ids = [f"W{i + 1:02d}" for i in range(len(s_mm))]
-    (d / "targets" / f"{name}.csv").write_text("id,x,y,z\n" + "".join(f"{t},{s:.3f},0.0,0.0\n" for t, s in zip(ids, s_mm)))
+    ids = [f"W{i + 1:02d}" for i in range(len(pts_body_mm))]
+    (d / "targets" / f"{name}.csv").write_text(
+        "id,x,y,z\n" + "".join(f"{t},{p[0]:.3f},{p[1]:.3f},{p[2]:.3f}\n" for t, p in zip(ids, pts_body_mm)))
     text = (d / "case.toml").read_text()
     i = text.index("[tracking]")
     kinds = "".join(f'\n[tracking.targets.{t}]\ntarget_kind = "dot"\n' for t in ids)    # the case's default: quadrant
@@ -185,3 +200,38 @@ def test_candidates_find_a_dark_dot_on_a_light_carrier():
     assert len(cands) >= 1 and min(d) < SEED_TOL_PX
     c = cands[int(np.argmin(d))]
     assert c.kind == "dot" and c.polarity == "dark"
+
+
+def test_seed_without_hints_identifies_a_three_target_body_in_two_cameras(tmp_path):
+    """3 non-collinear targets (a scalene triangle), turned 150 deg: the 3-D distances decide."""
+    make_case(SynthSpec(video=True, n_frames=2), tmp_path)
+    _strip_seeds_and_radii(tmp_path)
+    tri = np.array([[0.0, 0.0, 0.0], [260.0, 0.0, 0.0], [40.0, 180.0, 0.0]])
+    R = cv2.Rodrigues(np.array([0.2, -0.3, math.radians(150.0)]))[0]
+    _, proj, ids = _add_body(tmp_path, tri, R)
+    run = seed_command(tmp_path / "case.toml")
+    for s in run.cameras:
+        assert s.pose_source.get("wand") == "multiview", (s.camera, s.not_identified)
+        for t, uv in zip(ids, proj[s.camera]):
+            assert np.hypot(*(np.asarray(s.identified[t].uv_px) - uv)) < SEED_TOL_PX, (s.camera, t)
+        assert "wand" not in s.notes
+
+
+def test_symmetric_wand_follows_the_convention_unless_a_hint_decides(tmp_path):
+    """Equal spacings, the wand pointing backwards (W01 -> W03 along about -x in the car frame): the
+    convention labels it reversed; one click of W01 in cam_0 labels it as placed."""
+    make_case(SynthSpec(video=True, n_frames=2), tmp_path)
+    _strip_seeds_and_radii(tmp_path)
+    _, proj, ids = _add_wand(tmp_path, (-250.0, 0.0, 250.0), (-0.94, 0.3, 0.15))
+    run = seed_command(tmp_path / "case.toml")
+    for s in run.cameras:
+        assert SYMMETRY_NOTE in s.notes["wand"]
+        for t, uv in zip(ids[::-1], proj[s.camera]):
+            assert np.hypot(*(np.asarray(s.identified[t].uv_px) - uv)) < SEED_TOL_PX, (s.camera, t)
+    (tmp_path / "seeds.csv").unlink()
+    hints = tmp_path / "hints.csv"
+    hints.write_text(f"camera,target,u,v\ncam_0,W01,{proj['cam_0'][0][0] + 0.8:.2f},{proj['cam_0'][0][1] - 0.6:.2f}\n")
+    run = seed_command(tmp_path / "case.toml", hints_path=hints)
+    for s in run.cameras:
+        for t, uv in zip(ids, proj[s.camera]):
+            assert np.hypot(*(np.asarray(s.identified[t].uv_px) - uv)) < SEED_TOL_PX, (s.camera, t)

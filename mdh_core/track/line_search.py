@@ -167,7 +167,7 @@ def solve_line_from_rays(xy_norm, s_mm):
     return C, d, float(np.sqrt(np.mean(sol.fun ** 2)))
 
 
-def _min_rotation(a, b):
+def min_rotation(a, b):
     """The rotation (3, 3) of least angle taking unit vector ``a`` onto unit vector ``b``."""
     a = np.asarray(a, float) / np.linalg.norm(a)
     b = np.asarray(b, float) / np.linalg.norm(b)
@@ -193,7 +193,7 @@ def line_pose(centre_mm, dir_unit, line_body):
     roll about the line is the least rotation taking the body direction onto ``dir_unit``.
     """
     c_body, d_body, _ = line_body
-    R = _min_rotation(d_body, dir_unit)
+    R = min_rotation(d_body, dir_unit)
     return transform_from(R, np.asarray(centre_mm, float) - R @ c_body)
 
 
@@ -446,6 +446,7 @@ def identify_bodies_multiview(case, seedings, hints=None, algorithm=None, option
         Per body tried: ``""`` when identified, else why not.
     """
     from mdh_core.track.candidates import find_candidates
+    from mdh_core.track.identify import _project  # identify imports this module
     from mdh_core.track.options import resolve_options
     opts = resolve_options(case.tracking.options if options is None else options)
     algorithm = algorithm or case.tracking.algorithm
@@ -484,7 +485,6 @@ def identify_bodies_multiview(case, seedings, hints=None, algorithm=None, option
                         continue
                     ok = True
                     for T, c, u in ((Ts[0], ca, uv[0, 0]), (Ts[1], cb, uv[1, 0])):
-                        from mdh_core.track.identify import _project
                         p, z = _project(T, X[None], c.K, c.dist)
                         if z[0] <= 0 or math.hypot(*(p[0] - u)) > TRIANGULATION_PX:
                             ok = False
