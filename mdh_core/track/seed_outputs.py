@@ -17,7 +17,11 @@ beside the case file:
   hint-free search's unmatched candidates (blue circles), each
   target predicted in view but not found (red), the hints (yellow);
 - ``seed_report.json``: per camera the identified targets with residuals, the not found, the pose
-  RMS and source per owner.
+  RMS and source per owner, and notes per owner (a wand labelled by the symmetry convention:
+  "identified up to symmetry").
+
+Wands and bodies with too few targets for the pose search are identified after every camera by
+triangulating between the oriented cameras (:func:`mdh_core.track.line_search.identify_bodies_multiview`).
 
 A camera whose car targets cannot be identified stops the command after its picture and the
 report are written (the seeds file and the case are then left unchanged).
