@@ -64,6 +64,7 @@ def base(tmp_path_factory):
                        truth_distances=False).parent
     tree = tomllib.loads((folder / "case.toml").read_text(encoding="utf-8"))
     del tree["synth"]  # accepted unread: nothing to break there
+    tree["check_video_fps"] = False
     for cam_id, cam in tree["cameras"].items():
         cam.update(video=f"video/{cam_id}", time_offset_ms=0.0)  # need not exist for load_case
     head_id = (folder / "targets" / "head.csv").read_text().splitlines()[1].split(",")[0]
@@ -152,6 +153,8 @@ def wrong_values(value):
     """Values of other types than ``value`` (and out-of-range ones for numbers)."""
     if isinstance(value, str):
         return [5, 1.5, True, ["x"], {"a": 1}, "", value + "_not"]
+    if isinstance(value, bool):
+        return ["x", 1, 0.0, [True], {"a": 1}]
     return ["x", True, [1.0], {"a": 1}, -1.0]
 
 
