@@ -44,7 +44,6 @@ from mdh_core.geometry.symmetry import rigid_symmetries
 from mdh_core.geometry.transforms import apply_transform, invert_transform, rotation_angle_deg, transform_from
 from mdh_core.io.tables import _read_rows, _floats, _strings
 from mdh_core.track.candidates import find_candidates
-from mdh_core.track.line_search import identify_line_in_camera, is_few_target_body
 from mdh_core.track.options import resolve_options
 from mdh_core.track.pose_search import search_pose
 from mdh_core.track.seeding import seed_target
@@ -475,12 +474,6 @@ def identify_camera(case, cam_id, image, frame=0, hints=None, options=None, algo
             T0, source = invert_transform(np.asarray(cam.T_car_from_cam, dtype=float)), "calibration"
         elif corner_half_window_px is None and (owner == "car" or seeding.oriented):
             T0, why = _search_owner_pose(seeding, owner, points, cam, {t: hints[t] for t in hinted})
-            if T0 is None and owner != "car" and is_few_target_body(points):     # wands, few targets
-                why_line = identify_line_in_camera(seeding, owner, points, cam, algorithm, opts,
-                                                   {t: hints[t] for t in hinted})
-                if not why_line:
-                    continue
-                why = f"{why}; line search: {why_line}"
             if T0 is None:
                 seeding.not_identified[owner] = why
                 continue

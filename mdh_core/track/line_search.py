@@ -286,6 +286,41 @@ def _hints_agree(hints_by_cam, labels_uv_by_cam):
 
 
 # ----------------------------------------------------------------------------- one camera
+def identify_lines(case, seedings, hints=None, options=None, algorithm=None):
+    """The one-camera line search for every few-target body the pose search left unidentified.
+
+    Runs after :func:`mdh_core.track.identify.identify_camera` (which cannot orient a body of fewer
+    than 6 or collinear targets by P3P) on every oriented camera; fills each seeding in place.
+
+    Parameters
+    ----------
+    case : mdh_core.io.case.Case
+    seedings : list of CameraSeeding
+    hints : dict camera -> dict target -> (u, v) px, optional
+    options : TrackOptions, optional
+        Default: the case's ``[tracking]`` options.
+    algorithm : str, optional
+        Default: the case's tracking algorithm.
+    """
+    from mdh_core.track.options import resolve_options
+
+    opts = resolve_options(case.tracking.options if options is None else options)
+    algorithm = algorithm or case.tracking.algorithm
+    hints = hints or {}
+    for s in seedings:
+        if not s.oriented:
+            continue
+        cam = case.cameras[s.camera].calibration
+        for owner, body in case.bodies.items():
+            if owner not in s.not_identified or not is_few_target_body(body.targets):
+                continue
+            cam_hints = {t: uv for t, uv in (hints.get(s.camera) or {}).items() if t in set(body.targets.ids)}
+            why = s.not_identified[owner]
+            why_line = identify_line_in_camera(s, owner, body.targets, cam, algorithm, opts, cam_hints)
+            if why_line:
+                s.not_identified[owner] = f"{why}; line search: {why_line}"
+
+
 def identify_line_in_camera(seeding, owner, points, cam, algorithm, opts, hints=None):
     """Identify a collinear body of >= 3 targets in one camera from the unmatched candidates.
 

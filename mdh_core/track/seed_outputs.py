@@ -44,7 +44,7 @@ from mdh_core.io.tables import Tracks, atomic_write, write_tracks
 from mdh_core.io.toml_text import toml_key, toml_value
 from mdh_core.io.video import open_video
 from mdh_core.track.identify import read_hints, identify_camera
-from mdh_core.track.line_search import identify_bodies_multiview
+from mdh_core.track.line_search import identify_bodies_multiview, identify_lines
 from mdh_core.track.options import resolve_options
 
 #: Radii measured in several cameras are written as one ``target_radius_px`` when max/min stays
@@ -251,7 +251,8 @@ def seed_command(case_path, frame=0, hints_path=None, corner_half_window_px=None
     hints = read_hints(hints_path, case, sizes) if hints_path is not None else {}
     results = [identify_camera(case, c, images[c], frame, hints.get(c), opts,
                                corner_half_window_px=corner_half_window_px) for c in case.cameras]
-    if corner_half_window_px is None:      # wands and few-target bodies: triangulated between oriented cameras
+    if corner_half_window_px is None:      # wands and few-target bodies: a line fit per camera, then
+        identify_lines(case, results, hints, options=opts)     # triangulated between oriented cameras
         why_multiview = identify_bodies_multiview(case, results, hints, options=opts)
         for s in results:
             for owner, why in why_multiview.items():
