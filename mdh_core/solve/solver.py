@@ -145,7 +145,7 @@ def _stereo_angles(T_car_from_cam, cam_ok, body_pos_car, body_ok):
 
 
 def solve_case(case, tracks, method=None, estimator="joint", static_frames=None, progress=None,
-               smooth=False, n_frames=None):
+               smooth=False, n_frames=None, camera_model="per_frame"):
     """Solve every camera orientation and body pose of a case, frame by frame.
 
     Parameters
@@ -171,6 +171,10 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     n_frames : dict camera -> int, optional
         Frames of each camera's video, for checking the corrections (default: from the video
         headers where the videos exist).
+    camera_model : {"per_frame", "smooth"}
+        ``per_frame``: each dynamic camera's orientation is free in every frame. ``smooth``: its
+        trajectory over all frames follows a motion model fitted to the data, and the bodies are
+        re-solved per frame on it (:mod:`mdh_core.solve.camera_motion`; joint estimator only).
 
     Returns
     -------
@@ -178,6 +182,10 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     """
     if estimator not in ESTIMATORS:
         raise MdhInputError(f"unknown estimator {estimator!r}; use one of {', '.join(ESTIMATORS)}")
+    from mdh_core.solve.camera_motion import check_camera_model
+    check_camera_model(camera_model)
+    if camera_model != "per_frame" and estimator != "joint":
+        raise MdhInputError(f"camera model {camera_model!r} needs the joint estimator")
     prog = progress or (lambda it, **kw: it)
     from mdh_core.io.corrections import correct_case_tracks
     tracks, corrections = correct_case_tracks(case, tracks, n_frames=n_frames)
@@ -270,6 +278,9 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
 
     if estimator == "joint":
         res = solve_joint(obs, Tc0, Tb0, cam_free, cam_ok, body_ok, K, dist)
+        if camera_model == "smooth":   # --- hook: dynamic cameras on a motion model (camera_motion.py)
+            from mdh_core.solve.camera_motion import smooth_camera_solution
+            res, _ = smooth_camera_solution(obs, res, cam_free, K, dist, case.time_ms(frames))
     else:
         res = solve_joint(obs.select(obs.body < 0), Tc0, np.zeros((F, 0, 4, 4)), cam_free, cam_ok,
                           np.zeros((F, 0), dtype=bool), K, dist)
