@@ -33,7 +33,7 @@ def cmd_solve(args):
     t0 = time.perf_counter()
     res, names = solve_command(args.case, args.tracks, args.out, cfc=cfc, method=args.method,
                                estimator=args.estimator, static_frames=args.static_frames,
-                               smooth=args.smooth, progress=frame_progress())
+                               smooth=args.smooth, progress=frame_progress(), camera_model=args.camera_model)
     out = Path(args.out)
     dt = time.perf_counter() - t0
     print(f"solved {len(res.bodies)} bodies and {len(res.cameras)} cameras in {dt:.2f} s "
@@ -108,7 +108,7 @@ def cmd_run(args):
     from mdh_core.pipeline.run import run_case
     from mdh_core.pipeline.summary import format_summary
 
-    summary = run_case(args.case, args.out, cfc=parse_cfc(args.cfc), smooth=args.smooth,
+    summary = run_case(args.case, args.out, cfc=parse_cfc(args.cfc), smooth=args.smooth, camera_model=args.camera_model,
                        progress=frame_progress(), log=lambda m: print(m, flush=True), isomme_test=args.isomme)
     print(format_summary(summary, args.out))
     return EXIT_OK
@@ -144,6 +144,15 @@ def _verb_of(argv):
     return None
 
 
+def _camera_model_argument(s):
+    from mdh_core.solve.camera_motion import CAMERA_MODELS
+
+    s.add_argument("--camera-model", choices=CAMERA_MODELS, default="per_frame",
+                   help="dynamic cameras: free in every frame (per_frame, default), or on a trajectory "
+                        "over all frames with a motion model fitted to the data, the bodies re-solved "
+                        "per frame on it (smooth; the bodies' own motion is not smoothed)")
+
+
 def build_parser(verb=None):
     """The argument parser. ``verb``: the verb being run; verbs whose parsers import heavy modules
     (``calibrate``: OpenCV calibration and SciPy's optimisers) are only built in full when run,
@@ -177,6 +186,7 @@ def build_parser(verb=None):
     s.add_argument("--smooth", action="store_true",
                    help="RTS-smooth each body's poses with a white-jerk motion model weighted by the "
                         "per-frame covariances (default: every frame solved on its own)")
+    _camera_model_argument(s)
     s.set_defaults(func=cmd_solve)
 
     s = sub.add_parser("distance", help="minimum distance body mesh to every object mesh -> distances.csv, min_distance.png")
@@ -193,6 +203,7 @@ def build_parser(verb=None):
     s.add_argument("case", help="case TOML")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--smooth", action="store_true", help="RTS-smooth the poses (see mdh solve --smooth)")
+    _camera_model_argument(s)
     s.add_argument("--cfc", default=None, metavar="CLASS",
                    help="also write CFC-filtered poses (poses_cfcCLASS.csv): 60, 180, 600, 1000 or a custom class in Hz")
     s.add_argument("--isomme", default=None, metavar="TESTNO",

@@ -8,7 +8,7 @@ from mdh_core.pipeline import outputs
 
 
 def solve_command(case_path, tracks_path, out_dir, cfc=None, method=None, estimator="joint",
-                  static_frames=None, smooth=False, progress=None):
+                  static_frames=None, smooth=False, progress=None, camera_model="per_frame"):
     """``mdh solve CASE --tracks TRACKS --out DIR``.
 
     Parameters
@@ -17,7 +17,7 @@ def solve_command(case_path, tracks_path, out_dir, cfc=None, method=None, estima
         The output folder is created if needed.
     cfc : float, optional
         Also write ``poses_cfc<CLASS>.csv``.
-    method, estimator, static_frames, smooth, progress
+    method, estimator, static_frames, smooth, progress, camera_model
         As :func:`mdh_core.solve.solver.solve_case`.
 
     Returns
@@ -33,7 +33,7 @@ def solve_command(case_path, tracks_path, out_dir, cfc=None, method=None, estima
     case = load_case(case_path)
     tracks = read_tracks(tracks_path, cameras=list(case.cameras), targets=case.all_target_ids())
     solution = solve_case(case, tracks, method=method, estimator=estimator, static_frames=static_frames,
-                          progress=progress, smooth=smooth)
+                          progress=progress, smooth=smooth, camera_model=camera_model)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     return solution, outputs.write_solution(out, solution, cfc)

@@ -21,7 +21,7 @@ def _quiet(message):
 
 
 def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures=True, log=_quiet,
-             isomme_test=None, tracks_path=None):
+             isomme_test=None, tracks_path=None, camera_model="per_frame"):
     """Run every stage of a case and write all outputs into ``out_dir``.
 
     Parameters
@@ -42,6 +42,8 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
         Receives one line per stage (the CLI prints them); default: nothing.
     isomme_test : str, optional
         Also export head kinematics and distances as the ISO-MME test ``out_dir/isomme/<test>``.
+    camera_model : {"per_frame", "smooth"}
+        Dynamic cameras per frame, or on a fitted motion model (see ``mdh solve --camera-model``).
     tracks_path : path-like, optional
         Solve from these 2-D tracks instead of tracking the videos (``mdh batch run --from-tracks``):
         the tracks are copied to ``tracks.csv``; no kinematics, ISO-MME or pictures.
@@ -86,7 +88,7 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
         t0 = time.perf_counter()
         log("2/4 solving camera orientations and head poses")
     # tracks.csv stays what the tracker measured; the case's corrections are applied by solve_case
-    solution = solve_case(case, tracks, smooth=smooth, progress=progress,
+    solution = solve_case(case, tracks, smooth=smooth, progress=progress, camera_model=camera_model,
                           n_frames=None if from_tracks else seeded.n_frames)
     if solution.corrections is not None:
         log(format_corrections(solution.corrections))

@@ -34,7 +34,12 @@ from scipy.stats import chi2
 
 from mdh_core.errors import MdhInputError
 from mdh_core.geometry.transforms import invert_transform, transform_from
-from mdh_core.solve.pose import JointProblem, JointResult, residuals_jacobians, solve_joint
+from mdh_core.solve.pose import (
+    JointProblem,
+    JointResult,
+    residuals_jacobians,
+    solve_joint,
+)
 from mdh_core.solve.smooth import inverse_left_jacobian
 
 CAMERA_MODELS = ("per_frame", "smooth")
@@ -57,6 +62,10 @@ INITIAL_RATE_MM_MS = 10.0
 INITIAL_ACC_MM_MS2 = 1.0
 INITIAL_RATE_RAD_MS = 0.05
 INITIAL_ACC_RAD_MS2 = 0.01
+#: Iterations of the likelihood maximisation (L-BFGS-B on the log jerk levels).
+FIT_MAX_ITER = 30
+#: Relative change of the negative log-likelihood at which the maximisation stops.
+FIT_FTOL = 1e-6
 #: Starting jerk standard deviations of the likelihood fit (rad/ms^3, mm/ms^3).
 START_JERK_RAD_MS3 = 1e-4
 START_JERK_MM_MS3 = 0.05
@@ -236,34 +245,41 @@ def rts_smooth(time_ms, z, cov_z, jerk, smooth=True):
     return xs[:, idx], Ps[:, idx][:, :, idx], loglik, nis
 
 
-def fit_jerk(segments):
+def fit_jerk(segments, start_jerk=None):
     """Maximum-likelihood white-jerk standard deviations of one camera's coordinates.
+
+    Two levels are fitted, one for the three rotation coordinates and one for the three centre
+    coordinates (a mount's vibration has no preferred axis known in advance).
 
     Parameters
     ----------
     segments : list of (time_ms (F,), z (F, 6), cov_z (F, 6, 6))
         The camera's smooth stretches (between jolts); their likelihoods add.
+    start_jerk : ndarray, shape (6,), optional
+        Start of the maximisation (a previous fit); default a coarse search over a common scale.
 
     Returns
     -------
     jerk : ndarray, shape (6,)
         rad/ms^3 for the rotation coordinates, mm/ms^3 for the centre.
     """
-    lo = np.log(np.r_[[JERK_RAD_MS3_BOUNDS[0]] * 3, [JERK_MM_MS3_BOUNDS[0]] * 3])
-    hi = np.log(np.r_[[JERK_RAD_MS3_BOUNDS[1]] * 3, [JERK_MM_MS3_BOUNDS[1]] * 3])
-    start = np.log(np.r_[[START_JERK_RAD_MS3] * 3, [START_JERK_MM_MS3] * 3])
+    lo = np.log(np.array([JERK_RAD_MS3_BOUNDS[0], JERK_MM_MS3_BOUNDS[0]]))
+    hi = np.log(np.array([JERK_RAD_MS3_BOUNDS[1], JERK_MM_MS3_BOUNDS[1]]))
+    start = np.log(np.array([START_JERK_RAD_MS3, START_JERK_MM_MS3]))
 
     def nll(log_jerk):
-        j = np.exp(log_jerk)
+        j = np.repeat(np.exp(log_jerk), 3)
         return -sum(rts_smooth(t, z, c, j, smooth=False)[2] for t, z, c in segments)
 
-    # coarse common scale first (one parameter), then all six coordinates
-    scales = np.linspace(-6.0, 6.0, 13)
-    best = min(scales, key=lambda s: nll(np.clip(start + s, lo, hi)))
-    x0 = np.clip(start + best, lo, hi)
+    if start_jerk is not None:
+        x0 = np.clip(np.log(np.asarray(start_jerk, float)[[0, 3]]), lo, hi)
+    else:   # coarse common scale first (one parameter), then rotation and centre separately
+        scales = np.arange(-6.0, 6.01, 1.5)
+        best = min(scales, key=lambda s: nll(np.clip(start + s, lo, hi)))
+        x0 = np.clip(start + best, lo, hi)
     res = minimize(nll, x0, method="L-BFGS-B", bounds=list(zip(lo, hi)),
-                   options={"maxiter": 40, "eps": 1e-3})
-    return np.exp(res.x)
+                   options={"maxiter": FIT_MAX_ITER, "eps": 1e-3, "ftol": FIT_FTOL})
+    return np.repeat(np.exp(res.x), 3)
 
 
 def smooth_camera_track(time_ms, T_cam_from_car, cov_wv):
@@ -295,7 +311,7 @@ def smooth_camera_track(time_ms, T_cam_from_car, cov_wv):
         segs = [(time_ms[a:b], z[a:b], cov_z[a:b]) for a, b in bounds if b - a >= MIN_SEGMENT_FRAMES]
         if not segs:
             break
-        jerk = fit_jerk(segs)
+        jerk = fit_jerk(segs, start_jerk=jerk)
         worst, worst_f = 0.0, None
         for a, b in bounds:
             if b - a < MIN_SEGMENT_FRAMES:
