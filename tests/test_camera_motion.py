@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import trimesh
 
-import synthetic.fastcase as fastcase
 from mdh_core.errors import MdhInputError
 from mdh_core.geometry.transforms import invert_transform, transform_from_rotvec_xyz
 from mdh_core.io.case import load_case
@@ -19,6 +18,7 @@ from mdh_core.io.tables import read_camera_poses, read_poses, read_tracks
 from mdh_core.pipeline.metrics import surface_error_mm
 from mdh_core.solve.camera_motion import smooth_camera_track
 from mdh_core.solve.solver import solve_case
+from synthetic import fastcase
 from synthetic.fastcase import SynthSpec, make_case
 
 N_FRAMES = 150
@@ -148,7 +148,10 @@ def test_6dof_jolt_not_smeared(tmp_path, monkeypatch):
     _jolt(monkeypatch)
     make_case(SynthSpec(n_frames=N_FRAMES, n_cameras=1, seed=11), tmp_path)
     (_, (f_pf, s_pf, cf_pf, c_pf)), (_, (f_sm, s_sm, cf_sm, c_sm)) = _both(tmp_path)
-    near = lambda f: np.abs(f - JOLT_FRAME) <= JOLT_WINDOW   # noqa: E731
+
+    def near(frames):
+        return np.abs(frames - JOLT_FRAME) <= JOLT_WINDOW
+
     assert c_sm[near(cf_sm)].max() < c_pf[near(cf_pf)].max() + JOLT_CAMERA_SLACK_MM
     assert s_sm[near(f_sm)].max() < s_pf[near(f_pf)].max() + JOLT_HEAD_SLACK_MM
     assert np.percentile(s_sm, 95) <= np.percentile(s_pf, 95) + HEAD_P95_SLACK_MM
