@@ -38,6 +38,8 @@ JOLT_HEAD_SLACK_MM = 0.3
 #: Near the jolt, the smoothed camera centre error may exceed per-frame's worst by at most (mm);
 #: a smeared 2 mm step would be off by about 1 mm.
 JOLT_CAMERA_SLACK_MM = 0.1
+#: Median sigma_mm vs the actual RMS head-origin error (relative; 1.04 seen on the 6DoF case).
+SIGMA_CALIBRATION_REL = 0.25
 #: Two static-camera results must agree to this (mm, and dimensionless for rotations).
 EXACT_TOL = 1e-9
 
@@ -134,14 +136,23 @@ def _both(d):
 def six_dof(tmp_path_factory):
     d = tmp_path_factory.mktemp("cm6")
     make_case(SynthSpec(n_frames=N_FRAMES, n_cameras=1, seed=11), d)
-    return _both(d)
+    return _both(d) + [d]
 
 
 def test_6dof_camera_better_head_not_worse(six_dof):
-    (_, (_, s_pf, _, c_pf)), (res, (_, s_sm, _, c_sm)) = six_dof
+    (_, (_, s_pf, _, c_pf)), (_, (_, s_sm, _, c_sm)), _ = six_dof
     assert np.sqrt(np.mean(c_sm ** 2)) < CAMERA_RATIO_MAX * np.sqrt(np.mean(c_pf ** 2))
     assert np.percentile(s_sm, 95) <= np.percentile(s_pf, 95) + HEAD_P95_SLACK_MM
-    assert np.all(np.isfinite(res.bodies[0].extra["sigma_mm"]))
+
+
+def test_6dof_sigma_calibrated(six_dof):
+    """The head's sigma_mm (camera covariance propagated) matches its actual origin error."""
+    _, (res, _), d = six_dof
+    head = res.bodies[0]
+    truth = read_poses(d / "truth" / "poses.csv")["head"]
+    ti = {f: i for i, f in enumerate(truth.frame)}
+    err = np.linalg.norm(head.T_car_from_body[:, :3, 3] - truth.T_car_from_body[[ti[f] for f in head.frame], :3, 3], axis=1)
+    assert np.median(head.extra["sigma_mm"]) == pytest.approx(np.sqrt(np.mean(err ** 2)), rel=SIGMA_CALIBRATION_REL)
 
 
 def test_6dof_jolt_not_smeared(tmp_path, monkeypatch):
