@@ -27,8 +27,9 @@ Coordinates: the estimator's camera perturbation ``(w, v)`` of ``T_cam_from_car`
 as ``w_car = -R_car_from_cam w`` and ``dc = -R_car_from_cam v`` (first order).
 """
 
+import itertools
+
 import numpy as np
-from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
@@ -62,13 +63,9 @@ INITIAL_RATE_MM_MS = 10.0
 INITIAL_ACC_MM_MS2 = 1.0
 INITIAL_RATE_RAD_MS = 0.05
 INITIAL_ACC_RAD_MS2 = 0.01
-#: Iterations of the likelihood maximisation (L-BFGS-B on the log jerk levels).
-FIT_MAX_ITER = 30
-#: Relative change of the negative log-likelihood at which the maximisation stops.
-FIT_FTOL = 1e-6
-#: Starting jerk standard deviations of the likelihood fit (rad/ms^3, mm/ms^3).
-START_JERK_RAD_MS3 = 1e-4
-START_JERK_MM_MS3 = 0.05
+#: Grid steps (decades) of the likelihood fit of the jerk levels: the whole range, then two
+#: refinements of +-1 coarse step each (the last, 1/16 decade, is a 15 % resolution in jerk).
+FIT_STEPS_DECADES = (1.0, 0.25, 0.0625)
 
 
 def check_camera_model(camera_model):
@@ -245,41 +242,93 @@ def rts_smooth(time_ms, z, cov_z, jerk, smooth=True):
     return xs[:, idx], Ps[:, idx][:, :, idx], loglik, nis
 
 
+def log_likelihoods(time_ms, z, cov_z, jerks):
+    """Innovation log-likelihoods of many white-jerk levels at once (the forward filter, batched).
+
+    Parameters
+    ----------
+    time_ms : ndarray, shape (F,)
+    z : ndarray, shape (F, 6)
+    cov_z : ndarray, shape (F, 6, 6)
+    jerks : ndarray, shape (G, 6)
+        Candidate white-jerk standard deviations (rad/ms^3, mm/ms^3).
+
+    Returns
+    -------
+    loglik : ndarray, shape (G,)
+        As :func:`rts_smooth` returns for each candidate (without the constant).
+    """
+    F = len(z)
+    G = len(jerks)
+    idx = 3 * np.arange(6)
+    x0, P0 = _prior(z[0], cov_z[0])
+    x = np.tile(x0, (G, 1))
+    P = np.tile(P0, (G, 1, 1))
+    q = np.asarray(jerks, float) ** 2
+    dts = np.diff(np.asarray(time_ms, float))
+    cache = {}
+    loglik = np.zeros(G)
+    for f in range(1, F):
+        dt = float(dts[f - 1])
+        if dt not in cache:
+            A3, Q3 = _white_jerk(dt)
+            Q = np.zeros((G, 18, 18))
+            for k in range(6):
+                Q[:, 3 * k:3 * k + 3, 3 * k:3 * k + 3] = q[:, k, None, None] * Q3
+            cache[dt] = (np.kron(np.eye(6), A3), Q)
+        A, Q = cache[dt]
+        x = x @ A.T
+        P = A @ P @ A.T + Q
+        PHt = P[:, :, idx]                                   # (G, 18, 6)
+        S = PHt[:, idx, :] + cov_z[f]
+        nu = z[f] - x[:, idx]
+        L = np.linalg.cholesky(S)
+        a = np.linalg.solve(L, nu[:, :, None])[:, :, 0]
+        loglik -= 0.5 * np.sum(a * a, axis=1) + np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
+        Kg = np.swapaxes(np.linalg.solve(S, np.swapaxes(PHt, 1, 2)), 1, 2)   # (G, 18, 6)
+        x = x + (Kg @ nu[:, :, None])[:, :, 0]
+        P = P - Kg @ np.swapaxes(PHt, 1, 2)
+        P = 0.5 * (P + np.swapaxes(P, 1, 2))
+    return loglik
+
+
 def fit_jerk(segments, start_jerk=None):
     """Maximum-likelihood white-jerk standard deviations of one camera's coordinates.
 
     Two levels are fitted, one for the three rotation coordinates and one for the three centre
-    coordinates (a mount's vibration has no preferred axis known in advance).
+    coordinates (a mount's vibration has no preferred axis known in advance), by a grid search in
+    their logarithms, refined twice around the best point (final step ``FIT_STEPS_DECADES[-1]``).
 
     Parameters
     ----------
     segments : list of (time_ms (F,), z (F, 6), cov_z (F, 6, 6))
         The camera's smooth stretches (between jolts); their likelihoods add.
     start_jerk : ndarray, shape (6,), optional
-        Start of the maximisation (a previous fit); default a coarse search over a common scale.
+        Centre of the refinement (a previous fit); default the whole range first.
 
     Returns
     -------
     jerk : ndarray, shape (6,)
         rad/ms^3 for the rotation coordinates, mm/ms^3 for the centre.
     """
-    lo = np.log(np.array([JERK_RAD_MS3_BOUNDS[0], JERK_MM_MS3_BOUNDS[0]]))
-    hi = np.log(np.array([JERK_RAD_MS3_BOUNDS[1], JERK_MM_MS3_BOUNDS[1]]))
-    start = np.log(np.array([START_JERK_RAD_MS3, START_JERK_MM_MS3]))
+    lo = np.log10(np.array([JERK_RAD_MS3_BOUNDS[0], JERK_MM_MS3_BOUNDS[0]]))
+    hi = np.log10(np.array([JERK_RAD_MS3_BOUNDS[1], JERK_MM_MS3_BOUNDS[1]]))
 
-    def nll(log_jerk):
-        j = np.repeat(np.exp(log_jerk), 3)
-        return -sum(rts_smooth(t, z, c, j, smooth=False)[2] for t, z, c in segments)
+    def best_of(axes):
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 2)
+        jerks = np.repeat(10.0 ** grid, 3, axis=1)
+        ll = sum(log_likelihoods(t, z, c, jerks) for t, z, c in segments)
+        return grid[int(np.argmax(ll))]
 
-    if start_jerk is not None:
-        x0 = np.clip(np.log(np.asarray(start_jerk, float)[[0, 3]]), lo, hi)
-    else:   # coarse common scale first (one parameter), then rotation and centre separately
-        scales = np.arange(-6.0, 6.01, 1.5)
-        best = min(scales, key=lambda s: nll(np.clip(start + s, lo, hi)))
-        x0 = np.clip(start + best, lo, hi)
-    res = minimize(nll, x0, method="L-BFGS-B", bounds=list(zip(lo, hi)),
-                   options={"maxiter": FIT_MAX_ITER, "eps": 1e-3, "ftol": FIT_FTOL})
-    return np.repeat(np.exp(res.x), 3)
+    steps = FIT_STEPS_DECADES
+    if start_jerk is None:
+        centre = best_of([np.arange(lo[i], hi[i] + 1e-9, steps[0]) for i in range(2)])
+    else:
+        centre = np.clip(np.log10(np.asarray(start_jerk, float)[[0, 3]]), lo, hi)
+    for coarse, fine in itertools.pairwise(steps):
+        centre = best_of([np.clip(centre[i] + np.arange(-coarse, coarse + 1e-9, fine), lo[i], hi[i])
+                          for i in range(2)])
+    return np.repeat(10.0 ** centre, 3)
 
 
 def smooth_camera_track(time_ms, T_cam_from_car, cov_wv):
@@ -411,4 +460,4 @@ def _propagated_camera_covariance(obs, res, cam_cov, cam_free, K, dist):
 
 
 __all__ = ["CAMERA_MODELS", "JointResult", "camera_covariances", "check_camera_model", "fit_jerk",
-           "rts_smooth", "smooth_camera_solution", "smooth_camera_track"]
+           "log_likelihoods", "rts_smooth", "smooth_camera_solution", "smooth_camera_track"]
