@@ -27,8 +27,6 @@ Coordinates: the estimator's camera perturbation ``(w, v)`` of ``T_cam_from_car`
 as ``w_car = -R_car_from_cam w`` and ``dc = -R_car_from_cam v`` (first order).
 """
 
-import itertools
-
 import numpy as np
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
@@ -63,9 +61,10 @@ INITIAL_RATE_MM_MS = 10.0
 INITIAL_ACC_MM_MS2 = 1.0
 INITIAL_RATE_RAD_MS = 0.05
 INITIAL_ACC_RAD_MS2 = 0.01
-#: Grid steps (decades) of the likelihood fit of the jerk levels: the whole range, then two
-#: refinements of +-1 coarse step each (the last, 1/16 decade, is a 15 % resolution in jerk).
-FIT_STEPS_DECADES = (1.0, 0.25, 0.0625)
+#: Grid steps (decades) of the likelihood fit of the jerk levels: the whole range at the first,
+#: then 3 x 3 grids around the best point at each of the others (the last, about 1/20 decade,
+#: is a 12 % resolution in jerk).
+FIT_STEPS_DECADES = (1.5, 0.75, 0.375, 0.1875, 0.094, 0.047)
 
 
 def check_camera_model(camera_model):
@@ -297,14 +296,16 @@ def fit_jerk(segments, start_jerk=None):
 
     Two levels are fitted, one for the three rotation coordinates and one for the three centre
     coordinates (a mount's vibration has no preferred axis known in advance), by a grid search in
-    their logarithms, refined twice around the best point (final step ``FIT_STEPS_DECADES[-1]``).
+    their logarithms, then 3 x 3 grids around the best point with halving steps
+    (:data:`FIT_STEPS_DECADES`).
 
     Parameters
     ----------
     segments : list of (time_ms (F,), z (F, 6), cov_z (F, 6, 6))
         The camera's smooth stretches (between jolts); their likelihoods add.
     start_jerk : ndarray, shape (6,), optional
-        Centre of the refinement (a previous fit); default the whole range first.
+        Centre of the refinement (a previous fit, e.g. before a jolt was split off); default the
+        whole range first.
 
     Returns
     -------
@@ -325,9 +326,8 @@ def fit_jerk(segments, start_jerk=None):
         centre = best_of([np.arange(lo[i], hi[i] + 1e-9, steps[0]) for i in range(2)])
     else:
         centre = np.clip(np.log10(np.asarray(start_jerk, float)[[0, 3]]), lo, hi)
-    for coarse, fine in itertools.pairwise(steps):
-        centre = best_of([np.clip(centre[i] + np.arange(-coarse, coarse + 1e-9, fine), lo[i], hi[i])
-                          for i in range(2)])
+    for step in steps[1:]:       # 3 x 3 around the best so far, halving the step
+        centre = best_of([np.clip(centre[i] + step * np.arange(-1, 2), lo[i], hi[i]) for i in range(2)])
     return np.repeat(10.0 ** centre, 3)
 
 
