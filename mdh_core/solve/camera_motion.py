@@ -62,9 +62,10 @@ INITIAL_ACC_MM_MS2 = 1.0
 INITIAL_RATE_RAD_MS = 0.05
 INITIAL_ACC_RAD_MS2 = 0.01
 #: Grid steps (decades) of the likelihood fit of the jerk levels: the whole range at the first,
-#: then 3 x 3 grids around the best point at each of the others (the last, about 1/20 decade,
-#: is a 12 % resolution in jerk).
-FIT_STEPS_DECADES = (1.5, 0.75, 0.375, 0.1875, 0.094, 0.047)
+#: then 3 x 3 grids around each of the FIT_N_REFINED best points at each of the others (the
+#: last, 1/16 decade, is a 15 % resolution in jerk).
+FIT_STEPS_DECADES = (1.0, 0.5, 0.25, 0.125, 0.0625)
+FIT_N_REFINED = 3
 
 
 def check_camera_model(camera_model):
@@ -296,8 +297,8 @@ def fit_jerk(segments, start_jerk=None):
 
     Two levels are fitted, one for the three rotation coordinates and one for the three centre
     coordinates (a mount's vibration has no preferred axis known in advance), by a grid search in
-    their logarithms, then 3 x 3 grids around the best point with halving steps
-    (:data:`FIT_STEPS_DECADES`).
+    their logarithms, then 3 x 3 grids around the few best points with halving steps
+    (:data:`FIT_STEPS_DECADES`, :data:`FIT_N_REFINED`).
 
     Parameters
     ----------
@@ -315,19 +316,25 @@ def fit_jerk(segments, start_jerk=None):
     lo = np.log10(np.array([JERK_RAD_MS3_BOUNDS[0], JERK_MM_MS3_BOUNDS[0]]))
     hi = np.log10(np.array([JERK_RAD_MS3_BOUNDS[1], JERK_MM_MS3_BOUNDS[1]]))
 
-    def best_of(axes):
-        grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 2)
+    def loglik(grid):
         jerks = np.repeat(10.0 ** grid, 3, axis=1)
-        ll = sum(log_likelihoods(t, z, c, jerks) for t, z, c in segments)
-        return grid[int(np.argmax(ll))]
+        return sum(log_likelihoods(t, z, c, jerks) for t, z, c in segments)
 
     steps = FIT_STEPS_DECADES
     if start_jerk is None:
-        centre = best_of([np.arange(lo[i], hi[i] + 1e-9, steps[0]) for i in range(2)])
+        axes = [np.arange(lo[i], hi[i] + 1e-9, steps[0]) for i in range(2)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 2)
+        # the likelihood can have a second, flat maximum at a bound: refine the best few
+        centres = grid[np.argsort(-loglik(grid))[:FIT_N_REFINED]]
     else:
-        centre = np.clip(np.log10(np.asarray(start_jerk, float)[[0, 3]]), lo, hi)
-    for step in steps[1:]:       # 3 x 3 around the best so far, halving the step
-        centre = best_of([np.clip(centre[i] + step * np.arange(-1, 2), lo[i], hi[i]) for i in range(2)])
+        centres = np.clip(np.log10(np.asarray(start_jerk, float)[[0, 3]]), lo, hi)[None]
+    offsets = np.stack(np.meshgrid(np.arange(-1, 2), np.arange(-1, 2), indexing="ij"), -1).reshape(-1, 2)
+    for step in steps[1:]:       # 3 x 3 around each centre, halving the step
+        cand = np.clip(centres[:, None, :] + step * offsets[None], lo, hi)       # (n, 9, 2)
+        ll = loglik(cand.reshape(-1, 2)).reshape(cand.shape[:2])
+        centres = cand[np.arange(len(cand)), np.argmax(ll, axis=1)]
+        best = ll.max(axis=1)
+    centre = centres[int(np.argmax(best))]
     return np.repeat(10.0 ** centre, 3)
 
 
