@@ -350,3 +350,24 @@ def test_detect_rejects_bad_input(call):
     img = render_target("quadrant", (SIZE, SIZE), (40, 40), 10.0)
     with pytest.raises(MdhInputError):
         call(img, TargetModel("quadrant", 10.0))
+
+
+#: A target near the border is measured this close to its true centre, px (as far from the border).
+NEAR_BORDER_TOL_PX = 0.05
+
+
+@pytest.mark.parametrize("algorithm", ["correlation", "correlation_advanced"])
+@pytest.mark.parametrize("side", ["left", "right", "top", "bottom"])
+def test_template_inside_but_search_window_past_the_border_is_measured(algorithm, side):
+    # Blender sled_6dof C01: radius 11 px, 19 px from the border. The template (half size 16 px)
+    # lies inside the image, the search window (+ search radius) and correlation_advanced's fit
+    # window (+ affine slack) do not: they are completed by repeating the edge.
+    r, gap = 11.0, 19.3
+    c = {"left": (gap, 40.4), "right": (SIZE - 1 - gap, 40.4), "top": (40.4, gap), "bottom": (40.4, SIZE - 1 - gap)}[side]
+    img = render_target("quadrant", (SIZE, SIZE), c, r, angle_deg=10.0, blur_sigma_px=0.7, black=30, white=220,
+                        dtype=np.float32)
+    d = detect(img, (c[0] + 0.8, c[1] - 0.6), TargetModel("quadrant", r, angle_deg=10.0), algorithm,
+               search_radius_px=2.5)
+    assert d is not None
+    tol = NEAR_BORDER_TOL_PX if algorithm == "correlation_advanced" else 0.4
+    assert math.hypot(d.u - c[0], d.v - c[1]) < tol

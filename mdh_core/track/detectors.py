@@ -88,6 +88,14 @@ ITER_STEP_TOL_PX = 2e-4
 MIN_CONTRAST_DN = 1e-3
 #: Blur of rendered model templates, px (about a real lens + sensor PSF).
 TEMPLATE_BLUR_PX = 0.7
+#: correlation / correlation_advanced: the search window (template + search radius) and the fit's
+#: window (template + slack for the affine) may reach past the image border when the guess lies
+#: far enough inside for the template itself (the pattern on its carrier,
+#: :func:`template_size_px`) plus this many px (the guess is rounded to a pixel and the centre
+#: may end ~1 px from it): every template pixel then lies on an image pixel at the found centre;
+#: the rest of the window is the edge rows/columns repeated (``cv2.BORDER_REPLICATE``). Before,
+#: a car target of radius 11 px 19 px from the border (template half size 16 px) was not measured.
+BORDER_TEMPLATE_MARGIN_PX = 2
 #: Number of prepared templates kept in memory.
 TEMPLATE_CACHE_SIZE = 256
 
@@ -265,11 +273,20 @@ def _check_affine(prev_affine) -> np.ndarray:
     return a
 
 
-def _cut(img: np.ndarray, u_c: int, v_c: int, half: int) -> np.ndarray | None:
-    """float32 copy of the (2 half + 1)^2 window centred on integer pixel (u_c, v_c), or None."""
+def _cut(img: np.ndarray, u_c: int, v_c: int, half: int, inside_px: float | None = None) -> np.ndarray | None:
+    """float32 copy of the (2 half + 1)^2 window centred on integer pixel (u_c, v_c), or None.
+
+    A window leaving the image is None, unless ``inside_px`` is given and (u_c, v_c) lies at least
+    that far inside the image (px): then the missing part is the edge rows/columns repeated.
+    """
     v0, u0 = v_c - half, u_c - half
-    if u0 < 0 or v0 < 0 or u_c + half >= img.shape[1] or v_c + half >= img.shape[0]:
-        return None
+    h, w = img.shape[:2]
+    if u0 < 0 or v0 < 0 or u_c + half >= w or v_c + half >= h:
+        if inside_px is None or not (inside_px <= u_c <= w - 1 - inside_px and inside_px <= v_c <= h - 1 - inside_px):
+            return None
+        pads = (max(0, -v0), max(0, v_c + half + 1 - h), max(0, -u0), max(0, u_c + half + 1 - w))
+        part = img[max(0, v0):v_c + half + 1, max(0, u0):u_c + half + 1].astype(np.float32)
+        return cv2.copyMakeBorder(part, *pads, cv2.BORDER_REPLICATE)
     return img[v0:v_c + half + 1, u0:u_c + half + 1].astype(np.float32)
 
 
@@ -361,17 +378,18 @@ def affine_disc_mask(size_px: int, radius_px: float, affine: tuple) -> np.ndarra
     return m
 
 
-def _ncc_search(img, u, v, tmpl, search_radius_px, mask=None):
+def _ncc_search(img, u, v, tmpl, search_radius_px, mask=None, inside_px=None):
     """Best NCC position of ``tmpl`` (centre pixel = target centre) within the search radius.
 
     ``mask`` (same shape as ``tmpl``, float32 0/1): correlate over the masked pixels only.
+    ``inside_px``: the window may leave the image when the guess lies this far inside (see :func:`_cut`).
     Returns ``(u, v, peak_ncc)`` with a parabola-refined position, or None when the window
     leaves the image or the peak lies on the border of the search area.
     """
     h = tmpl.shape[0] // 2
     r = max(1, math.ceil(search_radius_px))
     iu, iv = int(round(u)), int(round(v))
-    win = _cut(img, iu, iv, h + r + 1)
+    win = _cut(img, iu, iv, h + r + 1, inside_px)
     if win is None:
         return None
     if mask is None:
@@ -425,6 +443,12 @@ def _affine_scale(affine: np.ndarray) -> float:
     return float(np.linalg.norm(affine, 2))
 
 
+def _template_inside_px(model, affine: np.ndarray) -> float:
+    """How far inside the image a guess must lie for a window to reach past the border, px
+    (the template's half size seen through ``affine`` + :data:`BORDER_TEMPLATE_MARGIN_PX`)."""
+    return template_size_px(model.radius_px * _affine_scale(affine)) // 2 + BORDER_TEMPLATE_MARGIN_PX
+
+
 # ----------------------------------------------------------------------------- detectors
 
 def detect_correlation(image, uv_guess_px, model, search_radius_px=DEFAULT_SEARCH_RADIUS_PX, prev_affine=None):
@@ -455,8 +479,9 @@ def detect_correlation(image, uv_guess_px, model, search_radius_px=DEFAULT_SEARC
     """
     img = _check_image(image)
     u, v = _check_uv(uv_guess_px)
-    tmpl = warp_template(model_template(model), _check_affine(prev_affine))
-    found = _ncc_search(img, u, v, tmpl, search_radius_px)
+    a0 = _check_affine(prev_affine)
+    tmpl = warp_template(model_template(model), a0)
+    found = _ncc_search(img, u, v, tmpl, search_radius_px, inside_px=_template_inside_px(model, a0))
     if found is None:
         return None
     fu, fv, peak = found
@@ -683,15 +708,16 @@ def detect_correlation_advanced(image, uv_guess_px, model, search_radius_px=DEFA
     if prep.xs.size < 8:
         return None
     cu, cv = u, v
+    inside = _template_inside_px(model, a0)
     if search_radius_px >= COARSE_SEARCH_MIN_RADIUS_PX:
         warped = warp_template(tmpl, a0)
-        found = _ncc_search(img, u, v, warped, search_radius_px)
+        found = _ncc_search(img, u, v, warped, search_radius_px, inside_px=inside)
         if found is None:
             # The whole square template fails where the target's surround is not the card's
             # white (a dark background close to the disc): correlate over the disc only.
             mask = affine_disc_mask(warped.shape[0], COARSE_MASK_RADII * model.radius_px,
                                     tuple(a0.ravel().tolist()))
-            found = _ncc_search(img, u, v, warped, search_radius_px, mask=mask)
+            found = _ncc_search(img, u, v, warped, search_radius_px, mask=mask, inside_px=inside)
         if found is None:
             return None
         cu, cv = found[0], found[1]
@@ -700,7 +726,7 @@ def detect_correlation_advanced(image, uv_guess_px, model, search_radius_px=DEFA
     ext = prep.extent
     half = math.ceil(ext * math.sqrt(2.0) * s0_max + 4.0)
     iu, iv = int(round(cu)), int(round(cv))
-    win = _cut(img, iu, iv, half)
+    win = _cut(img, iu, iv, half, inside)
     if win is None:
         return None
     quad = _quad_stack(win)

@@ -13,9 +13,12 @@ Radius grids (unless the radius is given):
 - dots: :data:`DOT_RADII_PX` (1.8-165 px, to measure 2-150 px), coarse to fine: a radius above
   :data:`FULL_RES_MAX_RADIUS_PX` is correlated on the window around the click downsampled
   (``cv2.INTER_AREA``) by the power of two that brings it to 12-24 px, so every radius costs
-  about the same. The window is sized from the radius (``detectors.template_size_px``); a radius
-  whose disc (plus :data:`DOT_EDGE_PX`) does not fit in the image is not tried, one whose
-  template margin only does is tried with the image's edge repeated.
+  about the same.
+
+For both kinds the window is sized from the radius (``detectors.template_size_px``); a radius
+whose disc (plus the search radius and :data:`DOT_EDGE_PX`) does not fit in the image is not
+tried, one whose template margin only does is tried with the image's edge repeated (a car target
+of radius 11 px 19 px from the border was measured as 9 px or not at all).
 
 The best grid radius is refined by a parabola through the NCC peaks of it and its two grid
 neighbours over log radius (grid steps of ~9 %, refined to ~1 %).
@@ -40,7 +43,7 @@ DOT_RADII_PX = tuple(float(r) for r in np.geomspace(1.8, 165.0, 53))
 #: Radii up to this are correlated at full resolution, px; larger ones on a window downsampled by
 #: 2, 4, 8, ... to at most this radius.
 FULL_RES_MAX_RADIUS_PX = 24.0
-#: A dot's template margin (background ring) may reach past the image border when its disc and
+#: A template's margin (background ring) may reach past the image border when its disc and
 #: this many px around it lie inside; the missing background is the edge pixels repeated.
 DOT_EDGE_PX = 2.0
 #: In-plane angles tried for quadrant targets, degrees (the pattern repeats every 180 deg);
@@ -139,8 +142,8 @@ def _peaks(img, iu, iv, kind, radius_px, search_radius_px, angles):
     rs = max(1, math.ceil(search_radius_px / f))
     s = template_size_px(r_c)
     half = s // 2 + rs
-    # Dots may reach past the image with their margin (the background repeated), quadrants not (as before).
-    win = _window(img, iu, iv, half, f, None if kind == "quadrant" else radius_px + search_radius_px + DOT_EDGE_PX)
+    # The template's margin may reach past the image (the background repeated) when the disc lies inside.
+    win = _window(img, iu, iv, half, f, radius_px + search_radius_px + DOT_EDGE_PX)
     if win is None:
         return None
     origin = iu - half * f - f // 2 + (s // 2) * f + (f - 1) / 2.0, iv - half * f - f // 2 + (s // 2) * f + (f - 1) / 2.0
