@@ -364,6 +364,7 @@ def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, co
             break
         T = T_new
         measured = {t: measured[t] for t in kept}
+        fixed = {t: o for t, o in fixed.items() if t in measured}     # an outlier's shape is measured again
     uv_pred, z = _project(T, pts, K, dist)
     in_view = [(z[i] > 0 and BORDER_MARGIN_PX <= uv_pred[i, 0] <= w - 1 - BORDER_MARGIN_PX
                 and BORDER_MARGIN_PX <= uv_pred[i, 1] <= h - 1 - BORDER_MARGIN_PX) for i in range(len(ids))]
