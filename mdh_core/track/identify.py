@@ -53,6 +53,9 @@ ROUND_SEARCH_RADIUS_PX = (6.0, 2.5)
 ROUNDS = len(ROUND_SEARCH_RADIUS_PX)
 #: A measured target whose reprojection residual exceeds this is rejected as a wrong match, px.
 OUTLIER_PX = 1.5
+#: A target rejected as an outlier in one round and measured again (a new shape) in the next is
+#: kept only with a residual up to this, px (a correct one is measured within ~0.3 px).
+REMEASURED_MAX_RESIDUAL_PX = 0.5
 #: Two targets measured closer than this are both rejected (one image target, two ids), px.
 DUPLICATE_PX = 2.0
 #: A target is predicted in view when its projection lies this far inside the image, px.
@@ -339,6 +342,7 @@ def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, co
     T = T0
     measured = {}
     fixed = {}
+    again = set()
     for rnd, search_px in enumerate(ROUND_SEARCH_RADIUS_PX):
         uv_pred, z = _project(T, pts, K, dist)
         measured = {}
@@ -364,10 +368,15 @@ def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, co
             break
         T = T_new
         measured = {t: measured[t] for t in kept}
-        fixed = {t: o for t, o in fixed.items() if t in measured}     # an outlier's shape is measured again
+        again |= {t for t in fixed if t not in measured}     # an outlier's shape is measured again, ...
+        fixed = {t: o for t, o in fixed.items() if t in measured}
     uv_pred, z = _project(T, pts, K, dist)
     in_view = [(z[i] > 0 and BORDER_MARGIN_PX <= uv_pred[i, 0] <= w - 1 - BORDER_MARGIN_PX
                 and BORDER_MARGIN_PX <= uv_pred[i, 1] <= h - 1 - BORDER_MARGIN_PX) for i in range(len(ids))]
+    # ... and kept only when it agrees with the pose of the others this well (a partly hidden target
+    # measured 1.1 px off at quality 0.84 after its first shape was rejected: Blender default C11).
+    measured = {t: st for t, st in measured.items() if t not in again or math.hypot(
+        st.seed.u - uv_pred[ids.index(t), 0], st.seed.v - uv_pred[ids.index(t), 1]) <= REMEASURED_MAX_RESIDUAL_PX}
     oriented = len(measured) >= MIN_MEASURED
     res = []
     for i, tid in enumerate(ids):

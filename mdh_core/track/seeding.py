@@ -32,7 +32,8 @@ from mdh_core.errors import MdhInputError
 from mdh_core.track.detectors import (ALGORITHMS, Detection, TargetModel, parabola_peak, warp_template, affine_disc_mask,
                                       detect, make_template, template_size_px)
 from mdh_core.track.options import TargetOptions, resolve_options
-from mdh_core.track.shape import (ANGLE_GRID_DEG, QUADRANT_RADII_PX, DOT_RADII_PX, measure_target_shape,
+from mdh_core.track.shape import (ANGLE_FINE_SPAN_DEG, ANGLE_GRID_DEG, QUADRANT_RADII_PX,
+                                  DOT_RADII_PX, RADIUS_COARSE_STEP, angles_near, measure_target_shape,
                                   search_template)
 from mdh_core.track.targets import KINDS, tilt_affine
 
@@ -81,6 +82,15 @@ SEED_RADIUS_FACTORS = (1.0, 1.26, 1.59, 2.0)
 #: card on a grey head next to a black background): the whole template there (white) dragged the
 #: NCC peak off the target by 4-5 px on Blender renders (/tmp/sc/bl, H02).
 SEED_MASK_RADII = 1.2
+#: The untilted radius search (radius measured) runs coarse to fine: every
+#: ``shape.RADIUS_COARSE_STEP``-th grid radius at every grid angle (coarser angles miss strongly
+#: foreshortened head targets, Blender known_gap H04), then the grid radii within that many steps
+#: of the best at the angles within ``shape.ANGLE_FINE_SPAN_DEG`` of its angle: under half the
+#: correlations. It does not start from the unmasked fit, whose radius on a card against a dark
+#: background can be 2.5 px for a 7 px target (Blender known_gap C04). The tilted search then
+#: tries the grid angles within this of the untilted best (deg; correlation_advanced refines the
+#: angle, ~20 deg reach).
+SEED_TILT_ANGLE_SPAN_DEG = 15.0
 #: The this many best hypotheses (distinct peaks or shapes) are refined by the detector.
 SEED_REFINE_COUNT = 3
 #: ... starting at the hypothesis' NCC peak with this search radius, px (below
@@ -183,15 +193,37 @@ def seed_shape_hypotheses(image, uv_px, kind="quadrant", polarity="dark", radius
     r_search = max(1, math.ceil(search_radius_px))
     angles = ANGLE_GRID_DEG if kind == "quadrant" else (0.0,)
     if radius_px is None:
-        untilted = _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity,
-                                  radius_grid_px or RADIUS_GRID_PX, angles, [np.eye(2)])
+        grid = radius_grid_px or RADIUS_GRID_PX
+        untilted = _coarse_to_fine(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity, grid, angles)
         if not untilted:
             return []
         radii = tuple(untilted[0][1] * f for f in SEED_RADIUS_FACTORS)
+        if len(angles) > 1 and len(grid) > 1:
+            angles = angles_near(angles, untilted[0][2], SEED_TILT_ANGLE_SPAN_DEG)
     else:
         radii = (float(radius_px),)
     out = _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity, radii, angles,
                          _seed_affines())
+    out.sort(key=lambda h: -h[0])
+    return out
+
+
+def _coarse_to_fine(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity, grid, angles):
+    """Untilted masked peaks over ``grid`` x ``angles``, coarse to fine (see SEED_TILT_ANGLE_SPAN_DEG)."""
+    eye = [np.eye(2)]
+    step = RADIUS_COARSE_STEP
+    if len(grid) <= 2 * step + 1:
+        return _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity, grid, angles, eye)
+    coarse_idx = sorted(set(range(0, len(grid), step)) | {len(grid) - 1})
+    coarse = _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity,
+                            [grid[i] for i in coarse_idx], angles, eye)
+    if not coarse:
+        return []
+    k = grid.index(coarse[0][1])
+    fine_angles = angles_near(angles, coarse[0][2], ANGLE_FINE_SPAN_DEG) if len(angles) > 1 else angles
+    fine = _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity,
+                          grid[max(0, k - step):k + step + 1], fine_angles, eye)
+    out = fine + coarse
     out.sort(key=lambda h: -h[0])
     return out
 

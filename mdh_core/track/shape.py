@@ -54,6 +54,15 @@ ANGLE_GRID_DEG = tuple(float(a) for a in np.arange(0.0, 180.0, 15.0))
 #: 90 deg), so on a target seen badly (a carrier cut by a nearer object) the background's noise
 #: would decide; quadrant stickers are black on white.
 QUADRANT_POLARITIES = ("dark",)
+#: Coarse to fine (radius measured): first every RADIUS_COARSE_STEP-th grid radius (~30 % steps)
+#: at every ANGLE_COARSE_STEP-th grid angle (30 deg steps for quadrants: at most 15 deg off, the
+#: NCC still peaks at the right radius), then the grid radii within RADIUS_COARSE_STEP steps of
+#: the best coarse radius at the grid angles within ANGLE_FINE_SPAN_DEG of its angle (the
+#: refinement of the log radius uses these, so all fine radii share the angles). About a quarter
+#: of the correlations of the whole grid (quadrants 72 + 35 instead of 408).
+RADIUS_COARSE_STEP = 3
+ANGLE_COARSE_STEP = 2
+ANGLE_FINE_SPAN_DEG = 30.0
 #: Supersampling of the cheap templates used only for the grid search.
 SHAPE_SEARCH_SUPERSAMPLE = 2
 #: Blur of those templates, px (as detectors.TEMPLATE_BLUR_PX).
@@ -207,16 +216,61 @@ def measure_target_shape(image, uv_px, kind=None, polarity=None, radius_px=None,
     for k in (kind,) if kind else KINDS:
         radii = radius_grid_px(k) if radius_px is None else (float(radius_px),)
         angles = ANGLE_GRID_DEG if k == "quadrant" else (0.0,)
-        per_pol = {p: [(-math.inf, 0.0, math.nan, math.nan)] * len(radii) for p in ("dark", "bright")}
-        for i, r in enumerate(radii):
-            pk = _peaks(img, iu, iv, k, r, search_radius_px, angles)
-            if pk is not None:
-                per_pol["dark"][i], per_pol["bright"][i] = pk
-        for p in (polarity,) if polarity else QUADRANT_POLARITIES if k == "quadrant" else ("dark", "bright"):
-            scores = [h[0] for h in per_pol[p]]
+        pols = (polarity,) if polarity else QUADRANT_POLARITIES if k == "quadrant" else ("dark", "bright")
+        for p, (scores, hyps) in _search_radii(img, iu, iv, k, radii, angles, search_radius_px, pols).items():
             i = int(np.argmax(scores))
             if scores[i] > best.score:
                 r = radii[i] if radius_px is not None else _refine_log_radius(radii, scores, i)
-                _, a, pu, pv = per_pol[p][i]
+                _, a, pu, pv = hyps[i]
                 best = ShapeFit(k, p, float(r), float(a), float(scores[i]), float(pu), float(pv))
     return best
+
+
+def angles_near(angles, centre_deg, span_deg):
+    """The grid angles within ``span_deg`` of ``centre_deg`` (modulo 180 deg)."""
+    return tuple(a for a in angles if abs((a - centre_deg + 90.0) % 180.0 - 90.0) <= span_deg + 1e-9)
+
+
+def _search_radii(img, iu, iv, kind, radii, angles, search_radius_px, pols):
+    """Best NCC per radius of each polarity in ``pols``, coarse to fine when ``radii`` is a grid.
+
+    Returns dict polarity -> (scores, hypotheses): ``scores[i]`` the best NCC of ``radii[i]``
+    (-inf when not tried or not inside the image), ``hypotheses[i]`` (score, angle_deg, u, v).
+    The fine stage's radii all share one angle set (per polarity), as the log-radius parabola
+    (:func:`_refine_log_radius`) needs.
+    """
+    n = len(radii)
+    none = (-math.inf, 0.0, math.nan, math.nan)
+
+    def run(idx, angs):
+        got = {}
+        for i in idx:
+            pk = _peaks(img, iu, iv, kind, radii[i], search_radius_px, angs)
+            got[i] = pk if pk is not None else (none, none)
+        return got
+
+    def table(got, p):
+        j = 0 if p == "dark" else 1
+        hyps = [got[i][j] if i in got else none for i in range(n)]
+        return [h[0] for h in hyps], hyps
+
+    if n <= 2 * RADIUS_COARSE_STEP + 1:
+        got = run(range(n), angles)
+        return {p: table(got, p) for p in pols}
+    coarse_idx = sorted(set(range(0, n, RADIUS_COARSE_STEP)) | {n - 1})
+    coarse = run(coarse_idx, angles[::ANGLE_COARSE_STEP])
+    out = {}
+    fine_cache = {}
+    for p in pols:
+        scores, hyps = table(coarse, p)
+        k = int(np.argmax(scores))
+        if not math.isfinite(scores[k]):
+            out[p] = (scores, hyps)
+            continue
+        angs = angles_near(angles, hyps[k][1], ANGLE_FINE_SPAN_DEG) if len(angles) > 1 else angles
+        idx = range(max(0, k - RADIUS_COARSE_STEP), min(n, k + RADIUS_COARSE_STEP + 1))
+        key = (idx.start, idx.stop, angs)
+        if key not in fine_cache:          # dark and bright come from one correlation
+            fine_cache[key] = run(idx, angs)
+        out[p] = table(fine_cache[key], p)
+    return out
