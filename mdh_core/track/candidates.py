@@ -132,10 +132,14 @@ def find_candidates(image, scales_px=SCALES_PX, min_response=MIN_RESPONSE, min_s
     # merge: saddles first (strongest first), then blobs not near a kept candidate
     found.sort(key=lambda f: (not f[1], -f[0]))
     kept = []
+    cells = {}          # (i, j) cell of MERGE_PX -> kept candidates there: only the 3 x 3 cells around are compared
     for f in found:
-        if any((f[2] - k[2]) ** 2 + (f[3] - k[3]) ** 2 < MERGE_PX ** 2 for k in kept):
+        ci, cj = int(f[2] // MERGE_PX), int(f[3] // MERGE_PX)
+        if any((f[2] - k[2]) ** 2 + (f[3] - k[3]) ** 2 < MERGE_PX ** 2
+               for di in (-1, 0, 1) for dj in (-1, 0, 1) for k in cells.get((ci + di, cj + dj), ())):
             continue
         kept.append(f)
+        cells.setdefault((ci, cj), []).append(f)
     out = []
     for f in kept:
         half = max(3, int(round(1.5 * f[6])))

@@ -323,7 +323,7 @@ def _measure(image, tid, frame, uv_pred, algorithm, topts, radius_px, where, own
         return _Measured(_Point(*m), _Shape("x_corner", "dark", float(corner_half_window_px)))
     try:
         st = seed_target(image, tid, frame, uv_pred, algorithm, replace(topts, seed_search_radius_px=radius_px),
-                         where, owner)
+                         where, owner, explain=False)
     except MdhInputError:
         return None
     if not st.seed.quality >= max(CONFIDENT_QUALITY, topts.min_quality):

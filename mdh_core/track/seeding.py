@@ -328,7 +328,8 @@ def _measure_seed(image, uv_px, fit, algorithm, topts):
     return best if best is not None else (model, None)
 
 
-def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOptions, where="", owner=None):
+def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOptions, where="", owner=None,
+                explain=True):
     """Build a target's fixed model from its seed frame and measure its seed position.
 
     Parameters
@@ -346,6 +347,10 @@ def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOp
         Prefix for error messages (seeds file, camera).
     owner : str, optional
         The target's owner (``"car"`` or a body name), see :class:`SeededTarget`.
+    explain : bool
+        When no target is found, the error names the best fit a little farther from the click
+        (a second, wider shape search: ~0.1 s). False: it does not (``mdh seed`` measures every
+        predicted target, many of them hidden, and drops the message).
 
     Returns
     -------
@@ -378,7 +383,7 @@ def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOp
     kind, polarity = model.kind, model.polarity
     radius = model.radius_px
     if det is None or not det.quality >= topts.min_quality:
-        raise MdhInputError(_no_target_message(image, at, (u, v), algorithm, topts, fit, det))
+        raise MdhInputError(_no_target_message(image, at, (u, v), algorithm, topts, fit, det, explain))
     if topts.template == "image":
         scale = 1.0 if det.affine is None else float(np.linalg.norm(det.affine, 2))
         r_img = max(1.0, radius * scale)
@@ -391,7 +396,7 @@ def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOp
     return SeededTarget(str(target_id), int(frame0), model, det, topts, None if owner is None else str(owner))
 
 
-def _no_target_message(image, at, uv_px, algorithm, topts, fit, det):
+def _no_target_message(image, at, uv_px, algorithm, topts, fit, det, wide_search=True):
     """One line: what was tried near the seed, the best fit there and the best fit a little farther."""
     u, v = uv_px
     sr = topts.seed_search_radius_px
@@ -406,6 +411,9 @@ def _no_target_message(image, at, uv_px, algorithm, topts, fit, det):
     what = (f"no {topts.target_kind} target found: tried {tried(topts.target_kind)}" if topts.target_kind else
             f"no quadrant target found, nor a dot: tried {tried('quadrant')} and {tried('dot')}")
     q = "no measurement" if det is None else f"quality {det.quality:.2f} < min_quality {topts.min_quality:g}"
+    if not wide_search:
+        return (f"{at}: {what} centred within {sr:g} px of the seed ({u:.2f}, {v:.2f}) px with {algorithm}: "
+                f"best there {_describe(fit)}, {q}")
     wide_px = max(WIDE_SEARCH_FACTOR * sr, WIDE_SEARCH_MIN_PX)
     wide = measure_target_shape(image, uv_px, topts.target_kind, topts.polarity, topts.target_radius_px, wide_px)
     far = (f"best within {wide_px:g} px: {_describe(wide)} {math.hypot(wide.u - u, wide.v - v):.1f} px away"
