@@ -20,8 +20,12 @@ whose disc (plus the search radius and :data:`DOT_EDGE_PX`) does not fit in the 
 tried, one whose template margin only does is tried with the image's edge repeated (a car target
 of radius 11 px 19 px from the border was measured as 9 px or not at all).
 
-The best grid radius is refined by a parabola through the NCC peaks of it and its two grid
-neighbours over log radius (grid steps of ~9 %, refined to ~1 %).
+The grid is searched coarse to fine (:data:`RADIUS_COARSE_STEP`, :data:`ANGLE_COARSE_STEP`,
+:data:`ANGLE_FINE_SPAN_DEG`): every 3rd radius at every 2nd angle, then the radii within 3 grid
+steps of the best at the angles within 30 deg of its angle (about a quarter of the correlations;
+the same radii as the whole grid on rendered targets). The best grid radius is refined by a
+parabola through the NCC peaks of it and its two grid neighbours over log radius (grid steps of
+~9 %, refined to ~1 %).
 """
 
 from __future__ import annotations
