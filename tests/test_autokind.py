@@ -98,7 +98,9 @@ def _one_camera_case(root, video, size_wh, seed_uv_px, algorithm):
     (root / "seeds.csv").write_text(f"frame,camera,target,u,v\n0,cam_0,P,{seed_uv_px[0]!r},{seed_uv_px[1]!r}\n")
     tables = {"cameras.cam_0": {"calibration": "cam.json", "video": str(video), "orientation": "static"},
               "car": {"targets": "car.csv"}, "tracking": {"algorithm": algorithm, "seeds": "seeds.csv"}}
-    toml = ["fps = 1000.0"] + [f"\n[{name}]\n" + "\n".join(f"{k} = {json.dumps(v)}" for k, v in keys.items())
+    from mdh_core.io.video_info import read_video_header
+
+    toml = [f"fps = {float(read_video_header(video).fps)!r}"] + [f"\n[{name}]\n" + "\n".join(f"{k} = {json.dumps(v)}" for k, v in keys.items())
                                for name, keys in tables.items()]
     (root / "case.toml").write_text("\n".join(toml) + "\n")
     return root / "case.toml"
