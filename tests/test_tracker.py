@@ -657,10 +657,11 @@ def test_crash_occluded_targets_reacquired(crash_cases, tmp_path, capsys):
 
 
 def test_crash_without_neighbour_prediction_fails(crash_cases, tmp_path, capsys, monkeypatch):
-    """Control: with the neighbour prediction off (constant velocity and coasting only), the
-    handover target is lost after its seed and the occluded targets are not re-acquired, so
-    the two tests above can fail."""
+    """Control: with the neighbour prediction and the wide search off (constant velocity and
+    coasting only), the handover target is lost after its seed and the occluded targets are not
+    re-acquired, so the two tests above can fail."""
     monkeypatch.setattr(predict, "NEIGHBOUR_COUNT", 0)
+    monkeypatch.setattr(loop, "wide_search", lambda *a, **k: [])
     spec, case = crash_cases["occluder"]
     fig = _crash_figures(spec, case, tmp_path / "o", capsys)
     assert fig["handover_cam_0"] < 0.5 and fig["handover_cam_1"] < 0.5, fig
@@ -798,9 +799,10 @@ def test_fast_motion_followed_without_false_locks(fast_case, tmp_path, capsys):
 
 
 def test_fast_motion_without_fallbacks_fails(fast_case, tmp_path, capsys, monkeypatch):
-    """Control: without the acceleration fallback and the neighbour gate the head targets are
-    lost and false locks are written, so the test above can fail."""
+    """Control: without the acceleration fallback, the wide search and the neighbour gate the
+    head targets are lost and false locks are written, so the test above can fail."""
     monkeypatch.setattr(loop, "ACCEL_FALLBACK_MIN_PX", math.inf)
+    monkeypatch.setattr(loop, "wide_search", lambda *a, **k: [])
     monkeypatch.setattr(predict, "NEIGHBOUR_GATE_MIN", 10**6)
     spec, case = fast_case
     fig = _fast_figures(spec, case, tmp_path / "o", capsys)

@@ -80,16 +80,18 @@ def cmd_track(args):
     from mdh_core.io.case import load_case
     from mdh_core.io.tables import write_tracks
     from mdh_core.pipeline.summary import format_tracking
-    from mdh_core.track.stage import seed_case, track_seeded_case
+    from mdh_core.track.stage import seed_case, track_seeded_case, write_tracking_report
 
     t_start = time.perf_counter()
     case = load_case(args.case, need_videos=True)
     seeded = seed_case(case, algorithm=args.algorithm)
     t_track = time.perf_counter()
-    tracks = track_seeded_case(seeded, progress=frame_progress())
+    lost_ranges = []
+    tracks = track_seeded_case(seeded, progress=frame_progress(), report=lost_ranges)
     dt = time.perf_counter() - t_track
     out = Path(args.out) / "tracks.csv"
     write_tracks(out, tracks)
+    write_tracking_report(Path(args.out) / "tracking_report.json", lost_ranges)
     print(format_tracking(seeded, len(tracks), dt, time.perf_counter() - t_start))
     print(f"wrote {out}")
     return EXIT_OK

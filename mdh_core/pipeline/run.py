@@ -73,14 +73,16 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
         write_tracks(out / "tracks.csv", tracks)
     else:
         from mdh_core.pipeline.summary import format_tracking
-        from mdh_core.track.stage import seed_case, track_seeded_case
+        from mdh_core.track.stage import seed_case, track_seeded_case, write_tracking_report
 
         log("1/4 tracking targets")
         seeded = seed_case(case)
         t_track = time.perf_counter()
-        tracks = track_seeded_case(seeded, progress=progress)
+        lost_ranges = []
+        tracks = track_seeded_case(seeded, progress=progress, report=lost_ranges)
         track_s = time.perf_counter() - t_track
         write_tracks(out / "tracks.csv", tracks)
+        write_tracking_report(out / "tracking_report.json", lost_ranges)
         log(format_tracking(seeded, len(tracks), track_s, time.perf_counter() - t0))
         timings["track_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()

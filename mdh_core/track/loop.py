@@ -40,6 +40,8 @@ from mdh_core.track.predict import (neighbour_anchor, neighbour_prediction, no_v
                                     predict_position, rotate_affine)
 from mdh_core.track.prefetch import prefetch_frames
 from mdh_core.track.seeding import seed_targets
+from mdh_core.track.wide import (MIN_CONTRAST_RATIO, WIDE_GROWTH_PX_PER_FRAME, WIDE_MAX_RADIUS_PX,
+                                WIDE_SEARCH_RADIUS_PX, intensity_spread, wide_search)
 
 #: A re-acquired target must be at least this many of its radii away from every target
 #: already measured in the same frame (else it latched onto a neighbour).
@@ -74,7 +76,8 @@ ACCEL_RADIUS_FACTOR = 1.0
 ACCEL_MAX_RADIUS_PX = 12.0
 
 
-def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress=None, last_frame=None):
+def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress=None, last_frame=None,
+                 report=None):
     """Track already-seeded targets through a video (the measurement loop).
 
     Parameters
@@ -92,6 +95,9 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         ``progress(iterable, total=, desc=)`` wrapping the frame loop.
     last_frame : int, optional
         Last frame to track (default: the video's last).
+    report : list, optional
+        Receives one dict ``{"camera", "target", "from_frame", "to_frame", "reason"}`` per range
+        of frames in which a target has no row, with its reason (:func:`loss_reason`).
 
     Returns
     -------
@@ -118,14 +124,90 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     active = []                        # indices into the lists below
     names, models, tops, hists, affines, lost, last_err, quals = [], [], [], [], [], [], [], []
     owners, starts, anchors = [], [], []   # anchors: (frame, neighbours, affine) or None
+    spreads = []                       # intensity spread around the target in its seed frame
+    gaps = []                          # open range without rows: [from_frame, kind, worst, limit, n] or None
+    report = [] if report is None else report
     current = {}                       # target -> index of its state from its latest seed
     retry_ok = [False]                 # set by measure(): the failed target may be retried
 
-    def fail(k):
+    def close_gap(k, to_frame):
+        g = gaps[k]
+        if g is not None:
+            report.append({"camera": camera_id, "target": names[k], "from_frame": g[0], "to_frame": to_frame,
+                           "reason": loss_reason(*g[1:])})
+            gaps[k] = None
+
+    def note(k, i, kind, value=None, limit=None):
+        """Frame i of target k has no row, because of kind (see loss_reason)."""
+        g = gaps[k]
+        if g is not None and g[1] != kind:
+            close_gap(k, i - 1)
+            g = None
+        if g is None:
+            gaps[k] = [i, kind, value, limit, 1]
+        else:
+            g[4] += 1
+            if value is not None and (g[2] is None or value < g[2]):
+                g[2] = value
+
+    def fail(k, i=None, kind=None, value=None, limit=None):
         lost[k] += 1
         last_err[k] = math.inf
         if lost[k] > coast:
             quals[k].clear()
+        if i is not None:
+            note(k, i, kind, value, limit)
+
+    def give_up(k, i, img, measured, pu, pv, q_min, det):
+        """Target k was not found around its prediction (pu, pv) in frame i: searched wider
+        (coarse to fine); True when a row was written. Else the frame is noted as occluded (no
+        contrast left at the prediction), of too low quality, or not found."""
+        spread = intensity_spread(img, (pu, pv), models[k].radius_px)
+        if spread is None:
+            fail(k, i, "left")
+            return False
+        ratio = spread / spreads[k] if spreads[k] > 0 else 1.0
+        best_q = det.quality if det is not None else None
+        sep = MIN_SEPARATION_RADII * models[k].radius_px
+        wide_r = min(WIDE_SEARCH_RADIUS_PX + WIDE_GROWTH_PX_PER_FRAME * lost[k], WIDE_MAX_RADIUS_PX)
+        for cand in wide_search(img, (pu, pv), models[k], algorithm, affines[k], measured, wide_r):
+            if not (0.0 <= cand.u <= w - 1 and 0.0 <= cand.v <= h - 1):
+                continue
+            if cand.quality < q_min:
+                best_q = cand.quality if best_q is None else max(best_q, cand.quality)
+                continue
+            if not all(math.hypot(cand.u - mu, cand.v - mv) >= sep for mu, mv in measured):
+                continue
+            if use_neighbours and not passes_neighbour_gate(neighbours_of(k), hists, i, hists[k][-1][1:],
+                                                            (cand.u, cand.v)):
+                continue
+            accept(k, i, cand, pu, pv, measured)
+            return True
+        if ratio < MIN_CONTRAST_RATIO:
+            fail(k, i, "occluded", ratio, MIN_CONTRAST_RATIO)
+        elif best_q is not None:
+            fail(k, i, "quality", best_q, q_min)
+        else:
+            fail(k, i, "not found", None, wide_r)
+        return False
+
+    def accept(k, i, det, pu, pv, measured):
+        close_gap(k, i - 1)
+        last_err[k] = math.hypot(det.u - pu, det.v - pv)
+        lost[k] = 0
+        hist = hists[k]
+        hist.append((i, det.u, det.v))
+        if len(hist) > 3:
+            del hist[0]
+        if det.affine is not None:
+            affines[k] = det.affine
+        qk = quals[k]
+        qk.append(det.quality)
+        if len(qk) > REFERENCE_QUALITY_FRAMES:
+            del qk[0]
+        measured.append((det.u, det.v))
+        rows_f.append(i), rows_t.append(names[k]), rows_u.append(det.u), rows_v.append(det.v)
+        rows_q.append(det.quality)
 
     def neighbours_of(k):
         anchor = anchors[k]
@@ -145,8 +227,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         if use_neighbours and (retrying or is_lost or no_velocity(hist)):
             pred = neighbour_prediction(neighbours_of(k), hists, i, hist[-1][1:])
             if pred is None and retrying:
-                fail(k)
-                return False
+                pu, pv = predict_position(hist, i, coast, acceleration)
+                return give_up(k, i, img, measured, pu, pv, to.min_quality, None)
         if pred is None:
             pu, pv = predict_position(hist, i, coast, acceleration)
         else:
@@ -154,9 +236,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             guess_affine = rotate_affine(a, anchors[k][2])
         radius = to.lost_search_radius_px if is_lost else to.search_radius_px
         if not (-radius <= pu <= w - 1 + radius and -radius <= pv <= h - 1 + radius):
-            lost[k] += 1             # predicted outside the image: not measured
-            if lost[k] > coast:
-                quals[k].clear()
+            fail(k, i, "left")           # predicted outside the image: not measured
             return False
         # Lost for longer than coast_frames: the appearance may have changed for good, so
         # only min_quality applies until the target is re-acquired.
@@ -201,23 +281,9 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         if not ok:
             if use_neighbours and not is_lost and not retrying and not no_velocity(hist):
                 retry_ok[0] = True   # retried after the other steadily tracked targets
-            else:
-                fail(k)
-            return False
-        last_err[k] = math.hypot(det.u - pu, det.v - pv)
-        lost[k] = 0
-        hist.append((i, det.u, det.v))
-        if len(hist) > 3:
-            del hist[0]
-        if det.affine is not None:
-            affines[k] = det.affine
-        qk = quals[k]
-        qk.append(det.quality)
-        if len(qk) > REFERENCE_QUALITY_FRAMES:
-            del qk[0]
-        measured.append((det.u, det.v))
-        rows_f.append(i), rows_t.append(names[k]), rows_u.append(det.u), rows_v.append(det.v)
-        rows_q.append(det.quality)
+                return False
+            return give_up(k, i, img, measured, pu, pv, q_min, det)
+        accept(k, i, det, pu, pv, measured)
         return True
 
     frames = range(start, n_frames)
@@ -229,6 +295,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         for s in by_start.get(i, ()):
             if s.target in current:    # re-seeded: its earlier track ends before this frame
                 active.remove(current[s.target])
+                close_gap(current[s.target], i - 1)
             k = current[s.target] = len(names)
             names.append(s.target)
             models.append(s.model)
@@ -241,6 +308,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             owners.append(s.owner)
             starts.append(i)
             anchors.append(None)
+            spreads.append(intensity_spread(img, (s.seed.u, s.seed.v), s.model.radius_px) or 0.0)
+            gaps.append(None)
             rows_f.append(i), rows_t.append(s.target), rows_u.append(s.seed.u), rows_v.append(s.seed.v)
             rows_q.append(s.seed.quality)
             measured.append((s.seed.u, s.seed.v))
@@ -261,7 +330,40 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                 retry.append(k)
         for r in retry:
             measure(r, i, img, measured, True)
+    for k in active:
+        close_gap(k, n_frames - 1)
     return _tracks(rows_f, rows_t, rows_u, rows_v, rows_q, camera_id)
+
+
+def loss_reason(kind, value=None, limit=None, n_frames=1):
+    """The reason of a range of frames without rows, in words.
+
+    Parameters
+    ----------
+    kind : {"left", "occluded", "quality", "not found"}
+        Predicted outside the image or so near its border that the window leaves it; the
+        intensity spread around the prediction fell below ``limit`` times the seed frame's;
+        the best match's quality stayed below ``limit``; no match within ``limit`` px.
+    value : float, optional
+        The lowest contrast ratio (occluded) or best quality seen in the range.
+    limit : float, optional
+        The threshold it failed.
+    n_frames : int
+        Frames in the range.
+
+    Returns
+    -------
+    str
+        E.g. ``"left the image"``, ``"occluded (contrast 0.03 < 0.25)"``,
+        ``"quality 0.41 < 0.60 for 3 frames"``.
+    """
+    if kind == "left":
+        return "left the image"
+    if kind == "occluded":
+        return f"occluded (contrast {value:.2f} < {limit:.2f})"
+    if kind == "quality":
+        return f"quality {value:.2f} < {limit:.2f} for {n_frames} frame{'s' if n_frames != 1 else ''}"
+    return f"not found within {limit:.0f} px for {n_frames} frame{'s' if n_frames != 1 else ''}"
 
 
 def _median(values):

@@ -114,7 +114,7 @@ def seed_case(case, algorithm=None) -> SeededCase:
     return SeededCase(algorithm, opts, tuple(jobs), seeds)
 
 
-def track_seeded_case(seeded_case, progress=None) -> Tracks:
+def track_seeded_case(seeded_case, progress=None, report=None) -> Tracks:
     """Track the seeded targets of a case (step 2 of :func:`track_case`).
 
     Parameters
@@ -123,13 +123,50 @@ def track_seeded_case(seeded_case, progress=None) -> Tracks:
         From :func:`seed_case`.
     progress : callable, optional
         ``progress(iterable, total=, desc=)`` wrapping the frame loop (the CLI's progress bar).
+    report : list, optional
+        Receives one dict ``{"camera", "target", "from_frame", "to_frame", "reason"}`` per range
+        of frames in which a seeded target has no row (:func:`tracking_report` groups them).
 
     Returns
     -------
     Tracks
         As :func:`track_case`.
     """
-    return concat_tracks(run_jobs(list(seeded_case.jobs), seeded_case.algorithm, seeded_case.options, progress))
+    return concat_tracks(run_jobs(list(seeded_case.jobs), seeded_case.algorithm, seeded_case.options, progress,
+                                  report=report))
+
+
+def tracking_report(ranges) -> dict:
+    """The ranges of frames without rows, grouped as ``tracking_report.json`` stores them.
+
+    Parameters
+    ----------
+    ranges : list of dict
+        ``{"camera", "target", "from_frame", "to_frame", "reason"}``, as
+        :func:`track_seeded_case` reports them.
+
+    Returns
+    -------
+    dict
+        ``{"cameras": {camera: {target: [{"from_frame", "to_frame", "reason"}, ...]}}}``, frames
+        in order; cameras and targets sorted.
+    """
+    cams = {}
+    for r in sorted(ranges, key=lambda r: (r["camera"], r["target"], r["from_frame"])):
+        cams.setdefault(r["camera"], {}).setdefault(r["target"], []).append(
+            {"from_frame": int(r["from_frame"]), "to_frame": int(r["to_frame"]), "reason": r["reason"]})
+    return {"cameras": cams}
+
+
+def write_tracking_report(path, ranges):
+    """Write :func:`tracking_report` of ``ranges`` as JSON to ``path`` (atomically)."""
+    import json
+
+    from mdh_core.io.tables import atomic_write
+
+    with atomic_write(path) as f:
+        json.dump(tracking_report(ranges), f, indent=1)
+        f.write("\n")
 
 
 def track_case(case, algorithm=None, progress=None) -> Tracks:

@@ -48,9 +48,11 @@ def _queue_progress(it, total=None, desc=None):
 
 def _run_job(open_reader, seeded, algorithm, options, camera_id):
     reader = open_reader()
+    report = []
     try:
-        return track_seeded(reader, seeded, algorithm, options, camera_id,
-                            progress=_queue_progress if _PROGRESS_QUEUE is not None else None)
+        tracks = track_seeded(reader, seeded, algorithm, options, camera_id,
+                              progress=_queue_progress if _PROGRESS_QUEUE is not None else None, report=report)
+        return tracks, report
     finally:
         reader.close()
 
@@ -91,7 +93,7 @@ def split_targets(seeded, n_groups):
     return groups
 
 
-def run_jobs(jobs, algorithm, options, progress=None):
+def run_jobs(jobs, algorithm, options, progress=None, report=None):
     """Track several (camera, video, seeded targets) jobs, in worker processes if worth it.
 
     Parameters
@@ -102,6 +104,9 @@ def run_jobs(jobs, algorithm, options, progress=None):
     algorithm : str
     options : TrackOptions
     progress : callable, optional
+    report : list, optional
+        Receives the ranges of frames without rows, with their reasons (see
+        :func:`mdh_core.track.loop.track_seeded`).
 
     Returns
     -------
@@ -128,7 +133,7 @@ def run_jobs(jobs, algorithm, options, progress=None):
         for cam, open_reader, n, seeded in jobs:
             reader = open_reader()
             try:
-                out.append(track_seeded(reader, seeded, algorithm, opts, cam, progress))
+                out.append(track_seeded(reader, seeded, algorithm, opts, cam, progress, report=report))
             finally:
                 reader.close()
         return out
@@ -157,4 +162,8 @@ def run_jobs(jobs, algorithm, options, progress=None):
             it = progress(it, total=total_frames, desc="track")
         for _ in it:
             pass
-        return [f.result() for f in futures]
+        results = [f.result() for f in futures]
+        if report is not None:
+            for _, part in results:
+                report.extend(part)
+        return [tracks for tracks, _ in results]
