@@ -57,7 +57,7 @@ LEAVING = ("T6", 13.0, 480.0, 350.0, 15.0)
 def _truth(tid, frame):
     """Exact centre (u, v) px, in-plane angle deg and tilt affine of target ``tid`` in ``frame``."""
     if tid == LEAVING[0]:
-        _, r, u0, v0, speed = LEAVING
+        _, _, u0, v0, speed = LEAVING
         return (u0 + speed * frame, v0 + 2.0 * math.sin(0.3 * frame)), 15.0 + 2.0 * frame, tilt_affine(20.0, 45.0)
     r, c, amp, rate, phase, ang, tilt, axis = TARGETS[tid]
     s = math.sin(rate * frame + phase) - math.sin(phase)
@@ -103,7 +103,7 @@ def render(frame, rng, occlude=True):
     if occlude and frame in OCCLUDED_FRAMES:
         (u, v), _, _ = _truth("T4", frame)
         half = int(2.6 * _radius("T4"))
-        iu, iv = int(round(u)), int(round(v))
+        iu, iv = round(u), round(v)
         img[iv - half:iv + half + 1, iu - half:iu + half + 1] = GREY_DN
     return add_sensor_noise(img.astype(np.float64), READ_NOISE_DN, dtype=np.uint8, rng=rng)
 

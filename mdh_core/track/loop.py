@@ -120,6 +120,11 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     fast_ok = algorithm == "correlation_advanced"
     # 0: neighbour prediction off; a re-seeded target is one target
     use_neighbours = predict.NEIGHBOUR_COUNT > 0 and len({s.target for s in seeded}) > 1
+    # The wide search is for targets without rigid neighbours (none of the same owner): among
+    # look-alike neighbours it latched onto the wrong one on the onboard Blender render.
+    owner_count = {}
+    for o in {s.target: s.owner for s in seeded}.values():
+        owner_count[o] = owner_count.get(o, 0) + 1
     # Per-target state, in plain Python lists (cheaper than numpy scalars at this size).
     active = []                        # indices into the lists below
     names, models, tops, hists, affines, lost, last_err, quals = [], [], [], [], [], [], [], []
@@ -170,7 +175,9 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         best_q = det.quality if det is not None else None
         sep = MIN_SEPARATION_RADII * models[k].radius_px
         wide_r = min(WIDE_SEARCH_RADIUS_PX + WIDE_GROWTH_PX_PER_FRAME * lost[k], WIDE_MAX_RADIUS_PX)
-        for cand in wide_search(img, (pu, pv), models[k], algorithm, affines[k], measured, wide_r):
+        cands = wide_search(img, (pu, pv), models[k], algorithm, affines[k], measured, wide_r) \
+            if not (use_neighbours and owner_count[owners[k]] > 1) else []
+        for cand in cands:
             if not (0.0 <= cand.u <= w - 1 and 0.0 <= cand.v <= h - 1):
                 continue
             if cand.quality < q_min:

@@ -66,7 +66,7 @@ def intensity_spread(image, uv_px, radius_px):
         In image units (DN); None when the window is not inside the image.
     """
     half = max(2, math.ceil(CONTRAST_WINDOW_RADII * radius_px))
-    iu, iv = int(round(uv_px[0])), int(round(uv_px[1]))
+    iu, iv = round(uv_px[0]), round(uv_px[1])
     h, w = image.shape[:2]
     if iu - half < 0 or iv - half < 0 or iu + half >= w or iv + half >= h:
         return None
@@ -124,7 +124,7 @@ def wide_search(image, uv_pred_px, model, algorithm, affine, avoid_uv_px=(), rad
     th = base.shape[0] // 2
     reach = int(math.ceil(radius_px)) + th
     h, w = img.shape
-    iu, iv = int(round(uv_pred_px[0])), int(round(uv_pred_px[1]))
+    iu, iv = round(uv_pred_px[0]), round(uv_pred_px[1])
     u0, v0 = max(0, iu - reach), max(0, iv - reach)
     u1, v1 = min(w, iu + reach + 1), min(h, iv + reach + 1)
     if u1 - u0 <= base.shape[1] + 2 or v1 - v0 <= base.shape[0] + 2:
