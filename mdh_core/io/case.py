@@ -22,7 +22,7 @@ VIDEO_SUFFIXES = (".cine", ".mraw", ".avi", ".mp4", ".mov", ".mkv")
 # The keys a case accepts, table by table: the one list that ``docs/case-reference.md`` documents
 # and ``tests/test_case_reference.py`` checks. Any other key or table is an error naming it.
 TOP_LEVEL_KEYS = ("fps", "first_frame_time_ms", "check_video_fps")
-CASE_TABLES = ("cameras", "car", "bodies", "objects", "tracking")
+CASE_TABLES = ("cameras", "car", "bodies", "objects", "tracking", "solve")
 #: Tables the loader accepts with any content and does not read (generator facts of synthetic cases).
 IGNORED_TABLES = ("synth",)
 CAMERA_KEYS = ("calibration", "video", "orientation", "time_offset_ms")
@@ -34,6 +34,8 @@ OBJECT_KEYS = ("mesh",)
 #: ``[tracking]`` keys read here; its other keys are tracker options, checked (when the case is
 #: loaded, and again by the verbs that track) by ``mdh_core.track.options.resolve_options``.
 TRACKING_KEYS = ("algorithm", "seeds", "corrections")
+#: ``[solve]`` keys: choices of the solver that belong to the case (not to a verb's options).
+SOLVE_KEYS = ("fill_gaps_ms",)
 
 
 @dataclass(frozen=True)
@@ -82,6 +84,13 @@ class TrackingSpec:
 
 
 @dataclass(frozen=True)
+class SolveSpec:
+    """``[solve]``: ``fill_gaps_ms``: bridge pose gaps up to this long (ms, :mod:`mdh_core.solve.gaps`); 0: never."""
+
+    fill_gaps_ms: float = 0.0
+
+
+@dataclass(frozen=True)
 class Case:
     """A loaded, validated case.
 
@@ -101,6 +110,8 @@ class Case:
         The parsed TOML, for options added by later versions.
     check_video_fps : bool
         ``fps`` was checked against the CINE/MRAW video headers (:mod:`mdh_core.io.timing`).
+    solve : SolveSpec
+        The ``[solve]`` table.
     """
 
     path: Path
@@ -113,6 +124,7 @@ class Case:
     tracking: TrackingSpec
     raw: dict
     check_video_fps: bool = True
+    solve: SolveSpec = field(default_factory=SolveSpec)
 
     def time_ms(self, frame):
         """``time_ms = first_frame_time_ms + frame * 1000 / fps`` (array-like frame)."""
@@ -322,8 +334,15 @@ def load_case(path, need_videos=False, need_meshes=False):
                                 f"(its car and body target files){did_you_mean(stray[0], sorted(all_ids))}")
     resolve_options(options, f"{case_path}: [tracking]")  # every tracker option checked now, for every verb
 
+    sv = _table(raw, "solve", case_path)
+    _check_keys(sv, SOLVE_KEYS, case_path, "[solve]")
+    fill_ms = _number(sv, "fill_gaps_ms", 0.0, case_path, "[solve] ")
+    if fill_ms < 0:
+        raise MdhInputError(f"{case_path}: [solve] fill_gaps_ms = {fill_ms:g}; a number of ms >= 0 is needed")
+
     return Case(case_path, float(fps), float(t0), cameras, car_targets, bodies, objects,
-                TrackingSpec(algorithm, seeds, options, corrections=corrections), raw, check_fps)
+                TrackingSpec(algorithm, seeds, options, corrections=corrections), raw, check_fps,
+                SolveSpec(fill_ms))
 
 
 def _camera_times(case_path, raw, fps, cameras, check_fps):

@@ -319,7 +319,8 @@ class PoseTrack:
     T_car_from_body : ndarray, shape (F, 4, 4)
     time_ms : ndarray, shape (F,)
     extra : dict str -> ndarray (F,)
-        Extra numeric columns (e.g. ``rms_px``, ``sigma_mm``, ``sigma_deg``).
+        Extra numeric columns (e.g. ``rms_px``, ``sigma_mm``, ``sigma_deg``) and the optional
+        string column ``status`` (:data:`POSE_STATUSES`; a file without it reads without it).
     """
 
     name: str
@@ -356,6 +357,9 @@ def _read_pose_rows(path, key, columns, what):
             raise MdhInputError(f"{path}: {key} {name!r} has two rows for frame {fr[dup[0]]}")
         extra = {}
         for c in extra_names:
+            if c == STATUS_COLUMN:
+                extra[c] = _statuses(path, np.asarray(cols[c], dtype=object)[m][order])
+                continue
             try:
                 extra[c] = np.array([float(v) if v else np.nan for v in np.asarray(cols[c], dtype=object)[m][order]])
             except ValueError:
@@ -363,6 +367,32 @@ def _read_pose_rows(path, key, columns, what):
         T = transform_from_quat_xyz(q[m][order], xyz[m][order])
         out[str(name)] = PoseTrack(str(name), fr, T, time_ms[m][order], extra)
     return out
+
+
+#: The optional ``status`` column of poses (and distances) tables, and its values (CONTRACT.md):
+#: ``ok``; ``suspect`` (kept, flagged); ``rejected`` (kept for inspection, left out of minima and
+#: pictures); ``filled`` (bridged over a gap where the case asks for it).
+STATUS_COLUMN = "status"
+POSE_STATUSES = ("ok", "suspect", "rejected", "filled")
+
+
+def _statuses(path, values):
+    """A ``status`` column as an array of str; an empty cell is ``ok``, anything else unknown is an error."""
+    out = np.array([str(v).strip() or "ok" for v in values], dtype=object)
+    bad = sorted(set(out) - set(POSE_STATUSES))
+    if bad:
+        raise MdhInputError(f"{path}: status {bad[0]!r}; use one of {', '.join(POSE_STATUSES)}")
+    return out
+
+
+def status_of(track_or_rows):
+    """The ``status`` per row (ndarray of str) of a :class:`PoseTrack` or :class:`DistanceRows`;
+    all ``ok`` when it has none (files written before the column existed)."""
+    st = track_or_rows.extra.get(STATUS_COLUMN) if isinstance(track_or_rows, PoseTrack) \
+        else getattr(track_or_rows, "status", None)
+    if st is None:
+        return np.full(len(track_or_rows), "ok", dtype=object)
+    return np.asarray(st, dtype=object)
 
 
 def read_poses(path):
@@ -380,7 +410,7 @@ def _pose_lines(track, with_time, extra_cols):
     for i in range(len(track.frame)):
         head = f"{track.frame[i]}," + (f"{_fmt(track.time_ms[i])}," if with_time else "")
         vals = [*q[i], *xyz[i]] + [track.extra.get(c, np.full(len(track.frame), np.nan))[i] for c in extra_cols]
-        yield head, ",".join(_fmt(v) for v in vals)
+        yield head, ",".join(v if isinstance(v, str) else _fmt(v) for v in vals)
 
 
 def write_poses(path, tracks, extra_cols=()):
@@ -413,6 +443,9 @@ class DistanceRows:
     body, object : ndarray of str (object), shape (N,)
     distance_mm : ndarray, shape (N,)  (negative: penetration depth)
     body_xyz_mm, object_xyz_mm : ndarray, shape (N, 3)  closest points in ``car``
+    status : ndarray of str, shape (N,), optional
+        The pose's ``status`` (:data:`POSE_STATUSES`) in that frame; None: all ``ok``. Written as
+        an extra column ``status`` when any row is not ``ok``.
     """
 
     frame: np.ndarray
@@ -422,20 +455,24 @@ class DistanceRows:
     distance_mm: np.ndarray
     body_xyz_mm: np.ndarray
     object_xyz_mm: np.ndarray
+    status: np.ndarray | None = None
 
     def __len__(self):
         return len(self.frame)
 
 
 def write_distances(path, rows):
-    """Write :class:`DistanceRows` in the contract's column order."""
+    """Write :class:`DistanceRows` in the contract's column order (then ``status``, when any row
+    is not ``ok``: files of cases without flagged frames stay as they were)."""
+    st = status_of(rows)
+    with_status = bool(np.any(st != "ok"))
     with atomic_write(path) as f:
-        f.write(",".join(DISTANCE_COLUMNS) + "\n")
+        f.write(",".join(DISTANCE_COLUMNS + ((STATUS_COLUMN,) if with_status else ())) + "\n")
         for i in range(len(rows)):
             vals = [rows.distance_mm[i], *rows.body_xyz_mm[i], *rows.object_xyz_mm[i]]
             f.write(
                 f"{rows.frame[i]},{_fmt(rows.time_ms[i])},{rows.body[i]},{rows.object[i]},"
-                + ",".join(_fmt(v) for v in vals) + "\n"
+                + ",".join(_fmt(v) for v in vals) + (f",{st[i]}" if with_status else "") + "\n"
             )
 
 
@@ -449,4 +486,5 @@ def read_distances(path):
         _ints(path, cols, "frame", lines), f("time_ms"),
         _strings(path, cols, "body", lines), _strings(path, cols, "object", lines),
         f("distance_mm"), stack(("body_x", "body_y", "body_z")), stack(("object_x", "object_y", "object_z")),
+        _statuses(path, cols[STATUS_COLUMN]) if STATUS_COLUMN in cols else None,
     )

@@ -15,7 +15,7 @@ from mdh_core.io.tables import PoseTrack, write_camera_poses, write_distances, w
 from mdh_core.geometry.transforms import quat_xyz_from_transform, transform_from_quat_xyz
 
 #: Extra columns of ``poses.csv`` (per body and frame) and of ``cameras.csv``.
-POSE_EXTRA_COLUMNS = ("rms_px", "sigma_mm", "sigma_deg", "n_obs")
+POSE_EXTRA_COLUMNS = ("rms_px", "sigma_mm", "sigma_deg", "n_obs", "status")
 CAMERA_EXTRA_COLUMNS = ("rms_px",)
 
 

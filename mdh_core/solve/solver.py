@@ -43,6 +43,9 @@ class SolveResult:
         ``car``), NaN for the two-step estimator.
     corrections : dict or None
         What the case's ``[tracking] corrections`` changed (:func:`mdh_core.io.corrections.apply_corrections`).
+    integrity : dict or None
+        What :mod:`mdh_core.solve.integrity` found (``sigma_px``, ``n_checked``, ``switched``
+        frames per body) and ``filled`` (rows bridged per body, :mod:`mdh_core.solve.gaps`).
     """
 
     bodies: list
@@ -51,6 +54,7 @@ class SolveResult:
     n_outliers: int
     covariances: dict
     corrections: dict | None = None
+    integrity: dict | None = None
 
 
 def _pnp(pts_mm, uv_px, K, dist, name):
@@ -145,7 +149,7 @@ def _stereo_angles(T_car_from_cam, cam_ok, body_pos_car, body_ok):
 
 
 def solve_case(case, tracks, method=None, estimator="joint", static_frames=None, progress=None,
-               smooth=False, n_frames=None):
+               smooth=False, n_frames=None, check_integrity=True):
     """Solve every camera orientation and body pose of a case, frame by frame.
 
     Parameters
@@ -171,6 +175,10 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     n_frames : dict camera -> int, optional
         Frames of each camera's video, for checking the corrections (default: from the video
         headers where the videos exist).
+    check_integrity : bool
+        Check every pose (:mod:`mdh_core.solve.integrity`: single-view alternatives, chi-square of
+        the residual) and give it a ``status``; joint estimator only. Gaps up to the case's
+        ``[solve] fill_gaps_ms`` are then filled (:mod:`mdh_core.solve.gaps`).
 
     Returns
     -------
@@ -268,8 +276,12 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
             f"body {body_names[b]}: no frame has enough tracked targets (>= {MIN_POINTS_6DOF} in one camera, "
             f"or >= 3 seen by two cameras)")
 
+    status, integrity = np.full((F, B), "ok", dtype=object), None
     if estimator == "joint":
         res = solve_joint(obs, Tc0, Tb0, cam_free, cam_ok, body_ok, K, dist)
+        if check_integrity:
+            from mdh_core.solve.integrity import check_solution
+            status, integrity = check_solution(obs, res, cam_free, K, dist)
     else:
         res = solve_joint(obs.select(obs.body < 0), Tc0, np.zeros((F, 0, 4, 4)), cam_free, cam_ok,
                           np.zeros((F, 0), dtype=bool), K, dist)
@@ -303,7 +315,7 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
         covariances[name] = res.body_cov[ok, b]
         bodies_out.append(PoseTrack(name, frames[ok], res.T_car_from_body[ok, b], time_ms[ok], {
             "rms_px": res.body_rms_px[ok, b], "sigma_mm": sigma_mm[ok, b], "sigma_deg": sigma_deg[ok, b],
-            "n_obs": n_obs[ok, b]}))
+            "n_obs": n_obs[ok, b], "status": status[ok, b]}))
         if C >= 2 and methods[b] != "6dof":
             from mdh_core.io.timing import timing_suspect_message
 
@@ -316,10 +328,17 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
                 if a < MIN_STEREO_ANGLE_DEG:
                     msgs.append(f"cameras {cam_ids[i]} and {cam_ids[j]} see body {name!r} only {a:.1f} degrees apart "
                                 f"(< {MIN_STEREO_ANGLE_DEG:g}): its position along the viewing direction is poorly determined")
+    if integrity is not None:
+        from mdh_core.solve.gaps import fill_gaps
+        bodies_out, covariances, filled = fill_gaps(bodies_out, covariances, case.fps, case.solve.fill_gaps_ms,
+                                                    case.time_ms)
+        integrity = {"sigma_px": integrity["sigma_px"], "n_checked": integrity["n_checked"],
+                     "switched": {name: [int(frames[f]) for f, bb in integrity["switched"] if bb == b]
+                                  for b, name in enumerate(body_names)}, "filled": filled}
     for m in msgs:
         warnings.warn(m, stacklevel=2)
     n_out = int((~res.inlier).sum() - (~(cam_ok[obs.frame, obs.camera])).sum()) if len(res.inlier) == len(obs) else 0
-    return SolveResult(bodies_out, cameras_out, msgs, max(n_out, 0), covariances, corrections)
+    return SolveResult(bodies_out, cameras_out, msgs, max(n_out, 0), covariances, corrections, integrity)
 
 
 def _frame_camera_groups(obs, n_cams):
