@@ -32,6 +32,7 @@ SECTIONS = {
     "[bodies.<name>]": (case_mod.BODY_KEYS, ("bodies", "head")),
     "[objects.<name>]": (case_mod.OBJECT_KEYS, ("objects", "steering_wheel")),
     "[tracking]": (case_mod.TRACKING_KEYS + tuple(OPTION_KEYS), ("tracking",)),
+    "[solve]": (case_mod.SOLVE_KEYS, ("solve",)),
     "[tracking.targets.<id>]": (tuple(PER_TARGET_KEYS), ("tracking", "targets", "H1")),
 }
 

@@ -12,11 +12,14 @@ Two checks after the per-frame joint solve (:func:`mdh_core.solve.pose.solve_joi
    camera pose of the joint solve held. An alternative that differs from the chosen pose by more
    than ``DISTINCT_MM`` or ``DISTINCT_DEG`` and
 
-   - has a smaller RMS residual by more than the factor ``SWITCH_RMS_FACTOR``: the frame is
+   - has a smaller RMS residual by more than the factor ``SWITCH_RMS_FACTOR`` while the chosen
+     one is more than ``AMBIGUITY_RMS_FACTOR`` above what the noise predicts: the frame is
      re-solved from it (the chosen pose was a local minimum) and stays ``ok`` unless the next
      best alternative is within the ambiguity factor of it;
-   - has an RMS residual within ``AMBIGUITY_RMS_FACTOR`` of the chosen one: ``suspect`` (the
-     image does not tell the two apart).
+   - has an RMS residual within ``AMBIGUITY_RMS_FACTOR`` of the chosen one, or of the RMS the
+     noise predicts (whichever is larger): ``suspect`` (the image does not tell the two apart).
+
+   The noise ``sigma_px`` comes from the car targets (below) and is estimated first.
 
 2. **Chi-square test of the residual** (:func:`chi_square_status`). ``sum |r|^2 / sigma_px^2``
    of the body's observations against a chi-square with ``2 n_obs - 6`` degrees of freedom;
@@ -187,7 +190,7 @@ def _distinct(T_a, T_b):
     return d_mm > DISTINCT_MM or d_deg > DISTINCT_DEG
 
 
-def check_alternatives(pts_mm, uv_px, K, dist, T_cam_from_body):
+def check_alternatives(pts_mm, uv_px, K, dist, T_cam_from_body, sigma_px=DEFAULT_SIGMA_PX):
     """Compare one single-view body pose with the alternatives its image allows.
 
     Parameters
@@ -200,6 +203,10 @@ def check_alternatives(pts_mm, uv_px, K, dist, T_cam_from_body):
     dist : ndarray
     T_cam_from_body : ndarray (4, 4)
         The chosen pose (mm).
+    sigma_px : float
+        Tracking noise per coordinate (px). The RMS residual length the noise predicts at the
+        true pose, ``sigma_px sqrt((2 N - 6) / N)``, is the floor of the residual comparisons: two
+        poses that both fit within the noise are not told apart by their residuals.
 
     Returns
     -------
@@ -223,8 +230,9 @@ def check_alternatives(pts_mm, uv_px, K, dist, T_cam_from_body):
     distinct.sort(key=lambda x: x[0])
     rms_a, T_a, d_mm, d_deg = distinct[0]
     detail.update(alt_rms_px=rms_a, alt_mm=d_mm, alt_deg=d_deg)
-    floor = 1e-9
-    if rms_a * SWITCH_RMS_FACTOR < rms0:
+    n = len(pts_mm)
+    floor = sigma_px * np.sqrt(max(2 * n - 6, 1) / n)
+    if rms_a * SWITCH_RMS_FACTOR < rms0 and rms0 > AMBIGUITY_RMS_FACTOR * floor:
         # the chosen pose is a worse local minimum: the frame is re-solved from the better one;
         # it stays ambiguous when the chosen pose or another alternative comes close to it
         rivals = [rms0] + [r for r, T, _, _ in distinct[1:] if _distinct(T, T_a)]
@@ -269,6 +277,11 @@ def check_solution(obs, res, cam_free, K, dist):
         report["sigma_px"] = float("nan")
         return status, report
     kept = res.inlier if len(res.inlier) == len(obs) else np.ones(len(obs), bool)
+    car = kept & (obs.body < 0)
+    n_car = np.bincount(obs.frame[car] * C + obs.camera[car], minlength=F * C).reshape(F, C)
+    n_free = int(np.sum(res.cam_ok & cam_free[None, :]))
+    sigma_px = sigma_px_from_car(np.where(res.cam_ok, res.cam_rms_px, np.nan), n_car, n_free)
+    report["sigma_px"] = sigma_px
     # --- 1. single-view bodies: alternatives of the image
     m_body = kept & (obs.body >= 0)
     n_cams_seeing = np.zeros((F, B), dtype=int)
@@ -288,7 +301,8 @@ def check_solution(obs, res, cam_free, K, dist):
             g = order[s:e]
             c = int(obs.camera[g[0]])
             T_cam_from_body = res.T_cam_from_car[f, c] @ res.T_car_from_body[f, b]
-            st, T_best, detail = check_alternatives(obs.pts_mm[g], obs.uv_px[g], K[c], dist[c], T_cam_from_body)
+            st, T_best, detail = check_alternatives(obs.pts_mm[g], obs.uv_px[g], K[c], dist[c], T_cam_from_body,
+                                                  sigma_px)
             report["n_checked"] += 1
             status[f, b] = st
             if st != STATUS_OK or T_best is not None:
@@ -299,11 +313,6 @@ def check_solution(obs, res, cam_free, K, dist):
         _resolve_frames(obs, res, switch_T, cam_free, K, dist, solve_joint, report)
     # --- 2. chi-square test of every pose's residual
     kept = res.inlier if len(res.inlier) == len(obs) else np.ones(len(obs), bool)
-    car = kept & (obs.body < 0)
-    n_car = np.bincount(obs.frame[car] * C + obs.camera[car], minlength=F * C).reshape(F, C)
-    n_free = int(np.sum(res.cam_ok & cam_free[None, :]))
-    sigma_px = sigma_px_from_car(np.where(res.cam_ok, res.cam_rms_px, np.nan), n_car, n_free)
-    report["sigma_px"] = sigma_px
     mb = kept & (obs.body >= 0)
     n_obs = np.bincount(obs.frame[mb] * B + obs.body[mb], minlength=F * B).reshape(F, B)
     ok = res.body_ok
