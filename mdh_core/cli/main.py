@@ -45,6 +45,9 @@ def cmd_solve(args):
                   f"{np.nanmedian(b.extra['sigma_mm']):>10.3f}{np.nanmedian(b.extra['sigma_deg']):>11.4f}")
         else:
             print(f"{b.name:<14}{0:>8}  (no frame solved)")
+    from mdh_core.pipeline.summary import bodies_summary, format_integrity
+    for line in format_integrity(bodies_summary(res)):
+        print(line)
     if res.corrections is not None:
         from mdh_core.io.corrections import format_corrections
         print(format_corrections(res.corrections))

@@ -26,7 +26,9 @@ def distance_case(case, poses, mode="exact", progress=None, poses_source="poses"
     Returns
     -------
     mdh_core.io.tables.DistanceRows
-        One row per (frame, body, object); ``time_ms`` from the case's clock; closest points in ``car``.
+        One row per (frame, body, object); ``time_ms`` from the case's clock; closest points in ``car``;
+        ``status`` the pose's (``rejected`` rows are measured too, for inspection; minima and
+        pictures leave them out: :func:`usable_rows`).
 
     Raises
     ------
@@ -34,6 +36,7 @@ def distance_case(case, poses, mode="exact", progress=None, poses_source="poses"
         Unknown mode, no objects, no body with a mesh, no pose rows for any body with a mesh, bad meshes.
     """
     from mdh_core.io.mesh import load_mesh_mm
+    from mdh_core.io.tables import status_of
 
     if mode not in MODES:
         raise MdhInputError(f"distance mode {mode!r}; use one of {', '.join(MODES)}")
@@ -46,27 +49,43 @@ def distance_case(case, poses, mode="exact", progress=None, poses_source="poses"
     if not posed:
         raise MdhInputError(f"{poses_source}: no pose rows for body {bodies[0].name!r} of the case")
     objects = {name: load_mesh_mm(spec.mesh, name) for name, spec in case.objects.items()}
-    parts = []
+    parts, statuses = [], []
     for body in posed:
         track = poses[body.name]
         mesh = load_mesh_mm(body.mesh, body.name)
         parts.append(compute_distances(mesh, objects, track.frame, track.T_car_from_body, mode=mode,
                                        progress=progress, time_ms=case.time_ms(track.frame),
                                        body_name=body.name))
+        st_of_frame = dict(zip(track.frame.tolist(), status_of(track)))
+        statuses.append(np.array([st_of_frame.get(int(f), "ok") for f in parts[-1].frame], dtype=object))
     return DistanceRows(*(np.concatenate([getattr(p, fld) for p in parts]) for fld in
-                          ("frame", "time_ms", "body", "object", "distance_mm", "body_xyz_mm", "object_xyz_mm")))
+                          ("frame", "time_ms", "body", "object", "distance_mm", "body_xyz_mm", "object_xyz_mm")),
+                        status=np.concatenate(statuses))
+
+
+def usable_rows(rows):
+    """(N,) True for distance rows whose pose is not ``rejected`` (those go into minima and pictures)."""
+    from mdh_core.io.tables import status_of
+
+    return status_of(rows) != "rejected"
 
 
 def distance_curves(rows, several_bodies):
     """Plot curves ``{label: (frame, time_ms, distance_mm)}`` per (body, object) of a distances table.
 
     The label is the object's name, or ``"body - object"`` when the case has several bodies.
+    ``rejected`` rows are left out (gaps in the line); a fourth element, the rows' ``status``,
+    lets the plot mark ``suspect`` and ``filled`` points.
     """
+    from mdh_core.io.tables import status_of
+
     curves = {}
+    st = status_of(rows)
+    keep = st != "rejected"
     for body in dict.fromkeys(rows.body):
         for obj in dict.fromkeys(rows.object):
-            m = (rows.body == body) & (rows.object == obj)
+            m = (rows.body == body) & (rows.object == obj) & keep
             if np.any(m):
                 label = f"{body} \u2013 {obj}" if several_bodies else obj
-                curves[label] = (rows.frame[m], rows.time_ms[m], rows.distance_mm[m])
+                curves[label] = (rows.frame[m], rows.time_ms[m], rows.distance_mm[m], st[m])
     return curves

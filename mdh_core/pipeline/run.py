@@ -112,6 +112,7 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
     summary["corrections"] = solution.corrections
     if not from_tracks:
         summary.update(_kinematics(case, solution, rows, out, cfc, isomme_test, log))
+    summary["integrity"] = solution.integrity
     summary["outlier_observations"] = solution.n_outliers
     summary["warnings"] = solution.warnings
 
@@ -173,10 +174,24 @@ def write_pictures(case, solution, distances, out_dir, progress=None):
     """
     from mdh_core.show.pictures import write_animation, write_overlay
 
+    from mdh_core.distance.stage import usable_rows
+    from mdh_core.io.tables import DistanceRows, PoseTrack, status_of
+
     out = Path(out_dir)
     body = next(iter(case.bodies))
     poses = outputs.stored_poses(solution.bodies)
     if body not in poses:
+        return []
+    # rejected poses are left out of the pictures (CONTRACT.md)
+    tr = poses[body]
+    keep = status_of(tr) != "rejected"
+    poses[body] = PoseTrack(tr.name, tr.frame[keep], tr.T_car_from_body[keep], tr.time_ms[keep],
+                            {k: np.asarray(v)[keep] for k, v in tr.extra.items()})
+    use = usable_rows(distances)
+    distances = DistanceRows(*(getattr(distances, k)[use] for k in
+                               ("frame", "time_ms", "body", "object", "distance_mm", "body_xyz_mm", "object_xyz_mm")),
+                             status=None if distances.status is None else distances.status[use])
+    if not len(poses[body]):
         return []
     write_animation(case, body, poses[body], distances, out / "animation.gif", progress=progress)
     write_overlay(case, body, poses[body], outputs.stored_poses(solution.cameras), distances,

@@ -50,10 +50,15 @@ def objects_summary(rows, solution):
     dict object -> dict (``body``, ``min_distance_mm``, ``frame``, ``time_ms``,
     ``body_point_car_mm``, ``object_point_car_mm``, ``sigma_mm``)
     """
+    from mdh_core.distance.stage import usable_rows
+
     out = {}
     pose_by_body = {b.name: b for b in solution.bodies}
+    use = usable_rows(rows)
     for body, obj in dict.fromkeys(zip(rows.body, rows.object)):
-        m = (rows.body == body) & (rows.object == obj)
+        m = (rows.body == body) & (rows.object == obj) & use
+        if not m.any():
+            continue
         i = int(np.argmin(np.where(m, rows.distance_mm, np.inf)))
         pb = pose_by_body[body]
         fi = int(np.flatnonzero(pb.frame == rows.frame[i])[0])
@@ -68,11 +73,33 @@ def objects_summary(rows, solution):
 
 
 def bodies_summary(solution):
-    """Per body: frames solved, median reprojection RMS (px) and median position sigma (mm)."""
-    return {b.name: {"frames_solved": int(len(b)),
-                     "median_rms_px": float(np.nanmedian(b.extra["rms_px"])) if len(b) else None,
-                     "median_sigma_mm": float(np.nanmedian(b.extra["sigma_mm"])) if len(b) else None}
-            for b in solution.bodies}
+    """Per body: frames solved, median reprojection RMS (px) and median position sigma (mm), and
+    the frames whose ``status`` is not ``ok`` (``suspect_frames``, ``rejected_frames``,
+    ``filled_frames``)."""
+    from mdh_core.io.tables import status_of
+
+    out = {}
+    for b in solution.bodies:
+        st = status_of(b)
+        measured = st != "filled"
+        out[b.name] = {"frames_solved": int(measured.sum()),
+                       "median_rms_px": float(np.nanmedian(b.extra["rms_px"][measured])) if measured.any() else None,
+                       "median_sigma_mm": float(np.nanmedian(b.extra["sigma_mm"][measured])) if measured.any() else None}
+        for which in ("suspect", "rejected", "filled"):
+            out[b.name][f"{which}_frames"] = [int(f) for f in b.frame[st == which]]
+    return out
+
+
+def format_integrity(bodies):
+    """Lines naming each body's flagged frames (from :func:`bodies_summary`), none when all are ok."""
+    lines = []
+    for name, v in bodies.items():
+        for which in ("suspect", "rejected", "filled"):
+            fr = v.get(f"{which}_frames") or []
+            if fr:
+                shown = ", ".join(map(str, fr[:12])) + (f", ... ({len(fr)} in all)" if len(fr) > 12 else "")
+                lines.append(f"body {name}: {len(fr)} {which} frame(s): {shown}")
+    return lines
 
 
 def tracking_summary(tracks, seeds, n_frames_by_camera):
@@ -147,6 +174,7 @@ def format_summary(summary, out_dir):
     for b, v in summary["bodies"].items():
         lines.append(f"body {b}: {v['frames_solved']} frames solved, median rms {v['median_rms_px']:.3f} px, "
                      f"median sigma {v['median_sigma_mm']:.3f} mm")
+    lines += format_integrity(summary["bodies"])
     if summary.get("corrections"):
         from mdh_core.io.corrections import format_corrections
         lines.append(format_corrections(summary["corrections"]))

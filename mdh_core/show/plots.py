@@ -72,7 +72,8 @@ def min_distance_figure(curves, title=None):
     minima = {}
     t_all = [np.asarray(c[1], dtype=float) for c in curves.values() if len(c[1])]
     t_mid = 0.5 * (np.nanmin(np.concatenate(t_all)) + np.nanmax(np.concatenate(t_all))) if t_all else 0.0
-    for label, (frame, time_ms, distance_mm) in curves.items():
+    for label, curve in curves.items():
+        frame, time_ms, distance_mm = curve[:3]
         t, d = curve_with_gaps(frame, time_ms, distance_mm)
         if not np.any(np.isfinite(d)):
             continue
@@ -81,6 +82,13 @@ def min_distance_figure(curves, title=None):
         text = f"min {d[k]:.2f} mm at {t[k]:.1f} ms"
         (line,) = ax.plot(t, d, lw=1.6, label=f"{label} ({text})")
         ax.plot([t[k]], [d[k]], "o", ms=8, mfc="none", mew=2, color=line.get_color())
+        if len(curve) > 3:   # flagged poses: suspect as hollow squares, filled as small dots
+            st = np.asarray(curve[3], dtype=object)
+            for which, marker, kw in (("suspect", "s", {"mfc": "none"}), ("filled", ".", {})):
+                m = st == which
+                if m.any():
+                    ax.plot(np.asarray(time_ms, float)[m], np.asarray(distance_mm, float)[m], marker, ms=5,
+                            ls="none", color=line.get_color(), label=f"{label}: {which} ({int(m.sum())})", **kw)
         right = t[k] <= t_mid  # keep the label inside the axes
         ax.annotate(text, (t[k], d[k]), xytext=(14 if right else -14, 34),
                     textcoords="offset points", ha="left" if right else "right", va="bottom",
