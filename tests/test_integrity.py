@@ -15,8 +15,19 @@ from scipy.stats import chi2
 
 from mdh_core.geometry.transforms import invert_transform
 from mdh_core.io.case import load_case
-from mdh_core.io.tables import (PointSet, PoseTrack, Tracks, read_camera_poses, read_points, read_poses,
-                                read_tracks, status_of, write_points, write_poses, write_tracks)
+from mdh_core.io.tables import (
+    PointSet,
+    PoseTrack,
+    Tracks,
+    read_camera_poses,
+    read_points,
+    read_poses,
+    read_tracks,
+    status_of,
+    write_points,
+    write_poses,
+    write_tracks,
+)
 from mdh_core.solve.solver import solve_case
 from synthetic.fastcase import SynthSpec, make_case
 

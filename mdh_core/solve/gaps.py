@@ -16,6 +16,8 @@ the time ``tau`` to the nearest posed frame, variance ``q^2 tau^5 / 20`` per coo
 grows from the gap's edges to its middle.
 """
 
+from itertools import pairwise
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -48,7 +50,7 @@ def find_gaps(frames, usable, fps, fill_gaps_ms):
     idx = np.flatnonzero(usable)
     out = []
     dt_ms = 1000.0 / fps
-    for a, b in zip(idx[:-1], idx[1:]):
+    for a, b in pairwise(idx):
         n_missing = int(frames[b] - frames[a]) - 1
         if n_missing <= 0 or n_missing * dt_ms > fill_gaps_ms + 1e-9:
             continue

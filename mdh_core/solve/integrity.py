@@ -19,7 +19,9 @@ Two checks after the per-frame joint solve (:func:`mdh_core.solve.pose.solve_joi
    - has an RMS residual within ``AMBIGUITY_RMS_FACTOR`` of the chosen one, or of the RMS the
      noise predicts (whichever is larger): ``suspect`` (the image does not tell the two apart).
 
-   The noise ``sigma_px`` comes from the car targets (below) and is estimated first.
+   The noise ``sigma_px`` comes from the car targets (below) and is estimated first. Only views
+   whose geometry can allow a near-equal alternative are compared (few targets, nearly planar,
+   or a large rotation sigma: ``ALTERNATIVES_*``), so that the check costs little elsewhere.
 
 2. **Chi-square test of the residual** (:func:`chi_square_status`). ``sum |r|^2 / sigma_px^2``
    of the body's observations against a chi-square with ``2 n_obs - 6`` degrees of freedom;
@@ -59,6 +61,12 @@ FLIP_START_DEG = 40.0
 #: A target set is "nearly planar" (IPPE applies) when its smallest principal extent is below
 #: this fraction of its largest.
 PLANAR_RATIO = 0.1
+#: Which single-view poses are compared with their alternatives (the others cost nothing): those
+#: seen through at most this many targets, or a nearly planar set (``PLANAR_RATIO``), or whose
+#: rotation 1-sigma exceeds ``ALTERNATIVES_SIGMA_DEG`` (deg). A well-conditioned view has no
+#: near-equal alternative; a wrong local minimum there fails the chi-square test instead.
+ALTERNATIVES_MAX_TARGETS = 5
+ALTERNATIVES_SIGMA_DEG = 1.0
 
 STATUS_OK, STATUS_SUSPECT, STATUS_REJECTED, STATUS_FILLED = "ok", "suspect", "rejected", "filled"
 _RANK = {STATUS_OK: 0, STATUS_FILLED: 0, STATUS_SUSPECT: 1, STATUS_REJECTED: 2}
@@ -149,7 +157,7 @@ def _candidates(pts_mm, uv_px, K, dist, T_cam_from_body):
         flags.append(cv2.SOLVEPNP_IPPE)
     for flag in flags:
         try:
-            n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, K, dist, flags=flag)
+            _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, K, dist, flags=flag)
         except cv2.error:
             continue
         starts += [(np.asarray(r, float).reshape(3), np.asarray(t, float).reshape(3)) for r, t in zip(rvecs, tvecs)]
@@ -243,6 +251,14 @@ def check_alternatives(pts_mm, uv_px, K, dist, T_cam_from_body, sigma_px=DEFAULT
     return STATUS_OK, None, detail
 
 
+def _weak_view(pts_mm, sigma_deg):
+    """True when a single view of ``pts_mm`` (N, 3) may allow a near-equal alternative pose."""
+    if len(pts_mm) <= ALTERNATIVES_MAX_TARGETS or not sigma_deg <= ALTERNATIVES_SIGMA_DEG:
+        return True
+    sv = np.linalg.svd(pts_mm - pts_mm.mean(axis=0), compute_uv=False)
+    return bool(sv[-1] < PLANAR_RATIO * sv[0])
+
+
 def check_solution(obs, res, cam_free, K, dist):
     """Integrity checks of a joint solve, in place: re-solves frames whose pose was a worse local
     minimum, scales the covariances of frames that fail the chi-square test, and returns the status.
@@ -297,8 +313,13 @@ def check_solution(obs, res, cam_free, K, dist):
         order, key = order[sel], key[sel]
         starts = np.searchsorted(key, np.flatnonzero(single.ravel()))
         ends = np.searchsorted(key, np.flatnonzero(single.ravel()), side="right")
+        from mdh_core.solve.pose import sigma_from_cov
+
+        _, sigma_deg = sigma_from_cov(res.body_cov)
         for (f, b), s, e in zip(np.argwhere(single), starts, ends):
             g = order[s:e]
+            if not _weak_view(obs.pts_mm[g], sigma_deg[f, b]):
+                continue
             c = int(obs.camera[g[0]])
             T_cam_from_body = res.T_cam_from_car[f, c] @ res.T_car_from_body[f, b]
             st, T_best, detail = check_alternatives(obs.pts_mm[g], obs.uv_px[g], K[c], dist[c], T_cam_from_body,
