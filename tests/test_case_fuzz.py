@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: Tables whose keys are free names (camera ids, body and object names, target ids).
 NAMED = {("cameras",), ("bodies",), ("objects",), ("tracking", "targets")}
 #: Tables that may be empty (all defaults, or none of them).
-MAY_BE_EMPTY = {("bodies",), ("objects",), ("tracking",), ("tracking", "targets")}
+MAY_BE_EMPTY = {("bodies",), ("objects",), ("tracking",), ("tracking", "targets"), ("solve",)}
 #: Paths that need not exist for ``load_case`` (only for the verbs that read them): any
 #: non-empty string is valid.
 UNCHECKED_PATHS = {"video", "mesh", "seeds", "corrections"}
@@ -54,7 +54,7 @@ def allowed_at(table):
     if table[:2] == ("tracking", "targets") and len(table) == 3:
         return tuple(sorted(PER_TARGET_KEYS))
     return {"cameras": case_mod.CAMERA_KEYS, "car": case_mod.CAR_KEYS, "bodies": case_mod.BODY_KEYS,
-            "objects": case_mod.OBJECT_KEYS}[table[0]]
+            "objects": case_mod.OBJECT_KEYS, "solve": case_mod.SOLVE_KEYS}[table[0]]
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +65,7 @@ def base(tmp_path_factory):
     tree = tomllib.loads((folder / "case.toml").read_text(encoding="utf-8"))
     del tree["synth"]  # accepted unread: nothing to break there
     tree["check_video_fps"] = False
+    tree["solve"] = {"fill_gaps_ms": 3.0}
     for cam_id, cam in tree["cameras"].items():
         cam.update(video=f"video/{cam_id}", time_offset_ms=0.0)  # need not exist for load_case
     head_id = (folder / "targets" / "head.csv").read_text().splitlines()[1].split(",")[0]
