@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mdh_core.errors import MdhInputError
+from mdh_core.errors import MdhInputError, did_you_mean, unknown_names
 from mdh_core.io.tables import PointSet, read_points
 
 ORIENTATIONS = ("dynamic", "static")
@@ -21,27 +21,37 @@ VIDEO_SUFFIXES = (".cine", ".mraw", ".avi", ".mp4", ".mov", ".mkv")
 
 # The keys a case accepts, table by table: the one list that ``docs/case-reference.md`` documents
 # and ``tests/test_case_reference.py`` checks. Any other key or table is an error naming it.
-TOP_LEVEL_KEYS = ("fps", "first_frame_time_ms")
+TOP_LEVEL_KEYS = ("fps", "first_frame_time_ms", "check_video_fps")
 CASE_TABLES = ("cameras", "car", "bodies", "objects", "tracking")
 #: Tables the loader accepts with any content and does not read (generator facts of synthetic cases).
 IGNORED_TABLES = ("synth",)
 CAMERA_KEYS = ("calibration", "video", "orientation", "time_offset_ms")
 CAR_KEYS = ("targets",)
 BODY_KEYS = ("targets", "mesh", "method")
+#: Targets a body needs: 2 (a calibration wand, identified and tracked per target in 2+ cameras).
+MIN_BODY_TARGETS = 2
 OBJECT_KEYS = ("mesh",)
-#: ``[tracking]`` keys read here; its other keys are tracker options, checked by
-#: ``mdh_core.track.options.resolve_options`` (``mdh track``, ``mdh run``, ``mdh seed``).
-TRACKING_KEYS = ("algorithm", "seeds")
+#: ``[tracking]`` keys read here; its other keys are tracker options, checked (when the case is
+#: loaded, and again by the verbs that track) by ``mdh_core.track.options.resolve_options``.
+TRACKING_KEYS = ("algorithm", "seeds", "corrections")
 
 
 @dataclass(frozen=True)
 class CameraSpec:
-    """One camera of a case: its calibration (``mdh_core.geometry.camera.Camera``), video and orientation mode."""
+    """One camera of a case: its calibration (``mdh_core.geometry.camera.Camera``), video and orientation mode.
+
+    ``time_offset_ms``: its video frame 0 is at ``first_frame_time_ms + time_offset_ms`` (ms);
+    ``frame_shift``: its video frame ``f`` is case frame ``f + frame_shift`` (see
+    :mod:`mdh_core.io.timing`); ``time_offset_source``: ``"case"``, ``"video header"`` or ``"default"``.
+    """
 
     id: str
     calibration: object
     video: Path | None
     orientation: str
+    time_offset_ms: float = 0.0
+    frame_shift: int = 0
+    time_offset_source: str = "default"
 
 
 @dataclass(frozen=True)
@@ -67,6 +77,8 @@ class TrackingSpec:
     algorithm: str = "correlation_advanced"
     seeds: Path | None = None
     options: dict = field(default_factory=dict)
+    #: ``[tracking] corrections`` (read and applied before solving: :mod:`mdh_core.io.corrections`).
+    corrections: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -87,6 +99,8 @@ class Case:
     tracking : TrackingSpec
     raw : dict
         The parsed TOML, for options added by later versions.
+    check_video_fps : bool
+        ``fps`` was checked against the CINE/MRAW video headers (:mod:`mdh_core.io.timing`).
     """
 
     path: Path
@@ -98,10 +112,19 @@ class Case:
     objects: dict
     tracking: TrackingSpec
     raw: dict
+    check_video_fps: bool = True
 
     def time_ms(self, frame):
         """``time_ms = first_frame_time_ms + frame * 1000 / fps`` (array-like frame)."""
         return self.first_frame_time_ms + np.asarray(frame, dtype=float) * 1000.0 / self.fps
+
+    def case_frame(self, camera, video_frame):
+        """Case frame(s) of a camera's video frame(s): ``video_frame + frame_shift`` (array-like)."""
+        return np.asarray(video_frame) + self.cameras[camera].frame_shift
+
+    def video_frame(self, camera, case_frame):
+        """A camera's video frame(s) at case frame(s): ``case_frame - frame_shift`` (array-like)."""
+        return np.asarray(case_frame) - self.cameras[camera].frame_shift
 
     def all_target_ids(self):
         """Every target id of the case (car and bodies)."""
@@ -130,16 +153,39 @@ def _resolve(case_path, value, where, must_exist=True, kind="file"):
 def _table(raw, key, case_path, required=False):
     val = raw.get(key, {})
     if not isinstance(val, dict):
-        raise MdhInputError(f"{case_path}: [{key}] must be a table")
-    if required and not val:
+        raise MdhInputError(f"{case_path}: [{key}] must be a table (got {val!r})")
+    if required and key not in raw:
         raise MdhInputError(f"{case_path}: no [{key}] table")
+    if required and not val:
+        raise MdhInputError(f"{case_path}: [{key}] is empty")
     return val
 
 
 def _check_keys(spec, allowed, case_path, where):
     unknown = sorted(set(spec) - set(allowed))
     if unknown:
-        raise MdhInputError(f"{case_path}: {where} unknown key(s) {', '.join(unknown)}; use {', '.join(allowed)}")
+        raise MdhInputError(f"{case_path}: {where} unknown key(s) {unknown_names(unknown, allowed)}; "
+                            f"use {', '.join(allowed)}")
+
+
+def _one_of(value, allowed, case_path, where, key):
+    """``value`` if it is one of ``allowed``, else a one-line error naming the table and key."""
+    if isinstance(value, str) and value in allowed:
+        return value
+    raise MdhInputError(f"{case_path}: {where} {key} = {value!r}; use one of {', '.join(allowed)}"
+                        f"{did_you_mean(value, allowed)}")
+
+
+def _toml_error(case_path, text, exc):
+    """One line for a TOML syntax error: tomllib's message and the offending line's text."""
+    import re
+
+    m = re.search(r"at line (\d+)", str(exc))
+    lines = text.splitlines()
+    if m and 1 <= int(m.group(1)) <= len(lines):
+        n = int(m.group(1))
+        return MdhInputError(f"{case_path}: invalid TOML ({exc}): {lines[n - 1].strip()!r}")
+    return MdhInputError(f"{case_path}: invalid TOML ({exc})")
 
 
 def _number(spec, key, default, case_path, where):
@@ -171,31 +217,37 @@ def load_case(path, need_videos=False, need_meshes=False):
         One line naming the file and the problem.
     """
     from mdh_core.geometry.camera import load_camera_json  # camera model lives in its own module
+    from mdh_core.track.options import OPTION_KEYS, resolve_options
 
     case_path = Path(path).resolve()
     if not case_path.is_file():
         raise MdhInputError(f"{path}: case file not found")
     try:
-        raw = tomllib.loads(case_path.read_text(encoding="utf-8"))
+        text = case_path.read_text(encoding="utf-8")
+        raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise MdhInputError(f"{case_path}: invalid TOML ({exc})")
+        raise _toml_error(case_path, text, exc)
     except UnicodeDecodeError:
         raise MdhInputError(f"{case_path}: not a UTF-8 text file")
 
     unknown = sorted(set(raw) - set(TOP_LEVEL_KEYS) - set(CASE_TABLES) - set(IGNORED_TABLES))
     if unknown:
-        raise MdhInputError(f"{case_path}: unknown top-level key(s) or table(s) {', '.join(unknown)}; "
+        raise MdhInputError(f"{case_path}: unknown top-level key(s) or table(s) "
+                            f"{unknown_names(unknown, TOP_LEVEL_KEYS + CASE_TABLES + IGNORED_TABLES)}; "
                             f"use {', '.join(TOP_LEVEL_KEYS)}, [{'], ['.join(CASE_TABLES + IGNORED_TABLES)}]")
     fps = raw.get("fps")
     if not isinstance(fps, (int, float)) or isinstance(fps, bool) or not np.isfinite(fps) or fps <= 0:
         raise MdhInputError(f"{case_path}: fps must be a positive number (got {fps!r})")
     t0 = _number(raw, "first_frame_time_ms", 0.0, case_path, "")
+    check_fps = raw.get("check_video_fps", True)
+    if not isinstance(check_fps, bool):
+        raise MdhInputError(f"{case_path}: check_video_fps must be true or false (got {check_fps!r})")
 
     cameras = {}
     for cam_id, spec in _table(raw, "cameras", case_path, required=True).items():
         where = f"[cameras.{cam_id}]"
         if not isinstance(spec, dict):
-            raise MdhInputError(f"{case_path}: {where} must be a table")
+            raise MdhInputError(f"{case_path}: {where} must be a table (got {spec!r})")
         _check_keys(spec, CAMERA_KEYS, case_path, where)
         if "calibration" not in spec:
             raise MdhInputError(f"{case_path}: {where} has no calibration")
@@ -205,13 +257,11 @@ def load_case(path, need_videos=False, need_meshes=False):
             video = _resolve(case_path, spec["video"], f"{where} video", must_exist=need_videos, kind="video")
         elif need_videos:
             raise MdhInputError(f"{case_path}: {where} has no video")
-        orientation = spec.get("orientation", "dynamic")
-        if orientation not in ORIENTATIONS:
-            raise MdhInputError(f"{case_path}: {where} orientation = {orientation!r}; use one of {', '.join(ORIENTATIONS)}")
-        if _number(spec, "time_offset_ms", 0.0, case_path, f"{where} ") != 0.0:
-            raise MdhInputError(f"{case_path}: {where} time_offset_ms = {spec['time_offset_ms']!r}: per-camera time "
-                                f"offsets are not supported yet (every camera's frame 0 is at first_frame_time_ms; use 0)")
-        cameras[cam_id] = CameraSpec(cam_id, calib, video, orientation)
+        orientation = _one_of(spec.get("orientation", "dynamic"), ORIENTATIONS, case_path, where, "orientation")
+        offset_ms = _number(spec, "time_offset_ms", 0.0, case_path, f"{where} ") if "time_offset_ms" in spec else None
+        cameras[cam_id] = CameraSpec(cam_id, calib, video, orientation, offset_ms or 0.0, 0,
+                                     "default" if offset_ms is None else "case")
+    cameras = _camera_times(case_path, raw, float(fps), cameras, check_fps)
 
     car = _table(raw, "car", case_path, required=True)
     _check_keys(car, CAR_KEYS, case_path, "[car]")
@@ -226,13 +276,14 @@ def load_case(path, need_videos=False, need_meshes=False):
     for name, spec in _table(raw, "bodies", case_path).items():
         where = f"[bodies.{name}]"
         if not isinstance(spec, dict):
-            raise MdhInputError(f"{case_path}: {where} must be a table")
+            raise MdhInputError(f"{case_path}: {where} must be a table (got {spec!r})")
         _check_keys(spec, BODY_KEYS, case_path, where)
         if "targets" not in spec:
             raise MdhInputError(f"{case_path}: {where} has no targets")
         targets = read_points(_resolve(case_path, spec["targets"], f"{where} targets"), f"{name} targets")
-        if len(targets) < 3:
-            raise MdhInputError(f"{targets.source}: body {name!r} has {len(targets)} targets, at least 3 are needed (4 for 6DoF)")
+        if len(targets) < MIN_BODY_TARGETS:
+            raise MdhInputError(f"{targets.source}: body {name!r} has {len(targets)} targets, at least "
+                                f"{MIN_BODY_TARGETS} are needed (a 2-target wand; 4 for 6DoF)")
         for t in targets.ids:
             if t in all_ids:
                 raise MdhInputError(f"{targets.source}: target id {t!r} is also a target of {all_ids[t]!r}; ids must be unique in a case")
@@ -242,33 +293,58 @@ def load_case(path, need_videos=False, need_meshes=False):
             mesh = _resolve(case_path, spec["mesh"], f"{where} mesh", must_exist=need_meshes, kind="mesh")
         elif need_meshes:
             raise MdhInputError(f"{case_path}: {where} has no mesh")
-        method = spec.get("method", "auto")
-        if method not in METHODS:
-            raise MdhInputError(f"{case_path}: {where} method = {method!r}; use one of {', '.join(METHODS)}")
+        method = _one_of(spec.get("method", "auto"), METHODS, case_path, where, "method")
         bodies[name] = BodySpec(name, targets, mesh, method)
 
     objects = {}
     for name, spec in _table(raw, "objects", case_path).items():
         where = f"[objects.{name}]"
         if not isinstance(spec, dict):
-            raise MdhInputError(f"{case_path}: {where} must be a table")
+            raise MdhInputError(f"{case_path}: {where} must be a table (got {spec!r})")
         _check_keys(spec, OBJECT_KEYS, case_path, where)
         if "mesh" not in spec:
             raise MdhInputError(f"{case_path}: {where} has no mesh")
         objects[name] = ObjectSpec(name, _resolve(case_path, spec["mesh"], f"{where} mesh", must_exist=need_meshes, kind="mesh"))
 
     tr = _table(raw, "tracking", case_path)
-    algorithm = tr.get("algorithm", "correlation_advanced")
-    if algorithm not in TRACKING_ALGORITHMS:
-        raise MdhInputError(f"{case_path}: [tracking] algorithm = {algorithm!r}; use one of {', '.join(TRACKING_ALGORITHMS)}")
+    _check_keys(tr, TRACKING_KEYS + tuple(sorted(OPTION_KEYS)), case_path, "[tracking]")
+    algorithm = _one_of(tr.get("algorithm", "correlation_advanced"), TRACKING_ALGORITHMS, case_path, "[tracking]",
+                        "algorithm")
     seeds = _resolve(case_path, tr["seeds"], "[tracking] seeds", must_exist=need_videos) if "seeds" in tr else None
+    corrections = _resolve(case_path, tr["corrections"], "[tracking] corrections", must_exist=False) \
+        if "corrections" in tr else None
     options = {k: v for k, v in tr.items() if k not in TRACKING_KEYS}
     per_target = options.get("targets", {})
     if isinstance(per_target, dict):
         stray = sorted(set(per_target) - set(all_ids))
         if stray:
             raise MdhInputError(f"{case_path}: [tracking.targets.{stray[0]}]: no target {stray[0]!r} in the case "
-                                f"(its car and body target files)")
+                                f"(its car and body target files){did_you_mean(stray[0], sorted(all_ids))}")
+    resolve_options(options, f"{case_path}: [tracking]")  # every tracker option checked now, for every verb
 
     return Case(case_path, float(fps), float(t0), cameras, car_targets, bodies, objects,
-                TrackingSpec(algorithm, seeds, options), raw)
+                TrackingSpec(algorithm, seeds, options, corrections=corrections), raw, check_fps)
+
+
+def _camera_times(case_path, raw, fps, cameras, check_fps):
+    """The cameras with their time offsets and frame shifts (:mod:`mdh_core.io.timing`): the CINE/MRAW
+    headers' frame rates checked against ``fps``, their trigger positions as the default offsets."""
+    from dataclasses import replace
+
+    from mdh_core.io.timing import (
+        check_header_fps,
+        frame_shift,
+        header_of,
+        header_offsets_ms,
+    )
+
+    headers = {c: header_of(spec.video) for c, spec in cameras.items()}
+    if check_fps:
+        check_header_fps(case_path, fps, headers)
+    if all(spec.time_offset_source == "default" for spec in cameras.values()):
+        defaults = header_offsets_ms(fps, headers)
+        if defaults is not None:
+            cameras = {c: replace(spec, time_offset_ms=defaults[c], time_offset_source="video header")
+                       for c, spec in cameras.items()}
+    return {c: replace(spec, frame_shift=frame_shift(case_path, c, spec.time_offset_ms, fps))
+            for c, spec in cameras.items()}

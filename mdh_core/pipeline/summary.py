@@ -90,12 +90,15 @@ def tracking_summary(tracks, seeds, n_frames_by_camera):
         ms = seeds.camera == cam
         n = n_frames_by_camera.get(cam)
         lost = 0
+        first = {}                     # target -> its first seed frame (later rows re-seed it)
         for t, f0 in zip(seeds.target[ms], seeds.frame[ms]):
+            first[t] = min(int(f0), first.get(t, int(f0)))
+        for t, f0 in first.items():
             seen = np.count_nonzero(m & (tracks.target == t))
             if n is not None:
                 lost += max(0, int(n - f0) - seen)
         q = tracks.quality[m]
-        out[cam] = {"rows": int(m.sum()), "targets_seeded": int(ms.sum()),
+        out[cam] = {"rows": int(m.sum()), "targets_seeded": len(first),
                     "mean_quality": float(np.nanmean(q)) if m.any() else None,
                     "lost_target_frames": int(lost)}
     return out
@@ -144,6 +147,9 @@ def format_summary(summary, out_dir):
     for b, v in summary["bodies"].items():
         lines.append(f"body {b}: {v['frames_solved']} frames solved, median rms {v['median_rms_px']:.3f} px, "
                      f"median sigma {v['median_sigma_mm']:.3f} mm")
+    if summary.get("corrections"):
+        from mdh_core.io.corrections import format_corrections
+        lines.append(format_corrections(summary["corrections"]))
     for w in summary.get("warnings", []):
         lines.append(f"warning: {w}")
     t = summary["timings_s"]

@@ -41,6 +41,8 @@ class SolveResult:
     covariances : dict body -> ndarray (F_b, 6, 6)
         Covariance of each body pose row (perturbation ``(w rad, v mm)`` about the body origin, in
         ``car``), NaN for the two-step estimator.
+    corrections : dict or None
+        What the case's ``[tracking] corrections`` changed (:func:`mdh_core.io.corrections.apply_corrections`).
     """
 
     bodies: list
@@ -48,6 +50,7 @@ class SolveResult:
     warnings: list
     n_outliers: int
     covariances: dict
+    corrections: dict | None = None
 
 
 def _pnp(pts_mm, uv_px, K, dist, name):
@@ -108,7 +111,8 @@ def _static_camera_pose(case, cam_id, c, obs, static_frames):
     sub = obs.select(m)
     check_not_collinear(sub.pts_mm, f"camera {cam_id}: car targets it sees")
     T0 = _pnp(sub.pts_mm, sub.uv_px, calib.K, calib.dist, f"camera {cam_id}")
-    sub.frame = np.zeros(len(sub), dtype=int)
+    sub.frame = np.zeros(len(sub), dtype=int)   # one pose for all frames ...
+    sub.camera = np.zeros(len(sub), dtype=int)  # ... of this one camera: index 0 of [calib.K]
     res = solve_joint(sub, T0[None, None], np.zeros((1, 0, 4, 4)), np.array([True]),
                       np.array([[True]]), np.zeros((1, 0), dtype=bool), [calib.K], [calib.dist])
     return res.T_cam_from_car[0, 0]
@@ -141,13 +145,17 @@ def _stereo_angles(T_car_from_cam, cam_ok, body_pos_car, body_ok):
 
 
 def solve_case(case, tracks, method=None, estimator="joint", static_frames=None, progress=None,
-               smooth=False):
+               smooth=False, n_frames=None):
     """Solve every camera orientation and body pose of a case, frame by frame.
 
     Parameters
     ----------
     case : mdh_core.io.case.Case
     tracks : mdh_core.io.tables.Tracks
+        As measured; ``frame`` = each camera's video frame. The case's ``[tracking] corrections``
+        are applied here (every verb that solves comes through this function), then the rows are
+        mapped to case frames by the cameras' ``frame_shift`` (:mod:`mdh_core.io.timing`). The
+        poses' ``frame`` is the case frame.
     method : {"auto", "3d", "6dof"}, optional
         Overrides every body's ``method`` from the case.
     estimator : {"joint", "two_step"}
@@ -160,6 +168,9 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     smooth : bool
         Apply the RTS smoother of :mod:`mdh_core.solve.smooth` to each body's poses (joint estimator
         only); the per-frame solution stays the default.
+    n_frames : dict camera -> int, optional
+        Frames of each camera's video, for checking the corrections (default: from the video
+        headers where the videos exist).
 
     Returns
     -------
@@ -168,6 +179,11 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     if estimator not in ESTIMATORS:
         raise MdhInputError(f"unknown estimator {estimator!r}; use one of {', '.join(ESTIMATORS)}")
     prog = progress or (lambda it, **kw: it)
+    from mdh_core.io.corrections import correct_case_tracks
+    tracks, corrections = correct_case_tracks(case, tracks, n_frames=n_frames)
+
+    from mdh_core.io.timing import tracks_in_case_frames
+    tracks, msgs = tracks_in_case_frames(case, tracks)     # video frames -> case frames (time_offset_ms)
     if len(tracks) == 0:
         raise MdhInputError(f"{tracks.source}: no observations")
     frames = np.unique(tracks.frame)
@@ -177,7 +193,6 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     K = [case.cameras[c].calibration.K for c in cam_ids]
     dist = [case.cameras[c].calibration.dist for c in cam_ids]
     cam_free = np.array([case.cameras[c].orientation == "dynamic" for c in cam_ids])
-    msgs = []
 
     check_not_collinear(case.car_targets.xyz_mm, f"{case.car_targets.source}: car targets")
     methods = []
@@ -290,6 +305,12 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
             "rms_px": res.body_rms_px[ok, b], "sigma_mm": sigma_mm[ok, b], "sigma_deg": sigma_deg[ok, b],
             "n_obs": n_obs[ok, b]}))
         if C >= 2 and methods[b] != "6dof":
+            from mdh_core.io.timing import timing_suspect_message
+
+            suspect = timing_suspect_message(name, cam_ids, res.body_rms_px[ok, b],
+                                             np.where(res.cam_ok, res.cam_rms_px, np.nan))
+            if suspect:
+                msgs.append(suspect)
             angles = _stereo_angles(T_car_from_cam, res.cam_ok, res.T_car_from_body[:, b, :3, 3], ok)
             for (i, j), a in angles.items():
                 if a < MIN_STEREO_ANGLE_DEG:
@@ -298,7 +319,7 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     for m in msgs:
         warnings.warn(m, stacklevel=2)
     n_out = int((~res.inlier).sum() - (~(cam_ok[obs.frame, obs.camera])).sum()) if len(res.inlier) == len(obs) else 0
-    return SolveResult(bodies_out, cameras_out, msgs, max(n_out, 0), covariances)
+    return SolveResult(bodies_out, cameras_out, msgs, max(n_out, 0), covariances, corrections)
 
 
 def _frame_camera_groups(obs, n_cams):

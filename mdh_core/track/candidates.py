@@ -7,7 +7,9 @@ negative; a dot's centre is a blob, ``D`` strongly positive (``Lxx + Lyy < 0``: 
 dark). Straight edges and smooth shading give ``D`` near 0. Local extrema of ``|D|`` above
 :data:`MIN_RESPONSE` are kept, refined to subpixel by a parabola over the 3 x 3 neighbourhood,
 and merged across scales and kinds within :data:`MERGE_PX` (the strongest kept; a saddle wins
-over a blob at the same spot: a quadrant target's light carrier is itself a bright blob).
+over a blob at the same spot: a quadrant target's light carrier is itself a bright blob). A
+candidate that fails the contrast or symmetry tests does not suppress a much stronger neighbour
+(:data:`RESCUE_RATIO`): the faint rim saddles of a dark dot on a light carrier would hide the dot.
 
 The candidates are positions for the hint-free pose search (:mod:`mdh_core.track.identify`),
 good to about a pixel; each identified target is measured afterwards by the tracker's seeding.
@@ -39,8 +41,10 @@ REFINE_STEP_PX = 1.0
 REFINE_ITERATIONS = 4
 #: Candidates closer than this are one candidate, px.
 MERGE_PX = 3.0
-#: A blob must reach this fraction of the strongest saddle within MERGE_PX to beat it.
-SADDLE_PREFERENCE = 1.0
+#: A candidate that fails the contrast or symmetry test still suppresses its neighbours within
+#: MERGE_PX unless they respond this many times more strongly (dimensionless): the weak rim
+#: saddles of a dark dot on a light carrier (|D| ~0.02) beside the dot's blob (|D| ~1).
+RESCUE_RATIO = 10.0
 
 
 @dataclass(frozen=True)
@@ -129,24 +133,34 @@ def find_candidates(image, scales_px=SCALES_PX, min_response=MIN_RESPONSE, min_s
                     found.append((float(r[i, j]), True, u, v, "quadrant", "dark", 2.0 * s))
                 else:
                     found.append((float(r[i, j]), False, u, v, "dot", "bright" if tr[i, j] < 0 else "dark", 2.0 * s))
-    # merge: saddles first (strongest first), then blobs not near a kept candidate
+    # merge: saddles first (strongest first), then blobs; a candidate suppresses the others within
+    # MERGE_PX, except that one failing the contrast or symmetry test does not suppress a
+    # neighbour RESCUE_RATIO times stronger (the faint rim saddles of a dark dot on a light
+    # carrier must not hide the dot's strong blob)
     found.sort(key=lambda f: (not f[1], -f[0]))
-    kept = []
+    out, failed = [], []           # failed: (u, v, response)
+    cells_out, cells_failed = {}, {}   # (i, j) cell of MERGE_PX -> entries there: only the 3 x 3 cells around are compared
+
+    def _near(cells, u, v):
+        ci, cj = int(u // MERGE_PX), int(v // MERGE_PX)
+        return [k for di in (-1, 0, 1) for dj in (-1, 0, 1) for k in cells.get((ci + di, cj + dj), ())
+                if (u - k[0]) ** 2 + (v - k[1]) ** 2 < MERGE_PX ** 2]
+
     for f in found:
-        if any((f[2] - k[2]) ** 2 + (f[3] - k[3]) ** 2 < MERGE_PX ** 2 for k in kept):
-            continue
-        kept.append(f)
-    out = []
-    for f in kept:
-        half = max(3, int(round(1.5 * f[6])))
         u, v = f[2], f[3]
-        sym, contrast = point_symmetry(img, u, v, half)
-        if contrast < min_contrast:
+        if _near(cells_out, u, v) or any(f[0] < RESCUE_RATIO * g[2] for g in _near(cells_failed, u, v)):
             continue
-        if REFINE_FROM_SYMMETRY <= sym < REFINE_BELOW_SYMMETRY:        # a flat-topped blob's peak may lie a few px off its centre
-            u, v, sym = _refine_symmetry(img, u, v, half)
-        if sym >= min_symmetry and not any((u - c.u) ** 2 + (v - c.v) ** 2 < MERGE_PX ** 2 for c in out):
-            out.append(Candidate(u, v, f[4], f[5], f[6], sym))
+        half = max(3, int(round(1.5 * f[6])))
+        sym, contrast = point_symmetry(img, u, v, half)
+        if contrast >= min_contrast and REFINE_FROM_SYMMETRY <= sym < REFINE_BELOW_SYMMETRY:
+            u, v, sym = _refine_symmetry(img, u, v, half)     # a flat-topped blob's peak may lie a few px off its centre
+        if contrast >= min_contrast and sym >= min_symmetry:
+            if not _near(cells_out, u, v):
+                out.append(Candidate(u, v, f[4], f[5], f[6], sym))
+                cells_out.setdefault((int(u // MERGE_PX), int(v // MERGE_PX)), []).append((u, v))
+        else:
+            failed.append((f[2], f[3], f[0]))
+            cells_failed.setdefault((int(f[2] // MERGE_PX), int(f[3] // MERGE_PX)), []).append((f[2], f[3], f[0]))
     out.sort(key=lambda c: -c.quality)
     return out
 

@@ -32,7 +32,8 @@ from mdh_core.errors import MdhInputError
 from mdh_core.track.detectors import (ALGORITHMS, Detection, TargetModel, parabola_peak, warp_template, affine_disc_mask,
                                       detect, make_template, template_size_px)
 from mdh_core.track.options import TargetOptions, resolve_options
-from mdh_core.track.shape import (ANGLE_GRID_DEG, QUADRANT_RADII_PX, DOT_RADII_PX, measure_target_shape,
+from mdh_core.track.shape import (ANGLE_FINE_SPAN_DEG, ANGLE_GRID_DEG, QUADRANT_RADII_PX,
+                                  DOT_RADII_PX, RADIUS_COARSE_STEP, angles_near, measure_target_shape,
                                   search_template)
 from mdh_core.track.targets import KINDS, tilt_affine
 
@@ -81,6 +82,15 @@ SEED_RADIUS_FACTORS = (1.0, 1.26, 1.59, 2.0)
 #: card on a grey head next to a black background): the whole template there (white) dragged the
 #: NCC peak off the target by 4-5 px on Blender renders (/tmp/sc/bl, H02).
 SEED_MASK_RADII = 1.2
+#: The untilted radius search (radius measured) runs coarse to fine: every
+#: ``shape.RADIUS_COARSE_STEP``-th grid radius at every grid angle (coarser angles miss strongly
+#: foreshortened head targets, Blender known_gap H04), then the grid radii within that many steps
+#: of the best at the angles within ``shape.ANGLE_FINE_SPAN_DEG`` of its angle: under half the
+#: correlations. It does not start from the unmasked fit, whose radius on a card against a dark
+#: background can be 2.5 px for a 7 px target (Blender known_gap C04). The tilted search then
+#: tries the grid angles within this of the untilted best (deg; correlation_advanced refines the
+#: angle, ~20 deg reach).
+SEED_TILT_ANGLE_SPAN_DEG = 15.0
 #: The this many best hypotheses (distinct peaks or shapes) are refined by the detector.
 SEED_REFINE_COUNT = 3
 #: ... starting at the hypothesis' NCC peak with this search radius, px (below
@@ -183,15 +193,37 @@ def seed_shape_hypotheses(image, uv_px, kind="quadrant", polarity="dark", radius
     r_search = max(1, math.ceil(search_radius_px))
     angles = ANGLE_GRID_DEG if kind == "quadrant" else (0.0,)
     if radius_px is None:
-        untilted = _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity,
-                                  radius_grid_px or RADIUS_GRID_PX, angles, [np.eye(2)])
+        grid = radius_grid_px or RADIUS_GRID_PX
+        untilted = _coarse_to_fine(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity, grid, angles)
         if not untilted:
             return []
         radii = tuple(untilted[0][1] * f for f in SEED_RADIUS_FACTORS)
+        if len(angles) > 1 and len(grid) > 1:
+            angles = angles_near(angles, untilted[0][2], SEED_TILT_ANGLE_SPAN_DEG)
     else:
         radii = (float(radius_px),)
     out = _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity, radii, angles,
                          _seed_affines())
+    out.sort(key=lambda h: -h[0])
+    return out
+
+
+def _coarse_to_fine(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity, grid, angles):
+    """Untilted masked peaks over ``grid`` x ``angles``, coarse to fine (see SEED_TILT_ANGLE_SPAN_DEG)."""
+    eye = [np.eye(2)]
+    step = RADIUS_COARSE_STEP
+    if len(grid) <= 2 * step + 1:
+        return _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity, grid, angles, eye)
+    coarse_idx = sorted(set(range(0, len(grid), step)) | {len(grid) - 1})
+    coarse = _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity,
+                            [grid[i] for i in coarse_idx], angles, eye)
+    if not coarse:
+        return []
+    k = grid.index(coarse[0][1])
+    fine_angles = angles_near(angles, coarse[0][2], ANGLE_FINE_SPAN_DEG) if len(angles) > 1 else angles
+    fine = _masked_search(img, iu, iv, u, v, r_search, search_radius_px, kind, polarity,
+                          grid[max(0, k - step):k + step + 1], fine_angles, eye)
+    out = fine + coarse
     out.sort(key=lambda h: -h[0])
     return out
 
@@ -296,7 +328,8 @@ def _measure_seed(image, uv_px, fit, algorithm, topts):
     return best if best is not None else (model, None)
 
 
-def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOptions, where="", owner=None):
+def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOptions, where="", owner=None,
+                explain=True):
     """Build a target's fixed model from its seed frame and measure its seed position.
 
     Parameters
@@ -314,6 +347,10 @@ def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOp
         Prefix for error messages (seeds file, camera).
     owner : str, optional
         The target's owner (``"car"`` or a body name), see :class:`SeededTarget`.
+    explain : bool
+        When no target is found, the error names the best fit a little farther from the click
+        (a second, wider shape search: ~0.1 s). False: it does not (``mdh seed`` measures every
+        predicted target, many of them hidden, and drops the message).
 
     Returns
     -------
@@ -346,7 +383,7 @@ def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOp
     kind, polarity = model.kind, model.polarity
     radius = model.radius_px
     if det is None or not det.quality >= topts.min_quality:
-        raise MdhInputError(_no_target_message(image, at, (u, v), algorithm, topts, fit, det))
+        raise MdhInputError(_no_target_message(image, at, (u, v), algorithm, topts, fit, det, explain))
     if topts.template == "image":
         scale = 1.0 if det.affine is None else float(np.linalg.norm(det.affine, 2))
         r_img = max(1.0, radius * scale)
@@ -359,7 +396,7 @@ def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOp
     return SeededTarget(str(target_id), int(frame0), model, det, topts, None if owner is None else str(owner))
 
 
-def _no_target_message(image, at, uv_px, algorithm, topts, fit, det):
+def _no_target_message(image, at, uv_px, algorithm, topts, fit, det, wide_search=True):
     """One line: what was tried near the seed, the best fit there and the best fit a little farther."""
     u, v = uv_px
     sr = topts.seed_search_radius_px
@@ -374,6 +411,9 @@ def _no_target_message(image, at, uv_px, algorithm, topts, fit, det):
     what = (f"no {topts.target_kind} target found: tried {tried(topts.target_kind)}" if topts.target_kind else
             f"no quadrant target found, nor a dot: tried {tried('quadrant')} and {tried('dot')}")
     q = "no measurement" if det is None else f"quality {det.quality:.2f} < min_quality {topts.min_quality:g}"
+    if not wide_search:
+        return (f"{at}: {what} centred within {sr:g} px of the seed ({u:.2f}, {v:.2f}) px with {algorithm}: "
+                f"best there {_describe(fit)}, {q}")
     wide_px = max(WIDE_SEARCH_FACTOR * sr, WIDE_SEARCH_MIN_PX)
     wide = measure_target_shape(image, uv_px, topts.target_kind, topts.polarity, topts.target_radius_px, wide_px)
     far = (f"best within {wide_px:g} px: {_describe(wide)} {math.hypot(wide.u - u, wide.v - v):.1f} px away"

@@ -13,12 +13,19 @@ Radius grids (unless the radius is given):
 - dots: :data:`DOT_RADII_PX` (1.8-165 px, to measure 2-150 px), coarse to fine: a radius above
   :data:`FULL_RES_MAX_RADIUS_PX` is correlated on the window around the click downsampled
   (``cv2.INTER_AREA``) by the power of two that brings it to 12-24 px, so every radius costs
-  about the same. The window is sized from the radius (``detectors.template_size_px``); a radius
-  whose disc (plus :data:`DOT_EDGE_PX`) does not fit in the image is not tried, one whose
-  template margin only does is tried with the image's edge repeated.
+  about the same.
 
-The best grid radius is refined by a parabola through the NCC peaks of it and its two grid
-neighbours over log radius (grid steps of ~9 %, refined to ~1 %).
+For both kinds the window is sized from the radius (``detectors.template_size_px``); a radius
+whose disc (plus the search radius and :data:`DOT_EDGE_PX`) does not fit in the image is not
+tried, one whose template margin only does is tried with the image's edge repeated (a car target
+of radius 11 px 19 px from the border was measured as 9 px or not at all).
+
+The grid is searched coarse to fine (:data:`RADIUS_COARSE_STEP`, :data:`ANGLE_COARSE_STEP`,
+:data:`ANGLE_FINE_SPAN_DEG`): every 3rd radius at every 2nd angle, then the radii within 3 grid
+steps of the best at the angles within 30 deg of its angle (about a quarter of the correlations;
+the same radii as the whole grid on rendered targets). The best grid radius is refined by a
+parabola through the NCC peaks of it and its two grid neighbours over log radius (grid steps of
+~9 %, refined to ~1 %).
 """
 
 from __future__ import annotations
@@ -40,7 +47,7 @@ DOT_RADII_PX = tuple(float(r) for r in np.geomspace(1.8, 165.0, 53))
 #: Radii up to this are correlated at full resolution, px; larger ones on a window downsampled by
 #: 2, 4, 8, ... to at most this radius.
 FULL_RES_MAX_RADIUS_PX = 24.0
-#: A dot's template margin (background ring) may reach past the image border when its disc and
+#: A template's margin (background ring) may reach past the image border when its disc and
 #: this many px around it lie inside; the missing background is the edge pixels repeated.
 DOT_EDGE_PX = 2.0
 #: In-plane angles tried for quadrant targets, degrees (the pattern repeats every 180 deg);
@@ -51,6 +58,15 @@ ANGLE_GRID_DEG = tuple(float(a) for a in np.arange(0.0, 180.0, 15.0))
 #: 90 deg), so on a target seen badly (a carrier cut by a nearer object) the background's noise
 #: would decide; quadrant stickers are black on white.
 QUADRANT_POLARITIES = ("dark",)
+#: Coarse to fine (radius measured): first every RADIUS_COARSE_STEP-th grid radius (~30 % steps)
+#: at every ANGLE_COARSE_STEP-th grid angle (30 deg steps for quadrants: at most 15 deg off, the
+#: NCC still peaks at the right radius), then the grid radii within RADIUS_COARSE_STEP steps of
+#: the best coarse radius at the grid angles within ANGLE_FINE_SPAN_DEG of its angle (the
+#: refinement of the log radius uses these, so all fine radii share the angles). About a quarter
+#: of the correlations of the whole grid (quadrants 72 + 35 instead of 408).
+RADIUS_COARSE_STEP = 3
+ANGLE_COARSE_STEP = 2
+ANGLE_FINE_SPAN_DEG = 30.0
 #: Supersampling of the cheap templates used only for the grid search.
 SHAPE_SEARCH_SUPERSAMPLE = 2
 #: Blur of those templates, px (as detectors.TEMPLATE_BLUR_PX).
@@ -139,8 +155,8 @@ def _peaks(img, iu, iv, kind, radius_px, search_radius_px, angles):
     rs = max(1, math.ceil(search_radius_px / f))
     s = template_size_px(r_c)
     half = s // 2 + rs
-    # Dots may reach past the image with their margin (the background repeated), quadrants not (as before).
-    win = _window(img, iu, iv, half, f, None if kind == "quadrant" else radius_px + search_radius_px + DOT_EDGE_PX)
+    # The template's margin may reach past the image (the background repeated) when the disc lies inside.
+    win = _window(img, iu, iv, half, f, radius_px + search_radius_px + DOT_EDGE_PX)
     if win is None:
         return None
     origin = iu - half * f - f // 2 + (s // 2) * f + (f - 1) / 2.0, iv - half * f - f // 2 + (s // 2) * f + (f - 1) / 2.0
@@ -204,16 +220,61 @@ def measure_target_shape(image, uv_px, kind=None, polarity=None, radius_px=None,
     for k in (kind,) if kind else KINDS:
         radii = radius_grid_px(k) if radius_px is None else (float(radius_px),)
         angles = ANGLE_GRID_DEG if k == "quadrant" else (0.0,)
-        per_pol = {p: [(-math.inf, 0.0, math.nan, math.nan)] * len(radii) for p in ("dark", "bright")}
-        for i, r in enumerate(radii):
-            pk = _peaks(img, iu, iv, k, r, search_radius_px, angles)
-            if pk is not None:
-                per_pol["dark"][i], per_pol["bright"][i] = pk
-        for p in (polarity,) if polarity else QUADRANT_POLARITIES if k == "quadrant" else ("dark", "bright"):
-            scores = [h[0] for h in per_pol[p]]
+        pols = (polarity,) if polarity else QUADRANT_POLARITIES if k == "quadrant" else ("dark", "bright")
+        for p, (scores, hyps) in _search_radii(img, iu, iv, k, radii, angles, search_radius_px, pols).items():
             i = int(np.argmax(scores))
             if scores[i] > best.score:
                 r = radii[i] if radius_px is not None else _refine_log_radius(radii, scores, i)
-                _, a, pu, pv = per_pol[p][i]
+                _, a, pu, pv = hyps[i]
                 best = ShapeFit(k, p, float(r), float(a), float(scores[i]), float(pu), float(pv))
     return best
+
+
+def angles_near(angles, centre_deg, span_deg):
+    """The grid angles within ``span_deg`` of ``centre_deg`` (modulo 180 deg)."""
+    return tuple(a for a in angles if abs((a - centre_deg + 90.0) % 180.0 - 90.0) <= span_deg + 1e-9)
+
+
+def _search_radii(img, iu, iv, kind, radii, angles, search_radius_px, pols):
+    """Best NCC per radius of each polarity in ``pols``, coarse to fine when ``radii`` is a grid.
+
+    Returns dict polarity -> (scores, hypotheses): ``scores[i]`` the best NCC of ``radii[i]``
+    (-inf when not tried or not inside the image), ``hypotheses[i]`` (score, angle_deg, u, v).
+    The fine stage's radii all share one angle set (per polarity), as the log-radius parabola
+    (:func:`_refine_log_radius`) needs.
+    """
+    n = len(radii)
+    none = (-math.inf, 0.0, math.nan, math.nan)
+
+    def run(idx, angs):
+        got = {}
+        for i in idx:
+            pk = _peaks(img, iu, iv, kind, radii[i], search_radius_px, angs)
+            got[i] = pk if pk is not None else (none, none)
+        return got
+
+    def table(got, p):
+        j = 0 if p == "dark" else 1
+        hyps = [got[i][j] if i in got else none for i in range(n)]
+        return [h[0] for h in hyps], hyps
+
+    if n <= 2 * RADIUS_COARSE_STEP + 1:
+        got = run(range(n), angles)
+        return {p: table(got, p) for p in pols}
+    coarse_idx = sorted(set(range(0, n, RADIUS_COARSE_STEP)) | {n - 1})
+    coarse = run(coarse_idx, angles[::ANGLE_COARSE_STEP])
+    out = {}
+    fine_cache = {}
+    for p in pols:
+        scores, hyps = table(coarse, p)
+        k = int(np.argmax(scores))
+        if not math.isfinite(scores[k]):
+            out[p] = (scores, hyps)
+            continue
+        angs = angles_near(angles, hyps[k][1], ANGLE_FINE_SPAN_DEG) if len(angles) > 1 else angles
+        idx = range(max(0, k - RADIUS_COARSE_STEP), min(n, k + RADIUS_COARSE_STEP + 1))
+        key = (idx.start, idx.stop, angs)
+        if key not in fine_cache:          # dark and bright come from one correlation
+            fine_cache[key] = run(idx, angs)
+        out[p] = table(fine_cache[key], p)
+    return out

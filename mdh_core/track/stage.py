@@ -20,20 +20,8 @@ from mdh_core.io.video import open_video
 from mdh_core.track.detectors import ALGORITHMS
 from mdh_core.track.loop import concat_tracks
 from mdh_core.track.options import TrackOptions, resolve_options
-from mdh_core.track.seeding import seed_targets
+from mdh_core.track.reseed import camera_seed_generations, seed_generations
 from mdh_core.track.workers import run_jobs
-
-
-def _camera_seeds(seeds, cam_id, seeds_path):
-    """The seeds of camera ``cam_id``: dict target -> (frame0, (u, v) px); one per target."""
-    m = seeds.camera == cam_id
-    cam_seeds = {}
-    for f, t, uv in zip(seeds.frame[m], seeds.target[m], seeds.uv_px[m]):
-        if t in cam_seeds:
-            raise MdhInputError(f"{seeds_path}: target {t!r} has more than one seed in camera {cam_id!r} "
-                                f"(frames {cam_seeds[t][0]} and {f}); give one seed per target and camera")
-        cam_seeds[str(t)] = (int(f), (float(uv[0]), float(uv[1])))
-    return cam_seeds
 
 
 @dataclass(frozen=True)
@@ -66,8 +54,8 @@ class SeededCase:
 
     @property
     def n_targets(self) -> int:
-        """Seeded targets, summed over the cameras."""
-        return sum(len(seeded) for *_, seeded in self.jobs)
+        """Seeded targets, summed over the cameras (a re-seeded target counts once)."""
+        return sum(len({s.target for s in seeded}) for *_, seeded in self.jobs)
 
 
 def seed_case(case, algorithm=None) -> SeededCase:
@@ -107,7 +95,7 @@ def seed_case(case, algorithm=None) -> SeededCase:
         if not (seeds.camera == cam_id).any():
             warnings.warn(f"camera {cam_id!r} has no seeds in {case.tracking.seeds}; it is not tracked")
             continue
-        cam_seeds = _camera_seeds(seeds, cam_id, case.tracking.seeds)
+        cam_seeds = camera_seed_generations(seeds, cam_id)
         if spec.video is None:
             raise MdhInputError(f"{case.path}: camera {cam_id!r} has seeds but no video")
         reader = open_video(spec.video)
@@ -116,8 +104,8 @@ def seed_case(case, algorithm=None) -> SeededCase:
             if tuple(reader.image_size) != cal_size:
                 warnings.warn(f"camera {cam_id!r}: video {spec.video} is {reader.image_size[0]}x{reader.image_size[1]} "
                               f"but its calibration says {cal_size[0]}x{cal_size[1]}")
-            seeded = seed_targets(reader, cam_seeds, algorithm, opts,
-                                  where=f"{case.tracking.seeds}: camera {cam_id!r}, ", owners=owners)
+            seeded = seed_generations(reader, cam_seeds, algorithm, opts,
+                                      where=f"{case.tracking.seeds}: camera {cam_id!r}, ", owners=owners)
             jobs.append((cam_id, partial(open_video, spec.video), len(reader), seeded))
         finally:
             reader.close()
@@ -126,7 +114,7 @@ def seed_case(case, algorithm=None) -> SeededCase:
     return SeededCase(algorithm, opts, tuple(jobs), seeds)
 
 
-def track_seeded_case(seeded_case, progress=None) -> Tracks:
+def track_seeded_case(seeded_case, progress=None, report=None) -> Tracks:
     """Track the seeded targets of a case (step 2 of :func:`track_case`).
 
     Parameters
@@ -135,13 +123,50 @@ def track_seeded_case(seeded_case, progress=None) -> Tracks:
         From :func:`seed_case`.
     progress : callable, optional
         ``progress(iterable, total=, desc=)`` wrapping the frame loop (the CLI's progress bar).
+    report : list, optional
+        Receives one dict ``{"camera", "target", "from_frame", "to_frame", "reason"}`` per range
+        of frames in which a seeded target has no row (:func:`tracking_report` groups them).
 
     Returns
     -------
     Tracks
         As :func:`track_case`.
     """
-    return concat_tracks(run_jobs(list(seeded_case.jobs), seeded_case.algorithm, seeded_case.options, progress))
+    return concat_tracks(run_jobs(list(seeded_case.jobs), seeded_case.algorithm, seeded_case.options, progress,
+                                  report=report))
+
+
+def tracking_report(ranges) -> dict:
+    """The ranges of frames without rows, grouped as ``tracking_report.json`` stores them.
+
+    Parameters
+    ----------
+    ranges : list of dict
+        ``{"camera", "target", "from_frame", "to_frame", "reason"}``, as
+        :func:`track_seeded_case` reports them.
+
+    Returns
+    -------
+    dict
+        ``{"cameras": {camera: {target: [{"from_frame", "to_frame", "reason"}, ...]}}}``, frames
+        in order; cameras and targets sorted.
+    """
+    cams = {}
+    for r in sorted(ranges, key=lambda r: (r["camera"], r["target"], r["from_frame"])):
+        cams.setdefault(r["camera"], {}).setdefault(r["target"], []).append(
+            {"from_frame": int(r["from_frame"]), "to_frame": int(r["to_frame"]), "reason": r["reason"]})
+    return {"cameras": cams}
+
+
+def write_tracking_report(path, ranges):
+    """Write :func:`tracking_report` of ``ranges`` as JSON to ``path`` (atomically)."""
+    import json
+
+    from mdh_core.io.tables import atomic_write
+
+    with atomic_write(path) as f:
+        json.dump(tracking_report(ranges), f, indent=1)
+        f.write("\n")
 
 
 def track_case(case, algorithm=None, progress=None) -> Tracks:

@@ -48,9 +48,11 @@ def _queue_progress(it, total=None, desc=None):
 
 def _run_job(open_reader, seeded, algorithm, options, camera_id):
     reader = open_reader()
+    report = []
     try:
-        return track_seeded(reader, seeded, algorithm, options, camera_id,
-                            progress=_queue_progress if _PROGRESS_QUEUE is not None else None)
+        tracks = track_seeded(reader, seeded, algorithm, options, camera_id,
+                              progress=_queue_progress if _PROGRESS_QUEUE is not None else None, report=report)
+        return tracks, report
     finally:
         reader.close()
 
@@ -60,14 +62,14 @@ def split_targets(seeded, n_groups):
 
     With at least ``n_groups`` known owners, whole owners go to one group each (largest owner
     first into the smallest group), so every target keeps all its neighbours for the
-    neighbour prediction and the rows equal a single process's. Otherwise round robin by seed
-    order.
+    neighbour prediction and the rows equal a single process's. Otherwise round robin by target
+    (in seed order; all seeds of a re-seeded target go to the same group).
 
     Parameters
     ----------
     seeded : list of SeededTarget
     n_groups : int
-        Wanted number of groups (at most ``len(seeded)`` are made, at least 1).
+        Wanted number of groups (at most one per target are made, at least 1).
 
     Returns
     -------
@@ -78,14 +80,20 @@ def split_targets(seeded, n_groups):
     for s in seeded:
         by_owner.setdefault(s.owner, []).append(s)
     if n_groups == 1 or None in by_owner or len(by_owner) < n_groups:
-        return [seeded[g::n_groups] for g in range(n_groups)]
+        # round robin by target: a re-seeded target's seeds stay in one group (one track)
+        by_target = {}
+        for s in seeded:
+            by_target.setdefault(s.target, []).append(s)
+        n_groups = min(n_groups, len(by_target))
+        targets = list(by_target)
+        return [[s for t in targets[g::n_groups] for s in by_target[t]] for g in range(n_groups)]
     groups = [[] for _ in range(n_groups)]
     for members in sorted(by_owner.values(), key=len, reverse=True):
         min(groups, key=len).extend(members)
     return groups
 
 
-def run_jobs(jobs, algorithm, options, progress=None):
+def run_jobs(jobs, algorithm, options, progress=None, report=None):
     """Track several (camera, video, seeded targets) jobs, in worker processes if worth it.
 
     Parameters
@@ -96,6 +104,9 @@ def run_jobs(jobs, algorithm, options, progress=None):
     algorithm : str
     options : TrackOptions
     progress : callable, optional
+    report : list, optional
+        Receives the ranges of frames without rows, with their reasons (see
+        :func:`mdh_core.track.loop.track_seeded`).
 
     Returns
     -------
@@ -122,7 +133,7 @@ def run_jobs(jobs, algorithm, options, progress=None):
         for cam, open_reader, n, seeded in jobs:
             reader = open_reader()
             try:
-                out.append(track_seeded(reader, seeded, algorithm, opts, cam, progress))
+                out.append(track_seeded(reader, seeded, algorithm, opts, cam, progress, report=report))
             finally:
                 reader.close()
         return out
@@ -151,4 +162,8 @@ def run_jobs(jobs, algorithm, options, progress=None):
             it = progress(it, total=total_frames, desc="track")
         for _ in it:
             pass
-        return [f.result() for f in futures]
+        results = [f.result() for f in futures]
+        if report is not None:
+            for _, part in results:
+                report.extend(part)
+        return [tracks for tracks, _ in results]
