@@ -186,7 +186,7 @@ def main():
             continue
         score = score_seeds(case_hf.parent)
         r = {"seed_s": seed_s, "cameras": score, "not_identified": notes}
-        if not args.no_run:
+        if not args.no_run and load_case(src / "case.toml").objects:    # calibration scenes: nothing to measure
             mins = {}
             for label, case_path in (("generated", src / "case.toml"), ("own", case_hf)):
                 out = case_path.parent / "run"
