@@ -75,14 +75,16 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
         write_tracks(out / "tracks.csv", tracks)
     else:
         from mdh_core.pipeline.summary import format_tracking
-        from mdh_core.track.stage import seed_case, track_seeded_case
+        from mdh_core.track.stage import seed_case, track_seeded_case, write_tracking_report
 
         log("1/4 tracking targets")
         seeded = seed_case(case)
         t_track = time.perf_counter()
-        tracks = track_seeded_case(seeded, progress=progress)
+        lost_ranges = []
+        tracks = track_seeded_case(seeded, progress=progress, report=lost_ranges)
         track_s = time.perf_counter() - t_track
         write_tracks(out / "tracks.csv", tracks)
+        write_tracking_report(out / "tracking_report.json", lost_ranges)
         log(format_tracking(seeded, len(tracks), track_s, time.perf_counter() - t0))
         timings["track_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -114,6 +116,7 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
     summary["corrections"] = solution.corrections
     if not from_tracks:
         summary.update(_kinematics(case, solution, rows, out, cfc, isomme_test, log))
+    summary["integrity"] = solution.integrity
     summary["outlier_observations"] = solution.n_outliers
     summary["warnings"] = solution.warnings
 
@@ -175,10 +178,24 @@ def write_pictures(case, solution, distances, out_dir, progress=None):
     """
     from mdh_core.show.pictures import write_animation, write_overlay
 
+    from mdh_core.distance.stage import usable_rows
+    from mdh_core.io.tables import DistanceRows, PoseTrack, status_of
+
     out = Path(out_dir)
     body = next(iter(case.bodies))
     poses = outputs.stored_poses(solution.bodies)
     if body not in poses:
+        return []
+    # rejected poses are left out of the pictures (CONTRACT.md)
+    tr = poses[body]
+    keep = status_of(tr) != "rejected"
+    poses[body] = PoseTrack(tr.name, tr.frame[keep], tr.T_car_from_body[keep], tr.time_ms[keep],
+                            {k: np.asarray(v)[keep] for k, v in tr.extra.items()})
+    use = usable_rows(distances)
+    distances = DistanceRows(*(getattr(distances, k)[use] for k in
+                               ("frame", "time_ms", "body", "object", "distance_mm", "body_xyz_mm", "object_xyz_mm")),
+                             status=None if distances.status is None else distances.status[use])
+    if not len(poses[body]):
         return []
     write_animation(case, body, poses[body], distances, out / "animation.gif", progress=progress)
     write_overlay(case, body, poses[body], outputs.stored_poses(solution.cameras), distances,

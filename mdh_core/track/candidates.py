@@ -139,20 +139,28 @@ def find_candidates(image, scales_px=SCALES_PX, min_response=MIN_RESPONSE, min_s
     # carrier must not hide the dot's strong blob)
     found.sort(key=lambda f: (not f[1], -f[0]))
     out, failed = [], []           # failed: (u, v, response)
+    cells_out, cells_failed = {}, {}   # (i, j) cell of MERGE_PX -> entries there: only the 3 x 3 cells around are compared
+
+    def _near(cells, u, v):
+        ci, cj = int(u // MERGE_PX), int(v // MERGE_PX)
+        return [k for di in (-1, 0, 1) for dj in (-1, 0, 1) for k in cells.get((ci + di, cj + dj), ())
+                if (u - k[0]) ** 2 + (v - k[1]) ** 2 < MERGE_PX ** 2]
+
     for f in found:
         u, v = f[2], f[3]
-        if any((u - c.u) ** 2 + (v - c.v) ** 2 < MERGE_PX ** 2 for c in out) or any(
-                (u - g[0]) ** 2 + (v - g[1]) ** 2 < MERGE_PX ** 2 and f[0] < RESCUE_RATIO * g[2] for g in failed):
+        if _near(cells_out, u, v) or any(f[0] < RESCUE_RATIO * g[2] for g in _near(cells_failed, u, v)):
             continue
         half = max(3, int(round(1.5 * f[6])))
         sym, contrast = point_symmetry(img, u, v, half)
         if contrast >= min_contrast and REFINE_FROM_SYMMETRY <= sym < REFINE_BELOW_SYMMETRY:
             u, v, sym = _refine_symmetry(img, u, v, half)     # a flat-topped blob's peak may lie a few px off its centre
         if contrast >= min_contrast and sym >= min_symmetry:
-            if not any((u - c.u) ** 2 + (v - c.v) ** 2 < MERGE_PX ** 2 for c in out):
+            if not _near(cells_out, u, v):
                 out.append(Candidate(u, v, f[4], f[5], f[6], sym))
+                cells_out.setdefault((int(u // MERGE_PX), int(v // MERGE_PX)), []).append((u, v))
         else:
             failed.append((f[2], f[3], f[0]))
+            cells_failed.setdefault((int(f[2] // MERGE_PX), int(f[3] // MERGE_PX)), []).append((f[2], f[3], f[0]))
     out.sort(key=lambda c: -c.quality)
     return out
 
