@@ -66,7 +66,8 @@ def base(tmp_path_factory):
     del tree["synth"]  # accepted unread: nothing to break there
     tree["check_video_fps"] = False
     for cam_id, cam in tree["cameras"].items():
-        cam.update(video=f"video/{cam_id}", time_offset_ms=0.0)  # need not exist for load_case
+        cam.update(video=f"video/{cam_id}", time_offset_ms=0.0,  # need not exist for load_case
+                   calibration_id=cam_id)
     head_id = (folder / "targets" / "head.csv").read_text().splitlines()[1].split(",")[0]
     tree["tracking"].update(TRACKING_OPTIONS, corrections="corrections.csv", targets={head_id: dict(PER_TARGET)})
     load_case(write(folder, tree))

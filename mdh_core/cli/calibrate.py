@@ -21,6 +21,7 @@ from mdh_core.calibrate import panel as cp
 from mdh_core.calibrate import wand as cw
 from mdh_core.calibrate.files import (calibrate_images, detect_wand_videos, panel_report, wand_report,
                                       write_json, write_panel_outputs)
+from mdh_core.cli.main import positive_int
 from mdh_core.errors import MdhInputError
 from mdh_core.geometry.camera import load_camera_json, save_camera_json
 
@@ -164,9 +165,9 @@ def _add_panel_options(s):
                    help=f"reject views with wider edges (default {cp.BLUR_MAX_EDGE_WIDTH_PX:g} px)")
     s.add_argument("--max-view-rms", type=float, default=None, metavar="PX",
                    help="reject views with a larger RMS error and calibrate again")
-    s.add_argument("--subpix-window", type=int, default=None, metavar="PX",
+    s.add_argument("--subpix-window", type=positive_int, default=None, metavar="PX",
                    help="chessboard cornerSubPix half window (default adaptive; OpenCV samples use 11)")
-    s.add_argument("--every", type=int, default=1, metavar="N", help="video input: use every N-th frame")
+    s.add_argument("--every", type=positive_int, default=1, metavar="N", help="video input: use every N-th frame")
 
 
 def add_calibrate_parser(subparsers):

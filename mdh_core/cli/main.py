@@ -5,6 +5,8 @@ one-line ``mdh: internal error: ...`` on a bug (``--debug`` shows the traceback)
 """
 
 import argparse
+import contextlib
+import errno
 import os
 import sys
 import time
@@ -79,17 +81,20 @@ def cmd_distance(args):
 def cmd_track(args):
     from mdh_core.io.case import load_case
     from mdh_core.io.tables import write_tracks
+    from mdh_core.pipeline.checks import check_out_path, output_folder
     from mdh_core.pipeline.summary import format_tracking
     from mdh_core.track.stage import seed_case, track_seeded_case
 
     t_start = time.perf_counter()
+    check_out_path(args.out)
     case = load_case(args.case, need_videos=True)
-    seeded = seed_case(case, algorithm=args.algorithm)
-    t_track = time.perf_counter()
-    tracks = track_seeded_case(seeded, progress=frame_progress())
-    dt = time.perf_counter() - t_track
-    out = Path(args.out) / "tracks.csv"
-    write_tracks(out, tracks)
+    with output_folder(args.out) as folder:
+        seeded = seed_case(case, algorithm=args.algorithm)
+        t_track = time.perf_counter()
+        tracks = track_seeded_case(seeded, progress=frame_progress())
+        dt = time.perf_counter() - t_track
+        out = folder / "tracks.csv"
+        write_tracks(out, tracks)
     print(format_tracking(seeded, len(tracks), dt, time.perf_counter() - t_start))
     print(f"wrote {out}")
     return EXIT_OK
@@ -144,17 +149,39 @@ def _verb_of(argv):
     return None
 
 
+def positive_int(text):
+    """argparse type: an integer >= 1 (the message names the option through argparse)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer (got {text!r})") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer (got {text!r})")
+    return value
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with mdh's one-line errors: ``mdh: error: <verb> <option>: <problem>``, exit 2
+    (argparse prints its usage block; ``mdh VERB --help`` still shows it)."""
+
+    def error(self, message):
+        prog = self.prog[len("mdh"):].strip() if self.prog.startswith("mdh") else self.prog
+        msg = " ".join(str(message).split())
+        sys.stderr.write(f"mdh: error: {prog + ': ' if prog else ''}{msg} (see mdh {prog + ' ' if prog else ''}--help)\n")
+        sys.exit(EXIT_INPUT)
+
+
 def build_parser(verb=None):
     """The argument parser. ``verb``: the verb being run; verbs whose parsers import heavy modules
     (``calibrate``: OpenCV calibration and SciPy's optimisers) are only built in full when run,
     so that every other command starts fast; ``--help`` still lists them."""
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="mdh",
         description="Minimum Distance of the Head: photogrammetry for crash and sled tests. "
                     "Units: mm, ms, px; see the README and CONTRACT.md.")
     p.add_argument("--version", action="version", version=f"mdh {__version__}")
     p.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
-    sub = p.add_subparsers(dest="verb", metavar="VERB")
+    sub = p.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
 
     s = sub.add_parser("track", help="track the targets of a case's videos -> tracks.csv")
     s.add_argument("case", help="case TOML")
@@ -170,7 +197,7 @@ def build_parser(verb=None):
                    help="override every body's method: 3d (two or more cameras) or 6dof (one camera)")
     s.add_argument("--estimator", choices=("joint", "two_step"), default="joint",
                    help="joint reprojection minimisation (default) or triangulation + rigid fit")
-    s.add_argument("--static-frames", type=int, default=None, metavar="N",
+    s.add_argument("--static-frames", type=positive_int, default=None, metavar="N",
                    help="static cameras without T_car_from_cam: orient from the first N frames (default all)")
     s.add_argument("--cfc", default=None, metavar="CLASS",
                    help="also write CFC-filtered poses (poses_cfcCLASS.csv): 60, 180, 600, 1000 or a custom class in Hz")
@@ -203,7 +230,7 @@ def build_parser(verb=None):
     s.add_argument("scenario", help="scenario TOML, or a shipped name: default, sled_6dof, onboard, known_gap, wand, panel")
     s.add_argument("--out", required=True, help="case folder to write")
     s.add_argument("--no-render", action="store_true", help="write the case and truth without videos (no Blender needed)")
-    s.add_argument("--frames", type=int, default=None, help="render only the first N frames")
+    s.add_argument("--frames", type=positive_int, default=None, help="render only the first N frames")
     s.set_defaults(func=cmd_synth)
 
     s = sub.add_parser("validate", help="compare results with a synthetic case's truth/ -> validation.json")
@@ -241,8 +268,12 @@ def build_parser(verb=None):
 
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
+    quiet_c_libraries()
     parser = build_parser(_verb_of(argv))
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: --help, --version (0) or a one-line error (2)
+        return exc.code if isinstance(exc.code, int) else EXIT_INPUT
     if not getattr(args, "verb", None):
         parser.print_help()
         return EXIT_INPUT
@@ -252,16 +283,46 @@ def main(argv=None):
     except MdhError as exc:
         print(f"mdh: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    except OSError as exc:
+        if exc.errno not in _ENVIRONMENT_ERRNOS:
+            if args.debug:
+                raise
+            return _internal_error(exc)
+        where = f"{exc.filename}: " if exc.filename else ""
+        reason = "no space left on the device (disk full)" if exc.errno == errno.ENOSPC else exc.strerror
+        print(f"mdh: error: {where}{reason}", file=sys.stderr)
+        return EXIT_INPUT
     except KeyboardInterrupt:
         print("mdh: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # noqa: BLE001 - the CLI's last line of defence
         if args.debug:
             raise
-        msg = " ".join(str(exc).split())
-        print(f"mdh: internal error: {type(exc).__name__}: {msg} (run with --debug for the traceback)",
-              file=sys.stderr)
-        return EXIT_BUG
+        return _internal_error(exc)
+
+
+#: ``OSError`` numbers that are the machine's state, not a bug: a full disk or quota, a read-only
+#: file system, no permission, a file where a folder belongs (and the reverse).
+_ENVIRONMENT_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOTDIR,
+                       errno.EISDIR, errno.EEXIST, errno.ENAMETOOLONG)
+
+
+def _internal_error(exc):
+    msg = " ".join(str(exc).split())
+    print(f"mdh: internal error: {type(exc).__name__}: {msg} (run with --debug for the traceback)",
+          file=sys.stderr)
+    return EXIT_BUG
+
+
+def quiet_c_libraries():
+    """Keep OpenCV's and FFmpeg's own log lines off stderr: mdh's one error line is the promise
+    (a C library that still prints is silenced around the call, :func:`mdh_core.io.video.quiet_stderr`)."""
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+    os.environ.setdefault("OPENCV_VIDEOIO_DEBUG", "0")
+    if "cv2" in sys.modules:
+        with contextlib.suppress(Exception):
+            sys.modules["cv2"].setLogLevel(0)
 
 
 #: Verbs that end with ``os._exit`` in :func:`console_main` (see there).

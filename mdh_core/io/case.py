@@ -25,7 +25,7 @@ TOP_LEVEL_KEYS = ("fps", "first_frame_time_ms", "check_video_fps")
 CASE_TABLES = ("cameras", "car", "bodies", "objects", "tracking")
 #: Tables the loader accepts with any content and does not read (generator facts of synthetic cases).
 IGNORED_TABLES = ("synth",)
-CAMERA_KEYS = ("calibration", "video", "orientation", "time_offset_ms")
+CAMERA_KEYS = ("calibration", "calibration_id", "video", "orientation", "time_offset_ms")
 CAR_KEYS = ("targets",)
 BODY_KEYS = ("targets", "mesh", "method")
 #: Targets a body needs: 2 (a calibration wand, identified and tracked per target in 2+ cameras).
@@ -34,6 +34,12 @@ OBJECT_KEYS = ("mesh",)
 #: ``[tracking]`` keys read here; its other keys are tracker options, checked (when the case is
 #: loaded, and again by the verbs that track) by ``mdh_core.track.options.resolve_options``.
 TRACKING_KEYS = ("algorithm", "seeds", "corrections")
+#: A calibration's focal lengths must lie in this range, px (a 1 px focal length is no lens).
+FOCAL_RANGE_PX = (1.0, 1e7)
+#: Distortion coefficients beyond this in magnitude are no real lens (OpenCV fails on them).
+MAX_ABS_DIST = 1e5
+#: A 2-D track or seed may lie at most this many image sizes outside its camera's image.
+TRACK_IMAGE_MARGIN = 1.0
 
 
 @dataclass(frozen=True)
@@ -251,7 +257,9 @@ def load_case(path, need_videos=False, need_meshes=False):
         _check_keys(spec, CAMERA_KEYS, case_path, where)
         if "calibration" not in spec:
             raise MdhInputError(f"{case_path}: {where} has no calibration")
-        calib = load_camera_json(_resolve(case_path, spec["calibration"], f"{where} calibration"))
+        calib_path = _resolve(case_path, spec["calibration"], f"{where} calibration")
+        calib = load_camera_json(calib_path)
+        _check_calibration(case_path, where, cam_id, spec, calib, calib_path)
         video = None
         if "video" in spec:
             video = _resolve(case_path, spec["video"], f"{where} video", must_exist=need_videos, kind="video")
@@ -324,6 +332,75 @@ def load_case(path, need_videos=False, need_meshes=False):
 
     return Case(case_path, float(fps), float(t0), cameras, car_targets, bodies, objects,
                 TrackingSpec(algorithm, seeds, options, corrections=corrections), raw, check_fps)
+
+
+def _check_calibration(case_path, where, cam_id, spec, calib, calib_path):
+    """A camera's calibration must be its own (JSON ``id``) and a lens OpenCV can use."""
+    import warnings
+
+    fx, fy = calib.K[0, 0], calib.K[1, 1]
+    lo, hi = FOCAL_RANGE_PX
+    if not (lo <= fx <= hi and lo <= fy <= hi):
+        raise MdhInputError(f"{calib_path}: camera {cam_id!r}: focal lengths fx={fx:g}, fy={fy:g} px are "
+                            f"not a real lens (allowed {lo:g} to {hi:g} px)")
+    big = np.flatnonzero(np.abs(calib.dist) > MAX_ABS_DIST)
+    if len(big):
+        raise MdhInputError(f"{calib_path}: camera {cam_id!r}: distortion coefficient {int(big[0])} is "
+                            f"{calib.dist[big[0]]:g}, not a real lens (|dist| must be <= {MAX_ABS_DIST:g})")
+    if "calibration_id" in spec:
+        want = spec["calibration_id"]
+        if not isinstance(want, str) or not want:
+            raise MdhInputError(f"{case_path}: {where} calibration_id must be a non-empty string (got {want!r})")
+        if want != calib.id:
+            raise MdhInputError(f"{case_path}: {where} calibration_id = {want!r}, but {calib_path} is the "
+                                f"calibration of camera {calib.id!r}")
+    elif calib.id != cam_id:
+        warnings.warn(f"{case_path}: {where} uses {calib_path}, the calibration of camera {calib.id!r}, not "
+                      f"{cam_id!r}; if that is right, say calibration_id = {calib.id!r} in {where}", stacklevel=3)
+
+
+def check_tracks_in_images(case, tracks):
+    """Every 2-D row must lie near its camera's image (within :data:`TRACK_IMAGE_MARGIN` image sizes).
+
+    Raises
+    ------
+    MdhInputError
+        Naming the file, frame, camera and target of the first row far outside.
+    """
+    for cam_id, spec in case.cameras.items():
+        m = np.flatnonzero(tracks.camera == cam_id)
+        if not len(m):
+            continue
+        size = np.asarray(spec.calibration.image_size, dtype=float)
+        uv = tracks.uv_px[m]
+        out = np.flatnonzero(((uv < -TRACK_IMAGE_MARGIN * size) | (uv > (1 + TRACK_IMAGE_MARGIN) * size)).any(axis=1))
+        if len(out):
+            i = m[out[0]]
+            raise MdhInputError(
+                f"{tracks.source}: frame {tracks.frame[i]}, camera {cam_id!r}, target {tracks.target[i]!r}: "
+                f"(u, v) = ({tracks.uv_px[i, 0]:g}, {tracks.uv_px[i, 1]:g}) px is far outside the "
+                f"{int(size[0])}x{int(size[1])} image")
+
+
+def check_bodies_solvable(case):
+    """A body with a mesh (whose distances are wanted) needs targets that are not all on one line.
+
+    Raises
+    ------
+    MdhGeometryError
+        Naming the body and its target file.
+    """
+    from mdh_core.errors import MdhGeometryError
+    from mdh_core.geometry.transforms import check_not_collinear
+
+    for name, body in case.bodies.items():
+        if body.mesh is None:
+            continue
+        try:
+            check_not_collinear(body.targets.xyz_mm, f"{body.targets.source}: body {name!r}")
+        except MdhGeometryError as exc:
+            raise MdhGeometryError(f"{exc}; its pose cannot be solved (a body with a mesh needs 3 or more "
+                                   f"targets off one line)") from None
 
 
 def _camera_times(case_path, raw, fps, cameras, check_fps):

@@ -97,6 +97,10 @@ def _read_single_mesh(path):
     return kwargs["vertices"], faces
 
 
+#: Meshes loaded in this process: (path, mtime_ns, size, name) -> mesh (copies are handed out).
+_LOADED = {}
+
+
 def load_mesh_mm(path, name=None):
     """Load a triangle mesh (STL, PLY or OBJ) whose coordinates are in mm.
 
@@ -129,6 +133,18 @@ def load_mesh_mm(path, name=None):
     path = Path(path)
     if not path.is_file():
         raise MdhInputError(f"{path}: mesh file not found")
+    st = path.stat()
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size, name)
+    if key in _LOADED:
+        return _LOADED[key].copy()
+    mesh = _load_mesh_mm(path, name)
+    if len(_LOADED) >= 16:
+        _LOADED.clear()  # a case has a few meshes; a batch moves on to other cases
+    _LOADED[key] = mesh
+    return mesh.copy()
+
+
+def _load_mesh_mm(path, name):
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise MdhInputError(f"{path}: unsupported mesh type {path.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}")
     try:

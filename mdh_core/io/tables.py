@@ -11,8 +11,10 @@ Writers write the contract columns first, in order, then any extra columns.
 
 import contextlib
 import csv
+import errno
 import math
 import os
+import re
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,21 +40,116 @@ DISTANCE_COLUMNS = (
 
 
 # ----------------------------------------------------------------------------- atomic output
+#: Coordinates (mm) and pixel positions read from tables must be below this in magnitude: 10 km,
+#: or 10^7 px, is no real value, and larger ones overflow the geometry (1e300 squared is inf).
+MAX_ABS_COORD = 1e7
+#: Frame numbers must be below this (2^31: 24 days of film at 1000 fps).
+MAX_FRAME = 2 ** 31
+#: Characters a target, camera or body id cannot hold: the tables are CSV without quoting.
+_ID_FORBIDDEN = set(',"\'\n\r\t')
+
+#: Temporary files and folders beside an output carry their writer's PID (``.<name>.mdh<PID>-...``),
+#: so that a later run can remove those left by a killed writer (:func:`remove_stale_temporaries`).
+_TMP_RE = re.compile(r"^\..*\.mdh(\d+)-[^/]*$")
+
+
+def temp_prefix(name):
+    """Prefix of a temporary file beside the output ``name``: ``.<name>.mdh<PID>-``."""
+    return f".{name}.mdh{os.getpid()}-"
+
+
+def _umask():
+    """The process umask (read without changing it for long)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def output_mode(directory=False):
+    """Permission bits of a new output: ``0o666`` (files) or ``0o777`` (folders) less the umask."""
+    return (0o777 if directory else 0o666) & ~_umask()
+
+
+def _pid_alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder):
+    """Remove the temporary files and folders in ``folder`` whose writer process is gone.
+
+    Returns
+    -------
+    list of Path
+        What was removed.
+    """
+    import shutil
+
+    removed = []
+    folder = Path(folder)
+    try:
+        entries = list(folder.iterdir())
+    except OSError:
+        return removed
+    for p in entries:
+        m = _TMP_RE.match(p.name)
+        if not m or int(m.group(1)) == os.getpid() or _pid_alive(int(m.group(1))):
+            continue
+        with contextlib.suppress(OSError):
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+            removed.append(p)
+    return removed
+
+
+def write_error(path, exc):
+    """:class:`MdhInputError` for an ``OSError`` met while writing the output ``path``."""
+    reason = exc.strerror or str(exc)
+    if exc.errno == errno.ENOSPC:
+        reason = "no space left on the device (disk full)"
+    return MdhInputError(f"{path}: cannot write the output: {reason}")
+
+
+def _finish(tmp, path):
+    """Give the temporary ``tmp`` the umask's permissions and rename it to ``path``."""
+    os.chmod(tmp, output_mode())
+    os.replace(tmp, path)
+
+
 @contextlib.contextmanager
 def atomic_write(path, mode="w", newline=""):
     """Open a temporary file beside ``path``; on success rename it to ``path``.
 
     An exception inside the block removes the temporary file, so an interrupted run never
-    leaves a half-written file under its final name.
+    leaves a half-written file under its final name. The file gets the permissions the umask
+    allows (``0644`` with umask ``022``), not ``mkstemp``'s ``0600``; an ``OSError`` while
+    writing (a full disk, a read-only folder) is an :class:`MdhInputError` naming ``path``.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=temp_prefix(path.name), suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise write_error(path, exc) from None
     try:
         kwargs = {} if "b" in mode else {"newline": newline, "encoding": "utf-8"}
-        with os.fdopen(fd, mode, **kwargs) as f:
-            yield f
-        os.replace(tmp, path)
+        try:
+            with os.fdopen(fd, mode, **kwargs) as f:
+                yield f
+                f.flush()
+                os.fsync(f.fileno())
+            _finish(tmp, path)
+        except OSError as exc:
+            if exc.filename is not None and Path(exc.filename) not in (Path(tmp), path):
+                raise  # not this file's error
+            raise write_error(path, exc) from None
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -61,17 +158,24 @@ def atomic_write(path, mode="w", newline=""):
 
 def atomic_output_path(path):
     """Context manager giving a temporary path beside ``path`` (same suffix) for libraries
-    that write files themselves (matplotlib, OpenCV); renamed to ``path`` on success."""
+    that write files themselves (matplotlib, OpenCV); renamed to ``path`` on success, with the
+    umask's permissions."""
     path = Path(path)
 
     @contextlib.contextmanager
     def _cm():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-        os.close(fd)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=temp_prefix(path.stem), suffix=path.suffix, dir=path.parent)
+            os.close(fd)
+        except OSError as exc:
+            raise write_error(path, exc) from None
         try:
             yield Path(tmp)
-            os.replace(tmp, path)
+            try:
+                _finish(tmp, path)
+            except OSError as exc:
+                raise write_error(path, exc) from None
         except BaseException:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(tmp)
@@ -118,10 +222,11 @@ def _read_rows(path, required, what):
     return cols, np.asarray(lines, dtype=int)
 
 
-def _floats(path, cols, name, lines, allow_nan=False):
+def _floats(path, cols, name, lines, allow_nan=False, limit=None):
+    """Column ``name`` as floats; finite unless ``allow_nan``; ``|x| < limit`` when a limit is given."""
     try:  # fast path: numpy parses the whole column at once
         out = np.array(cols[name], dtype=float)
-        if allow_nan or np.isfinite(out).all():
+        if (allow_nan or np.isfinite(out).all()) and (limit is None or not (np.abs(out) >= limit).any()):
             return out
     except ValueError:
         pass
@@ -133,24 +238,31 @@ def _floats(path, cols, name, lines, allow_nan=False):
             raise MdhInputError(f"{path}: row {lines[i]}: column {name} is not a number ({s!r})")
         if not allow_nan and not math.isfinite(out[i]):
             raise MdhInputError(f"{path}: row {lines[i]}: column {name} is {s}, a finite number is needed")
+        if limit is not None and abs(out[i]) >= limit:
+            raise MdhInputError(f"{path}: row {lines[i]}: column {name} is {s}, beyond any real value "
+                                f"(|{name}| must be below {limit:g})")
     return out
 
 
-def _ints(path, cols, name, lines):
+def _ints(path, cols, name, lines, limit=MAX_FRAME):
+    """Column ``name`` as integers in ``[0, limit)``."""
     try:
         out = np.array(cols[name], dtype=np.int64)
-        if (out >= 0).all():
+        if (out >= 0).all() and (out < limit).all():
             return out
     except (ValueError, OverflowError):
         pass
     out = np.empty(len(lines), dtype=np.int64)
     for i, s in enumerate(cols[name]):
         try:
-            out[i] = int(s)
+            v = int(s)
         except ValueError:
             raise MdhInputError(f"{path}: row {lines[i]}: column {name} must be an integer ({s!r})")
-        if out[i] < 0:
+        if v < 0:
             raise MdhInputError(f"{path}: row {lines[i]}: column {name} must be >= 0 ({s})")
+        if v >= limit:
+            raise MdhInputError(f"{path}: row {lines[i]}: column {name} is {s}, it must be below {limit}")
+        out[i] = v
     return out
 
 
@@ -160,6 +272,23 @@ def _strings(path, cols, name, lines):
     if len(empty):
         raise MdhInputError(f"{path}: row {lines[empty[0]]}: column {name} is empty")
     return vals
+
+
+def check_id(path, lineno, kind, value):
+    """An id (target, camera, body) must not hold a comma, quote or control character: the
+    tables are written without quoting, so such an id would not read back."""
+    bad = sorted(set(str(value)) & _ID_FORBIDDEN)
+    if bad:
+        where = f"{path}: row {lineno}: " if lineno is not None else f"{path}: "
+        raise MdhInputError(f"{where}{kind} {value!r} contains {bad[0]!r}; ids cannot hold a comma, quote, "
+                            f"tab or line break")
+
+
+def _check_ids(path, vals, lines, kind):
+    bad = [v for v in set(vals) if set(v) & _ID_FORBIDDEN]
+    if bad:
+        i = min(np.flatnonzero(vals == v)[0] for v in bad)
+        check_id(path, lines[i], kind, vals[i])
 
 
 def _fmt(x):
@@ -200,12 +329,14 @@ def read_points(path, what="points"):
     """Read an ``id,x,y,z`` table; ids must be unique and coordinates finite."""
     cols, lines = _read_rows(path, POINT_COLUMNS, what)
     ids = _strings(path, cols, "id", lines)
+    _check_ids(path, ids, lines, "id")
     seen = {}
     for i, t in enumerate(ids):
         if t in seen:
             raise MdhInputError(f"{path}: row {lines[i]}: duplicate id {t!r} (first at row {seen[t]})")
         seen[t] = lines[i]
-    xyz = np.column_stack([_floats(path, cols, c, lines) for c in "xyz"]) if len(lines) else np.zeros((0, 3))
+    xyz = np.column_stack([_floats(path, cols, c, lines, limit=MAX_ABS_COORD) for c in "xyz"]) \
+        if len(lines) else np.zeros((0, 3))
     return PointSet(tuple(str(t) for t in ids), xyz, str(path))
 
 
@@ -265,7 +396,10 @@ def read_tracks(path, cameras=None, targets=None):
     frame = _ints(path, cols, "frame", lines)
     camera = _strings(path, cols, "camera", lines)
     target = _strings(path, cols, "target", lines)
-    uv = np.column_stack([_floats(path, cols, c, lines) for c in "uv"]) if len(lines) else np.zeros((0, 2))
+    _check_ids(path, camera, lines, "camera")
+    _check_ids(path, target, lines, "target")
+    uv = np.column_stack([_floats(path, cols, c, lines, limit=MAX_ABS_COORD) for c in "uv"]) \
+        if len(lines) else np.zeros((0, 2))
     quality = _floats(path, cols, "quality", lines) if "quality" in cols else np.full(len(lines), np.nan)
     if cameras is not None:
         known = set(cameras)
@@ -337,7 +471,8 @@ def _read_pose_rows(path, key, columns, what):
     frame = _ints(path, cols, "frame", lines)
     names = _strings(path, cols, key, lines)
     q = np.column_stack([_floats(path, cols, c, lines) for c in ("qw", "qx", "qy", "qz")]) if len(lines) else np.zeros((0, 4))
-    xyz = np.column_stack([_floats(path, cols, c, lines) for c in "xyz"]) if len(lines) else np.zeros((0, 3))
+    xyz = np.column_stack([_floats(path, cols, c, lines, limit=MAX_ABS_COORD) for c in "xyz"]) \
+        if len(lines) else np.zeros((0, 3))
     norm = np.linalg.norm(q, axis=1)
     bad = np.flatnonzero(np.abs(norm - 1.0) > QUATERNION_NORM_TOL * 100)
     if len(bad):

@@ -30,8 +30,12 @@ Libraries used and why
 
 from __future__ import annotations
 
+import contextlib
+import os
 import re
 import struct
+import sys
+import threading
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -109,6 +113,38 @@ class VideoReader(Protocol):
 
 
 # --------------------------------------------------------------------------- helpers
+
+
+_QUIET_LOCK = threading.Lock()
+_quiet = {"depth": 0, "saved": None}
+
+
+@contextlib.contextmanager
+def quiet_stderr():
+    """Send file descriptor 2 to ``/dev/null`` for the block: C libraries (libpng's ``libpng error``,
+    FFmpeg's ``moov atom not found``) print there on their own, and mdh's one error line is the
+    promise. Re-entrant and thread-safe (the first block in saves fd 2, the last out restores it)."""
+    with _QUIET_LOCK:
+        if _quiet["depth"] == 0:
+            try:
+                sys.stderr.flush()
+                saved = os.dup(2)
+                null = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(null, 2)
+                os.close(null)
+                _quiet["saved"] = saved
+            except (OSError, ValueError, AttributeError):
+                _quiet["saved"] = None
+        _quiet["depth"] += 1
+    try:
+        yield
+    finally:
+        with _QUIET_LOCK:
+            _quiet["depth"] -= 1
+            if _quiet["depth"] == 0 and _quiet["saved"] is not None:
+                os.dup2(_quiet["saved"], 2)
+                os.close(_quiet["saved"])
+                _quiet["saved"] = None
 
 
 def unpack_12bit(packed: np.ndarray) -> np.ndarray:
@@ -353,7 +389,8 @@ class ImageFolderReader(_ReaderBase):
 
     def _decode(self, k: int) -> np.ndarray:
         f = self.files[k]
-        img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+        with quiet_stderr():
+            img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
         if img is None:
             raise MdhInputError(f"{f}: frame {k} cannot be decoded (corrupt or truncated image)")
         if img.dtype not in (np.uint8, np.uint16):
@@ -661,7 +698,8 @@ class OpenCVVideoReader(_ReaderBase):
 
     def __init__(self, path):
         self.path = Path(path)
-        self._cap = cv2.VideoCapture(str(self.path))
+        with quiet_stderr():
+            self._cap = cv2.VideoCapture(str(self.path))
         if not self._cap.isOpened():
             raise MdhInputError(f"{self.path}: OpenCV cannot open this video")
         self.n_frames = int(self._cap.get(cv2.CAP_PROP_FRAME_COUNT))
@@ -682,8 +720,10 @@ class OpenCVVideoReader(_ReaderBase):
         if self._cap is None:
             raise MdhInputError(f"{self.path}: frame {k}: the reader is closed")
         if k != self._next:
-            self._cap.set(cv2.CAP_PROP_POS_FRAMES, k)
-        ok, img = self._cap.read()
+            with quiet_stderr():
+                self._cap.set(cv2.CAP_PROP_POS_FRAMES, k)
+        with quiet_stderr():
+            ok, img = self._cap.read()
         if not ok or img is None:
             self._next = -1  # position unknown: seek on the next read
             raise MdhInputError(f"{self.path}: frame {k} cannot be decoded (corrupt or truncated video)")

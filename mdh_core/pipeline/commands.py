@@ -2,8 +2,6 @@
 contract files. The CLI (:mod:`mdh_core.cli`) parses arguments and prints; ``mdh run`` is
 :func:`mdh_core.pipeline.run.run_case`."""
 
-from pathlib import Path
-
 from mdh_core.pipeline import outputs
 
 
@@ -28,15 +26,23 @@ def solve_command(case_path, tracks_path, out_dir, cfc=None, method=None, estima
     """
     from mdh_core.io.case import load_case
     from mdh_core.io.tables import read_tracks
+    from mdh_core.pipeline.checks import (
+        check_cfc,
+        check_out_path,
+        check_solve_inputs,
+        output_folder,
+    )
     from mdh_core.solve.solver import solve_case
 
+    check_out_path(out_dir)
     case = load_case(case_path)
+    check_cfc(cfc, case.fps)
     tracks = read_tracks(tracks_path, cameras=list(case.cameras), targets=case.all_target_ids())
-    solution = solve_case(case, tracks, method=method, estimator=estimator, static_frames=static_frames,
-                          progress=progress, smooth=smooth)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    return solution, outputs.write_solution(out, solution, cfc)
+    check_solve_inputs(case, tracks)
+    with output_folder(out_dir) as out:
+        solution = solve_case(case, tracks, method=method, estimator=estimator, static_frames=static_frames,
+                              progress=progress, smooth=smooth)
+        return solution, outputs.write_solution(out, solution, cfc)
 
 
 def distance_command(case_path, poses_path, out_dir, mode="exact", progress=None, cfc=None, plotter=None):
@@ -79,10 +85,19 @@ def distance_command(case_path, poses_path, out_dir, mode="exact", progress=None
     from mdh_core.distance.stage import distance_case
     from mdh_core.io.case import load_case
     from mdh_core.io.tables import read_poses
+    from mdh_core.pipeline.checks import (
+        check_cfc,
+        check_meshes,
+        check_out_path,
+        output_folder,
+    )
 
+    check_out_path(out_dir)
     case = load_case(case_path, need_meshes=True)
-    rows = distance_case(case, read_poses(poses_path), mode=mode, progress=progress, poses_source=str(poses_path))
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    outputs.write_distance_outputs(out, case, rows, plotter, mode=mode, cfc=cfc)
+    check_cfc(cfc, case.fps)
+    poses = read_poses(poses_path)
+    check_meshes(case)
+    with output_folder(out_dir) as out:
+        rows = distance_case(case, poses, mode=mode, progress=progress, poses_source=str(poses_path))
+        outputs.write_distance_outputs(out, case, rows, plotter, mode=mode, cfc=cfc)
     return rows

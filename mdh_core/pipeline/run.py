@@ -50,26 +50,48 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
     -------
     summary : dict (also written as ``summary.json``)
     """
-    from mdh_core.distance.stage import distance_case
     from mdh_core.io.case import load_case
-    from mdh_core.io.corrections import format_corrections
-    from mdh_core.io.tables import atomic_write, read_tracks, write_tracks
-    from mdh_core.show.plotproc import PlotProcess
-    from mdh_core.solve.solver import solve_case
+    from mdh_core.io.tables import read_tracks
+    from mdh_core.pipeline.checks import (
+        check_bodies_solvable,
+        check_cfc,
+        check_isomme_test,
+        check_meshes,
+        check_out_path,
+        check_tracks_in_images,
+        output_folder,
+    )
 
     from_tracks = tracks_path is not None
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    timings = {}
+    check_out_path(out_dir)
+    check_isomme_test(isomme_test)
     case = load_case(case_path, need_videos=not from_tracks, need_meshes=True)
-
-    t0 = time.perf_counter()
+    check_cfc(cfc, case.fps)
+    check_bodies_solvable(case)
     if from_tracks:
         tracks_path = Path(tracks_path)
         if not tracks_path.is_file():
             raise MdhInputError(f"{tracks_path}: tracks file not found (--from-tracks reads the case's tracks)")
-        log("1/2 solving camera orientations and body poses from existing tracks")
         tracks = read_tracks(tracks_path, cameras=list(case.cameras), targets=case.all_target_ids())
+        check_tracks_in_images(case, tracks)
+    check_meshes(case)
+    with output_folder(out_dir) as out:
+        return _run(case, out, from_tracks, tracks if from_tracks else None, cfc, smooth, progress, pictures,
+                    log, isomme_test)
+
+
+def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, isomme_test):
+    """:func:`run_case` once its inputs are checked and ``out`` is locked."""
+    from mdh_core.distance.stage import distance_case
+    from mdh_core.io.corrections import format_corrections
+    from mdh_core.io.tables import atomic_write, write_tracks
+    from mdh_core.show.plotproc import PlotProcess
+    from mdh_core.solve.solver import solve_case
+
+    timings = {}
+    t0 = time.perf_counter()
+    if from_tracks:
+        log("1/2 solving camera orientations and body poses from existing tracks")
         write_tracks(out / "tracks.csv", tracks)
     else:
         from mdh_core.pipeline.summary import format_tracking

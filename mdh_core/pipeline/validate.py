@@ -34,13 +34,14 @@ def compare_tracks(truth, result, owner):
     """Per camera and target owner (car / body): centre error of tracked rows vs exact projections."""
     key_t = {(f, c, t): i for i, (f, c, t) in enumerate(zip(truth.frame, truth.camera, truth.target))}
     out = {}
-    hits = np.array([key_t.get((f, c, t), -1) for f, c, t in zip(result.frame, result.camera, result.target)])
+    hits = np.array([key_t.get((f, c, t), -1) for f, c, t in zip(result.frame, result.camera, result.target)],
+                    dtype=np.int64)
     m = hits >= 0
     err = np.full(len(result), np.nan)
     err[m] = np.linalg.norm(result.uv_px[m] - truth.uv_px[hits[m]], axis=1)
     for cam in sorted(set(truth.camera)):
         for grp in sorted(set(owner.values())):
-            sel_r = (result.camera == cam) & np.array([owner.get(t) == grp for t in result.target])
+            sel_r = (result.camera == cam) & np.array([owner.get(t) == grp for t in result.target], dtype=bool)
             sel_t = (truth.camera == cam) & np.array([owner.get(t) == grp for t in truth.target])
             if not sel_t.any():
                 continue

@@ -57,9 +57,13 @@ def _pnp(pts_mm, uv_px, K, dist, name):
     """OpenCV SQPnP then iterative refinement: ``T_cam_from_obj`` (4, 4)."""
     obj = np.ascontiguousarray(pts_mm, dtype=np.float64).reshape(-1, 1, 3)
     img = np.ascontiguousarray(uv_px, dtype=np.float64).reshape(-1, 1, 2)
-    ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_SQPNP)
+    try:
+        ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_SQPNP)
+    except cv2.error:  # OpenCV asserts on degenerate data (coincident image points, no spread)
+        ok = False
     if not ok:
-        raise MdhGeometryError(f"{name}: OpenCV could not find an initial pose")
+        raise MdhGeometryError(f"{name}: OpenCV could not find an initial pose (the {len(obj)} image points "
+                               f"are degenerate: coincident or without spread)")
     proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
     if np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - uv_px) ** 2, axis=1))) > 3.0 and len(obj) >= 6:
         ok2, rvec2, tvec2, _ = cv2.solvePnPRansac(obj, img, K, dist, reprojectionError=3.0,
