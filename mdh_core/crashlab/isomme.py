@@ -359,8 +359,11 @@ def export_isomme(out_dir, test_number, channels, lab_name="mdh", title="MDH fil
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     final = out_dir / test_number
-    tmp = Path(tempfile.mkdtemp(prefix=f".{test_number}.", dir=out_dir))
+    from mdh_core.io.tables import output_mode, temp_prefix
+
+    tmp = Path(tempfile.mkdtemp(prefix=temp_prefix(test_number), dir=out_dir))
     try:
+        os.chmod(tmp, output_mode(directory=True))  # mkdtemp makes 0700: the folder is an output
         stamp = timestamp or datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M:%S")
         n_objects = len({ch.code[0] for ch in channels})
         mme = _header([
@@ -383,7 +386,7 @@ def export_isomme(out_dir, test_number, channels, lab_name="mdh", title="MDH fil
             text = _channel_text(ch, ch.code[0])
             (tmp / "Channel" / f"{test_number}.{i:03d}").write_text(text, encoding="utf-8")
         if final.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{test_number}.old.", dir=out_dir))
+            old = Path(tempfile.mkdtemp(prefix=temp_prefix(f"{test_number}.old"), dir=out_dir))
             os.replace(final, old / test_number)
             os.replace(tmp, final)
             shutil.rmtree(old, ignore_errors=True)

@@ -216,8 +216,11 @@ def faces_in_morton_order(vertices, faces):
     return faces[np.argsort(code, kind="stable")]
 
 
-def _build_and_save(backend_name, meshes, paths):
+def _build_and_save(backend_name, meshes, paths, parent_pid=None):
     """Forked child: build BVHs and save them in binary form (then the parent loads them)."""
+    from mdh_core.procs import die_with_parent
+
+    die_with_parent(parent_pid)
     backend = _make_backend(backend_name)
     for (v, f), path in zip(meshes, paths):
         backend.save(backend.build(v, f), path)
@@ -249,6 +252,41 @@ def bvh_scratch_dir(n_triangles):
     return SHM_DIR
 
 
+#: Prefix of the BVH hand-over folders: ``mdh_bvh_<PID>_...`` (the PID of the run that made it).
+BVH_PREFIX = "mdh_bvh_"
+
+
+def remove_stale_bvh_dirs(scratch=None):
+    """Remove the BVH hand-over folders in ``scratch`` (default: the temporary folder) whose run is
+    gone (killed before it could remove them); returns the folders removed."""
+    import re
+    import shutil
+
+    folder = scratch or tempfile.gettempdir()
+    removed = []
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return removed
+    for name in names:
+        m = re.match(rf"^{BVH_PREFIX}(\d+)_", name)
+        if not m:
+            continue
+        pid = int(m.group(1))
+        if pid == os.getpid():
+            continue
+        try:
+            os.kill(pid, 0)
+            continue  # alive
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue
+        shutil.rmtree(os.path.join(folder, name), ignore_errors=True)
+        removed.append(os.path.join(folder, name))
+    return removed
+
+
 def _build_all(backend, meshes, workers):
     """BVHs for ``meshes`` [(vertices, faces), ...], in two processes when it pays (coal).
 
@@ -256,6 +294,8 @@ def _build_all(backend, meshes, workers):
     they are together more than the largest (then the split is greedy by triangle count).
     A failed child is not fatal: whatever it did not deliver is built here.
     """
+    for folder in (SHM_DIR, None):  # what killed runs left
+        remove_stale_bvh_dirs(folder)
     sizes = [len(f) for _, f in meshes]
     ctx = _fork_context()
     if workers < 2 or len(meshes) < 2 or ctx is None or not backend.can_save \
@@ -266,9 +306,11 @@ def _build_all(backend, meshes, workers):
         (mine if load[0] <= load[1] else theirs).append(i)
         load[0 if load[0] <= load[1] else 1] += sizes[i]
     models = [None] * len(meshes)
-    with tempfile.TemporaryDirectory(prefix="mdh_bvh_", dir=bvh_scratch_dir(sum(sizes[i] for i in theirs))) as tmp:
+    scratch = bvh_scratch_dir(sum(sizes[i] for i in theirs))
+    with tempfile.TemporaryDirectory(prefix=f"{BVH_PREFIX}{os.getpid()}_", dir=scratch) as tmp:
         paths = [os.path.join(tmp, f"{i}.bvh") for i in theirs]
-        child = ctx.Process(target=_build_and_save, args=(backend.name, [meshes[i] for i in theirs], paths))
+        child = ctx.Process(target=_build_and_save, args=(backend.name, [meshes[i] for i in theirs], paths,
+                                                          os.getpid()))
         started = _start(child)
         for i in mine:
             models[i] = backend.build(*meshes[i])
@@ -445,8 +487,14 @@ def _query_chunk(engine, T, idx):
     return d, pb, po
 
 
-def _query_worker(engine, T, chunks, conn):
-    """Forked worker: query its chunks, send ``(chunk number, result)`` after each."""
+def _query_worker(engine, T, chunks, conn, parent_pid=None, inherited=()):
+    """Forked worker: query its chunks, send ``(chunk number, result)`` after each. It dies with its
+    parent and closes the pipe ends it inherited (its own read end, the earlier workers')."""
+    from mdh_core.procs import die_with_parent
+
+    die_with_parent(parent_pid)
+    for other in inherited:
+        other.close()
     try:
         for c, idx in chunks:
             conn.send((c, _query_chunk(engine, T, idx)))
@@ -475,7 +523,8 @@ def _query_all(engine, T, workers, progress):
     procs = []
     for w in range(1, n_proc):
         recv, send = ctx.Pipe(duplex=False)
-        p = ctx.Process(target=_query_worker, args=(engine, T, [(c, chunks[c]) for c in range(w, len(chunks), n_proc)], send))
+        p = ctx.Process(target=_query_worker, args=(engine, T, [(c, chunks[c]) for c in range(w, len(chunks), n_proc)],
+                                                   send, os.getpid(), [recv] + [r for _, r in procs]))
         started = _start(p)
         send.close()
         if started:

@@ -11,6 +11,7 @@ graphs are drawn in the calling process instead: the same files, only later.
 """
 
 import multiprocessing
+import os
 import signal
 
 __all__ = ["PlotProcess"]
@@ -35,8 +36,16 @@ def _warm_up():
     fig.savefig(io.BytesIO(), format="png")
 
 
-def _serve(conn):
-    """Forked process: warm up, then draw ``plot_min_distance(**kwargs)`` per message."""
+def _serve(conn, parent_end=None, parent_pid=None):
+    """Forked process: warm up, then draw ``plot_min_distance(**kwargs)`` per message.
+
+    It dies with its parent (:func:`mdh_core.procs.die_with_parent`) and closes the parent's end of
+    the pipe it inherited, so that a parent killed by ``SIGKILL`` gives it EOF, never a wait forever."""
+    from mdh_core.procs import die_with_parent
+
+    die_with_parent(parent_pid)
+    if parent_end is not None:
+        parent_end.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's; it stops us
     from mdh_core.show import plots
 
@@ -85,7 +94,7 @@ class PlotProcess:
         except ValueError:
             return
         parent, child = ctx.Pipe()
-        proc = ctx.Process(target=_serve, args=(child,), daemon=True, name="mdh-plot")
+        proc = ctx.Process(target=_serve, args=(child, parent, os.getpid()), daemon=True, name="mdh-plot")
         try:
             proc.start()
         except (AssertionError, OSError):  # e.g. inside a daemonic worker

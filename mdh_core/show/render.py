@@ -348,7 +348,14 @@ def draw_head_overlay(frame_bgr, head_tris_head, T_cam_from_head, K, dist, label
 
 
 class Mp4Writer:
-    """``cv2.VideoWriter`` (mp4v) into a temporary file beside ``path``, renamed on ``close(ok=True)``."""
+    """``cv2.VideoWriter`` (mp4v) into a temporary file beside ``path``, renamed on ``close(ok=True)``.
+
+    The temporary file is named ``.<stem>.mdh<PID>-....mp4`` (a later run removes it if this one is
+    killed: :func:`mdh_core.io.tables.remove_stale_temporaries`). OpenCV does not report failed
+    writes, so ``close`` checks the finished file (it must open and hold every frame written) before
+    renaming it: a full disk leaves no incomplete ``overlay.mp4``; FFmpeg's own messages are kept off
+    stderr (:func:`mdh_core.io.video.quiet_stderr`).
+    """
 
     def __init__(self, path, fps, size_wh):
         import os
@@ -356,28 +363,72 @@ class Mp4Writer:
         from pathlib import Path
 
         from mdh_core.errors import MdhError
+        from mdh_core.io.tables import temp_prefix, write_error
+        from mdh_core.io.video import quiet_stderr
 
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".mp4", dir=self.path.parent)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=temp_prefix(self.path.stem), suffix=".mp4", dir=self.path.parent)
+        except OSError as exc:
+            raise write_error(self.path, exc) from None
         os.close(fd)
         self.tmp = Path(tmp)
         self.size = tuple(int(x) for x in size_wh)
-        self._w = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), self.size)
+        self.n_written = 0
+        with quiet_stderr():
+            self._w = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), self.size)
         if not self._w.isOpened():
             self.tmp.unlink(missing_ok=True)
             raise MdhError(f"{path}: OpenCV cannot write MP4 (mp4v) on this machine")
 
     def write(self, img):
+        from mdh_core.io.video import quiet_stderr
+
         if (img.shape[1], img.shape[0]) != self.size:
             img = cv2.resize(img, self.size, interpolation=cv2.INTER_AREA)
-        self._w.write(img)
+        with quiet_stderr():
+            self._w.write(img)
+        self.n_written += 1
 
-    def close(self, ok=True):
+    def _complete(self):
+        """The temporary file opens as a video of every frame written (and is on the disk)."""
         import os
 
-        self._w.release()
-        if ok:
-            os.replace(self.tmp, self.path)
-        else:
+        from mdh_core.io.video import quiet_stderr
+
+        fd = os.open(self.tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        with quiet_stderr():
+            cap = cv2.VideoCapture(str(self.tmp))
+            try:
+                n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else -1
+            finally:
+                cap.release()
+        return n == self.n_written
+
+    def close(self, ok=True):
+        import errno
+        import os
+
+        from mdh_core.io.tables import _finish, write_error
+        from mdh_core.io.video import quiet_stderr
+
+        with quiet_stderr():
+            self._w.release()
+        if not ok:
             self.tmp.unlink(missing_ok=True)
+            return
+        try:
+            if not self._complete():
+                st = os.statvfs(self.tmp.parent)
+                full = st.f_bavail * st.f_frsize < 1 << 20
+                raise OSError(errno.ENOSPC if full else errno.EIO,
+                              "no space left on the device" if full else "the video file is incomplete")
+            _finish(self.tmp, self.path)
+        except OSError as exc:
+            self.tmp.unlink(missing_ok=True)
+            raise write_error(self.path, exc) from None
