@@ -79,7 +79,12 @@ def _check_finals_complete(out):
     """Every file under a final name reads completely."""
     import cv2
 
-    from mdh_core.io.tables import read_camera_poses, read_distances, read_poses, read_tracks
+    from mdh_core.io.tables import (
+        read_camera_poses,
+        read_distances,
+        read_poses,
+        read_tracks,
+    )
 
     readers = {"tracks.csv": read_tracks, "poses.csv": read_poses, "cameras.csv": read_camera_poses,
                "distances.csv": read_distances}
@@ -106,10 +111,10 @@ def _kill_at(case, out, point):
     """Start ``mdh run``, kill -9 it at ``point``; return (pid, its children at the kill, reached)."""
     proc = _start(case, out)
     if point == "child":       # the distance stage's graph process (or any forked helper)
-        cond = lambda: _children(proc.pid)  # noqa: E731
+        cond = lambda: _children(proc.pid)
     else:                      # the MP4's temporary file beside overlay.mp4
         pat = re.compile(rf"^\.overlay\.mdh{proc.pid}-.*\.mp4$")
-        cond = lambda: [p for p in (out.iterdir() if out.is_dir() else ()) if pat.match(p.name)]  # noqa: E731
+        cond = lambda: [p for p in (out.iterdir() if out.is_dir() else ()) if pat.match(p.name)]
     reached = _wait_for(cond, proc)
     kids = _children(proc.pid)
     os.kill(proc.pid, signal.SIGKILL)
