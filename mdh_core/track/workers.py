@@ -31,6 +31,9 @@ _PROGRESS_QUEUE = None
 def _worker_init(q):
     global _PROGRESS_QUEUE
     _PROGRESS_QUEUE = q
+    from mdh_core.procs import die_with_parent
+
+    die_with_parent()  # a kill -9 of mdh takes its tracking workers along (issue 17)
 
 
 def _queue_progress(it, total=None, desc=None):
