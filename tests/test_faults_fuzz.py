@@ -89,6 +89,7 @@ def test_out_is_a_file_or_below_a_file(case, tmp_path, capfd):
     one_error(*run(capfd, "distance", case / "case.toml", "--poses", case / "truth" / "poses.csv", "--out", f),
               "--out", str(f))
     one_error(*run(capfd, "run", case / "case.toml", "--out", f / "x"), "--out", "below")
+    one_error(*run(capfd, "track", case / "case.toml", "--out", f), "--out", str(f))
     assert f.read_text() == "x"
 
 
@@ -153,8 +154,14 @@ def test_second_run_into_a_locked_folder(case, tmp_path, capfd):
     (lambda d: (d / "case.toml").write_text((d / "case.toml").read_text()
                                             + "\n[tracking.targets.C99]\ntarget_radius_px = 4.0\n"),
      ("[tracking.targets.C99]", "no target 'C99'")),
+    (lambda d: (d / "tracks.csv").write_text("frame,camera,target,u,v\n"), ("tracks.csv", "no observations")),
+    (lambda d: edit_csv(d / "tracks.csv", lambda h, r: r[4].__setitem__(col(h, "target"), 'C"01')),
+     ("tracks.csv", "row 6", "target", "quote")),
+    (lambda d: edit_csv(d / "tracks.csv", lambda h, r: r[2].__setitem__(col(h, "frame"), "-3")),
+     ("tracks.csv", "row 4", "column frame", ">= 0")),
 ], ids=["dist_1e300", "focal_1e-9", "car_target_1e300", "track_u_1e300", "tracks_5000px_off",
-        "frame_1e30", "track_nan", "collinear_head", "comma_in_id", "unknown_tracking_target"])
+        "frame_1e30", "track_nan", "collinear_head", "comma_in_id", "unknown_tracking_target",
+        "header_only_tracks", "quote_in_target", "negative_frame"])
 def test_bad_solve_input_is_one_line_before_any_output(case, tmp_path, capfd, mutate, words):
     mutate(case)
     out = tmp_path / "results"
