@@ -278,6 +278,41 @@ def main(argv=None):
         parser.print_help()
         return EXIT_INPUT
     warnings.showwarning = _warn_one_line
+    own = _own_stderr()
+    try:
+        return _run_verb(args)
+    finally:
+        if own is not None:
+            own[1].flush()
+            sys.stderr = own[0]
+            own[1].close()
+
+
+def _own_stderr():
+    """Point ``sys.stderr`` at a duplicate of file descriptor 2 (returns ``(old, new)``, or None).
+
+    :func:`mdh_core.io.video.quiet_stderr` sends fd 2 to /dev/null around C-library calls that
+    print on their own; mdh's own lines (errors, warnings, progress bars) go through ``sys.stderr``
+    and so keep reaching the terminal meanwhile. Only when ``sys.stderr`` is fd 2 itself.
+    """
+    import io
+
+    try:
+        if sys.stderr is None or sys.stderr.fileno() != 2:
+            return None
+        sys.stderr.flush()
+        fd = os.dup(2)
+    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+        return None
+    old = sys.stderr
+    new = io.TextIOWrapper(io.FileIO(fd, "w", closefd=True), encoding=getattr(old, "encoding", None) or "utf-8",
+                           errors="backslashreplace", line_buffering=True, write_through=True)
+    sys.stderr = new
+    return old, new
+
+
+def _run_verb(args):
+    """Run the verb; map exceptions to one line and an exit code."""
     try:
         return args.func(args)
     except MdhError as exc:

@@ -59,7 +59,15 @@ def temp_prefix(name):
 
 
 def _umask():
-    """The process umask (read without changing it for long)."""
+    """The process umask: from ``/proc/self/status`` on Linux (no change, thread-safe), else set and
+    put back at once."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
