@@ -328,3 +328,13 @@ def test_broken_mp4_gives_mdh_line_only(video_case, tmp_path, capfd):
     text = (d / "case.toml").read_text()
     (d / "case.toml").write_text(text.replace('video = "video/cam_1"', 'video = "cam_1.mp4"'))
     one_error(*run(capfd, "track", d / "case.toml", "--out", tmp_path / "o"), "cam_1.mp4")
+
+
+def test_run_checks_meshes_before_tracking(video_case, tmp_path, capfd):
+    """``mdh run``: a broken head mesh is reported before tracks.csv, poses.csv, cameras.csv."""
+    d = tmp_path / "case"
+    shutil.copytree(video_case, d)
+    (d / "meshes" / "head.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n")
+    out = tmp_path / "o"
+    one_error(*run(capfd, "run", d / "case.toml", "--out", out), "head.ply")
+    assert not out.exists()
