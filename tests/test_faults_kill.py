@@ -41,7 +41,7 @@ def _env():
 
 def _start(case, out):
     return subprocess.Popen([sys.executable, "-m", "mdh_core.cli", "run", str(case), "--out", str(out)],
-                            cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
 def _children(pid):
@@ -119,7 +119,8 @@ def _kill_at(case, out, point):
     kids = _children(proc.pid)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    proc.stderr.close()
+    if point == "child" and reached:
+        kids |= set(reached)
     return proc.pid, kids, bool(reached)
 
 
