@@ -107,6 +107,18 @@ def test_out_in_a_read_only_folder(case, tmp_path):
     err = p.stderr.strip().splitlines()
     assert p.returncode == 2 and len(err) == 1 and err[0].startswith("mdh: error: --out"), p.stderr
     assert "Read-only" in err[0] or "read-only" in err[0], err
+    # mdh validate into a read-only results folder (bind-mounted read-only)
+    res = tmp_path / "res"
+    res.mkdir()
+    (res / "tracks.csv").write_text("frame,camera,target,u,v\n")
+    cmd = (f"mount --bind {res} {res} && mount -o remount,ro,bind {res} && exec {sys.executable} -m mdh_core.cli "
+           f"validate {case} --results {res}")
+    p = subprocess.run(["unshare", "-m", "sh", "-c", cmd], check=False, capture_output=True, text=True, cwd=ROOT,
+                       env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
+    err = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(err) == 1 and err[0].startswith("mdh: error: "), p.stderr
+    assert "validation.json" in err[0] and "ead-only" in err[0], err
+    assert sorted(q.name for q in res.iterdir()) == ["tracks.csv"]
 
 
 def test_second_run_into_a_locked_folder(case, tmp_path, capfd):
