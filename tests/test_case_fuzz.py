@@ -67,7 +67,8 @@ def base(tmp_path_factory):
     tree["check_video_fps"] = False
     tree["solve"] = {"fill_gaps_ms": 3.0}
     for cam_id, cam in tree["cameras"].items():
-        cam.update(video=f"video/{cam_id}", time_offset_ms=0.0)  # need not exist for load_case
+        cam.update(video=f"video/{cam_id}", time_offset_ms=0.0,  # need not exist for load_case
+                   calibration_id=cam_id)
     head_id = (folder / "targets" / "head.csv").read_text().splitlines()[1].split(",")[0]
     tree["tracking"].update(TRACKING_OPTIONS, corrections="corrections.csv", targets={head_id: dict(PER_TARGET)})
     load_case(write(folder, tree))
