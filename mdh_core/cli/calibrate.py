@@ -21,7 +21,7 @@ from mdh_core.calibrate import panel as cp
 from mdh_core.calibrate import wand as cw
 from mdh_core.calibrate.files import (calibrate_images, detect_wand_videos, panel_report, wand_report,
                                       write_json, write_panel_outputs)
-from mdh_core.cli.main import positive_int
+from mdh_core.cli.argtypes import positive_int
 from mdh_core.errors import MdhInputError
 from mdh_core.geometry.camera import load_camera_json, save_camera_json
 

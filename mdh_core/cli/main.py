@@ -14,6 +14,7 @@ import warnings
 from pathlib import Path
 
 from mdh_core import __version__
+from mdh_core.cli.argtypes import positive_int
 from mdh_core.cli.progress import counter_progress, frame_progress
 from mdh_core.errors import MdhError
 
@@ -163,15 +164,6 @@ def _camera_model_argument(s):
                         "per frame on it (smooth; the bodies' own motion is not smoothed)")
 
 
-def positive_int(text):
-    """argparse type: an integer >= 1 (the message names the option through argparse)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer (got {text!r})") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer (got {text!r})")
-    return value
 
 
 class _Parser(argparse.ArgumentParser):

@@ -43,7 +43,10 @@ import os
 from dataclasses import dataclass, fields, replace
 
 from mdh_core.errors import MdhInputError, did_you_mean, unknown_names
-from mdh_core.track.targets import KINDS
+
+#: Target patterns the tracker knows (rendered by :mod:`mdh_core.track.targets`); defined here so that
+#: the case loader (and the Blender add-on, which vendors it) can check options without OpenCV.
+KINDS = ("quadrant", "dot")
 
 TEMPLATES = ("rendered", "image")
 PREDICTIONS = ("velocity", "acceleration")

@@ -35,8 +35,7 @@ import cv2
 import numpy as np
 
 from mdh_core.errors import MdhInputError
-
-KINDS = ("quadrant", "dot")
+from mdh_core.track.options import KINDS  # re-exported: the patterns rendered here
 
 #: Default (black, white) levels per output dtype; uint16 means 12-bit data (DN).
 DEFAULT_LEVELS = {
