@@ -73,6 +73,8 @@ LK_GRADIENT_FRACTION = 0.03
 #: correlation_advanced: the fitted 2x2 part may not change its singular values by more
 #: than this factor from the start value (else the fit diverged).
 LK_MAX_AFFINE_CHANGE = 2.0
+#: correlation_advanced: a template with fewer usable pixels than this cannot be fitted.
+LK_MIN_PIXELS = 8
 #: centre_of_gravity / quadrant_symmetry: window radius = factor * radius + margin, px.
 COG_WINDOW_FACTOR = 1.3
 COG_WINDOW_MARGIN_PX = 1.5
@@ -98,6 +100,18 @@ TEMPLATE_BLUR_PX = 0.7
 BORDER_TEMPLATE_MARGIN_PX = 2
 #: Number of prepared templates kept in memory.
 TEMPLATE_CACHE_SIZE = 256
+#: The blur line is integrated by this many samples per px (midpoint rule, >= 2 samples).
+MOTION_BLUR_SAMPLES_PER_PX = 4
+#: Blur vectors (template px) are rounded to this step for the template cache, px. The kernel
+#: stays point-symmetric, so the rounding cannot move the centre; it changes the quality by
+#: < 1e-3 for a quadrant of radius 4.5 px.
+MOTION_BLUR_CACHE_STEP_PX = 0.05
+#: A blurred template is trusted only where the image saw the target's white ground all through
+#: the exposure: template pixels ``x`` with ``|x +- b / 2|`` within this many pattern radii of the
+#: centre (``b`` the blur in template px; the ground around a pattern is unknown beyond its
+#: card: a head card of the synthetic scenes has 1.35 radii). Outside, the image smears in the
+#: card's edge and its background, which the template does not hold.
+MOTION_BLUR_GROUND_RADII = 1.3
 
 
 @dataclass(frozen=True)
@@ -224,22 +238,29 @@ def make_template(image, uv_px, size_px) -> np.ndarray:
 _MODEL_TEMPLATES: "OrderedDict[tuple, np.ndarray]" = OrderedDict()
 
 
-def model_template(model: TargetModel, blur_sigma_px: float = TEMPLATE_BLUR_PX) -> np.ndarray:
+def model_template(model: TargetModel, blur_sigma_px: float = TEMPLATE_BLUR_PX, size_px: int | None = None) -> np.ndarray:
     """The model's template: ``model.template``, or a rendered one (cached).
 
     A rendered template is float32, black 0 / white 1 (reversed for ``polarity="bright"``),
-    angle ``model.angle_deg``, size :func:`template_size_px`, blurred by ``blur_sigma_px``.
+    angle ``model.angle_deg``, size :func:`template_size_px` (or ``size_px``), blurred by
+    ``blur_sigma_px``. ``size_px`` larger than ``model.template``'s pads it with its edge values.
 
     Returns
     -------
     template : ndarray, shape (s, s), float32, read-only
     """
     if model.template is not None:
-        return model.template
-    key = (model.kind, float(model.radius_px), model.polarity, float(model.angle_deg), float(blur_sigma_px))
+        t = model.template
+        if size_px is None or size_px <= t.shape[0]:
+            return t
+        pad = (int(size_px) - t.shape[0]) // 2
+        t = cv2.copyMakeBorder(t, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+        t.setflags(write=False)
+        return t
+    s = template_size_px(model.radius_px) if size_px is None else int(size_px)
+    key = (model.kind, float(model.radius_px), model.polarity, float(model.angle_deg), float(blur_sigma_px), s)
     t = _MODEL_TEMPLATES.get(key)
     if t is None:
-        s = template_size_px(model.radius_px)
         black, white = (0.0, 1.0) if model.polarity == "dark" else (1.0, 0.0)
         t = render_target(model.kind, (s, s), (s // 2, s // 2), model.radius_px, angle_deg=model.angle_deg,
                           blur_sigma_px=blur_sigma_px, black=black, white=white, dtype=np.float32)
@@ -248,6 +269,111 @@ def model_template(model: TargetModel, blur_sigma_px: float = TEMPLATE_BLUR_PX) 
         while len(_MODEL_TEMPLATES) > TEMPLATE_CACHE_SIZE:
             _MODEL_TEMPLATES.popitem(last=False)
     return t
+
+
+_BLURRED_TEMPLATES: "OrderedDict[tuple, tuple]" = OrderedDict()
+_BLURRED_VALID: dict = {}
+
+
+def motion_blur_kernel(blur_px) -> np.ndarray:
+    """Point-symmetric kernel of a uniform motion along the segment ``[-blur_px / 2, blur_px / 2]``.
+
+    The segment is integrated by the midpoint rule (:data:`MOTION_BLUR_SAMPLES_PER_PX`), each
+    sample splatted bilinearly; samples come in pairs ``+s, -s``, so the kernel is exactly
+    point-symmetric about its centre pixel and blurring a point-symmetric pattern with it
+    cannot move the pattern's centre.
+
+    Parameters
+    ----------
+    blur_px : (float, float)
+        Displacement (u, v) of the pattern during the exposure, px.
+
+    Returns
+    -------
+    kernel : ndarray, shape (2 m + 1, 2 m + 1), float32
+        Sums to 1; centre pixel ``(m, m)``.
+    """
+    bu, bv = float(blur_px[0]), float(blur_px[1])
+    length = math.hypot(bu, bv)
+    m = math.ceil(0.5 * length) + 1
+    k = np.zeros((2 * m + 1, 2 * m + 1), np.float64)
+    n = max(2, math.ceil(MOTION_BLUR_SAMPLES_PER_PX * length))
+    for j in range(n):
+        f = (j + 0.5) / n - 0.5
+        x, y = m + f * bu, m + f * bv
+        x0, y0 = math.floor(x), math.floor(y)
+        fx, fy = x - x0, y - y0
+        k[y0, x0] += (1 - fx) * (1 - fy)
+        k[y0, x0 + 1] += fx * (1 - fy)
+        k[y0 + 1, x0] += (1 - fx) * fy
+        k[y0 + 1, x0 + 1] += fx * fy
+    k = 0.5 * (k + k[::-1, ::-1])          # exact symmetry against rounding of the splats
+    return (k / k.sum()).astype(np.float32)
+
+
+def motion_blur_template(model: TargetModel, blur_tpl_px) -> np.ndarray:
+    """The model's template smeared by the target's own motion during the exposure (cached).
+
+    Parameters
+    ----------
+    model : TargetModel
+    blur_tpl_px : (float, float) or None
+        Displacement of the target during the exposure in *template* px (an image-space blur
+        ``b`` seen through the local affine ``A`` is ``A^-1 b``). None:
+        :func:`model_template` itself. A zero blur gives the template itself, but with the
+        trusted pixels of a blurred one (so that the quality does not jump with the blur).
+
+    Returns
+    -------
+    template : ndarray, shape (s, s), float32, read-only
+        The template (rendered large enough for the smear, :func:`template_size_px` of the
+        radius plus half the blur) convolved with :func:`motion_blur_kernel`; its centre pixel
+        is the pattern's position at mid-exposure.
+    """
+    if blur_tpl_px is None:
+        return model_template(model)
+    bu, bv = float(blur_tpl_px[0]), float(blur_tpl_px[1])
+    q = MOTION_BLUR_CACHE_STEP_PX
+    iu, iv = round(bu / q), round(bv / q)
+    if iv < 0 or (iv == 0 and iu < 0):     # b and -b give the same kernel
+        iu, iv = -iu, -iv
+    key = (id(model.template), model.kind, float(model.radius_px), model.polarity, float(model.angle_deg), iu, iv)
+    t = _BLURRED_TEMPLATES.get(key)
+    if t is not None and (model.template is None or t[1] is model.template):
+        _BLURRED_TEMPLATES.move_to_end(key)
+        return t[0]
+    bu, bv = iu * q, iv * q
+    size = template_size_px(model.radius_px + 0.5 * math.hypot(bu, bv))
+    base = model_template(model, size_px=size)
+    out = cv2.filter2D(np.asarray(base, np.float32), -1, motion_blur_kernel((bu, bv)), borderType=cv2.BORDER_REPLICATE)
+    out.setflags(write=False)
+    h = size // 2
+    yy, xx = np.mgrid[-h:h + 1, -h:h + 1].astype(np.float64)
+    ground = (MOTION_BLUR_GROUND_RADII * model.radius_px) ** 2
+    valid = (((xx - 0.5 * bu) ** 2 + (yy - 0.5 * bv) ** 2 <= ground)
+             & ((xx + 0.5 * bu) ** 2 + (yy + 0.5 * bv) ** 2 <= ground))
+    valid.setflags(write=False)
+    _BLURRED_VALID[id(out)] = valid
+    _BLURRED_TEMPLATES[key] = (out, model.template)
+    while len(_BLURRED_TEMPLATES) > TEMPLATE_CACHE_SIZE:
+        old = _BLURRED_TEMPLATES.popitem(last=False)[1][0]
+        _BLURRED_VALID.pop(id(old), None)
+    return out
+
+
+def blurred_valid_mask(template: np.ndarray) -> np.ndarray | None:
+    """The trusted pixels (bool, read-only) of a template from :func:`motion_blur_template`
+    (:data:`MOTION_BLUR_GROUND_RADII`); None for an unblurred template (all pixels)."""
+    return _BLURRED_VALID.get(id(template))
+
+
+def blurred_template(model: TargetModel, affine: np.ndarray, blur_px) -> np.ndarray:
+    """The template for a detection with image-space motion blur ``blur_px`` (or None) and
+    starting affine ``affine``: the blur is mapped into template px by ``affine^-1``."""
+    if blur_px is None:
+        return model_template(model)
+    b = np.linalg.solve(affine, np.asarray(blur_px, dtype=np.float64).reshape(2))
+    return motion_blur_template(model, (float(b[0]), float(b[1])))
 
 
 def _check_image(image) -> np.ndarray:
@@ -451,7 +577,8 @@ def _template_inside_px(model, affine: np.ndarray) -> float:
 
 # ----------------------------------------------------------------------------- detectors
 
-def detect_correlation(image, uv_guess_px, model, search_radius_px=DEFAULT_SEARCH_RADIUS_PX, prev_affine=None):
+def detect_correlation(image, uv_guess_px, model, search_radius_px=DEFAULT_SEARCH_RADIUS_PX, prev_affine=None,
+                       blur_px=None):
     """Normalised cross-correlation with a parabolic subpixel peak fit.
 
     The template (``model.template`` or a rendered one, seen through ``prev_affine`` if
@@ -470,6 +597,11 @@ def detect_correlation(image, uv_guess_px, model, search_radius_px=DEFAULT_SEARC
         Largest distance of the centre from the guess, px.
     prev_affine : ndarray, shape (2, 2), optional
         Last known local affine of the target (image px per template px).
+    blur_px : (float, float), optional
+        The target's displacement during the exposure (image px, its velocity times the
+        shutter fraction): the template is smeared by it (:func:`motion_blur_template`), so
+        a motion-blurred target is matched by a motion-blurred template and the centre found is
+        its position at mid-exposure. None: no motion blur.
 
     Returns
     -------
@@ -480,7 +612,7 @@ def detect_correlation(image, uv_guess_px, model, search_radius_px=DEFAULT_SEARC
     img = _check_image(image)
     u, v = _check_uv(uv_guess_px)
     a0 = _check_affine(prev_affine)
-    tmpl = warp_template(model_template(model), a0)
+    tmpl = warp_template(blurred_template(model, a0, blur_px), a0)
     found = _ncc_search(img, u, v, tmpl, search_radius_px, inside_px=_template_inside_px(model, a0))
     if found is None:
         return None
@@ -652,8 +784,13 @@ def _lk_prepare(t: np.ndarray, kind: str) -> _LkTemplate:
     ty, tx = np.gradient(t.astype(np.float64))
     mag = np.hypot(tx, ty)
     mask = mag > LK_GRADIENT_FRACTION * mag.max() if mag.max() > 0 else np.zeros_like(mag, bool)
+    valid = blurred_valid_mask(t)
+    if valid is not None:
+        mask &= valid
     mask[[0, -1], :] = False
     mask[:, [0, -1]] = False
+    if np.count_nonzero(mask) < LK_MIN_PIXELS:
+        mask[:] = False                 # nothing to fit (a blur longer than the trusted ground)
     yy, xx = np.mgrid[-h:h + 1, -h:h + 1].astype(np.float64)
     x, y, gx, gy = xx[mask], yy[mask], tx[mask], ty[mask]
     if kind == "dot":
@@ -666,6 +803,8 @@ def _lk_prepare(t: np.ndarray, kind: str) -> _LkTemplate:
         expand = np.eye(6)
     hess = sd.T @ sd
     hess += LK_DAMPING * np.diag(np.diag(hess))
+    if x.size == 0:
+        hess += np.eye(hess.shape[0])   # empty fit (detect returns None): keep solve() defined
     vals = t[mask].astype(np.float64)
     tc = vals - vals.mean()
     g = expand @ np.linalg.solve(hess, sd.T)                             # (6, N)
@@ -680,7 +819,7 @@ def _lk_prepare(t: np.ndarray, kind: str) -> _LkTemplate:
 
 
 def detect_correlation_advanced(image, uv_guess_px, model, search_radius_px=DEFAULT_SEARCH_RADIUS_PX,
-                                prev_affine=None):
+                                prev_affine=None, blur_px=None):
     """Least-squares template matching with an affine warp and gain/bias.
 
     Fits ``I(c + A x) = gain * T(x) + bias`` over the template pixels ``x`` (offsets from
@@ -693,6 +832,12 @@ def detect_correlation_advanced(image, uv_guess_px, model, search_radius_px=DEFA
     centre), exact under rotation, scale, shear and foreshortening of the target as long
     as ``prev_affine`` is within about 20 degrees and 20 % of the truth.
 
+    Motion blur (``blur_px``, as :func:`detect_correlation`): the template is smeared along
+    ``prev_affine^-1 blur_px`` in template px *before* the coarse NCC search and the fit, so the
+    blurred template seen through the affine is the pattern smeared along ``blur_px`` in the
+    image; the quality is the correlation with that blurred template. The kernel is
+    point-symmetric, so the centre is the position at mid-exposure.
+
     Parameters, Returns
     -------------------
     As :func:`detect_correlation`; ``quality`` is the final normalised correlation of the
@@ -703,15 +848,20 @@ def detect_correlation_advanced(image, uv_guess_px, model, search_radius_px=DEFA
     img = _check_image(image)
     u, v = _check_uv(uv_guess_px)
     a0 = _check_affine(prev_affine)
-    tmpl = model_template(model)
+    tmpl = blurred_template(model, a0, blur_px)
     prep = _lk_prepare(tmpl, model.kind)
-    if prep.xs.size < 8:
+    if prep.xs.size < LK_MIN_PIXELS:
         return None
     cu, cv = u, v
     inside = _template_inside_px(model, a0)
     if search_radius_px >= COARSE_SEARCH_MIN_RADIUS_PX:
         warped = warp_template(tmpl, a0)
-        found = _ncc_search(img, u, v, warped, search_radius_px, inside_px=inside)
+        valid = blurred_valid_mask(tmpl)
+        if valid is None:
+            found = _ncc_search(img, u, v, warped, search_radius_px, inside_px=inside)
+        else:
+            vmask = (warp_template(valid.astype(np.float32), a0) > 0.5).astype(np.float32)
+            found = _ncc_search(img, u, v, warped, search_radius_px, mask=vmask, inside_px=inside)
         if found is None:
             # The whole square template fails where the target's surround is not the card's
             # white (a dark background close to the disc): correlate over the disc only.
@@ -788,7 +938,13 @@ _DISPATCH = {
 }
 
 
-def detect(image, uv_guess_px, model, algorithm, search_radius_px=DEFAULT_SEARCH_RADIUS_PX, prev_affine=None):
+#: The detectors that model motion blur (``blur_px``); the others are point-symmetric fits that a
+#: symmetric smear does not bias, and ignore it.
+BLUR_ALGORITHMS = ("correlation", "correlation_advanced")
+
+
+def detect(image, uv_guess_px, model, algorithm, search_radius_px=DEFAULT_SEARCH_RADIUS_PX, prev_affine=None,
+           blur_px=None):
     """Measure one target centre with the named algorithm (see :data:`ALGORITHMS`).
 
     Parameters
@@ -804,6 +960,9 @@ def detect(image, uv_guess_px, model, algorithm, search_radius_px=DEFAULT_SEARCH
         Largest distance of the centre from the guess, px.
     prev_affine : ndarray, shape (2, 2), optional
         Local affine from the previous detection of this target.
+    blur_px : (float, float), optional
+        Motion blur of the target during the exposure, image px (see
+        :func:`detect_correlation`); used by :data:`BLUR_ALGORITHMS`, ignored by the others.
 
     Returns
     -------
@@ -816,4 +975,7 @@ def detect(image, uv_guess_px, model, algorithm, search_radius_px=DEFAULT_SEARCH
         raise MdhInputError(f"target model must be a TargetModel, got {type(model).__name__}")
     if not (math.isfinite(search_radius_px) and search_radius_px > 0):
         raise MdhInputError(f"search radius must be positive, got {search_radius_px!r}")
+    if blur_px is not None and algorithm in BLUR_ALGORITHMS:
+        return fn(image, uv_guess_px, model, search_radius_px=search_radius_px, prev_affine=prev_affine,
+                  blur_px=blur_px)
     return fn(image, uv_guess_px, model, search_radius_px=search_radius_px, prev_affine=prev_affine)

@@ -21,7 +21,11 @@ frame's starting guess.
    and the search radius widens to ``lost_search_radius_px``. The target is re-acquired when a
    measurement within that radius of the prediction has the quality again and is not on top of
    another target measured in the same frame.
-3. **No false locks.** A measurement of a lost, just seeded or re-acquired target, or from a
+3. **Motion blur** (``shutter_fraction`` > 0). A target moving fast is smeared over the exposure;
+   it is matched against its template smeared by its own image displacement during the
+   exposure (:func:`motion_blur_px`: its velocity at the frame from its last measurements, or
+   from its prediction, times ``shutter_fraction``), and the quality rules judge that match.
+4. **No false locks.** A measurement of a lost, just seeded or re-acquired target, or from a
    retry or a widened search, is rejected when the neighbours disagree
    (:func:`mdh_core.track.predict.passes_neighbour_gate`).
 """
@@ -76,6 +80,48 @@ ACCEL_RADIUS_FACTOR = 1.0
 ACCEL_MAX_RADIUS_PX = 12.0
 
 
+def motion_blur_px(hist, frame, uv_pred_px, shutter_fraction):
+    """A target's displacement during the exposure of ``frame`` (its motion blur), px.
+
+    The velocity at ``frame`` is extrapolated from the target's own last measurements when they
+    are in consecutive frames ending at ``frame - 1`` (three: last velocity plus 1.5 times the
+    last acceleration; two: the last velocity), else it is the mean velocity from its last
+    measurement to its prediction ``uv_pred_px`` (from its neighbours when lost or just seeded).
+
+    Parameters
+    ----------
+    hist : list of (int, float, float)
+        The target's last measurements ``(frame, u_px, v_px)``, oldest first.
+    frame : int
+        The frame to be measured.
+    uv_pred_px : (float, float)
+        The target's predicted position in ``frame``, px.
+    shutter_fraction : float
+        Exposure time / frame interval.
+
+    Returns
+    -------
+    (float, float) or None
+        ``shutter_fraction`` times the velocity (px/frame); None without a shutter.
+    """
+    if not shutter_fraction > 0:
+        return None
+    f1, u1, v1 = hist[-1]
+    gap = frame - f1
+    if gap <= 0:
+        return None
+    if gap == 1 and len(hist) >= 2 and hist[-2][0] == f1 - 1:
+        _, u0, v0 = hist[-2]
+        vu, vv = u1 - u0, v1 - v0
+        if len(hist) >= 3 and hist[-3][0] == f1 - 2:
+            _, um, vm = hist[-3]
+            vu += 1.5 * (u1 - 2.0 * u0 + um)
+            vv += 1.5 * (v1 - 2.0 * v0 + vm)
+    else:
+        vu, vv = (uv_pred_px[0] - u1) / gap, (uv_pred_px[1] - v1) / gap
+    return shutter_fraction * vu, shutter_fraction * vv
+
+
 def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress=None, last_frame=None,
                  report=None):
     """Track already-seeded targets through a video (the measurement loop).
@@ -118,6 +164,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     acceleration = opts.prediction == "acceleration"
     coast = opts.coast_frames
     fast_ok = algorithm == "correlation_advanced"
+    shutter = opts.shutter_fraction
     # 0: neighbour prediction off; a re-seeded target is one target
     use_neighbours = predict.NEIGHBOUR_COUNT > 0 and len({s.target for s in seeded}) > 1
     # The wide search is for targets without rigid neighbours (none of the same owner): among
@@ -163,7 +210,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         if i is not None:
             note(k, i, kind, value, limit)
 
-    def give_up(k, i, img, measured, pu, pv, q_min, det):
+    def give_up(k, i, img, measured, pu, pv, q_min, det, blur=None):
         """Target k was not found around its prediction (pu, pv) in frame i: searched wider
         (coarse to fine); True when a row was written. Else the frame is noted as occluded (no
         contrast left at the prediction), of too low quality, or not found."""
@@ -175,7 +222,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         best_q = det.quality if det is not None else None
         sep = MIN_SEPARATION_RADII * models[k].radius_px
         wide_r = min(WIDE_SEARCH_RADIUS_PX + WIDE_GROWTH_PX_PER_FRAME * lost[k], WIDE_MAX_RADIUS_PX)
-        cands = wide_search(img, (pu, pv), models[k], algorithm, affines[k], measured, wide_r) \
+        cands = wide_search(img, (pu, pv), models[k], algorithm, affines[k], measured, wide_r, blur) \
             if not (use_neighbours and owner_count[owners[k]] > 1) else []
         for cand in cands:
             if not (0.0 <= cand.u <= w - 1 and 0.0 <= cand.v <= h - 1):
@@ -235,7 +282,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             pred = neighbour_prediction(neighbours_of(k), hists, i, hist[-1][1:])
             if pred is None and retrying:
                 pu, pv = predict_position(hist, i, coast, acceleration)
-                return give_up(k, i, img, measured, pu, pv, to.min_quality, None)
+                return give_up(k, i, img, measured, pu, pv, to.min_quality, None,
+                               motion_blur_px(hist, i, (pu, pv), shutter))
         if pred is None:
             pu, pv = predict_position(hist, i, coast, acceleration)
         else:
@@ -252,16 +300,17 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         if drop is not None and lost[k] <= coast and quals[k]:
             q_min = max(q_min, _median(quals[k]) - (drop * REACQUIRE_DROP_FRACTION if is_lost else drop))
         model = models[k]
+        blur = motion_blur_px(hist, i, (pu, pv), shutter) if shutter > 0 else None
         det = None
         fast = False
         wide = False                   # searched beyond a steady target's search radius
         if fast_ok and not is_lost and not retrying and last_err[k] < FAST_PATH_MAX_ERROR_PX:
-            det = detect(img, (pu, pv), model, algorithm, FAST_SEARCH_RADIUS_PX, guess_affine)
+            det = detect(img, (pu, pv), model, algorithm, FAST_SEARCH_RADIUS_PX, guess_affine, blur)
             fast = det is not None and det.quality >= q_min
             if not fast:
                 det = None
         if det is None:
-            det = detect(img, (pu, pv), model, algorithm, radius, guess_affine)
+            det = detect(img, (pu, pv), model, algorithm, radius, guess_affine, blur)
             steady = not is_lost and not retrying and len(hist) == 3 and hist[0][0] == i - 3 and hist[1][0] == i - 2
             if steady and not (det is not None and det.quality >= q_min):
                 # Accelerating target: the constant-velocity prediction is off by the
@@ -272,7 +321,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                 if acc >= ACCEL_FALLBACK_MIN_PX:
                     pu, pv = 3.0 * u1 - 3.0 * u0 + um, 3.0 * v1 - 3.0 * v0 + vm
                     radius = min(radius + ACCEL_RADIUS_FACTOR * acc, ACCEL_MAX_RADIUS_PX)
-                    det = detect(img, (pu, pv), model, algorithm, radius, guess_affine)
+                    det = detect(img, (pu, pv), model, algorithm, radius, guess_affine, blur)
                     wide = True
         ok = (det is not None and det.quality >= q_min
               and 0.0 <= det.u <= w - 1 and 0.0 <= det.v <= h - 1)
@@ -289,7 +338,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             if use_neighbours and not is_lost and not retrying and not no_velocity(hist):
                 retry_ok[0] = True   # retried after the other steadily tracked targets
                 return False
-            return give_up(k, i, img, measured, pu, pv, q_min, det)
+            return give_up(k, i, img, measured, pu, pv, q_min, det, blur)
         accept(k, i, det, pu, pv, measured)
         return True
 

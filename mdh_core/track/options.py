@@ -26,6 +26,13 @@ Options (case file ``[tracking]`` table, all optional)
 ``lost_search_radius_px`` Search radius around the prediction while lost, px (default 6).
 ``coast_frames``          Frames a lost target's prediction keeps moving (default 25).
 ``prediction``            ``"velocity"`` (default) or ``"acceleration"``.
+``shutter_fraction``      Exposure time as a fraction of the frame interval, in [0, 1] (default 0:
+                          no motion-blur model). With a shutter, correlation and
+                          correlation_advanced match every target against its template smeared
+                          by its own motion during the exposure (its image velocity from its
+                          track, or from its neighbours, times ``shutter_fraction``); the centre
+                          is the position at mid-exposure, the frame time for a shutter centred
+                          on the frame.
 ``workers``               Processes for large jobs (default ``min(2, cpu count)``; never more than
                           the usable cores, capped by ``MDH_MAX_WORKERS``).
 ``on_seed_failure``       ``"skip"`` (default: a seed that cannot be measured leaves that target
@@ -78,6 +85,8 @@ class TrackOptions:
     prediction : {"velocity", "acceleration"}
     workers : int
     on_seed_failure : {"skip", "error"}
+    shutter_fraction : float
+        Exposure / frame interval, 0 = no motion-blur model.
     """
 
     default: TargetOptions = TargetOptions()
@@ -86,6 +95,7 @@ class TrackOptions:
     prediction: str = "velocity"
     workers: int = 1
     on_seed_failure: str = "skip"
+    shutter_fraction: float = 0.0
 
     def for_target(self, target_id: str) -> TargetOptions:
         """The options of target ``target_id``: its overrides, else the defaults."""
@@ -93,7 +103,7 @@ class TrackOptions:
 
 
 _TARGET_KEYS = {f.name for f in fields(TargetOptions)}
-_JOB_KEYS = {"coast_frames", "prediction", "workers", "on_seed_failure"}
+_JOB_KEYS = {"coast_frames", "prediction", "workers", "on_seed_failure", "shutter_fraction"}
 #: Keys of ``[tracking.targets.<id>]`` and of ``[tracking]`` besides ``algorithm`` and ``seeds``
 #: (read by ``load_case``); ``docs/case-reference.md`` documents them, its test checks that.
 PER_TARGET_KEYS = frozenset(_TARGET_KEYS)
@@ -178,4 +188,9 @@ def resolve_options(raw=None, where="[tracking]") -> TrackOptions:
     if on_fail not in SEED_FAILURES:
         raise MdhInputError(f"{where}: on_seed_failure = {on_fail!r}; use one of {', '.join(SEED_FAILURES)}"
                             f"{did_you_mean(on_fail, SEED_FAILURES)}")
-    return TrackOptions(default, per_target, coast, prediction, workers, on_fail)
+    shutter = raw.get("shutter_fraction", 0.0)
+    if (not isinstance(shutter, (int, float)) or isinstance(shutter, bool) or not math.isfinite(shutter)
+            or not 0.0 <= shutter <= 1.0):
+        raise MdhInputError(f"{where}: shutter_fraction = {shutter!r}; a number in [0, 1] is needed "
+                            f"(exposure time / frame interval, 0 = no motion-blur model)")
+    return TrackOptions(default, per_target, coast, prediction, workers, on_fail, float(shutter))

@@ -16,7 +16,7 @@ import math
 import cv2
 import numpy as np
 
-from mdh_core.track.detectors import detect, model_template, warp_template
+from mdh_core.track.detectors import blurred_template, detect, model_template, warp_template
 
 #: Radius of the wide search around the prediction, px (a target at 20 px/frame whose
 #: constant-velocity prediction is off by its acceleration, or that was just seeded).
@@ -92,7 +92,8 @@ def _peaks(res, n, exclude_rc, exclude_radius):
     return out
 
 
-def wide_search(image, uv_pred_px, model, algorithm, affine, avoid_uv_px=(), radius_px=WIDE_SEARCH_RADIUS_PX):
+def wide_search(image, uv_pred_px, model, algorithm, affine, avoid_uv_px=(), radius_px=WIDE_SEARCH_RADIUS_PX,
+                blur_px=None):
     """Coarse-to-fine search for a target far from its prediction.
 
     Parameters
@@ -110,6 +111,10 @@ def wide_search(image, uv_pred_px, model, algorithm, affine, avoid_uv_px=(), rad
         radius of them is tried.
     radius_px : float
         Search radius around the prediction, px.
+    blur_px : (float, float), optional
+        The target's motion blur during the exposure, image px
+        (:func:`mdh_core.track.detectors.detect`): the coarse and the fine search use the
+        template smeared by it.
 
     Returns
     -------
@@ -118,8 +123,8 @@ def wide_search(image, uv_pred_px, model, algorithm, affine, avoid_uv_px=(), rad
         or the fine detector fails).
     """
     img = np.asarray(image, dtype=np.float32)
-    base = model_template(model)
     a0 = np.eye(2) if affine is None else np.asarray(affine, dtype=np.float64)
+    base = model_template(model) if blur_px is None else blurred_template(model, a0, blur_px)
     f = WIDE_SEARCH_DOWNSAMPLE if model.radius_px >= WIDE_SEARCH_MIN_RADIUS_PX else 1
     th = base.shape[0] // 2
     reach = int(math.ceil(radius_px)) + th
@@ -136,7 +141,7 @@ def wide_search(image, uv_pred_px, model, algorithm, affine, avoid_uv_px=(), rad
     for turn in (WIDE_TURNS_DEG if model.kind == "quadrant" else (0.0,)):
         c, s_ = math.cos(math.radians(turn)), math.sin(math.radians(turn))
         a = a0 @ np.array([[c, -s_], [s_, c]])
-        tmpl = warp_template(base, a)
+        tmpl = warp_template(base if blur_px is None else blurred_template(model, a, blur_px), a)
         if f > 1:
             tmpl = cv2.resize(tmpl, None, fx=1.0 / f, fy=1.0 / f, interpolation=cv2.INTER_AREA)
         if win.shape[0] <= tmpl.shape[0] or win.shape[1] <= tmpl.shape[1]:
@@ -159,5 +164,5 @@ def wide_search(image, uv_pred_px, model, algorithm, affine, avoid_uv_px=(), rad
     pu, pv = to_uv(peaks[0][0], peaks[0][1])
     if math.hypot(pu - uv_pred_px[0], pv - uv_pred_px[1]) > radius_px + f:
         return []
-    det = detect(image, (pu, pv), model, algorithm, WIDE_FINE_RADIUS_PX + f, best_affine)
+    det = detect(image, (pu, pv), model, algorithm, WIDE_FINE_RADIUS_PX + f, best_affine, blur_px)
     return [] if det is None else [det]
