@@ -112,6 +112,14 @@ MOTION_BLUR_CACHE_STEP_PX = 0.05
 #: card: a head card of the synthetic scenes has 1.35 radii). Outside, the image smears in the
 #: card's edge and its background, which the template does not hold.
 MOTION_BLUR_GROUND_RADII = 1.3
+#: correlation_advanced on a quadrant smeared by at least this many pattern radii (template px):
+#: of the local affine only the scale across the blur is fitted, the rest is kept at
+#: ``prev_affine``. The smear (and the trusted ground, which leaves out its ends) hides the
+#: parts that move the pattern along the blur or turn it: started at the truth on the onboard
+#: Blender render, their fitted values scattered by +-40 % at blurs of 1-1.3 radii, and carried
+#: from frame to frame they drifted until the blur, mapped through the affine into the template,
+#: was longer than the trusted ground, or locked 3 px off (an across-blur shear of 0.9).
+MOTION_BLUR_FREEZE_RADII = 0.5
 
 
 @dataclass(frozen=True)
@@ -353,7 +361,9 @@ def motion_blur_template(model: TargetModel, blur_tpl_px) -> np.ndarray:
     valid = (((xx - 0.5 * bu) ** 2 + (yy - 0.5 * bv) ** 2 <= ground)
              & ((xx + 0.5 * bu) ** 2 + (yy + 0.5 * bv) ** 2 <= ground))
     valid.setflags(write=False)
-    _BLURRED_VALID[id(out)] = valid
+    length = math.hypot(bu, bv)
+    along = (bu / length, bv / length) if length >= MOTION_BLUR_FREEZE_RADII * model.radius_px else None
+    _BLURRED_VALID[id(out)] = (valid, along)
     _BLURRED_TEMPLATES[key] = (out, model.template)
     while len(_BLURRED_TEMPLATES) > TEMPLATE_CACHE_SIZE:
         old = _BLURRED_TEMPLATES.popitem(last=False)[1][0]
@@ -364,7 +374,15 @@ def motion_blur_template(model: TargetModel, blur_tpl_px) -> np.ndarray:
 def blurred_valid_mask(template: np.ndarray) -> np.ndarray | None:
     """The trusted pixels (bool, read-only) of a template from :func:`motion_blur_template`
     (:data:`MOTION_BLUR_GROUND_RADII`); None for an unblurred template (all pixels)."""
-    return _BLURRED_VALID.get(id(template))
+    info = _BLURRED_VALID.get(id(template))
+    return None if info is None else info[0]
+
+
+def _blur_direction(template: np.ndarray):
+    """Unit blur direction (template px) of a template from :func:`motion_blur_template` smeared
+    by at least :data:`MOTION_BLUR_FREEZE_RADII`, else None."""
+    info = _BLURRED_VALID.get(id(template))
+    return None if info is None else info[1]
 
 
 def blurred_template(model: TargetModel, affine: np.ndarray, blur_px) -> np.ndarray:
@@ -801,6 +819,15 @@ def _lk_prepare(t: np.ndarray, kind: str) -> _LkTemplate:
     else:
         sd = np.stack([gx * x, gx * y, gy * x, gy * y, gx, gy], axis=1)     # (N, 6)
         expand = np.eye(6)
+        along = _blur_direction(t)
+        if along is not None:
+            # Smeared along n: of the 2x2 increments fit only D = beta m m^T, the scale across
+            # the blur (m = n turned by 90 deg), and the shift.
+            n0, n1 = along
+            m0, m1 = -n1, n0
+            expand = np.array([[m0 * m0, 0, 0], [m0 * m1, 0, 0], [m1 * m0, 0, 0], [m1 * m1, 0, 0],
+                               [0, 1, 0], [0, 0, 1]], float)
+            sd = sd @ expand
     hess = sd.T @ sd
     hess += LK_DAMPING * np.diag(np.diag(hess))
     if x.size == 0:

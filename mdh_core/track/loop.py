@@ -33,6 +33,8 @@ frame's starting guess.
 from __future__ import annotations
 
 import math
+import os
+_DBG = os.environ.get("MDH_BLUR_DEBUG")
 
 import numpy as np
 
@@ -78,6 +80,13 @@ ACCEL_FALLBACK_MIN_PX = 0.5
 ACCEL_RADIUS_FACTOR = 1.0
 #: ... to at most this radius, px.
 ACCEL_MAX_RADIUS_PX = 12.0
+#: Motion blur: ``quality_drop`` grows by this much per px of the target's blur length. A smeared
+#: pattern has less contrast left against the same noise (and a path-traced render samples the
+#: exposure with a few rays per pixel), so its quality falls with its speed even when it is
+#: matched by its blurred template: on the onboard Blender render (shutter 0.5, 8 samples),
+#: started at the truth, the median quality falls from 0.983 (blur < 1.5 px) to 0.955 (blur 4.5-6
+#: px), single frames to 0.94 (0.005-0.007 per px; scatter +-0.015).
+MOTION_BLUR_DROP_PER_PX = 0.01
 
 
 def motion_blur_px(hist, frame, uv_pred_px, shutter_fraction):
@@ -235,6 +244,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             if use_neighbours and not passes_neighbour_gate(neighbours_of(k), hists, i, hists[k][-1][1:],
                                                             (cand.u, cand.v)):
                 continue
+            if _DBG: print("ACC", names[k], i, "WIDESEARCH", cand)
             accept(k, i, cand, pu, pv, measured)
             return True
         if ratio < MIN_CONTRAST_RATIO:
@@ -297,10 +307,11 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         # only min_quality applies until the target is re-acquired.
         q_min = to.min_quality
         drop = DEFAULT_QUALITY_DROP.get(algorithm) if to.quality_drop is None else to.quality_drop
-        if drop is not None and lost[k] <= coast and quals[k]:
-            q_min = max(q_min, _median(quals[k]) - (drop * REACQUIRE_DROP_FRACTION if is_lost else drop))
-        model = models[k]
         blur = motion_blur_px(hist, i, (pu, pv), shutter) if shutter > 0 else None
+        if drop is not None and lost[k] <= coast and quals[k]:
+            extra = 0.0 if blur is None else MOTION_BLUR_DROP_PER_PX * math.hypot(blur[0], blur[1])
+            q_min = max(q_min, _median(quals[k]) - (drop * REACQUIRE_DROP_FRACTION if is_lost else drop) - extra)
+        model = models[k]
         det = None
         fast = False
         wide = False                   # searched beyond a steady target's search radius
@@ -339,6 +350,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                 retry_ok[0] = True   # retried after the other steadily tracked targets
                 return False
             return give_up(k, i, img, measured, pu, pv, q_min, det, blur)
+        if _DBG: print("ACC", names[k], i, "fast" if fast else "", "wide" if wide else "", "lost" if is_lost else "", "retry" if retrying else "", "nov" if no_velocity(hist) else "", "pred %.2f %.2f" % (pu, pv), "det %.2f %.2f q %.3f qmin %.3f" % (det.u, det.v, det.quality, q_min), blur, guess_affine.round(2).tolist() if guess_affine is not None else None, det.affine.round(2).tolist() if det.affine is not None else None)
         accept(k, i, det, pu, pv, measured)
         return True
 
