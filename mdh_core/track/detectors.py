@@ -108,10 +108,12 @@ MOTION_BLUR_SAMPLES_PER_PX = 4
 MOTION_BLUR_CACHE_STEP_PX = 0.05
 #: A blurred template is trusted only where the image saw the target's white ground all through
 #: the exposure: template pixels ``x`` with ``|x +- b / 2|`` within this many pattern radii of the
-#: centre (``b`` the blur in template px; the ground around a pattern is unknown beyond its
-#: card: a head card of the synthetic scenes has 1.35 radii). Outside, the image smears in the
-#: card's edge and its background, which the template does not hold.
-MOTION_BLUR_GROUND_RADII = 1.3
+#: centre (``b`` the blur in template px). Outside, the image smears in the card's edge and its
+#: background, which the template does not hold (the ground around a pattern is unknown beyond
+#: its card; a head card of the synthetic scenes has 1.35 radii). On the onboard Blender render
+#: 1.3 / 1.45 / 1.6 gave head coverage 90.6 / 92.5 / 90.0 %, RMS 0.115 / 0.113 / 0.212 px (1.6:
+#: false locks 3 px off); without the mask the smeared templates failed at 9-12 px/frame.
+MOTION_BLUR_GROUND_RADII = 1.45
 #: correlation_advanced on a quadrant smeared by at least this many pattern radii (template px):
 #: of the local affine only the scale across the blur is fitted, the rest is kept at
 #: ``prev_affine``. The smear (and the trusted ground, which leaves out its ends) hides the

@@ -33,8 +33,6 @@ frame's starting guess.
 from __future__ import annotations
 
 import math
-import os
-_DBG = os.environ.get("MDH_BLUR_DEBUG")
 
 import numpy as np
 
@@ -244,7 +242,6 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             if use_neighbours and not passes_neighbour_gate(neighbours_of(k), hists, i, hists[k][-1][1:],
                                                             (cand.u, cand.v)):
                 continue
-            if _DBG: print("ACC", names[k], i, "WIDESEARCH", cand)
             accept(k, i, cand, pu, pv, measured)
             return True
         if ratio < MIN_CONTRAST_RATIO:
@@ -350,7 +347,6 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                 retry_ok[0] = True   # retried after the other steadily tracked targets
                 return False
             return give_up(k, i, img, measured, pu, pv, q_min, det, blur)
-        if _DBG: print("ACC", names[k], i, "fast" if fast else "", "wide" if wide else "", "lost" if is_lost else "", "retry" if retrying else "", "nov" if no_velocity(hist) else "", "pred %.2f %.2f" % (pu, pv), "det %.2f %.2f q %.3f qmin %.3f" % (det.u, det.v, det.quality, q_min), blur, guess_affine.round(2).tolist() if guess_affine is not None else None, det.affine.round(2).tolist() if det.affine is not None else None)
         accept(k, i, det, pu, pv, measured)
         return True
 
