@@ -114,13 +114,13 @@ MOTION_BLUR_CACHE_STEP_PX = 0.05
 #: 1.3 / 1.45 / 1.6 gave head coverage 90.6 / 92.5 / 90.0 %, RMS 0.115 / 0.113 / 0.212 px (1.6:
 #: false locks 3 px off); without the mask the smeared templates failed at 9-12 px/frame.
 MOTION_BLUR_GROUND_RADII = 1.45
-#: correlation_advanced on a quadrant smeared by at least this many pattern radii (template px):
-#: of the local affine only the scale across the blur is fitted, the rest is kept at
-#: ``prev_affine``. The smear (and the trusted ground, which leaves out its ends) hides the
-#: parts that move the pattern along the blur or turn it: started at the truth on the onboard
-#: Blender render, their fitted values scattered by +-40 % at blurs of 1-1.3 radii, and carried
-#: from frame to frame they drifted until the blur, mapped through the affine into the template,
-#: was longer than the trusted ground, or locked 3 px off (an across-blur shear of 0.9).
+#: correlation_advanced on a target smeared by at least this many pattern radii (template px):
+#: only the centre (and gain, bias) is fitted, the local affine is kept at ``prev_affine``. The
+#: smear, and the trusted ground that leaves out its ends, hide the affine: on the onboard Blender
+#: render, started at the truth, the fitted stretch along the blur scattered by +-40 % at blurs of
+#: 1-1.3 radii; fitting the rest (scale across the blur, rotation) still turned a head target by
+#: 29 deg in one frame (36 usable pixels), and carried on, the wrong affine locked it 2-3 px off
+#: for 20 frames. The affine is fitted again once the target slows down.
 MOTION_BLUR_FREEZE_RADII = 0.5
 
 
@@ -364,8 +364,7 @@ def motion_blur_template(model: TargetModel, blur_tpl_px) -> np.ndarray:
              & ((xx + 0.5 * bu) ** 2 + (yy + 0.5 * bv) ** 2 <= ground))
     valid.setflags(write=False)
     length = math.hypot(bu, bv)
-    along = (bu / length, bv / length) if length >= MOTION_BLUR_FREEZE_RADII * model.radius_px else None
-    _BLURRED_VALID[id(out)] = (valid, along)
+    _BLURRED_VALID[id(out)] = (valid, length >= MOTION_BLUR_FREEZE_RADII * model.radius_px)
     _BLURRED_TEMPLATES[key] = (out, model.template)
     while len(_BLURRED_TEMPLATES) > TEMPLATE_CACHE_SIZE:
         old = _BLURRED_TEMPLATES.popitem(last=False)[1][0]
@@ -380,11 +379,11 @@ def blurred_valid_mask(template: np.ndarray) -> np.ndarray | None:
     return None if info is None else info[0]
 
 
-def _blur_direction(template: np.ndarray):
-    """Unit blur direction (template px) of a template from :func:`motion_blur_template` smeared
-    by at least :data:`MOTION_BLUR_FREEZE_RADII`, else None."""
+def _shift_only(template: np.ndarray) -> bool:
+    """Whether a template from :func:`motion_blur_template` is smeared by at least
+    :data:`MOTION_BLUR_FREEZE_RADII` (correlation_advanced then fits the centre only)."""
     info = _BLURRED_VALID.get(id(template))
-    return None if info is None else info[1]
+    return info is not None and info[1]
 
 
 def blurred_template(model: TargetModel, affine: np.ndarray, blur_px) -> np.ndarray:
@@ -813,7 +812,11 @@ def _lk_prepare(t: np.ndarray, kind: str) -> _LkTemplate:
         mask[:] = False                 # nothing to fit (a blur longer than the trusted ground)
     yy, xx = np.mgrid[-h:h + 1, -h:h + 1].astype(np.float64)
     x, y, gx, gy = xx[mask], yy[mask], tx[mask], ty[mask]
-    if kind == "dot":
+    if _shift_only(t):
+        # Smeared (MOTION_BLUR_FREEZE_RADII): fit the shift only, the 2x2 part stays at prev_affine.
+        sd = np.stack([gx, gy], axis=1)
+        expand = np.array([[0, 0], [0, 0], [0, 0], [0, 0], [1, 0], [0, 1]], float)
+    elif kind == "dot":
         # Parameters (d00, s, d11, du, dv) with d01 = d10 = s; expand to 6 rows afterwards.
         sd = np.stack([gx * x, gx * y + gy * x, gy * y, gx, gy], axis=1)
         expand = np.array([[1, 0, 0, 0, 0], [0, 1, 0, 0, 0], [0, 1, 0, 0, 0],
@@ -821,15 +824,6 @@ def _lk_prepare(t: np.ndarray, kind: str) -> _LkTemplate:
     else:
         sd = np.stack([gx * x, gx * y, gy * x, gy * y, gx, gy], axis=1)     # (N, 6)
         expand = np.eye(6)
-        along = _blur_direction(t)
-        if along is not None:
-            # Smeared along n: of the 2x2 increments fit only D = beta m m^T, the scale across
-            # the blur (m = n turned by 90 deg), and the shift.
-            n0, n1 = along
-            m0, m1 = -n1, n0
-            expand = np.array([[m0 * m0, 0, 0], [m0 * m1, 0, 0], [m1 * m0, 0, 0], [m1 * m1, 0, 0],
-                               [0, 1, 0], [0, 0, 1]], float)
-            sd = sd @ expand
     hess = sd.T @ sd
     hess += LK_DAMPING * np.diag(np.diag(hess))
     if x.size == 0:
