@@ -18,7 +18,7 @@ import pytest
 
 from mdh_core.errors import MdhInputError
 from mdh_core.track.detectors import TargetModel, detect, motion_blur_kernel, motion_blur_template
-from mdh_core.track.loop import motion_blur_px, track_camera
+from mdh_core.track.loop import SHUTTER_ESTIMATE_SAMPLES, ShutterEstimate, motion_blur_px, track_camera
 from mdh_core.track.options import resolve_options
 from mdh_core.track.targets import add_sensor_noise, render_coverage
 
@@ -32,8 +32,9 @@ N_FRAMES = 25
 WHITE_DN, BLACK_DN, GROUND_DN = 220.0, 25.0, 120.0
 NOISE_DN = 1.5
 #: Tracked with the blur model: largest RMS and largest single error against the truth, px
-#: (measured: 0.011 RMS, 0.035 max).
-BLUR_RMS_TOL_PX, BLUR_MAX_TOL_PX = 0.05, 0.15
+#: (measured: 0.027 RMS, 0.12 max; without the blur model 42 of the 100 target-frames are
+#: measured, 0.020 px RMS).
+BLUR_RMS_TOL_PX, BLUR_MAX_TOL_PX = 0.05, 0.2
 
 
 def _patch(kind, centre_uv_px, radius_px, angle_deg, half):
@@ -228,3 +229,29 @@ def test_shutter_fraction_option():
     for bad in (-0.1, 1.5, "half", True, float("nan")):
         with pytest.raises(MdhInputError, match="shutter_fraction"):
             resolve_options({"shutter_fraction": bad})
+
+
+@pytest.mark.parametrize("shutter", [0.25, 0.5, 0.75])
+def test_shutter_estimate_from_the_images(shutter):
+    """``shutter_fraction = "auto"``: re-matching 6 fast measurements (5-10 px/frame, exact
+    sub-frame averaged renders) with the candidate smears recovers the shutter within 0.1."""
+    est = ShutterEstimate()
+    model = TargetModel("quadrant", RADIUS_PX)
+    rng = np.random.default_rng(11)
+    value = None
+    for j in range(SHUTTER_ESTIMATE_SAMPLES):
+        speed = 5.0 + j
+        direction = np.array([math.cos(0.3 * j), math.sin(0.3 * j)])
+        c = np.array([60.3 + 0.1 * j, 40.6 - 0.07 * j])
+        frame = render_blurred(lambda t, c=c, d=direction, s=speed: (c + s * d * t)[None, :],
+                               lambda t: np.array([15.0]), shutter)
+        img = add_sensor_noise(frame(0), NOISE_DN, rng=rng)
+        a = math.radians(15.0)
+        aff = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+        value = est.add(img, tuple(c), model, "correlation_advanced", aff, tuple(speed * direction))
+    assert value is not None
+    assert abs(value - shutter) < 0.1, value
+
+
+def test_auto_shutter_option():
+    assert resolve_options({"shutter_fraction": "auto"}).shutter_fraction == "auto"

@@ -25,6 +25,10 @@ frame's starting guess.
    it is matched against its template smeared by its own image displacement during the
    exposure (:func:`motion_blur_px`: its velocity at the frame from its last measurements, or
    from its prediction, times ``shutter_fraction``), and the quality rules judge that match.
+   ``shutter_fraction = "auto"`` estimates it from the images (:class:`ShutterEstimate`): the
+   tracking starts without a blur model, and the first fast measurements are re-matched with
+   templates smeared by :data:`SHUTTER_CANDIDATES` of their velocity; the best mean quality
+   (refined by a parabola) is the shutter fraction from then on.
 4. **No false locks.** A measurement of a lost, just seeded or re-acquired target, or from a
    retry or a widened search, is rejected when the neighbours disagree
    (:func:`mdh_core.track.predict.passes_neighbour_gate`).
@@ -87,6 +91,54 @@ ACCEL_MAX_RADIUS_PX = 12.0
 MOTION_BLUR_DROP_PER_PX = 0.01
 
 
+#: ``shutter_fraction = "auto"``: the shutter fractions tried (exposure / frame interval), ...
+SHUTTER_CANDIDATES = (0.0, 0.25, 0.5, 0.75, 1.0)
+#: ... on measurements of targets moving at least this many of their radii per frame ...
+SHUTTER_ESTIMATE_MIN_SPEED_RADII = 0.6
+#: ... until this many measurements are collected (fewer at the end of the video: the estimate
+#: is not used). Below this speed the smear of a 0.25 step changes the quality by ~0.005.
+SHUTTER_ESTIMATE_SAMPLES = 6
+
+
+class ShutterEstimate:
+    """Running estimate of the shutter fraction from the qualities of re-matched fast targets.
+
+    Attributes
+    ----------
+    sums : list of float
+        Per :data:`SHUTTER_CANDIDATES` entry, the sum of the qualities (0 where not found).
+    n : int
+        Measurements used.
+    value : float or None
+        The estimate once ``n`` reaches :data:`SHUTTER_ESTIMATE_SAMPLES`.
+    """
+
+    def __init__(self):
+        self.sums = [0.0] * len(SHUTTER_CANDIDATES)
+        self.n = 0
+        self.value = None
+
+    def add(self, image, uv_px, model, algorithm, affine, velocity_px):
+        """Re-match one measurement at ``uv_px`` with every candidate smear of ``velocity_px``
+        (px/frame); returns the estimate once it is complete, else None."""
+        for j, f in enumerate(SHUTTER_CANDIDATES):
+            det = detect(image, uv_px, model, algorithm, FAST_SEARCH_RADIUS_PX, affine,
+                         (f * velocity_px[0], f * velocity_px[1]))
+            self.sums[j] += 0.0 if det is None else det.quality
+        self.n += 1
+        if self.n >= SHUTTER_ESTIMATE_SAMPLES:
+            q = self.sums
+            j = max(range(len(q)), key=q.__getitem__)
+            f = SHUTTER_CANDIDATES[j]
+            if 0 < j < len(q) - 1:
+                den = q[j - 1] - 2.0 * q[j] + q[j + 1]
+                if den < 0:
+                    step = SHUTTER_CANDIDATES[j + 1] - SHUTTER_CANDIDATES[j]
+                    f += step * 0.5 * (q[j - 1] - q[j + 1]) / den
+            self.value = min(1.0, max(0.0, f))
+        return self.value
+
+
 def motion_blur_px(hist, frame, uv_pred_px, shutter_fraction):
     """A target's displacement during the exposure of ``frame`` (its motion blur), px.
 
@@ -130,7 +182,7 @@ def motion_blur_px(hist, frame, uv_pred_px, shutter_fraction):
 
 
 def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress=None, last_frame=None,
-                 report=None):
+                 report=None, estimated=None):
     """Track already-seeded targets through a video (the measurement loop).
 
     Parameters
@@ -151,6 +203,9 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     report : list, optional
         Receives one dict ``{"camera", "target", "from_frame", "to_frame", "reason"}`` per range
         of frames in which a target has no row, with its reason (:func:`loss_reason`).
+    estimated : list, optional
+        With ``shutter_fraction = "auto"``: receives the estimated shutter fraction (nothing
+        when too few fast measurements were seen to estimate it).
 
     Returns
     -------
@@ -171,7 +226,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     acceleration = opts.prediction == "acceleration"
     coast = opts.coast_frames
     fast_ok = algorithm == "correlation_advanced"
-    shutter = opts.shutter_fraction
+    estimate = ShutterEstimate() if opts.shutter_fraction == "auto" else None
+    shutter = 0.0 if estimate is not None else opts.shutter_fraction
     # 0: neighbour prediction off; a re-seeded target is one target
     use_neighbours = predict.NEIGHBOUR_COUNT > 0 and len({s.target for s in seeded}) > 1
     # The wide search is for targets without rigid neighbours (none of the same owner): among
@@ -252,7 +308,18 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             fail(k, i, "not found", None, wide_r)
         return False
 
-    def accept(k, i, det, pu, pv, measured):
+    def accept(k, i, det, pu, pv, measured, img=None):
+        nonlocal shutter, estimate
+        if estimate is not None and img is not None:
+            (f0, u0, v0) = hists[k][-1]
+            vu, vv = det.u - u0, det.v - v0
+            if f0 == i - 1 and math.hypot(vu, vv) >= SHUTTER_ESTIMATE_MIN_SPEED_RADII * models[k].radius_px:
+                value = estimate.add(img, (det.u, det.v), models[k], algorithm,
+                                     det.affine if det.affine is not None else affines[k], (vu, vv))
+                if value is not None:
+                    shutter, estimate = value, None
+                    if estimated is not None:
+                        estimated.append(value)
         close_gap(k, i - 1)
         last_err[k] = math.hypot(det.u - pu, det.v - pv)
         lost[k] = 0
@@ -347,7 +414,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                 retry_ok[0] = True   # retried after the other steadily tracked targets
                 return False
             return give_up(k, i, img, measured, pu, pv, q_min, det, blur)
-        accept(k, i, det, pu, pv, measured)
+        accept(k, i, det, pu, pv, measured, img)
         return True
 
     frames = range(start, n_frames)

@@ -32,7 +32,7 @@ Options (case file ``[tracking]`` table, all optional)
                           by its own motion during the exposure (its image velocity from its
                           track, or from its neighbours, times ``shutter_fraction``); the centre
                           is the position at mid-exposure, the frame time for a shutter centred
-                          on the frame.
+                          on the frame. ``"auto"``: estimated from the first fast targets.
 ``workers``               Processes for large jobs (default ``min(2, cpu count)``; never more than
                           the usable cores, capped by ``MDH_MAX_WORKERS``).
 ``on_seed_failure``       ``"skip"`` (default: a seed that cannot be measured leaves that target
@@ -85,8 +85,9 @@ class TrackOptions:
     prediction : {"velocity", "acceleration"}
     workers : int
     on_seed_failure : {"skip", "error"}
-    shutter_fraction : float
-        Exposure / frame interval, 0 = no motion-blur model.
+    shutter_fraction : float or "auto"
+        Exposure / frame interval, 0 = no motion-blur model; ``"auto"``: estimated from the
+        images (:class:`mdh_core.track.loop.ShutterEstimate`).
     """
 
     default: TargetOptions = TargetOptions()
@@ -95,7 +96,7 @@ class TrackOptions:
     prediction: str = "velocity"
     workers: int = 1
     on_seed_failure: str = "skip"
-    shutter_fraction: float = 0.0
+    shutter_fraction: float | str = 0.0
 
     def for_target(self, target_id: str) -> TargetOptions:
         """The options of target ``target_id``: its overrides, else the defaults."""
@@ -189,8 +190,9 @@ def resolve_options(raw=None, where="[tracking]") -> TrackOptions:
         raise MdhInputError(f"{where}: on_seed_failure = {on_fail!r}; use one of {', '.join(SEED_FAILURES)}"
                             f"{did_you_mean(on_fail, SEED_FAILURES)}")
     shutter = raw.get("shutter_fraction", 0.0)
-    if (not isinstance(shutter, (int, float)) or isinstance(shutter, bool) or not math.isfinite(shutter)
-            or not 0.0 <= shutter <= 1.0):
+    if shutter != "auto" and (not isinstance(shutter, (int, float)) or isinstance(shutter, bool)
+                              or not math.isfinite(shutter) or not 0.0 <= shutter <= 1.0):
         raise MdhInputError(f"{where}: shutter_fraction = {shutter!r}; a number in [0, 1] is needed "
-                            f"(exposure time / frame interval, 0 = no motion-blur model)")
-    return TrackOptions(default, per_target, coast, prediction, workers, on_fail, float(shutter))
+                            f"(exposure time / frame interval, 0 = no motion-blur model) or \"auto\"")
+    return TrackOptions(default, per_target, coast, prediction, workers, on_fail,
+                        shutter if shutter == "auto" else float(shutter))
