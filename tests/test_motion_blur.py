@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from mdh_core.errors import MdhInputError
-from mdh_core.track.detectors import TargetModel, detect, motion_blur_kernel, motion_blur_template
+from mdh_core.track.detectors import TargetModel, detect, model_template, motion_blur_kernel, motion_blur_template
 from mdh_core.track.loop import SHUTTER_ESTIMATE_SAMPLES, ShutterEstimate, motion_blur_px, track_camera
 from mdh_core.track.options import resolve_options
 from mdh_core.track.targets import add_sensor_noise, render_coverage
@@ -208,7 +208,6 @@ def test_motion_blur_kernel_symmetric_and_normalised():
 
 def test_zero_blur_template_is_the_template():
     model = TargetModel("quadrant", RADIUS_PX)
-    from mdh_core.track.detectors import model_template
     np.testing.assert_allclose(motion_blur_template(model, (0.0, 0.0)), model_template(model), atol=1e-6)
     assert motion_blur_template(model, None) is model_template(model)
 

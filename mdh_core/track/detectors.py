@@ -29,6 +29,15 @@ Algorithms (names in :data:`ALGORITHMS`):
   Lucas-Kanade) of an affine warp (6 parameters) plus gain and bias, after a coarse NCC
   search. The warp's translation is the centre; its 2x2 part is returned as
   ``Detection.affine`` for the tracker's next prediction.
+
+Motion blur (``blur_px`` of :func:`detect`, correlation and correlation_advanced): a target
+moving during the exposure is smeared along its image displacement ``b`` (velocity times shutter
+fraction). The template is convolved with the point-symmetric segment kernel of ``b`` mapped
+into template px by the inverse local affine (:func:`motion_blur_template`), *before* the coarse
+NCC search and the least-squares fit; the centre found is the position at mid-exposure (a
+symmetric smear of a point-symmetric pattern keeps its centre). Only the template pixels that saw
+the target's white ground all through the exposure are used (:data:`MOTION_BLUR_GROUND_RADII`),
+and a strongly smeared target is fitted for its centre only (:data:`MOTION_BLUR_FREEZE_RADII`).
 """
 
 from __future__ import annotations
@@ -248,7 +257,8 @@ def make_template(image, uv_px, size_px) -> np.ndarray:
 _MODEL_TEMPLATES: "OrderedDict[tuple, np.ndarray]" = OrderedDict()
 
 
-def model_template(model: TargetModel, blur_sigma_px: float = TEMPLATE_BLUR_PX, size_px: int | None = None) -> np.ndarray:
+def model_template(model: TargetModel, blur_sigma_px: float = TEMPLATE_BLUR_PX,
+                   size_px: int | None = None) -> np.ndarray:
     """The model's template: ``model.template``, or a rendered one (cached).
 
     A rendered template is float32, black 0 / white 1 (reversed for ``polarity="bright"``),
