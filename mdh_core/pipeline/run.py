@@ -79,10 +79,10 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
     check_meshes(case)
     with output_folder(out_dir) as out:
         return _run(case, out, from_tracks, tracks if from_tracks else None, cfc, smooth, progress, pictures,
-                    log, isomme_test)
+                    log, isomme_test, camera_model)
 
 
-def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, isomme_test):
+def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, isomme_test, camera_model):
     """:func:`run_case` once its inputs are checked and ``out`` is locked."""
     from mdh_core.distance.stage import distance_case
     from mdh_core.io.corrections import format_corrections
