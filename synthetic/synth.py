@@ -67,6 +67,8 @@ def blender_case_toml(world, radius_px, with_video, ext, truth=None):
     tracking = {"target_kind": world.targets[head.name].kind,
                 "target_radius_px": float(np.round(np.median(radius_px), 2)) if len(radius_px) else 0.0,
                 "polarity": "dark"}
+    if sc.render.motion_blur_shutter > 0:     # the exposure as a fraction of the frame interval: a camera setting
+        tracking["shutter_fraction"] = float(sc.render.motion_blur_shutter)
     # per-target overrides the tracker understands: car targets' kind (when it differs from the
     # head's) and every target's apparent radius (median over its truth rows)
     car_kind = world.targets["car"].kind
