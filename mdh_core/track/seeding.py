@@ -23,19 +23,19 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
 from mdh_core.errors import MdhInputError
-from mdh_core.track.detectors import (ALGORITHMS, Detection, TargetModel, parabola_peak, warp_template, affine_disc_mask,
-                                      detect, make_template, template_size_px)
+from mdh_core.track.detectors import (ALGORITHMS, TEMPLATE_BLUR_PX, Detection, TargetModel, parabola_peak,
+                                      warp_template, affine_disc_mask, detect, make_template, template_size_px)
 from mdh_core.track.options import TargetOptions, resolve_options
 from mdh_core.track.shape import (ANGLE_FINE_SPAN_DEG, ANGLE_GRID_DEG, QUADRANT_RADII_PX,
                                   DOT_RADII_PX, RADIUS_COARSE_STEP, angles_near, measure_target_shape,
                                   search_template)
-from mdh_core.track.targets import KINDS, tilt_affine
+from mdh_core.track.targets import KINDS, render_target, tilt_affine
 
 #: Radii tried when estimating a quadrant target's apparent radius from its seed frame, px
 #: (geometric steps of ~9 %; correlation_advanced's affine fit absorbs the rest); dots: see
@@ -96,6 +96,34 @@ SEED_REFINE_COUNT = 3
 #: ... starting at the hypothesis' NCC peak with this search radius, px (below
 #: detectors.COARSE_SEARCH_MIN_RADIUS_PX: no coarse, unmasked search again).
 SEED_REFINE_RADIUS_PX = 0.99
+#: A measured radius is finally refined by the tracker's own affine fit (correlation_advanced,
+#: :func:`refine_radius`): the model radius is multiplied by the largest singular value of the
+#: fitted affine (the disc's apparent semi-major axis over the model radius), this many times
+#: at most ...
+SEED_RADIUS_REFINE_ITER = 4
+#: ... or until that factor lies within this of 1 (dimensionless).
+SEED_RADIUS_REFINE_TOL = 0.005
+#: Each start stays within this factor of its start radius (the detector rejects a fit whose
+#: affine changes by more than ``detectors.LK_MAX_AFFINE_CHANGE`` = 2 anyway).
+SEED_RADIUS_REFINE_MAX_FACTOR = 1.6
+#: The refinement starts at these factors on the measured apparent radius (the affine fit
+#: reaches ~20-50 % in scale: a square template reaching past a rotated card onto a dark
+#: background has measured 3 px for 5-8 px targets); the best correlation_advanced quality of
+#: the refined starts wins.
+SEED_RADIUS_REFINE_STARTS = (1.0, 1.5, 2.25, 3.4)
+#: ... the starts after the first only when the first fails or stays below this quality
+#: (dimensionless; speed: a refined car target reaches 0.99-0.998 from the first start).
+SEED_RADIUS_REFINE_RESTART_QUALITY = 0.98
+#: ... then at these in-plane angles added to a quadrant model's, degrees (a shape search that
+#: matched a card's corner has put a quadrant pattern 80-100 deg off: a dark pattern turned by
+#: 90 deg is the bright one, which the affine fit cannot turn back).
+SEED_RADIUS_REFINE_ANGLES_DEG = (0.0, 90.0)
+#: The affine fit that measures the radius (the tracker's detector with an affine warp).
+RADIUS_REFINE_ALGORITHM = "correlation_advanced"
+#: Supersampling of the templates of the refinement's iterations (the final detection uses the
+#: tracker's template): 2 renders ~16 times faster than the tracker's 8 and moves the refined
+#: radius by < 0.5 % on rendered targets.
+RADIUS_REFINE_SUPERSAMPLE = 2
 
 
 def estimate_target_shape(image, uv_px, kind="quadrant", polarity="dark", radius_px=None,
@@ -325,7 +353,88 @@ def _measure_seed(image, uv_px, fit, algorithm, topts):
             continue
         if best is None or d_h.quality > best[1].quality:
             best = (m_h, d_h)
+    if best is not None and topts.target_radius_px is None and topts.template == "rendered":
+        best = refine_radius(image, best[0], best[1], algorithm, (u, v), reach)
     return best if best is not None else (model, None)
+
+
+def refine_radius(image, model, det, algorithm, uv_click_px=None, reach_px=math.inf):
+    """The model's radius rescaled to the size the tracker's affine fit measures, and its detection.
+
+    The shape search's radius is biased where the target's surroundings are not the template's
+    white: its square template (``detectors.template_size_px``, 1.25 radii + 2 px) reaches past a
+    car target's light card (1.6 radii) onto the dark car the more the larger the radius, so the
+    NCC peaks 10-25 % below the true radius (Blender ``default``: 4.5 px for 5.5 px). The
+    inverse-compositional affine fit of ``correlation_advanced`` uses only the template's pixels
+    of strong gradient (the pattern's edges), not the card's edge: its affine scales the model
+    to the target. From each start (:data:`SEED_RADIUS_REFINE_STARTS` times the apparent radius,
+    the affine's shape kept; the later starts, and :data:`SEED_RADIUS_REFINE_ANGLES_DEG`, only
+    while no start reached :data:`SEED_RADIUS_REFINE_RESTART_QUALITY`) the radius is multiplied by the fitted affine's largest singular
+    value (the tilt hypotheses' convention: a tilt shrinks one axis, the other keeps the
+    radius), the affine divided by it, and the fit repeated (:data:`SEED_RADIUS_REFINE_ITER`,
+    :data:`SEED_RADIUS_REFINE_TOL`); the refined start of the best quality wins. The quality
+    alone is not maximised over the radius: on sharp renders it keeps rising with the radius (a
+    foreshortened head target: 0.975 at its 5.6 px, 0.989 at 7.4 px with the affine shrinking).
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w)
+    model : TargetModel
+        Rendered model with the measured radius, px.
+    det : Detection
+        Its detection (centre px, quality, affine or None: identity).
+    algorithm : str
+        The tracking algorithm: the final detection uses it.
+    uv_click_px : (float, float), optional
+        The click, px: a refined detection farther than ``reach_px`` from it is not used.
+    reach_px : float
+        See ``uv_click_px``, px.
+
+    Returns
+    -------
+    (TargetModel, Detection)
+        The refined model and its detection, or ``(model, det)`` unchanged when no fit succeeds.
+    """
+    a0 = np.eye(2) if det.affine is None else np.asarray(det.affine, dtype=float)
+    k0 = float(np.linalg.norm(a0, 2))
+    best = None
+    angles = SEED_RADIUS_REFINE_ANGLES_DEG if model.kind == "quadrant" else (0.0,)
+    for da, start in ((da, f) for da in angles for f in SEED_RADIUS_REFINE_STARTS):
+        if best is not None and best[0] >= SEED_RADIUS_REFINE_RESTART_QUALITY:
+            break
+        r_s = max(1.0, float(model.radius_px) * k0 * start)
+        m_s = replace(model, angle_deg=(model.angle_deg + da) % 180.0) if da else model
+        r, aff, uv, d = r_s, a0 / k0, (det.u, det.v), None
+        for _ in range(SEED_RADIUS_REFINE_ITER):
+            d = detect(image, uv, _cheap_model(m_s, r), RADIUS_REFINE_ALGORITHM, SEED_REFINE_RADIUS_PX, aff)
+            if d is None or d.affine is None:
+                d = None
+                break
+            r_new = min(max(r * float(np.linalg.norm(d.affine, 2)), r_s / SEED_RADIUS_REFINE_MAX_FACTOR, 1.0),
+                        r_s * SEED_RADIUS_REFINE_MAX_FACTOR)
+            k = r_new / r
+            r, aff, uv = r_new, d.affine / k, (d.u, d.v)
+            if abs(k - 1.0) <= SEED_RADIUS_REFINE_TOL:
+                break
+        if d is not None and (best is None or d.quality > best[0]):
+            best = (d.quality, replace(m_s, radius_px=r), aff, uv)
+    if best is None:
+        return model, det
+    _, m, aff, uv = best
+    d = detect(image, uv, m, algorithm, SEED_REFINE_RADIUS_PX, aff)
+    if d is None or (uv_click_px is not None and math.hypot(d.u - uv_click_px[0], d.v - uv_click_px[1]) > reach_px):
+        return model, det
+    return m, d
+
+
+def _cheap_model(model, radius_px):
+    """``model`` at ``radius_px`` with its template rendered at :data:`RADIUS_REFINE_SUPERSAMPLE`."""
+    s = template_size_px(radius_px)
+    black, white = (0.0, 1.0) if model.polarity == "dark" else (1.0, 0.0)
+    t = render_target(model.kind, (s, s), (s // 2, s // 2), radius_px, angle_deg=model.angle_deg,
+                      supersample=RADIUS_REFINE_SUPERSAMPLE, blur_sigma_px=TEMPLATE_BLUR_PX,
+                      black=black, white=white, dtype=np.float32)
+    return TargetModel(model.kind, radius_px, template=t, polarity=model.polarity, angle_deg=model.angle_deg)
 
 
 def seed_target(image, target_id, frame0, uv_seed_px, algorithm, topts: TargetOptions, where="", owner=None,

@@ -1,0 +1,108 @@
+"""The radius measured by seeding against rendered targets of known radius (no Blender).
+
+Independent reference: targets rendered by ``mdh_core.track.targets.render_target`` (area
+coverage, exact centre and radius) with a Gaussian blur, on a light square card (half side
+CARD_FACTOR radii, as the synthetic car cards) on a dark background, as car targets are seen;
+plain dots on a uniform background for the other kind. The radius of the seeded model must lie
+within RADIUS_TOL (relative) of the rendered one. The control shows the shape search alone
+(without :func:`mdh_core.track.seeding.refine_radius`) is biased low on the card: its square
+template reaches past the card onto the dark background.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+import mdh_core.track.seeding as seeding
+from mdh_core.track.options import TargetOptions
+from mdh_core.track.seeding import seed_target
+from mdh_core.track.targets import render_target
+
+#: Largest relative radius error of a seeded model (dimensionless).
+RADIUS_TOL = 0.05
+#: Card half side over the pattern radius (``synthetic.scene.CARD_FACTOR_CAR``).
+CARD_FACTOR = 1.6
+#: Gaussian PSF sigma of the renders, px.
+BLUR_PX = 0.7
+#: Levels: pattern black, card white, background (dark car), DN (float image).
+BLACK, WHITE, BACKGROUND = 10.0, 190.0, 5.0
+#: Read noise, DN.
+NOISE_DN = 1.5
+#: Card radii tested, px (the car targets of the lab's views).
+CARD_RADII_PX = (4.0, 5.0, 5.5, 6.5, 8.0, 10.0, 12.0)
+#: Supersampling of the card's coverage (per axis).
+CARD_SUPERSAMPLE = 8
+
+
+def _card_coverage(size, centre, half_side_px, angle_deg):
+    """Area coverage (0-1) of a square card centred at ``centre``, turned by ``angle_deg``, blurred."""
+    n = CARD_SUPERSAMPLE
+    off = (np.arange(n) + 0.5) / n - 0.5
+    y, x = np.mgrid[0:size, 0:size].astype(np.float64)
+    a = math.radians(angle_deg)
+    cov = np.zeros((size, size))
+    for dy in off:
+        for dx in off:
+            px, py = x + dx - centre[0], y + dy - centre[1]
+            s, t = px * math.cos(a) + py * math.sin(a), -px * math.sin(a) + py * math.cos(a)
+            cov += (np.abs(s) <= half_side_px) & (np.abs(t) <= half_side_px)
+    cov /= n * n
+    # Gaussian blur by separable convolution (4 sigmas)
+    k = np.arange(-math.ceil(4 * BLUR_PX), math.ceil(4 * BLUR_PX) + 1)
+    g = np.exp(-0.5 * (k / BLUR_PX) ** 2)
+    g /= g.sum()
+    cov = np.apply_along_axis(lambda r: np.convolve(r, g, mode="same"), 1, cov)
+    return np.apply_along_axis(lambda c: np.convolve(c, g, mode="same"), 0, cov)
+
+
+def _card_target(r, angle, rng):
+    size = int(2 * CARD_FACTOR * r + 40)
+    c = (size / 2 + rng.uniform(-0.5, 0.5), size / 2 + rng.uniform(-0.5, 0.5))
+    pattern = render_target("quadrant", (size, size), c, r, angle_deg=angle, blur_sigma_px=BLUR_PX,
+                            black=BLACK, white=WHITE, dtype=np.float64)
+    card = _card_coverage(size, c, CARD_FACTOR * r, angle)
+    img = BACKGROUND + card * (pattern - BACKGROUND)
+    return (img + rng.normal(0.0, NOISE_DN, img.shape)).astype(np.float32), c
+
+
+def _seeded_radii(rng_seed, algorithm="correlation_advanced", kind=None):
+    rng = np.random.default_rng(rng_seed)
+    out = []
+    for r in CARD_RADII_PX:
+        angle = rng.uniform(0.0, 90.0)
+        img, c = _card_target(r, angle, rng)
+        st = seed_target(img, "T", 0, (c[0] + 1.1, c[1] - 0.8), algorithm, TargetOptions(target_kind=kind))
+        assert st.model.kind == "quadrant", (r, st.model)
+        assert math.hypot(st.seed.u - c[0], st.seed.v - c[1]) < 0.1, (r, st.seed)
+        out.append((r, st.model.radius_px))
+    return out
+
+
+# kind measured too (as in a new case) with the default algorithm; quadrant_symmetry's quality
+# tells a card from a bright dot less well, so there the kind is given (as the Blender cases do)
+@pytest.mark.parametrize("algorithm,kind", [("correlation_advanced", None), ("quadrant_symmetry", "quadrant")])
+def test_quadrant_on_a_card_radius_measured(algorithm, kind):
+    for r, got in _seeded_radii(3, algorithm, kind):
+        assert abs(got / r - 1.0) < RADIUS_TOL, (r, got)
+
+
+def test_control_shape_search_alone_is_biased_low_on_a_card(monkeypatch):
+    # without the affine refinement the radius is the shape search's: too small on a card
+    monkeypatch.setattr(seeding, "refine_radius", lambda image, model, det, *a, **k: (model, det))
+    errs = [got / r - 1.0 for r, got in _seeded_radii(3)]
+    assert min(errs) < -RADIUS_TOL, errs
+
+
+@pytest.mark.parametrize("polarity", ["dark", "bright"])
+def test_dot_radius_measured(polarity):
+    rng = np.random.default_rng(11)
+    black, white = (30.0, 220.0) if polarity == "dark" else (220.0, 30.0)
+    for r in np.geomspace(3.0, 40.0, 6) * rng.uniform(0.97, 1.03, 6):
+        s = int(4 * r + 40)
+        c = (s / 2 + rng.uniform(-0.5, 0.5), s / 2 + rng.uniform(-0.5, 0.5))
+        img = render_target("dot", (s, s), c, float(r), blur_sigma_px=BLUR_PX, black=black, white=white,
+                            dtype=np.float32) + rng.normal(0.0, NOISE_DN, (s, s)).astype(np.float32)
+        st = seed_target(img, "D", 0, (c[0] + 1.1, c[1] - 0.8), "correlation_advanced", TargetOptions())
+        assert (st.model.kind, st.model.polarity) == ("dot", polarity), (r, st.model)
+        assert abs(st.model.radius_px / r - 1.0) < RADIUS_TOL, (r, st.model.radius_px)
