@@ -101,8 +101,10 @@ SEED_REFINE_RADIUS_PX = 0.99
 #: fitted affine (the disc's apparent semi-major axis over the model radius), this many times
 #: at most ...
 SEED_RADIUS_REFINE_ITER = 4
-#: ... or until that factor lies within this of 1 (dimensionless).
+#: ... or until that factor lies within this of 1 (dimensionless) ...
 SEED_RADIUS_REFINE_TOL = 0.005
+#: ... and the fit's affine, over that factor, within this of the identity (largest element).
+SEED_RADIUS_REFINE_SHAPE_TOL = 0.01
 #: Each start stays within this factor of its start radius (the detector rejects a fit whose
 #: affine changes by more than ``detectors.LK_MAX_AFFINE_CHANGE`` = 2 anyway).
 SEED_RADIUS_REFINE_MAX_FACTOR = 1.6
@@ -118,11 +120,18 @@ SEED_RADIUS_REFINE_RESTART_QUALITY = 0.98
 #: matched a card's corner has put a quadrant pattern 80-100 deg off: a dark pattern turned by
 #: 90 deg is the bright one, which the affine fit cannot turn back).
 SEED_RADIUS_REFINE_ANGLES_DEG = (0.0, 90.0)
+#: The best start is refined again with its templates blurred by each of these, px, and the best
+#: quality wins: an image blurred more than the template looks larger to the affine fit (a 3 px
+#: quadrant blurred by 0.8 px measured 9 % large with the template's 0.7 px only, 1 % with these).
+SEED_RADIUS_REFINE_BLURS_PX = (0.3, 0.5, 0.7, 0.9, 1.1, 1.4)
 #: The affine fit that measures the radius (the tracker's detector with an affine warp).
 RADIUS_REFINE_ALGORITHM = "correlation_advanced"
-#: Supersampling of the templates of the refinement's iterations (the final detection uses the
-#: tracker's template): 2 renders ~16 times faster than the tracker's 8 and moves the refined
-#: radius by < 0.5 % on rendered targets.
+#: The refinement's iterations render their templates through the shape of the affine fitted so
+#: far (blur in image px, as the camera blurs; the tracker's template warped by a foreshortening
+#: affine is blurred less across the tilt axis, which biased its fitted scale low by 2-5 % at
+#: 35-50 deg tilt) with this supersampling (the final detection uses the tracker's template):
+#: 2 renders ~16 times faster than the tracker's 8 and moves the refined radius by < 0.5 % on
+#: rendered targets.
 RADIUS_REFINE_SUPERSAMPLE = 2
 
 
@@ -404,35 +413,48 @@ def refine_radius(image, model, det, algorithm, uv_click_px=None, reach_px=math.
             break
         r_s = max(1.0, float(model.radius_px) * k0 * start)
         m_s = replace(model, angle_deg=(model.angle_deg + da) % 180.0) if da else model
-        r, aff, uv, d = r_s, a0 / k0, (det.u, det.v), None
-        for _ in range(SEED_RADIUS_REFINE_ITER):
-            d = detect(image, uv, _cheap_model(m_s, r), RADIUS_REFINE_ALGORITHM, SEED_REFINE_RADIUS_PX, aff)
-            if d is None or d.affine is None:
-                d = None
-                break
-            r_new = min(max(r * float(np.linalg.norm(d.affine, 2)), r_s / SEED_RADIUS_REFINE_MAX_FACTOR, 1.0),
-                        r_s * SEED_RADIUS_REFINE_MAX_FACTOR)
-            k = r_new / r
-            r, aff, uv = r_new, d.affine / k, (d.u, d.v)
-            if abs(k - 1.0) <= SEED_RADIUS_REFINE_TOL:
-                break
-        if d is not None and (best is None or d.quality > best[0]):
-            best = (d.quality, replace(m_s, radius_px=r), aff, uv)
+        got = _fit_scale(image, m_s, r_s, a0 / k0, (det.u, det.v), TEMPLATE_BLUR_PX)
+        if got is not None and (best is None or got[0] > best[0]):
+            best = got
     if best is None:
         return model, det
-    _, m, aff, uv = best
-    d = detect(image, uv, m, algorithm, SEED_REFINE_RADIUS_PX, aff)
+    for blur in SEED_RADIUS_REFINE_BLURS_PX:        # the camera's blur, which a fit of the scale confounds
+        if blur != TEMPLATE_BLUR_PX:
+            got = _fit_scale(image, best[1], best[1].radius_px, best[2], best[3], blur)
+            if got is not None and got[0] > best[0]:
+                best = got
+    _, m, shape, uv = best
+    d = detect(image, uv, m, algorithm, SEED_REFINE_RADIUS_PX, shape)
     if d is None or (uv_click_px is not None and math.hypot(d.u - uv_click_px[0], d.v - uv_click_px[1]) > reach_px):
         return model, det
     return m, d
 
 
-def _cheap_model(model, radius_px):
-    """``model`` at ``radius_px`` with its template rendered at :data:`RADIUS_REFINE_SUPERSAMPLE`."""
+def _fit_scale(image, model, r_s, shape, uv, blur_px):
+    """Fixed-point iteration of :func:`refine_radius` from radius ``r_s`` px and ``shape`` (2x2, largest
+    singular value 1) at ``uv`` px, templates blurred by ``blur_px``: (quality, model, shape, uv) or None."""
+    r, d = r_s, None
+    for _ in range(SEED_RADIUS_REFINE_ITER):
+        d = detect(image, uv, _seen_model(model, r, shape, blur_px), RADIUS_REFINE_ALGORITHM, SEED_REFINE_RADIUS_PX)
+        if d is None or d.affine is None:
+            return None
+        full = d.affine @ shape                   # image px per untilted template px
+        k = float(np.linalg.norm(full, 2))
+        r_new = min(max(r * k, r_s / SEED_RADIUS_REFINE_MAX_FACTOR, 1.0), r_s * SEED_RADIUS_REFINE_MAX_FACTOR)
+        step = float(np.abs(d.affine / k - np.eye(2)).max())
+        r, shape, uv = r_new, full / k, (d.u, d.v)
+        if abs(k - 1.0) <= SEED_RADIUS_REFINE_TOL and step <= SEED_RADIUS_REFINE_SHAPE_TOL:
+            break
+    return d.quality, replace(model, radius_px=r), shape, uv
+
+
+def _seen_model(model, radius_px, shape, blur_px):
+    """``model`` at ``radius_px`` with its template rendered as seen through ``shape`` (2x2, largest
+    singular value 1), blurred by ``blur_px`` in image px, at :data:`RADIUS_REFINE_SUPERSAMPLE`."""
     s = template_size_px(radius_px)
     black, white = (0.0, 1.0) if model.polarity == "dark" else (1.0, 0.0)
-    t = render_target(model.kind, (s, s), (s // 2, s // 2), radius_px, angle_deg=model.angle_deg,
-                      supersample=RADIUS_REFINE_SUPERSAMPLE, blur_sigma_px=TEMPLATE_BLUR_PX,
+    t = render_target(model.kind, (s, s), (s // 2, s // 2), radius_px, angle_deg=model.angle_deg, affine=shape,
+                      supersample=RADIUS_REFINE_SUPERSAMPLE, blur_sigma_px=blur_px,
                       black=black, white=white, dtype=np.float32)
     return TargetModel(model.kind, radius_px, template=t, polarity=model.polarity, angle_deg=model.angle_deg)
 
