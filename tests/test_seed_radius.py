@@ -25,6 +25,8 @@ RADIUS_TOL = 0.05
 CARD_FACTOR = 1.6
 #: Gaussian PSF sigma of the renders, px.
 BLUR_PX = 0.7
+#: Gaussian PSF sigma of the dot renders, px (not the template's 0.7 px: the camera's blur is unknown).
+DOT_BLUR_PX = 0.9
 #: Levels: pattern black, card white, background (dark car), DN (float image).
 BLACK, WHITE, BACKGROUND = 10.0, 190.0, 5.0
 #: Read noise, DN.
@@ -101,7 +103,7 @@ def test_dot_radius_measured(polarity):
     for r in np.geomspace(3.0, 40.0, 6) * rng.uniform(0.97, 1.03, 6):
         s = int(4 * r + 40)
         c = (s / 2 + rng.uniform(-0.5, 0.5), s / 2 + rng.uniform(-0.5, 0.5))
-        img = render_target("dot", (s, s), c, float(r), blur_sigma_px=BLUR_PX, black=black, white=white,
+        img = render_target("dot", (s, s), c, float(r), blur_sigma_px=DOT_BLUR_PX, black=black, white=white,
                             dtype=np.float32) + rng.normal(0.0, NOISE_DN, (s, s)).astype(np.float32)
         st = seed_target(img, "D", 0, (c[0] + 1.1, c[1] - 0.8), "correlation_advanced", TargetOptions())
         assert (st.model.kind, st.model.polarity) == ("dot", polarity), (r, st.model)

@@ -10,7 +10,9 @@ measured and the better detector quality wins (:data:`QUADRANT_PREFERENCE`,
 :data:`KIND_ACCEPT_QUALITY`). The shape is also searched over foreshortening hypotheses
 (:func:`seed_shape_hypotheses`: tilts about several axes, scored by NCC over the target's disc
 only) and the best of them refined by the detector, unless the untilted model already fits
-(:data:`SEED_ACCEPT_QUALITY`). A seed where no target reaches ``min_quality`` (or outside the
+(:data:`SEED_ACCEPT_QUALITY`). A measured radius is finally refined by the tracker's own
+affine fit (:func:`refine_radius`: the shape search's square template reaches past a car
+target's card onto the dark car and measured it 10-25 % small). A seed where no target reaches ``min_quality`` (or outside the
 image or video) is skipped with a warning naming camera, target, frame, what was tried and the
 best fits near the click (``on_seed_failure = "skip"``, default) or is an error (``"error"``).
 
