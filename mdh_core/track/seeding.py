@@ -116,14 +116,16 @@ SEED_RADIUS_REFINE_MAX_FACTOR = 1.6
 #: the refined starts wins.
 SEED_RADIUS_REFINE_STARTS = (1.0, 1.5, 2.25, 3.4)
 #: ... the starts after the first only when the first fails or stays below this quality
-#: (dimensionless; speed: a refined car target reaches 0.99-0.998 from the first start).
-SEED_RADIUS_REFINE_RESTART_QUALITY = 0.98
+#: (dimensionless; speed: refined Blender car targets reach 0.99-0.998 from the first start,
+#: head targets 0.91-0.98).
+SEED_RADIUS_REFINE_RESTART_QUALITY = 0.9
 #: ... then at these in-plane angles added to a quadrant model's, degrees (a shape search that
 #: matched a card's corner has put a quadrant pattern 80-100 deg off: a dark pattern turned by
 #: 90 deg is the bright one, which the affine fit cannot turn back).
 SEED_RADIUS_REFINE_ANGLES_DEG = (0.0, 90.0)
-#: The best start is refined again with its templates blurred by each of these, px, and the best
-#: quality wins: an image blurred more than the template looks larger to the affine fit (a 3 px
+#: The best start is refined again with its templates blurred by these, px (sorted, holding
+#: ``detectors.TEMPLATE_BLUR_PX``), from the template's blur towards the neighbour of the better
+#: quality while the quality rises: an image blurred more than the template looks larger to the affine fit (a 3 px
 #: quadrant blurred by 0.8 px measured 9 % large with the template's 0.7 px only, 1 % with these).
 SEED_RADIUS_REFINE_BLURS_PX = (0.3, 0.5, 0.7, 0.9, 1.1, 1.4)
 #: The affine fit that measures the radius (the tracker's detector with an affine warp).
@@ -380,11 +382,15 @@ def refine_radius(image, model, det, algorithm, uv_click_px=None, reach_px=math.
     of strong gradient (the pattern's edges), not the card's edge: its affine scales the model
     to the target. From each start (:data:`SEED_RADIUS_REFINE_STARTS` times the apparent radius,
     the affine's shape kept; the later starts, and :data:`SEED_RADIUS_REFINE_ANGLES_DEG`, only
-    while no start reached :data:`SEED_RADIUS_REFINE_RESTART_QUALITY`) the radius is multiplied by the fitted affine's largest singular
-    value (the tilt hypotheses' convention: a tilt shrinks one axis, the other keeps the
-    radius), the affine divided by it, and the fit repeated (:data:`SEED_RADIUS_REFINE_ITER`,
-    :data:`SEED_RADIUS_REFINE_TOL`); the refined start of the best quality wins. The quality
-    alone is not maximised over the radius: on sharp renders it keeps rising with the radius (a
+    while no start reached :data:`SEED_RADIUS_REFINE_RESTART_QUALITY`) the target is fitted with
+    a template rendered through the shape fitted so far (:func:`_seen_model`), the radius
+    multiplied by the fitted affine's largest singular value (the tilt hypotheses' convention: a
+    tilt shrinks one axis, the other keeps the radius), the shape updated, and the fit repeated
+    (:data:`SEED_RADIUS_REFINE_ITER`, :data:`SEED_RADIUS_REFINE_TOL`,
+    :data:`SEED_RADIUS_REFINE_SHAPE_TOL`); the refined start of the best quality wins and is fitted
+    again with the template's blur stepped through :data:`SEED_RADIUS_REFINE_BLURS_PX` while the
+    quality rises (the camera's blur and the scale are confounded on small targets). The quality
+    is not maximised over the radius itself: on sharp renders it keeps rising with the radius (a
     foreshortened head target: 0.975 at its 5.6 px, 0.989 at 7.4 px with the affine shrinking).
 
     Parameters
@@ -395,7 +401,8 @@ def refine_radius(image, model, det, algorithm, uv_click_px=None, reach_px=math.
     det : Detection
         Its detection (centre px, quality, affine or None: identity).
     algorithm : str
-        The tracking algorithm: the final detection uses it.
+        The tracking algorithm: the refined model is measured with it (correlation_advanced: the
+        last fit is the measurement).
     uv_click_px : (float, float), optional
         The click, px: a refined detection farther than ``reach_px`` from it is not used.
     reach_px : float
@@ -420,13 +427,24 @@ def refine_radius(image, model, det, algorithm, uv_click_px=None, reach_px=math.
             best = got
     if best is None:
         return model, det
-    for blur in SEED_RADIUS_REFINE_BLURS_PX:        # the camera's blur, which a fit of the scale confounds
-        if blur != TEMPLATE_BLUR_PX:
-            got = _fit_scale(image, best[1], best[1].radius_px, best[2], best[3], blur)
-            if got is not None and got[0] > best[0]:
-                best = got
-    _, m, shape, uv = best
-    d = detect(image, uv, m, algorithm, SEED_REFINE_RADIUS_PX, shape)
+    # The camera's blur, which a fit of the scale confounds: from the template's blur towards the
+    # neighbour of the better quality, while the quality rises.
+    blurs = SEED_RADIUS_REFINE_BLURS_PX
+    i0 = blurs.index(TEMPLATE_BLUR_PX)
+    for direction in (-1, 1):
+        i, moved = i0 + direction, False
+        while 0 <= i < len(blurs):
+            got = _fit_scale(image, best[1], best[1].radius_px, best[2], best[3], blurs[i])
+            if got is None or got[0] <= best[0]:
+                break
+            best, moved, i = got, True, i + direction
+        if moved:
+            break
+    q, m, shape, uv = best
+    # correlation_advanced: the last fit is the measurement (its template is the tracker's seen through
+    # the fitted shape, blurred as the image; rendering the tracker's own costs 5-15 ms a target)
+    d = Detection(uv[0], uv[1], q, shape) if algorithm == RADIUS_REFINE_ALGORITHM else \
+        detect(image, uv, m, algorithm, SEED_REFINE_RADIUS_PX, shape)
     if d is None or (uv_click_px is not None and math.hypot(d.u - uv_click_px[0], d.v - uv_click_px[1]) > reach_px):
         return model, det
     return m, d
