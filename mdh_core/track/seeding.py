@@ -12,8 +12,8 @@ measured and the better detector quality wins (:data:`QUADRANT_PREFERENCE`,
 only) and the best of them refined by the detector, unless the untilted model already fits
 (:data:`SEED_ACCEPT_QUALITY`). A measured radius is finally refined by the tracker's own
 affine fit (:func:`refine_radius`: the shape search's square template reaches past a car
-target's card onto the dark car and measured it 10-25 % small). A seed where no target reaches ``min_quality`` (or outside the
-image or video) is skipped with a warning naming camera, target, frame, what was tried and the
+target's card onto the dark car and measured it 10-25 % small). A seed where no target
+reaches ``min_quality`` (or outside the image or video) is skipped with a warning naming camera, target, frame, what was tried and the
 best fits near the click (``on_seed_failure = "skip"``, default) or is an error (``"error"``).
 
 The target model (:class:`mdh_core.track.detectors.TargetModel`) is fixed from then on: a
@@ -125,15 +125,17 @@ SEED_RADIUS_REFINE_RESTART_QUALITY = 0.9
 SEED_RADIUS_REFINE_ANGLES_DEG = (0.0, 90.0)
 #: The best start is refined again with its templates blurred by these, px (sorted, holding
 #: ``detectors.TEMPLATE_BLUR_PX``), from the template's blur towards the neighbour of the better
-#: quality while the quality rises: an image blurred more than the template looks larger to the affine fit (a 3 px
-#: quadrant blurred by 0.8 px measured 9 % large with the template's 0.7 px only, 1 % with these).
+#: quality while the quality rises: an image blurred more than the template looks larger to the
+#: affine fit (a 3 px quadrant blurred by 0.8 px measured 9 % large with the template's 0.7 px
+#: only, 1 % with these).
 SEED_RADIUS_REFINE_BLURS_PX = (0.3, 0.5, 0.7, 0.9, 1.1, 1.4)
 #: The affine fit that measures the radius (the tracker's detector with an affine warp).
 RADIUS_REFINE_ALGORITHM = "correlation_advanced"
 #: The refinement's iterations render their templates through the shape of the affine fitted so
 #: far (blur in image px, as the camera blurs; the tracker's template warped by a foreshortening
 #: affine is blurred less across the tilt axis, which biased its fitted scale low by 2-5 % at
-#: 35-50 deg tilt) with this supersampling (the final detection uses the tracker's template):
+#: 35-50 deg tilt) with this supersampling (with another tracking algorithm than
+#: correlation_advanced the refined model is measured with the tracker's template):
 #: 2 renders ~16 times faster than the tracker's 8 and moves the refined radius by < 0.5 % on
 #: rendered targets.
 RADIUS_REFINE_SUPERSAMPLE = 2
