@@ -13,8 +13,9 @@ only) and the best of them refined by the detector, unless the untilted model al
 (:data:`SEED_ACCEPT_QUALITY`). A measured radius is finally refined by the tracker's own
 affine fit (:func:`refine_radius`: the shape search's square template reaches past a car
 target's card onto the dark car and measured it 10-25 % small). A seed where no target
-reaches ``min_quality`` (or outside the image or video) is skipped with a warning naming camera, target, frame, what was tried and the
-best fits near the click (``on_seed_failure = "skip"``, default) or is an error (``"error"``).
+reaches ``min_quality`` (or outside the image or video) is skipped with a warning naming
+camera, target, frame, what was tried and the best fits near the click
+(``on_seed_failure = "skip"``, default) or is an error (``"error"``).
 
 The target model (:class:`mdh_core.track.detectors.TargetModel`) is fixed from then on: a
 rendered pattern of the estimated kind/radius/angle (``template = "rendered"``, default) or a
