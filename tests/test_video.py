@@ -65,7 +65,7 @@ def _pack_bits_msb(samples, bits):
     [("ball_12bit", (15, 384, 384), 84, 4095, 30000.0), ("beam", (4, 80, 1024), None, 4095, 50000.0)],
 )
 def test_mraw_real_matches_pymraw(name, shape, vmin, vmax, fps):
-    import pyMRAW
+    pyMRAW = pytest.importorskip("pyMRAW")  # no longer a dependency; stored checksums in test_raw_readers
 
     mraw = _raw(f"{name}.mraw")
     ref, _ = pyMRAW.load_video(str(mraw.with_suffix(".cihx")))
@@ -188,7 +188,7 @@ def test_cine_real_header_and_pixels_independent():
         got = r.read(0)
     # Independent pixel read: annotation block, then P10 data unpacked bit by bit, then the
     # SDK linearisation table.
-    from pycine.linLUT import linLUT
+    linLUT = pytest.importorskip("pycine.linLUT").linLUT  # stored checksums in test_raw_readers
 
     off = offsets[0]
     ann = struct.unpack_from("<I", blob, off)[0]
@@ -201,7 +201,7 @@ def test_cine_real_header_and_pixels_independent():
 
 
 def test_cine_real_matches_pycine_reader():
-    from pycine.raw import read_frames
+    read_frames = pytest.importorskip("pycine.raw").read_frames
 
     path = _raw("chart1.cine")
     frames, _, bpp = read_frames(str(path))
@@ -262,9 +262,8 @@ def _synthetic_cine(path, template, frames, encoding, annotation=8):
             data = _pack_bits_msb(f.reshape(-1), 12)
         blobs.append(data)
     struct.pack_into("<iiHHII", head, cfh["off_bih"] + 4, w, h, 1, bit_count, comp, len(blobs[0]))
-    from pycine.cine import SETUP  # only for the offset of CFA inside the long setup block
-
-    struct.pack_into("<I", head, cfh["off_setup"] + SETUP.CFA.offset, 0)
+    # Setup.CFA is at byte 808 of the packed SETUP (Phantom SDK layout)
+    struct.pack_into("<I", head, cfh["off_setup"] + 808, 0)
     table_at = len(head)
     pos = table_at + 8 * n
     offsets, body = [], bytearray()

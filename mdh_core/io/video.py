@@ -12,18 +12,19 @@ Libraries used and why
 ----------------------
 * Image folders: OpenCV ``cv2.imread(IMREAD_UNCHANGED)`` decodes PNG/TIFF/JPEG in 8 and
   16 bit; Pillow reads only the headers (size, mode) for a cheap up-front consistency check.
-* Photron MRAW: ``pyMRAW.get_cih`` parses the .cih/.cihx header. The pixel data are a flat
-  file, so frames are read from an ``np.memmap`` (O(1) random access); 12-bit packed frames
-  are unpacked one at a time with numpy (``pyMRAW.load_video`` would unpack the whole file).
-* Phantom CINE: ``pycine`` (installed with ``--no-deps``; its ``file``/``linLUT`` modules
-  import only ctypes/struct/numpy, not cv2) parses the headers with ctypes structures that
-  mirror the Phantom SDK's CINEFILEHEADER/BITMAPINFOHEADER/SETUP and ships the SDK's
-  10-bit-to-12-bit linearisation table. We do not use its frame reader: it re-parses the
-  header for every frame, mis-skips annotations longer than 8 bytes, reads only 16-bit or
-  packed-10-bit data and rescales values to black/white levels. pims' Cine reader refuses raw
-  CFA ("un-interpolated") files such as the lab's colour cameras write, and Vision Research's
-  own ``cinereader`` is GPL-3 and needs pandas. The pixel decoding here follows the public
-  CINE file-format description: uncompressed 8/16-bit bottom-up rows, packed 10-bit (P10,
+* Photron MRAW: :mod:`mdh_core.io.cih_header` (mdh's own reader, standard library only)
+  parses the .cih/.cihx header. The pixel data are a flat file, so frames are read from an
+  ``np.memmap`` (O(1) random access); 12-bit packed frames are unpacked one at a time with
+  vectorised numpy shifts and masks.
+* Phantom CINE: :mod:`mdh_core.io.cine_header` (mdh's own ``struct`` reader of the
+  CINEFILEHEADER, BITMAPINFOHEADER, the SETUP fields used and the image offset table; it also
+  holds the Phantom SDK's 10-bit-to-12-bit linearisation table). pycine (LGPL-3, metadata pulling
+  in the non-headless OpenCV) was used before; its frame reader re-parses the header for every
+  frame, mis-skips annotations longer than 8 bytes, reads only 16-bit or packed-10-bit data and
+  rescales values to black/white levels. pims' Cine reader refuses raw CFA
+  ("un-interpolated") files such as the lab's colour cameras write, and Vision Research's own
+  ``cinereader`` is GPL-3 and needs pandas. The pixel decoding here follows the public CINE
+  file-format description: uncompressed 8/16-bit bottom-up rows, packed 10-bit (P10,
   non-linear, linearised to 12 bit) and packed 12-bit (P12L) top-down rows.
 * AVI/MP4/MOV/MKV: ``cv2.VideoCapture``, seeking with ``CAP_PROP_POS_FRAMES``.
 """
@@ -43,6 +44,8 @@ import cv2
 import numpy as np
 
 from mdh_core.errors import MdhInputError
+from mdh_core.io.cih_header import CihHeader, read_cih_header
+from mdh_core.io.cine_header import P10_TO_LINEAR_12BIT, CineHeader, read_cine_header
 
 #: File name extensions read as frames of an image folder (lower case).
 IMAGE_EXTENSIONS = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp")
@@ -453,39 +456,30 @@ class MrawReader(_ReaderBase):
 
     Attributes
     ----------
-    header : dict
-        The header as parsed by ``pyMRAW.get_cih``.
+    header : CihHeader
+        The parsed .cih/.cihx header (:mod:`mdh_core.io.cih_header`).
     """
 
     def __init__(self, path):
-        import pyMRAW  # noqa: PLC0415 (numba start-up cost only when MRAW is used)
-
         self.path, self.cih_path = _mraw_pair(Path(path))
-        try:
-            cih = pyMRAW.get_cih(str(self.cih_path))
-        except Exception as exc:  # pyMRAW raises bare Exception/KeyError/ExpatError
-            raise MdhInputError(f"{self.cih_path}: cannot parse the MRAW header ({exc})") from None
-        self.header = cih
-        try:
-            w, h = int(cih["Image Width"]), int(cih["Image Height"])
-            self.n_frames = int(cih["Total Frame"])
-            self._bits = int(cih["Color Bit"])
-            effective = int(cih.get("EffectiveBit Depth", self._bits))
-            side = str(cih.get("EffectiveBit Side", "Lower")).lower()
-            fmt = str(cih.get("File Format", "mraw")).lower()
-            fps = float(cih["Record Rate(fps)"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise MdhInputError(f"{self.cih_path}: MRAW header lacks or garbles {exc}") from None
+        cih = read_cih_header(self.cih_path)
+        self.header: CihHeader = cih
+        w, h = cih.width, cih.height
+        self.n_frames = cih.n_frames
+        self._bits = cih.color_bit
+        effective = cih.effective_bit_depth
+        side = cih.effective_bit_side.lower()
+        fmt = cih.file_format.lower()
         if fmt != "mraw":
             raise MdhInputError(f"{self.cih_path}: file format {fmt!r} is not MRAW")
-        color = _cih_color_type(self.cih_path)
+        color = (cih.colour_type or "").lower()
         if color not in ("", "mono", "raw"):
             raise MdhInputError(
                 f"{self.cih_path}: colour type {color!r} MRAW is not supported (Mono or Raw only)"
             )
         # "Raw" is unprocessed sensor data: mono on a mono camera ("...-M..." model), a Bayer
         # mosaic on a colour one ("...-C..."), whose pattern the header does not give.
-        camera = str(cih.get("Camera Type", ""))
+        camera = cih.camera_type or ""
         self._raw_colour = color == "raw" and re.search(r"-C(\b|-)", camera) is not None
         if self._bits not in (8, 12, 16):
             raise MdhInputError(f"{self.cih_path}: {self._bits}-bit MRAW is not supported (8, 12, 16)")
@@ -495,7 +489,7 @@ class MrawReader(_ReaderBase):
         self.dtype = np.dtype(np.uint8 if self._bits == 8 else np.uint16)
         # 'Higher' puts the significant bits at the top of the 16-bit word: values span 16 bit.
         self.bit_depth = 16 if (self._bits == 16 and side == "higher") else min(effective, self._bits)
-        self.fps = fps if fps > 0 else None
+        self.fps = cih.fps if cih.fps > 0 else None
         self._frame_bytes = w * h * self._bits // 8
         self._data = _memmap_bytes(self.path)
 
@@ -533,15 +527,6 @@ class MrawReader(_ReaderBase):
         self._data = None
 
 
-def _cih_color_type(cih_path: Path) -> str:
-    """Colour type from a .cih ('Color Type : Mono') or .cihx (<colorInfo><type>), lower case."""
-    text = cih_path.read_text(encoding="utf-8", errors="ignore")
-    m = re.search(r"<colorInfo>.*?<type>\s*([^<\s]+)\s*</type>", text, re.S) or re.search(
-        r"^Color Type\s*:\s*(\S+)", text, re.M
-    )
-    return m.group(1).lower() if m else ""
-
-
 # --------------------------------------------------------------------------- Phantom CINE
 
 
@@ -549,7 +534,7 @@ class CineReader(_ReaderBase):
     """Phantom .cine: mono, interpolated colour or raw colour-filter-array (CFA) frames.
 
     Supported image encodings: uncompressed 8/16 bit (and 24/48-bit interpolated colour),
-    packed 10 bit (P10, linearised to 12 bit with the Phantom SDK table shipped in pycine)
+    packed 10 bit (P10, linearised to 12 bit with the Phantom SDK table, :data:`~mdh_core.io.cine_header.P10_TO_LINEAR_12BIT`)
     and packed 12 bit (P12L). JPEG-compressed files are rejected.
 
     Parameters
@@ -565,45 +550,33 @@ class CineReader(_ReaderBase):
         Phantom's own number of frame 0 (relative to the trigger).
     black_level, white_level : int
         From the setup, in the file's raw code values (informative; no rescaling is done).
-    header : dict
-        ``pycine.file.read_header``'s structures: ``cinefileheader``, ``bitmapinfoheader``,
-        ``setup`` (read by :mod:`mdh_core.io.video_info`).
+    header : CineHeader
+        The parsed headers (:mod:`mdh_core.io.cine_header`; read by :mod:`mdh_core.io.video_info`).
     """
 
     def __init__(self, path):
-        from pycine.file import read_header  # noqa: PLC0415
-
         self.path = Path(path)
-        size = self.path.stat().st_size
-        try:
-            hdr = read_header(str(self.path))
-        except (struct.error, ValueError, OSError) as exc:
-            raise MdhInputError(f"{self.path}: truncated or corrupt CINE header ({exc})") from None
-        cfh, bih, setup = hdr["cinefileheader"], hdr["bitmapinfoheader"], hdr["setup"]
-        #: The headers as parsed by ``pycine.file.read_header`` (ctypes structures).
-        self.header = hdr
-        if cfh.Type != 0x4943:  # b"CI" little endian
-            raise MdhInputError(f"{self.path}: not a Phantom CINE file (no 'CI' signature)")
-        if cfh.Compression == _CINE_COMPRESSION_JPEG:
+        hdr = read_cine_header(self.path)
+        setup = hdr.setup
+        self.header: CineHeader = hdr
+        if hdr.compression == _CINE_COMPRESSION_JPEG:
             raise MdhInputError(f"{self.path}: JPEG-compressed CINE is not supported")
-        self.n_frames = int(cfh.ImageCount)
-        self.first_image_no = int(cfh.FirstImageNo)
-        w, h = int(bih.biWidth), abs(int(bih.biHeight))
-        self._bottom_up = int(bih.biHeight) > 0
+        self.n_frames = hdr.image_count
+        self.first_image_no = hdr.first_image_no
+        w, h = hdr.width, hdr.height
+        self._bottom_up = hdr.bottom_up
         self.image_size = (w, h)
-        self._encoding = int(bih.biCompression)
-        self._bit_count = int(bih.biBitCount)
-        self._offsets = np.asarray(hdr["pImage"], dtype=np.int64)
-        if self._offsets.size != self.n_frames:
-            raise MdhInputError(f"{self.path}: image offset table is truncated")
-        cfa = int(setup.CFA) & 0xFF
-        self._channels = 3 if (cfh.Compression == 0 and self._bit_count in (24, 48)) else 1
+        self._encoding = hdr.encoding
+        self._bit_count = hdr.bit_count
+        self._offsets = hdr.image_offsets
+        cfa = setup["CFA"] & 0xFF
+        self._channels = 3 if (hdr.compression == 0 and self._bit_count in (24, 48)) else 1
         self._cfa_code = cfa
-        self._raw_cfa = cfh.Compression == 2 and cfa != 0 and self._channels == 1
+        self._raw_cfa = hdr.compression == 2 and cfa != 0 and self._channels == 1
         self.bayer_pattern = CINE_BAYER_FROM_CFA.get(cfa) if self._raw_cfa else None
-        self.black_level = int(setup.BlackLevel)
-        self.white_level = int(setup.WhiteLevel)
-        self.fps = float(setup.FrameRate) if setup.FrameRate > 0 else None
+        self.black_level = setup["BlackLevel"]
+        self.white_level = setup["WhiteLevel"]
+        self.fps = float(setup["FrameRate"]) if setup["FrameRate"] > 0 else None
         if self._encoding == _CINE_BI_PACKED_10:
             self._frame_bytes, self.dtype, self.bit_depth = w * h * 10 // 8, np.dtype(np.uint16), 12
         elif self._encoding == _CINE_BI_PACKED_12L:
@@ -612,18 +585,15 @@ class CineReader(_ReaderBase):
             sample_bytes = 1 if self._bit_count in (8, 24) else 2
             self._frame_bytes = w * h * self._channels * sample_bytes
             self.dtype = np.dtype(np.uint8 if sample_bytes == 1 else np.uint16)
-            real = int(setup.RealBPP)
+            real = setup["RealBPP"]
             self.bit_depth = real if 0 < real <= 8 * sample_bytes else 8 * sample_bytes
         else:
             raise MdhInputError(
                 f"{self.path}: unsupported CINE image encoding (biCompression {self._encoding}, "
                 f"{self._bit_count} bit)"
             )
-        if self._encoding == _CINE_BI_PACKED_10:
-            from pycine.linLUT import linLUT  # noqa: PLC0415
-
-            self._lut = np.asarray(linLUT, dtype=np.uint16)
-        self._size = size
+        self._lut = P10_TO_LINEAR_12BIT
+        self._size = self.path.stat().st_size
         self._data = _memmap_bytes(self.path)
 
     def _image_bytes(self, k: int) -> np.ndarray:

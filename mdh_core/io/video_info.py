@@ -5,9 +5,10 @@ check the readers make applies) and adds what each format's header says beyond t
 
 * Phantom CINE: the CINEFILEHEADER (first image number relative to the trigger, trigger time)
   and the SETUP block (exposure ``ShutterNs``, camera version and serial, black/white level),
-  as parsed by pycine for :class:`~mdh_core.io.video.CineReader`.
+  as parsed by :mod:`mdh_core.io.cine_header` for :class:`~mdh_core.io.video.CineReader`.
 * Photron MRAW: the ``.cihx`` XML (``frameInfo/startFrame``, ``recordInfo/shutterSpeedNsec``,
-  ``deviceInfo/deviceName``...) or the ``.cih`` text lines (``Start Frame : 52``).
+  ``deviceInfo/deviceName``...) or the ``.cih`` text lines (``Start Frame : 52``), as parsed by
+  :mod:`mdh_core.io.cih_header` for :class:`~mdh_core.io.video.MrawReader`.
 * Image folders: size, bit depth and count from the images; no rate, exposure or camera.
 * AVI/MP4/MOV/MKV: OpenCV's frame count, size, rate and codec (FourCC).
 
@@ -18,14 +19,10 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
-import re
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import cv2
 
-from mdh_core.errors import MdhInputError
 from mdh_core.io.video import CineReader, ImageFolderReader, MrawReader, OpenCVVideoReader, open_video
 
 #: Value of :attr:`VideoHeader.format` per reader.
@@ -150,45 +147,47 @@ def _fields(colour="mono", bayer_pattern=None, exposure_us=None, first_image_no=
 
 # --------------------------------------------------------------------------- Phantom CINE
 
-def _cine_time_utc(t64) -> str | None:
+def _cine_time_utc(seconds: int, fractions: int) -> str | None:
     """ISO 8601 UTC of a CINE TIME64 (seconds since 1970 + fractions in units of 2**-32 s)."""
-    if not t64.seconds:
+    if not seconds:
         return None
-    stamp = _dt.datetime.fromtimestamp(t64.seconds, tz=_dt.timezone.utc)
-    stamp += _dt.timedelta(microseconds=round(t64.fractions * 1e6 / 2**32))
+    stamp = _dt.datetime.fromtimestamp(seconds, tz=_dt.timezone.utc)
+    stamp += _dt.timedelta(microseconds=round(fractions * 1e6 / 2**32))
     return stamp.isoformat(timespec="microseconds").replace("+00:00", "Z")
 
 
 def _cine_fields(reader: CineReader) -> dict:
-    cfh, bih, setup = (reader.header[k] for k in ("cinefileheader", "bitmapinfoheader", "setup"))
-    cfa_code = int(setup.CFA) & 0xFF
-    if cfh.Compression == 0 and int(bih.biBitCount) in (24, 48):
+    hdr = reader.header
+    setup = hdr.setup
+    cfa_code = setup["CFA"] & 0xFF
+    if hdr.compression == 0 and hdr.bit_count in (24, 48):
         colour = "rgb"
-    elif cfh.Compression == 2 and cfa_code:
+    elif hdr.compression == 2 and cfa_code:
         colour = "cfa"
     else:
         colour = "mono"
     # ShutterNs (ns) exists since setup version ~ 2006; older files only have Shutter (us).
-    exposure_us = setup.ShutterNs / 1000.0 if setup.ShutterNs else (float(setup.Shutter) or None)
-    serial = int(setup.Serial)
-    version = int(setup.CameraVersion)
+    exposure_us = setup["ShutterNs"] / 1000.0 if setup["ShutterNs"] else (float(setup["Shutter"]) or None)
+    serial = setup["Serial"]
+    version = setup["CameraVersion"]
     extra = {
         "camera_version": version,
-        "firmware_version": int(setup.FirmwareVersion),
-        "cine_name": bytes(setup.CineName).split(b"\0")[0].decode("latin-1").strip(),
-        "real_bpp": int(setup.RealBPP),
+        "firmware_version": setup["FirmwareVersion"],
+        "cine_name": setup["CineName"].strip(),
+        "real_bpp": setup["RealBPP"],
         "cfa_code": cfa_code,
-        "black_level": int(setup.BlackLevel),
-        "white_level": int(setup.WhiteLevel),
-        "post_trigger_frames": int(setup.PostTrigger),
-        "total_image_count": int(cfh.TotalImageCount),
-        "first_movie_image_no": int(cfh.FirstMovieImage),
+        "black_level": setup["BlackLevel"],
+        "white_level": setup["WhiteLevel"],
+        "post_trigger_frames": setup["PostTrigger"],
+        "total_image_count": hdr.total_image_count,
+        "first_movie_image_no": hdr.first_movie_image,
         "image_encoding": {0: "uncompressed", 256: "packed 10 bit", 1024: "packed 12 bit"}.get(
-            int(bih.biCompression), str(int(bih.biCompression))),
+            hdr.encoding, str(hdr.encoding)),
     }
     return _fields(
         colour=colour, bayer_pattern=reader.bayer_pattern, exposure_us=exposure_us,
-        first_image_no=reader.first_image_no, trigger_time_utc=_cine_time_utc(cfh.TriggerTime),
+        first_image_no=reader.first_image_no,
+        trigger_time_utc=_cine_time_utc(hdr.trigger_seconds, hdr.trigger_fractions),
         camera_model=f"Phantom (camera version {version})" if version else None,
         camera_serial=str(serial) if serial else None, extra=extra,
     )
@@ -196,87 +195,15 @@ def _cine_fields(reader: CineReader) -> dict:
 
 # --------------------------------------------------------------------------- Photron MRAW
 
-def _cihx_root(path: Path):
-    """The XML root of a .cihx (binary blocks may come before ``<?xml`` and after ``</cih>``)."""
-    data = path.read_bytes()
-    start = data.find(b"<?xml")
-    if start < 0:
-        start = data.find(b"<cih")
-    end = data.find(b"</cih>", start)  # binary data may follow the XML
-    try:
-        return ET.fromstring(data[max(start, 0):None if end < 0 else end + len(b"</cih>")])
-    except ET.ParseError as exc:
-        raise MdhInputError(f"{path}: the .cihx header is not valid XML ({exc})") from None
-
-
-def _xml_value(root, *paths):
-    """Text of the first of ``paths`` (ElementTree paths) present and non-empty, else None."""
-    for p in paths:
-        el = root.find(p)
-        if el is not None and el.text and el.text.strip():
-            return el.text.strip()
-    return None
-
-
-def _cih_lines(path: Path) -> dict:
-    """``Key : Value`` lines of a text .cih header (keys as written)."""
-    out = {}
-    for line in path.read_text(encoding="utf-8", errors="ignore").splitlines():
-        key, sep, value = line.partition(":")
-        if sep and key.strip() and key.strip() not in out:
-            out[key.strip()] = value.strip()
-    return out
-
-
-def _number(text, what, path, kind=float):
-    if text is None:
-        return None
-    try:
-        return kind(text)
-    except ValueError:
-        raise MdhInputError(f"{path}: header field {what} is {text!r}, not a number") from None
-
-
-def _shutter_us_from_cih(text, path):
-    """Exposure in us from a .cih ``Shutter Speed(s)`` value ``1/50000`` (or seconds)."""
-    if text is None:
-        return None
-    m = re.fullmatch(r"1\s*/\s*([0-9.]+)", text)
-    if m:
-        return 1e6 / _number(m.group(1), "Shutter Speed(s)", path)
-    return _number(text, "Shutter Speed(s)", path) * 1e6
-
-
 def _mraw_fields(reader: MrawReader) -> dict:
-    cih_path = reader.cih_path
-    if cih_path.suffix.lower() == ".cihx":
-        root = _cihx_root(cih_path)
-        ns = _number(_xml_value(root, "recordInfo/shutterSpeedNsec"), "shutterSpeedNsec", cih_path)
-        per_s = _number(_xml_value(root, "recordInfo/shutterSpeed"), "shutterSpeed", cih_path)
-        exposure_us = ns / 1000.0 if ns else (1e6 / per_s if per_s else None)
-        start = _number(_xml_value(root, "frameInfo/startFrame"), "startFrame", cih_path, int)
-        model = _xml_value(root, "deviceInfo/deviceName")
-        serial = _xml_value(root, ".//serialNo", ".//serialNumber", ".//cameraSerialNo")
-        colour_type = _xml_value(root, "imageDataInfo/colorInfo/type")
-        date = " ".join(filter(None, (_xml_value(root, "fileInfo/date"), _xml_value(root, "fileInfo/time"))))
-        firmware = _xml_value(root, "deviceInfo/firmware", "deviceInfo/firmWare")
-        recorded = _number(_xml_value(root, "frameInfo/recordedFrame"), "recordedFrame", cih_path, int)
-    else:
-        lines = _cih_lines(cih_path)
-        exposure_us = _shutter_us_from_cih(lines.get("Shutter Speed(s)"), cih_path)
-        start = _number(lines.get("Start Frame"), "Start Frame", cih_path, int)
-        model = lines.get("Camera Type")
-        serial = lines.get("Camera Serial No") or lines.get("Serial No")
-        colour_type = lines.get("Color Type")
-        date = " ".join(filter(None, (lines.get("Date"), lines.get("Time"))))
-        firmware = lines.get("Firmware Version")
-        recorded = _number(lines.get("Original Total Frame"), "Original Total Frame", cih_path, int)
-    extra = {"header_file": cih_path.name, "colour_type": colour_type, "saved": date or None,
-             "firmware": firmware, "recorded_frames": recorded,
-             "effective_bit_side": reader.header.get("EffectiveBit Side")}
+    cih = reader.header
+    extra = {"header_file": cih.path.name, "colour_type": cih.colour_type, "saved": cih.saved,
+             "firmware": cih.firmware, "recorded_frames": cih.recorded_frames,
+             "effective_bit_side": cih.effective_bit_side}
     return _fields(
-        colour="cfa" if reader._raw_colour else "mono", exposure_us=exposure_us, first_image_no=start,
-        camera_model=model or None, camera_serial=serial or None,
+        colour="cfa" if reader._raw_colour else "mono", exposure_us=cih.exposure_us,
+        first_image_no=cih.start_frame, camera_model=cih.camera_type or None,
+        camera_serial=cih.camera_serial or None,
         extra={k: v for k, v in extra.items() if v is not None},
     )
 
