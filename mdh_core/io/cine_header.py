@@ -36,9 +36,9 @@ CINEFILEHEADER_BYTES = 44
 BITMAPINFOHEADER_BYTES = 40
 #: Bytes of one image offset (int64) in the offset table.
 IMAGE_OFFSET_BYTES = 8
-#: Size of the SETUP structure of Phantom SDK 2010+ (pycine's ``sizeof(SETUP)``). Older files
-#: have a shorter block (``Setup.Length``); fields past the file end read as 0, as with pycine.
-SETUP_BYTES = 12432
+#: Bytes read in one go at the file start: covers the headers, setup and offset table of
+#: files of up to ~700 images, so most files need one read call.
+FIRST_READ_BYTES = 16384
 
 #: SETUP fields used by mdh: name -> (byte offset in SETUP, struct format). Offsets from the
 #: Phantom SDK SETUP structure (as in pycine/cine.py).
@@ -57,6 +57,24 @@ SETUP_FIELDS = {
     "WhiteLevel": (5736, "<i"),
     "CineName": (6984, "256s"),  # NUL-terminated
 }
+
+
+
+def _setup_struct(fields: dict) -> struct.Struct:
+    """One little-endian struct reading all of ``fields`` (sorted by offset, pad bytes between)."""
+    fmt, pos = "<", 0
+    for offset, code in sorted(fields.values()):
+        code = code.lstrip("<")
+        fmt += f"{offset - pos}x{code}" if offset > pos else code
+        pos = offset + struct.calcsize("<" + code)
+    return struct.Struct(fmt)
+
+
+_SETUP = _setup_struct(SETUP_FIELDS)
+_SETUP_NAMES = sorted(SETUP_FIELDS, key=lambda name: SETUP_FIELDS[name][0])
+#: Bytes of the SETUP block read: up to the end of the last field used. Older files have a
+#: shorter block (``Setup.Length``); fields past the file end read as 0, as with pycine.
+SETUP_BYTES_USED = _SETUP.size
 
 # P10 linearisation: packed 10-bit CINE codes are a non-linear (gamma-like) coding of the
 # sensor's 12-bit values; code c stands for the linear 12-bit value P10_TO_LINEAR_12BIT[c].
@@ -205,44 +223,45 @@ def read_cine_header(path) -> CineHeader:
         One line naming the file: too short for its headers, no ``CI`` signature, or an
         offset table beyond the file end.
     """
-    path = Path(path)
+    path = path if isinstance(path, Path) else Path(path)
     try:
-        with path.open("rb") as f:
-            head = f.read(CINEFILEHEADER_BYTES)
+        with open(path, "rb", buffering=0) as f:
+            blob = f.read(FIRST_READ_BYTES)
+            head = blob[:CINEFILEHEADER_BYTES]
             if len(head) < CINEFILEHEADER_BYTES:
                 raise MdhInputError(
                     f"{path}: truncated CINE header ({len(head)} bytes, the file header alone is "
                     f"{CINEFILEHEADER_BYTES})")
             (magic, _hsize, compression, version, first_movie, total, first_no, count, off_bih,
-             off_setup, off_offsets, fractions, seconds) = _CFH.unpack(head)
+             off_setup, off_offsets, fractions, seconds) = _CFH.unpack_from(head)
             if magic != CINE_MAGIC:
                 raise MdhInputError(f"{path}: not a Phantom CINE file (no 'CI' signature, starts {magic!r})")
-            f.seek(off_bih)
-            bih = f.read(BITMAPINFOHEADER_BYTES)
-            if len(bih) < BITMAPINFOHEADER_BYTES:
-                raise MdhInputError(
-                    f"{path}: truncated CINE header (image header at byte {off_bih} beyond the file end)")
-            _bisize, width, height, _planes, bit_count, encoding, size_image = _BIH.unpack_from(bih)
-            f.seek(off_setup)
-            setup_raw = f.read(SETUP_BYTES)
-            if len(setup_raw) <= SETUP_FIELDS["Length"][0] + 2:
-                raise MdhInputError(
-                    f"{path}: truncated CINE header (setup block at byte {off_setup} beyond the file end)")
-            setup_raw = setup_raw.ljust(SETUP_BYTES, b"\0")
-            f.seek(off_offsets)
-            table = f.read(IMAGE_OFFSET_BYTES * count)
-            if len(table) < IMAGE_OFFSET_BYTES * count:
-                raise MdhInputError(
-                    f"{path}: truncated CINE header (image offset table of {count} images at byte "
-                    f"{off_offsets}, the file has {path.stat().st_size} bytes)")
+            # The three blocks follow the file header; one read covers them all.
+            table_bytes = IMAGE_OFFSET_BYTES * count
+            end = max(off_bih + BITMAPINFOHEADER_BYTES, off_setup + SETUP_BYTES_USED, off_offsets + table_bytes)
+            if end > len(blob) == FIRST_READ_BYTES:
+                blob += f.read(end - FIRST_READ_BYTES)
     except OSError as exc:
         raise MdhInputError(f"{path}: cannot read the CINE file ({exc.strerror or exc})") from None
-    setup = {}
-    for name, (offset, fmt) in SETUP_FIELDS.items():
-        (value,) = struct.unpack_from(fmt, setup_raw, offset)
-        setup[name] = value.split(b"\0")[0].decode("latin-1") if isinstance(value, bytes) else int(value)
-    offsets = np.frombuffer(table, dtype="<i8").astype(np.int64)
-    offsets.flags.writeable = False
+    size = len(blob)
+    if size < off_bih + BITMAPINFOHEADER_BYTES:
+        raise MdhInputError(
+            f"{path}: truncated CINE header (image header at byte {off_bih} beyond the file end {size})")
+    _bisize, width, height, _planes, bit_count, encoding, size_image = _BIH.unpack_from(blob, off_bih)
+    if size <= off_setup + SETUP_FIELDS["Length"][0] + 2:
+        raise MdhInputError(
+            f"{path}: truncated CINE header (setup block at byte {off_setup} beyond the file end {size})")
+    if size < off_offsets + table_bytes:
+        raise MdhInputError(
+            f"{path}: truncated CINE header (image offset table of {count} images at byte "
+            f"{off_offsets}, the file has {size} bytes)")
+    setup_raw = blob[off_setup:off_setup + SETUP_BYTES_USED]
+    if len(setup_raw) < SETUP_BYTES_USED:
+        setup_raw = setup_raw.ljust(SETUP_BYTES_USED, b"\0")
+    setup = dict(zip(_SETUP_NAMES, _SETUP.unpack(setup_raw)))
+    setup["CineName"] = setup["CineName"].split(b"\0")[0].decode("latin-1")
+    table = blob[off_offsets:off_offsets + table_bytes]
+    offsets = np.frombuffer(table, dtype="<i8")  # read-only view of the bytes
     return CineHeader(
         compression=compression, version=version, first_movie_image=first_movie,
         total_image_count=total, first_image_no=first_no, image_count=count,
