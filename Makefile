@@ -12,7 +12,6 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test,batch]'
-	$(BIN)/python -m pip install --quiet --no-deps 'pycine>=0.3.2,<0.4'
 	$(BIN)/python -m pip install --quiet --no-deps 'bpy==5.0.*' 'zstandard>=0.22' 'requests>=2.31'
 	@# numpy 1.26 only (the generation Blender bundles): tests run the add-on's vendored layer in it
 	test -x $(NP126)/bin/python || $(PYTHON) -m venv $(NP126)
