@@ -188,7 +188,10 @@ def test_cine_real_header_and_pixels_independent():
         got = r.read(0)
     # Independent pixel read: annotation block, then P10 data unpacked bit by bit, then the
     # SDK linearisation table.
-    linLUT = pytest.importorskip("pycine.linLUT").linLUT  # stored checksums in test_raw_readers
+    try:
+        from pycine.linLUT import linLUT
+    except ImportError:  # pycine is gone: mdh's copy, whose sha256 test_raw_readers checks
+        from mdh_core.io.cine_header import P10_TO_LINEAR_12BIT as linLUT
 
     off = offsets[0]
     ann = struct.unpack_from("<I", blob, off)[0]
