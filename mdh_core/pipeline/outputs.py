@@ -105,7 +105,7 @@ def write_solution(out_dir, solution, cfc=None):
     return names
 
 
-def write_distance_outputs(out_dir, case, rows, plotter, mode="exact", cfc=None):
+def write_distance_outputs(out_dir, case, rows, plotter, mode="exact", cfc=None, sigma_mm=None):
     """Write ``distances.csv`` and ``min_distance.png`` (and, with ``cfc``, their filtered copies).
 
     Parameters
@@ -121,6 +121,9 @@ def write_distance_outputs(out_dir, case, rows, plotter, mode="exact", cfc=None)
         Names the method in the graph's title.
     cfc : float, optional
         Also the ``_cfc<CLASS>`` table and graph of the filtered series.
+    sigma_mm : ndarray (N,), optional
+        1-sigma of each row (:func:`mdh_core.distance.stage.distance_sigmas_mm`): the graphs draw
+        the band ``distance +- sigma`` (the filtered graph the sigma of the same frame).
 
     Returns
     -------
@@ -134,11 +137,16 @@ def write_distance_outputs(out_dir, case, rows, plotter, mode="exact", cfc=None)
     several = sum(b.mesh is not None for b in case.bodies.values()) > 1
     write_distances(out / "distances.csv", rows)
     title = f"Minimum distance ({'exact mesh-mesh' if mode == 'exact' else 'vertex method'})"
-    plotter.plot_min_distance(distance_curves(rows, several), out / "min_distance.png", title=title)
+    plotter.plot_min_distance(distance_curves(rows, several, sigma_mm), out / "min_distance.png", title=title)
     names = ["distances.csv", "min_distance.png"]
     if cfc is not None:
         frows = cfc_filtered_distances(rows, case.fps, cfc)
+        fsigma = None
+        if sigma_mm is not None:
+            of = {(b, o, int(f)): s for b, o, f, s in zip(rows.body, rows.object, rows.frame, sigma_mm)}
+            fsigma = np.array([of.get((b, o, int(f)), np.nan) for b, o, f in zip(frows.body, frows.object, frows.frame)])
         names += [filtered_name("distances.csv", cfc), filtered_name("min_distance.png", cfc)]
         write_distances(out / names[-2], frows)
-        plotter.plot_min_distance(distance_curves(frows, several), out / names[-1], title=f"{title}, CFC {cfc:g}")
+        plotter.plot_min_distance(distance_curves(frows, several, fsigma), out / names[-1],
+                                  title=f"{title}, CFC {cfc:g}")
     return names

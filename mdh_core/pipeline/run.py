@@ -84,7 +84,7 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
 
 def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, isomme_test, camera_model):
     """:func:`run_case` once its inputs are checked and ``out`` is locked."""
-    from mdh_core.distance.stage import distance_case
+    from mdh_core.distance.stage import distance_case, distance_sigmas_mm
     from mdh_core.io.corrections import format_corrections
     from mdh_core.io.tables import atomic_write, write_tracks
     from mdh_core.show.plotproc import PlotProcess
@@ -122,8 +122,10 @@ def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, i
     t0 = time.perf_counter()
     log("2/2 minimum distances" if from_tracks else "3/4 minimum distances")
     with PlotProcess() as plotter:
-        rows = distance_case(case, outputs.stored_poses(solution.bodies), poses_source=str(out / "poses.csv"))
-        outputs.write_distance_outputs(out, case, rows, plotter, cfc=cfc)
+        poses = outputs.stored_poses(solution.bodies)
+        rows = distance_case(case, poses, poses_source=str(out / "poses.csv"))
+        sigma_mm = distance_sigmas_mm(rows, poses, solution.covariances)
+        outputs.write_distance_outputs(out, case, rows, plotter, cfc=cfc, sigma_mm=sigma_mm)
     timings["distance_s"] = time.perf_counter() - t0
 
     summary = {"case": str(case.path)}

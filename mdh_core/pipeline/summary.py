@@ -6,6 +6,10 @@ text ``mdh run`` prints.
 
 import numpy as np
 
+#: Two-sided 95 % quantile of the normal distribution: ``interval_mm`` is ``min +- Z_95 sigma``.
+Z_95 = 1.959963984540054
+INTERVAL_LEVEL = 0.95
+
 
 def distance_sigma_mm(cov_6x6, T_car_from_body, p_body_car, p_obj_car):
     """1-sigma of a minimum distance from the body pose covariance (first order).
@@ -48,7 +52,10 @@ def objects_summary(rows, solution):
     Returns
     -------
     dict object -> dict (``body``, ``min_distance_mm``, ``frame``, ``time_ms``,
-    ``body_point_car_mm``, ``object_point_car_mm``, ``sigma_mm``)
+    ``body_point_car_mm``, ``object_point_car_mm``, ``sigma_mm``, ``interval_mm``, ``interval_level``)
+        ``sigma_mm`` is the first-order 1-sigma of the minimum from the pose covariance of its
+        frame (:func:`distance_sigma_mm`); ``interval_mm`` ``[lo, hi]`` = ``min +- Z_95 sigma``
+        (95 %, normal errors), None when the sigma is unknown.
     """
     from mdh_core.distance.stage import usable_rows
 
@@ -62,12 +69,16 @@ def objects_summary(rows, solution):
         i = int(np.argmin(np.where(m, rows.distance_mm, np.inf)))
         pb = pose_by_body[body]
         fi = int(np.flatnonzero(pb.frame == rows.frame[i])[0])
+        d_mm = float(rows.distance_mm[i])
+        sigma = distance_sigma_mm(solution.covariances[body][fi], pb.T_car_from_body[fi],
+                                  rows.body_xyz_mm[i], rows.object_xyz_mm[i])
         out[obj] = {
-            "body": body, "min_distance_mm": float(rows.distance_mm[i]), "frame": int(rows.frame[i]),
+            "body": body, "min_distance_mm": d_mm, "frame": int(rows.frame[i]),
             "time_ms": float(rows.time_ms[i]), "body_point_car_mm": rows.body_xyz_mm[i].tolist(),
             "object_point_car_mm": rows.object_xyz_mm[i].tolist(),
-            "sigma_mm": distance_sigma_mm(solution.covariances[body][fi], pb.T_car_from_body[fi],
-                                          rows.body_xyz_mm[i], rows.object_xyz_mm[i]),
+            "sigma_mm": sigma,
+            "interval_mm": [d_mm - Z_95 * sigma, d_mm + Z_95 * sigma] if np.isfinite(sigma) else None,
+            "interval_level": INTERVAL_LEVEL,
         }
     return out
 
@@ -164,7 +175,9 @@ def format_summary(summary, out_dir):
     """The one-screen summary printed at the end of ``mdh run``."""
     lines = ["", "minimum distance per object"]
     for obj, v in summary["objects"].items():
-        lines.append(f"  {obj:<22}{v['min_distance_mm']:8.2f} mm +- {v['sigma_mm']:.2f} (1 sigma) "
+        iv = v.get("interval_mm")
+        ci = f", 95 % [{iv[0]:.2f}, {iv[1]:.2f}]" if iv else ""
+        lines.append(f"  {obj:<22}{v['min_distance_mm']:8.2f} mm +- {v['sigma_mm']:.2f} (1 sigma{ci}) "
                      f"at {v['time_ms']:.1f} ms (frame {v['frame']})")
     lines.append("tracking per camera")
     for cam, v in summary["cameras"].items():
@@ -183,5 +196,5 @@ def format_summary(summary, out_dir):
     t = summary["timings_s"]
     lines.append("time: " + ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in t.items()))
     lines.append(f"outputs in {out_dir}/: tracks.csv poses.csv cameras.csv distances.csv min_distance.png "
-                 f"animation.gif overlay.mp4 {summary.get('kinematics', '')} summary.json")
+                 f"tracking_qc.csv qc_residuals.png animation.gif overlay.mp4 {summary.get('kinematics', '')} summary.json")
     return "\n".join(lines)

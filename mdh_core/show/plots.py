@@ -10,6 +10,10 @@ __all__ = ["curve_with_gaps", "plot_min_distance", "min_distance_figure"]
 #: Figure size (inches) and resolution (dots per inch) of min_distance.png.
 FIGSIZE_IN = (9.0, 5.0)
 DPI = 120
+#: Opacity of the 1-sigma band around each distance curve.
+BAND_ALPHA = 0.2
+#: Marker size (points) of the flagged (suspect, filled) frames.
+FLAG_MARKER_PT = 5
 
 
 def curve_with_gaps(frame, time_ms, distance_mm):
@@ -41,9 +45,11 @@ def plot_min_distance(curves, out_png, title=None):
 
     Parameters
     ----------
-    curves : dict str -> (frame (N,), time_ms (N,), distance_mm (N,))
+    curves : dict str -> (frame (N,), time_ms (N,), distance_mm (N,)[, status (N,)[, sigma_mm (N,)]])
         One curve per object (label -> data). Frames missing from ``frame`` become gaps in
-        the line, not zeros.
+        the line, not zeros. ``status``: ``suspect`` frames are drawn as hollow squares,
+        ``filled`` ones as hollow diamonds (``rejected`` rows should not be given).
+        ``sigma_mm``: the 1-sigma of each distance, drawn as a band ``d +- sigma``.
     out_png : path-like
         Written atomically (temporary file, then renamed).
     title : str, optional
@@ -81,14 +87,23 @@ def min_distance_figure(curves, title=None):
         minima[label] = (float(d[k]), float(t[k]))
         text = f"min {d[k]:.2f} mm at {t[k]:.1f} ms"
         (line,) = ax.plot(t, d, lw=1.6, label=f"{label} ({text})")
-        ax.plot([t[k]], [d[k]], "o", ms=8, mfc="none", mew=2, color=line.get_color())
-        if len(curve) > 3:   # flagged poses: suspect as hollow squares, filled as small dots
+        colour = line.get_color()
+        ax.plot([t[k]], [d[k]], "o", ms=8, mfc="none", mew=2, color=colour)
+        if len(curve) > 4 and curve[4] is not None:
+            _, s = curve_with_gaps(frame, time_ms, curve[4])
+            if np.any(np.isfinite(s)):
+                ok = np.isfinite(s) & np.isfinite(d)
+                band = ax.fill_between(t, d - s, d + s, where=ok, color=colour, alpha=BAND_ALPHA, lw=0,
+                                       label=f"{label}: \u00b11 \u03c3")
+                band.set_gid("sigma_band")
+        if len(curve) > 3:   # flagged poses: hollow markers (suspect squares, filled diamonds)
             st = np.asarray(curve[3], dtype=object)
-            for which, marker, kw in (("suspect", "s", {"mfc": "none"}), ("filled", ".", {})):
+            for which, marker in (("suspect", "s"), ("filled", "D")):
                 m = st == which
                 if m.any():
-                    ax.plot(np.asarray(time_ms, float)[m], np.asarray(distance_mm, float)[m], marker, ms=5,
-                            ls="none", color=line.get_color(), label=f"{label}: {which} ({int(m.sum())})", **kw)
+                    ax.plot(np.asarray(time_ms, float)[m], np.asarray(distance_mm, float)[m], marker,
+                            ms=FLAG_MARKER_PT, mfc="none", mew=1.2, ls="none", color=colour,
+                            label=f"{label}: {which} ({int(m.sum())})")
         right = t[k] <= t_mid  # keep the label inside the axes
         ax.annotate(text, (t[k], d[k]), xytext=(14 if right else -14, 34),
                     textcoords="offset points", ha="left" if right else "right", va="bottom",
