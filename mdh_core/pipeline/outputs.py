@@ -150,3 +150,59 @@ def write_distance_outputs(out_dir, case, rows, plotter, mode="exact", cfc=None,
         plotter.plot_min_distance(distance_curves(frows, several, fsigma), out / names[-1],
                                   title=f"{title}, CFC {cfc:g}")
     return names
+
+
+def write_tracking_qc(out_dir, case, tracks, solution, report=None, n_frames=None):
+    """Write ``tracking_qc.csv`` (one row per camera and target) and return the QA data.
+
+    Parameters
+    ----------
+    out_dir : path-like
+        An existing folder.
+    case : mdh_core.io.case.Case
+    tracks : mdh_core.io.tables.Tracks
+        As measured (``tracks.csv``).
+    solution : mdh_core.solve.solver.SolveResult
+    report : dict, optional
+        ``tracking_report.json``'s content (the tracker's reasons for the frames lost).
+    n_frames : dict camera -> int, optional
+        Frames per video (for the corrections).
+
+    Returns
+    -------
+    mdh_core.show.qc.TrackingQC
+        For :func:`plot_tracking_qc` and the overlay.
+    """
+    from mdh_core.show.qc import qc_table, tracking_qc, write_tracking_qc as write_table
+
+    qc = tracking_qc(case, tracks, solution, report, n_frames=n_frames)
+    write_table(Path(out_dir) / "tracking_qc.csv", qc_table(qc, case))
+    return qc
+
+
+def qc_panels(case, qc):
+    """The heat map panels of ``qc_residuals.png``, one per camera of the case with observations."""
+    from mdh_core.show.qc import residual_grid
+
+    panels = []
+    for cam in case.cameras:
+        targets, frames, res, state = residual_grid(qc, cam)
+        if targets:
+            panels.append({"camera": cam, "targets": targets, "frames": frames,
+                           "time_ms": np.asarray(case.time_ms(frames), float), "residual_px": res, "state": state})
+    return panels
+
+
+def plot_tracking_qc(out_dir, case, qc, plotter):
+    """Draw ``qc_residuals.png`` (:func:`mdh_core.show.plots.plot_qc_residuals`) with ``plotter``.
+
+    Returns
+    -------
+    list of str
+        ``["qc_residuals.png"]``, or empty when no camera has observations.
+    """
+    panels = qc_panels(case, qc)
+    if not panels:
+        return []
+    plotter.plot_qc_residuals(panels, Path(out_dir) / "qc_residuals.png")
+    return ["qc_residuals.png"]

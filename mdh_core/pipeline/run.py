@@ -16,6 +16,10 @@ from mdh_core.pipeline import outputs
 from mdh_core.pipeline.summary import bodies_summary, given_tracks_summary, objects_summary, tracking_summary
 
 
+#: The ``overlay.mp4`` frame at the first body's smallest distance, as PNG (for ``mdh report``).
+OVERLAY_STILL = "overlay_min_distance.png"
+
+
 def _quiet(message):
     """The default ``log``: library code does not print."""
 
@@ -117,6 +121,12 @@ def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, i
     if solution.corrections is not None:
         log(format_corrections(solution.corrections))
     outputs.write_solution(out, solution, cfc)
+    report = None
+    if not from_tracks:
+        from mdh_core.track.stage import tracking_report
+        report = tracking_report(lost_ranges)
+    qc = outputs.write_tracking_qc(out, case, tracks, solution, report,
+                                   n_frames=None if from_tracks else seeded.n_frames)
     timings["solve_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -126,6 +136,7 @@ def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, i
         rows = distance_case(case, poses, poses_source=str(out / "poses.csv"))
         sigma_mm = distance_sigmas_mm(rows, poses, solution.covariances)
         outputs.write_distance_outputs(out, case, rows, plotter, cfc=cfc, sigma_mm=sigma_mm)
+        outputs.plot_tracking_qc(out, case, qc, plotter)
     timings["distance_s"] = time.perf_counter() - t0
 
     summary = {"case": str(case.path)}
@@ -147,7 +158,7 @@ def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, i
     if pictures and not from_tracks:
         t0 = time.perf_counter()
         log("4/4 pictures: animation.gif, overlay.mp4")
-        write_pictures(case, solution, rows, out, progress=progress)
+        write_pictures(case, solution, rows, out, progress=progress, qc=qc)
         timings["pictures_s"] = time.perf_counter() - t0
     summary["timings_s"] = timings
     with atomic_write(out / "summary.json") as f:
@@ -183,8 +194,9 @@ def _kinematics(case, solution, rows, out, cfc, isomme_test, log):
     return entries
 
 
-def write_pictures(case, solution, distances, out_dir, progress=None):
-    """``animation.gif`` and ``overlay.mp4`` of the case's first body, when it has poses.
+def write_pictures(case, solution, distances, out_dir, progress=None, qc=None):
+    """``animation.gif``, ``overlay.mp4`` and its frame at the smallest distance (:data:`OVERLAY_STILL`)
+    of the case's first body, when it has poses.
 
     Parameters
     ----------
@@ -194,6 +206,8 @@ def write_pictures(case, solution, distances, out_dir, progress=None):
     distances : mdh_core.io.tables.DistanceRows
     out_dir : path-like
     progress : callable, optional
+    qc : mdh_core.show.qc.TrackingQC, optional
+        Draws the targets in ``overlay.mp4`` (measured, predicted, outliers, lost).
 
     Returns
     -------
@@ -222,6 +236,10 @@ def write_pictures(case, solution, distances, out_dir, progress=None):
     if not len(poses[body]):
         return []
     write_animation(case, body, poses[body], distances, out / "animation.gif", progress=progress)
+    stills = {}
+    m = distances.body == body
+    if m.any():     # the overlay frame at the body's smallest distance, as a still for reports
+        stills[int(distances.frame[m][np.argmin(distances.distance_mm[m])])] = out / OVERLAY_STILL
     write_overlay(case, body, poses[body], outputs.stored_poses(solution.cameras), distances,
-                  out / "overlay.mp4", progress=progress)
-    return ["animation.gif", "overlay.mp4"]
+                  out / "overlay.mp4", progress=progress, qc=qc, stills=stills)
+    return ["animation.gif", "overlay.mp4"] + ([OVERLAY_STILL] if (out / OVERLAY_STILL).is_file() else [])

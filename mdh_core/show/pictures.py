@@ -4,8 +4,8 @@
 import numpy as np
 
 from mdh_core.errors import MdhInputError
-from mdh_core.show.render import (Mp4Writer, draw_head_overlay, is_closed, render_animation_frames,
-                     simplify_for_display, write_gif)
+from mdh_core.show.render import (Mp4Writer, draw_head_overlay, draw_marks_legend, draw_target_marks, is_closed,
+                                  put_label, render_animation_frames, simplify_for_display, write_gif)
 from mdh_core.geometry.transforms import apply_transform, invert_transform
 
 #: At most this many frames in the GIF (every k-th frame is drawn), shown at GIF_FRAME_MS each.
@@ -86,8 +86,29 @@ def write_animation(case, body, pose, distances, out_path, size_wh=(640, 480), p
     return len(frames)
 
 
-def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=None, frame_step=1):
+def _qc_by_camera_frame(qc):
+    """(camera, case frame) -> observation indices of a TrackingQC (empty without one)."""
+    if qc is None or not len(qc):
+        return {}
+    order = np.lexsort((qc.frame, qc.camera.astype(str)))
+    out = {}
+    for i in order:
+        out.setdefault((qc.camera[i], int(qc.frame[i])), []).append(i)
+    return out
+
+
+def _scaled_uv(uv, s):
+    """Video pixels -> overlay pixels of an image resized by ``s`` (pixel centres kept)."""
+    return s * (np.asarray(uv, float) + 0.5) - 0.5
+
+
+def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=None, frame_step=1, qc=None,
+                  stills=None):
     """The head drawn over each camera's video, cameras side by side, as MP4.
+
+    With ``qc`` every tracked target is marked where it was measured (a ring coloured by its
+    residual, a cross where the solution projects it, outliers as squares) and the lost ones at
+    their prediction (dashed grey rings), with a key (:func:`mdh_core.show.render.draw_target_marks`).
 
     Parameters
     ----------
@@ -99,6 +120,10 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
     out_path : path of the MP4
     frame_step : int
         Draw every this many frames.
+    qc : mdh_core.show.qc.TrackingQC, optional
+        The observations and lost targets to mark.
+    stills : dict case frame -> path, optional
+        Also write these frames of the video as PNG images (atomically).
 
     Returns
     -------
@@ -132,6 +157,7 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
             cam_idx = {c: {int(f): i for i, f in enumerate(camera_poses[c].frame)} for c in cams}
             rows = _closest_rows(distances, body)
             colours = _object_colours(case)
+            marks = _qc_by_camera_frame(qc)
             shift = {c: case.cameras[c].frame_shift for c in cams}
             first = max(shift.values())
             frames = range(first, min(shift[c] + len(readers[c]) for c in cams), frame_step)
@@ -154,15 +180,19 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
                             lines.append((f"{o}: {d:.1f} mm", colours[o]))
                             pa, pb = apply_transform(T_cam_from_car, np.array([a, b]))
                             gap.append((pa, pb, colours[o]))
-                        draw_head_overlay(img, tris, T, K, cal.dist, lines, gap, closed=closed)
+                        draw_head_overlay(img, tris, T, K, cal.dist, (), gap, closed=closed)
                     else:
-                        from mdh_core.show.render import put_label
-                        put_label(img, lines + ["head pose not solved in this frame"], scale=0.6)
+                        lines.append("head pose not solved in this frame")
+                    if qc is not None:
+                        _draw_marks(img, qc, marks.get((c, f), ()), qc.lost_pred.get((c, f), ()), sc)
+                    put_label(img, lines, scale=0.6)
                     tiles.append(img)
                 frame = np.concatenate(tiles, axis=1)
                 if frame.shape[1] != total_w:
                     frame = np.concatenate([frame, np.zeros((h, total_w - frame.shape[1], 3), np.uint8)], axis=1)
                 writer.write(frame)
+                if stills and f in stills:
+                    _write_png(stills[f], frame)
             ok = True
         finally:
             writer.close(ok)
@@ -170,6 +200,25 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
         for r in readers.values():
             r.close()
     return len(frames)
+
+
+def _write_png(path, image_bgr):
+    """One BGR image as PNG, atomically."""
+    import cv2
+
+    from mdh_core.io.tables import atomic_output_path
+
+    with atomic_output_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), image_bgr):
+            raise MdhInputError(f"{path}: cannot write the PNG")
+
+
+def _draw_marks(img, qc, idx, lost, s):
+    """The QA marks of one tile: observations ``idx`` of ``qc`` and ``lost`` predictions, scaled by ``s``."""
+    measured = [(qc.target[i], _scaled_uv(qc.uv_px[i], s), _scaled_uv(qc.uv_pred_px[i], s), qc.residual_px[i],
+                 bool(qc.outlier[i])) for i in idx]
+    draw_target_marks(img, measured, [(t, _scaled_uv(uv, s)) for t, uv in lost])
+    draw_marks_legend(img)
 
 
 def scaled_K(K, s):

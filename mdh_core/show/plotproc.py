@@ -61,7 +61,8 @@ def _serve(conn, parent_end=None, parent_pid=None):
         if kwargs is None:
             return
         try:
-            reply = ("ok", plots.plot_min_distance(**kwargs))
+            func = getattr(plots, kwargs.pop("_plot", "plot_min_distance"))
+            reply = ("ok", func(**kwargs))
         except Exception as exc:  # noqa: BLE001 - sent back and raised in the parent
             reply = ("error", exc)
         try:
@@ -112,10 +113,17 @@ class PlotProcess:
 
     def plot_min_distance(self, curves, out_png, title=None):
         """Same as :func:`mdh_core.show.plots.plot_min_distance`; exceptions are re-raised here."""
-        kwargs = {"curves": curves, "out_png": str(out_png), "title": title}
+        return self._plot("plot_min_distance", {"curves": curves, "out_png": str(out_png), "title": title})
+
+    def plot_qc_residuals(self, panels, out_png, title=None):
+        """Same as :func:`mdh_core.show.plots.plot_qc_residuals`; exceptions are re-raised here."""
+        return self._plot("plot_qc_residuals", {"panels": panels, "out_png": str(out_png), "title": title})
+
+    def _plot(self, name, kwargs):
+        """``mdh_core.show.plots.<name>(**kwargs)`` in the process (or here when it is gone)."""
         if self._conn is not None:
             try:
-                self._conn.send(kwargs)
+                self._conn.send(dict(kwargs, _plot=name))
                 if not self._conn.poll(PLOT_TIMEOUT_S):
                     raise TimeoutError
                 status, value = self._conn.recv()
@@ -125,9 +133,9 @@ class PlotProcess:
                 if status == "error":
                     raise value
                 return value
-        from mdh_core.show.plots import plot_min_distance
+        from mdh_core.show import plots
 
-        return plot_min_distance(**kwargs)
+        return getattr(plots, name)(**kwargs)
 
     def _kill(self):
         if self._proc is not None:

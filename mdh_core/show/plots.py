@@ -5,7 +5,8 @@ Uses matplotlib's object API (``Figure`` + Agg canvas, no pyplot state), so it w
 
 import numpy as np
 
-__all__ = ["curve_with_gaps", "plot_min_distance", "min_distance_figure"]
+__all__ = ["curve_with_gaps", "plot_min_distance", "min_distance_figure", "plot_qc_residuals",
+           "qc_residuals_figure"]
 
 #: Figure size (inches) and resolution (dots per inch) of min_distance.png.
 FIGSIZE_IN = (9.0, 5.0)
@@ -85,7 +86,12 @@ def min_distance_figure(curves, title=None):
             continue
         k = int(np.nanargmin(d))
         minima[label] = (float(d[k]), float(t[k]))
-        text = f"min {d[k]:.2f} mm at {t[k]:.1f} ms"
+        sig = np.nan
+        if len(curve) > 4 and curve[4] is not None:
+            _, s_all = curve_with_gaps(frame, time_ms, curve[4])
+            sig = s_all[k]
+        pm = f" \u00b1 {sig:.2f}" if np.isfinite(sig) else ""
+        text = f"min {d[k]:.2f}{pm} mm at {t[k]:.1f} ms"
         (line,) = ax.plot(t, d, lw=1.6, label=f"{label} ({text})")
         colour = line.get_color()
         ax.plot([t[k]], [d[k]], "o", ms=8, mfc="none", mew=2, color=colour)
@@ -94,7 +100,7 @@ def min_distance_figure(curves, title=None):
             if np.any(np.isfinite(s)):
                 ok = np.isfinite(s) & np.isfinite(d)
                 band = ax.fill_between(t, d - s, d + s, where=ok, color=colour, alpha=BAND_ALPHA, lw=0,
-                                       label=f"{label}: \u00b11 \u03c3")
+                                       label=f"{label}: \u00b11\u03c3 band")
                 band.set_gid("sigma_band")
         if len(curve) > 3:   # flagged poses: hollow markers (suspect squares, filled diamonds)
             st = np.asarray(curve[3], dtype=object)
@@ -123,3 +129,107 @@ def min_distance_figure(curves, title=None):
         ax.legend(loc="best")
     fig.tight_layout()
     return fig, minima
+
+
+#: qc_residuals.png: width (inches), height per target row and per panel's frame (inches).
+QC_WIDTH_IN = 11.0
+QC_ROW_IN = 0.16
+QC_PANEL_EXTRA_IN = 1.0
+#: Colour (RGB 0..1) of cells with nothing known (no row, not lost: e.g. the target not in view).
+QC_EMPTY_RGB = (1.0, 1.0, 1.0)
+
+
+def _qc_rgb(residual_px, state):
+    """RGB image (T, F, 3) of one heat map panel: residual classes, outliers, unsolved, lost."""
+    from mdh_core.show import qc
+
+    img = np.empty(state.shape + (3,))
+    img[:] = QC_EMPTY_RGB
+    r = np.nan_to_num(residual_px, nan=np.inf)
+    for colour, m in ((qc.GOOD_RGB, (state == 1) & (r < qc.RESIDUAL_GOOD_PX)),
+                      (qc.FAIR_RGB, (state == 1) & (r >= qc.RESIDUAL_GOOD_PX) & (r < qc.RESIDUAL_FAIR_PX)),
+                      (qc.BAD_RGB, (state == 1) & (r >= qc.RESIDUAL_FAIR_PX)),
+                      (qc.UNSOLVED_RGB, state == 2), (qc.OUTLIER_RGB, state == 3), (qc.LOST_RGB, state == 4)):
+        img[m] = np.asarray(colour, float) / 255.0
+    return img
+
+
+def qc_residuals_figure(panels, title=None):
+    """The figure of :func:`plot_qc_residuals`, not saved.
+
+    Parameters
+    ----------
+    panels : list of dict
+        One per camera: ``camera`` (str), ``targets`` (list of ``(owner, target)``), ``frames``
+        (F,) case frames, ``time_ms`` (F,), ``residual_px`` (T, F), ``state`` (T, F) as
+        :func:`mdh_core.show.qc.residual_grid` gives them.
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Patch
+
+    from mdh_core.show import qc
+    from mdh_core.solve.pose import OUTLIER_RESIDUAL_PX
+
+    panels = [p for p in panels if len(p["targets"])] or panels[:1]
+    heights = [max(len(p["targets"]), 2) * QC_ROW_IN + QC_PANEL_EXTRA_IN for p in panels]
+    fig = Figure(figsize=(QC_WIDTH_IN, sum(heights) + 1.0), dpi=DPI)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(panels), 1, squeeze=False, gridspec_kw={"height_ratios": heights})[:, 0]
+    for ax, p in zip(axes, panels):
+        t = np.asarray(p["time_ms"], float)
+        state = np.asarray(p["state"])
+        if len(t) and state.size:
+            dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+            ax.imshow(_qc_rgb(np.asarray(p["residual_px"], float), state), aspect="auto", interpolation="nearest",
+                      extent=(t[0] - dt / 2, t[-1] + dt / 2, len(p["targets"]) - 0.5, -0.5))
+        ax.set_yticks(range(len(p["targets"])))
+        ax.set_yticklabels([f"{o}/{tg}" for o, tg in p["targets"]], fontsize=7)
+        owners = [o for o, _ in p["targets"]]
+        for k in range(1, len(owners)):
+            if owners[k] != owners[k - 1]:
+                ax.axhline(k - 0.5, color="k", lw=1.0)
+        ax.set_ylabel("owner/target")
+        ax.set_title(f"camera {p['camera']}: reprojection residual after the solve", fontsize=10)
+        ax.set_xlabel("time (ms)")
+    legend = [Patch(color=np.asarray(qc.GOOD_RGB) / 255, label=f"< {qc.RESIDUAL_GOOD_PX:g} px"),
+              Patch(color=np.asarray(qc.FAIR_RGB) / 255, label=f"< {qc.RESIDUAL_FAIR_PX:g} px"),
+              Patch(color=np.asarray(qc.BAD_RGB) / 255, label=f"\u2265 {qc.RESIDUAL_FAIR_PX:g} px"),
+              Patch(color=np.asarray(qc.OUTLIER_RGB) / 255,
+                    label=f"outlier (> {OUTLIER_RESIDUAL_PX:g} px or pose rejected)"),
+              Patch(color=np.asarray(qc.UNSOLVED_RGB) / 255, label="tracked, pose not solved / filled"),
+              Patch(color=np.asarray(qc.LOST_RGB) / 255, label="lost"),
+              Patch(facecolor=QC_EMPTY_RGB, edgecolor="0.6", label="no row (not in view)")]
+    fig.legend(handles=legend, loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.suptitle(title or "Tracking QA: residual per target and frame")
+    fig.tight_layout(rect=(0, 0.5 / (sum(heights) + 1.0), 1, 1))
+    return fig
+
+
+def plot_qc_residuals(panels, out_png, title=None):
+    """Write ``qc_residuals.png``: per camera a heat map of targets x time, colour = residual class.
+
+    Parameters
+    ----------
+    panels : list of dict
+        As :func:`qc_residuals_figure` takes them.
+    out_png : path-like
+        Written atomically.
+    title : str, optional
+
+    Returns
+    -------
+    int
+        Panels drawn.
+    """
+    from mdh_core.io.tables import atomic_output_path
+
+    fig = qc_residuals_figure(panels, title)
+    with atomic_output_path(out_png) as tmp:
+        fig.savefig(tmp, format="png")
+    return len(fig.axes)

@@ -347,6 +347,120 @@ def draw_head_overlay(frame_bgr, head_tris_head, T_cam_from_head, K, dist, label
     return mask
 
 
+#: Overlay target marks (px of the overlay video): ring radius, cross half-size, outlier square
+#: half-size, line widths, dash length of the lost targets' rings (degrees of arc).
+MARK_RING_PX = 7
+MARK_CROSS_PX = 4
+MARK_SQUARE_PX = 7
+MARK_LINE_PX = 2
+MARK_DASH_DEG = 30
+#: Colour (BGR) of the cross at the solution's projection (drawn over a black outline).
+MARK_CROSS_BGR = (255, 255, 0)
+MARK_TEXT_SCALE = 0.35
+
+
+def _bgr(rgb):
+    return (int(rgb[2]), int(rgb[1]), int(rgb[0]))
+
+
+def _cross(img, uv, colour, half=MARK_CROSS_PX):
+    x, y = (int(round(c)) for c in uv)
+    for c, t in (((0, 0, 0), 3), (colour, 1)):
+        cv2.line(img, (x - half, y), (x + half, y), c, t, cv2.LINE_AA)
+        cv2.line(img, (x, y - half), (x, y + half), c, t, cv2.LINE_AA)
+
+
+def dashed_circle(img, centre, radius, colour, thickness=1, dash_deg=MARK_DASH_DEG):
+    """A dashed circle: arcs of ``dash_deg`` every ``2 dash_deg`` degrees."""
+    c = tuple(int(round(v)) for v in centre)
+    for a in range(0, 360, 2 * dash_deg):
+        cv2.ellipse(img, c, (radius, radius), 0, a, a + dash_deg, colour, thickness, cv2.LINE_AA)
+
+
+def draw_target_marks(img, measured, lost=(), label=True):
+    """Draw tracked and lost targets over an overlay tile, in place.
+
+    Parameters
+    ----------
+    img : ndarray (H, W, 3) uint8
+    measured : iterable of (target, uv_px (2,), uv_pred_px (2,) or NaN, residual_px, outlier)
+        Positions in ``img``'s pixels. A tracked target gets a ring at its measured position,
+        coloured by its residual (:func:`mdh_core.show.qc.residual_class_rgb`), a white cross
+        where the solution projects it, and its id; an outlier a magenta square and a line to
+        the projection.
+    lost : iterable of (target, uv_pred_px (2,))
+        Targets the tracker lost: a dashed grey ring at the solution's projection.
+    label : bool
+        Write the ids.
+    """
+    from mdh_core.show.qc import LOST_MARK_RGB, residual_class_rgb
+
+    h, w = img.shape[:2]
+
+    def inside(uv):
+        return np.isfinite(uv).all() and -20 <= uv[0] < w + 20 and -20 <= uv[1] < h + 20
+
+    for tgt, uv in lost:
+        if inside(uv):
+            dashed_circle(img, uv, MARK_RING_PX, (0, 0, 0), MARK_LINE_PX + 2)
+            dashed_circle(img, uv, MARK_RING_PX, _bgr(LOST_MARK_RGB), MARK_LINE_PX)
+            if label:
+                cv2.putText(img, str(tgt), (int(uv[0]) + MARK_RING_PX + 2, int(uv[1]) + 4), cv2.FONT_HERSHEY_SIMPLEX,
+                            MARK_TEXT_SCALE, _bgr(LOST_MARK_RGB), 1, cv2.LINE_AA)
+    for tgt, uv, pred, res, outlier in measured:
+        uv = np.asarray(uv, float)
+        if not inside(uv):
+            continue
+        colour = _bgr(residual_class_rgb(res, outlier))
+        c = (int(round(uv[0])), int(round(uv[1])))
+        pred = np.asarray(pred, float)
+        if outlier:
+            cv2.rectangle(img, (c[0] - MARK_SQUARE_PX, c[1] - MARK_SQUARE_PX),
+                          (c[0] + MARK_SQUARE_PX, c[1] + MARK_SQUARE_PX), colour, MARK_LINE_PX, cv2.LINE_AA)
+            if inside(pred):
+                cv2.line(img, c, (int(round(pred[0])), int(round(pred[1]))), colour, 1, cv2.LINE_AA)
+        else:
+            cv2.circle(img, c, MARK_RING_PX, colour, MARK_LINE_PX, cv2.LINE_AA)
+        if inside(pred):
+            _cross(img, pred, MARK_CROSS_BGR)
+        if label:
+            cv2.putText(img, str(tgt), (c[0] + MARK_RING_PX + 2, c[1] + 4), cv2.FONT_HERSHEY_SIMPLEX,
+                        MARK_TEXT_SCALE, colour, 1, cv2.LINE_AA)
+
+
+def draw_marks_legend(img):
+    """The key of :func:`draw_target_marks` in the tile's lower left corner, in place."""
+    from mdh_core.show.qc import (BAD_RGB, FAIR_RGB, GOOD_RGB, LOST_MARK_RGB, OUTLIER_RGB, RESIDUAL_FAIR_PX,
+                                  RESIDUAL_GOOD_PX, UNSOLVED_RGB)
+    from mdh_core.solve.pose import OUTLIER_RESIDUAL_PX
+
+    items = [("ring", GOOD_RGB, f"residual < {RESIDUAL_GOOD_PX:g} px"),
+             ("ring", FAIR_RGB, f"< {RESIDUAL_FAIR_PX:g} px"),
+             ("ring", BAD_RGB, f">= {RESIDUAL_FAIR_PX:g} px"),
+             ("square", OUTLIER_RGB, f"outlier (> {OUTLIER_RESIDUAL_PX:g} px / rejected)"),
+             ("dash", LOST_MARK_RGB, "lost (at prediction)"),
+             ("ring", UNSOLVED_RGB, "no pose"),
+             ("cross", MARK_CROSS_BGR[::-1], "solution")]
+    h = img.shape[0]
+    row_px, x0 = 16, 10
+    y0 = h - 8 - row_px * len(items)
+    (tw, _), _ = cv2.getTextSize(items[3][2], cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)
+    cv2.rectangle(img, (x0 - 6, y0 - 4), (x0 + 24 + tw + 8, h - 4), (25, 25, 25), -1)
+    for k, (kind, rgb, text) in enumerate(items):
+        cy = y0 + row_px * k + row_px // 2
+        c = (x0 + 8, cy)
+        colour = _bgr(rgb)
+        if kind == "ring":
+            cv2.circle(img, c, 5, colour, 2, cv2.LINE_AA)
+        elif kind == "square":
+            cv2.rectangle(img, (c[0] - 5, cy - 5), (c[0] + 5, cy + 5), colour, 2, cv2.LINE_AA)
+        elif kind == "dash":
+            dashed_circle(img, c, 5, colour, 2, 45)
+        else:
+            _cross(img, c, colour)
+        cv2.putText(img, text, (x0 + 22, cy + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+
+
 class Mp4Writer:
     """``cv2.VideoWriter`` (mp4v) into a temporary file beside ``path``, renamed on ``close(ok=True)``.
 
