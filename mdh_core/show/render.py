@@ -353,7 +353,8 @@ MARK_RING_PX = 7
 MARK_CROSS_PX = 4
 MARK_SQUARE_PX = 7
 MARK_LINE_PX = 2
-MARK_DASH_DEG = 30
+MARK_DASH_DEG = 20
+MARK_GAP_DEG = 40
 #: Colour (BGR) of the cross at the solution's projection (drawn over a black outline).
 MARK_CROSS_BGR = (255, 255, 0)
 MARK_TEXT_SCALE = 0.35
@@ -370,10 +371,10 @@ def _cross(img, uv, colour, half=MARK_CROSS_PX):
         cv2.line(img, (x, y - half), (x, y + half), c, t, cv2.LINE_AA)
 
 
-def dashed_circle(img, centre, radius, colour, thickness=1, dash_deg=MARK_DASH_DEG):
-    """A dashed circle: arcs of ``dash_deg`` every ``2 dash_deg`` degrees."""
+def dashed_circle(img, centre, radius, colour, thickness=1, dash_deg=MARK_DASH_DEG, gap_deg=MARK_GAP_DEG):
+    """A dashed circle: arcs of ``dash_deg`` separated by ``gap_deg`` degrees, in place."""
     c = tuple(int(round(v)) for v in centre)
-    for a in range(0, 360, 2 * dash_deg):
+    for a in range(0, 360, dash_deg + gap_deg):
         cv2.ellipse(img, c, (radius, radius), 0, a, a + dash_deg, colour, thickness, cv2.LINE_AA)
 
 
@@ -402,7 +403,7 @@ def draw_target_marks(img, measured, lost=(), label=True):
 
     for tgt, uv in lost:
         if inside(uv):
-            dashed_circle(img, uv, MARK_RING_PX, (0, 0, 0), MARK_LINE_PX + 2)
+            dashed_circle(img, uv, MARK_RING_PX, (0, 0, 0), MARK_LINE_PX + 1)
             dashed_circle(img, uv, MARK_RING_PX, _bgr(LOST_MARK_RGB), MARK_LINE_PX)
             if label:
                 cv2.putText(img, str(tgt), (int(uv[0]) + MARK_RING_PX + 2, int(uv[1]) + 4), cv2.FONT_HERSHEY_SIMPLEX,
@@ -455,7 +456,7 @@ def draw_marks_legend(img):
         elif kind == "square":
             cv2.rectangle(img, (c[0] - 5, cy - 5), (c[0] + 5, cy + 5), colour, 2, cv2.LINE_AA)
         elif kind == "dash":
-            dashed_circle(img, c, 5, colour, 2, 45)
+            dashed_circle(img, c, 5, colour, 2, 40, 50)
         else:
             _cross(img, c, colour)
         cv2.putText(img, text, (x0 + 22, cy + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
