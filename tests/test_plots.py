@@ -90,3 +90,36 @@ def test_plot_process_that_hangs_is_stopped_and_the_graph_drawn_here(tmp_path, m
         out = tmp_path / "p.png"
         plotter.plot_min_distance(_curves(), out)
         assert out.is_file() and plotter.process is None and not proc.is_alive()
+
+
+def test_plot_draws_the_sigma_band_and_hollow_flagged_markers():
+    from matplotlib.collections import PolyCollection
+
+    from mdh_core.show.plots import min_distance_figure
+
+    frame = np.arange(0, 50)
+    t = frame * 1.0
+    d = 40 + 0.05 * (frame - 25.0) ** 2
+    s = np.full(50, 2.0)
+    s[30:] = 5.0
+    st = np.full(50, "ok", dtype=object)
+    st[10], st[20] = "suspect", "filled"
+    fig, minima = min_distance_figure({"wheel": (frame, t, d, st, s)})
+    ax = fig.axes[0]
+    bands = [c for c in ax.collections if isinstance(c, PolyCollection) and c.get_gid() == "sigma_band"]
+    assert len(bands) == 1
+    v = np.concatenate([p.vertices for p in bands[0].get_paths()])
+    # the band's edges are d - s and d + s (at t = 40 ms: d = 51.25, s = 5)
+    at40 = v[np.isclose(v[:, 0], 40.0)][:, 1]
+    assert at40.min() == pytest.approx(51.25 - 5.0) and at40.max() == pytest.approx(51.25 + 5.0)
+    at5 = v[np.isclose(v[:, 0], 5.0)][:, 1]
+    assert at5.min() == pytest.approx(60.0 - 2.0) and at5.max() == pytest.approx(60.0 + 2.0)
+    flagged = {ln.get_label().split(": ")[1].split(" ")[0]: ln for ln in ax.lines if ": " in ln.get_label()}
+    assert set(flagged) == {"suspect", "filled"}
+    for name, ln in flagged.items():
+        assert ln.get_markerfacecolor() == "none"            # hollow
+        assert list(ln.get_xdata()) == [10.0 if name == "suspect" else 20.0]
+    assert "\u00b1 2.00 mm" in ax.get_legend().get_texts()[0].get_text()
+    # no sigma: no band
+    fig, _ = min_distance_figure({"wheel": (frame, t, d, st)})
+    assert not [c for c in fig.axes[0].collections if c.get_gid() == "sigma_band"]

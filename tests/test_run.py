@@ -10,7 +10,8 @@ from mdh_core.cli import main
 from synthetic.fastcase import SynthSpec, make_case
 
 OUTPUTS = ("tracks.csv", "poses.csv", "cameras.csv", "distances.csv", "min_distance.png",
-           "animation.gif", "overlay.mp4", "summary.json")
+           "animation.gif", "overlay.mp4", "summary.json", "tracking_qc.csv", "qc_residuals.png",
+           "overlay_min_distance.png")
 
 
 @pytest.fixture(scope="module")
@@ -46,6 +47,29 @@ def test_run_then_validate(case, tmp_path, capsys):
             assert t["rms"] < 0.05, k              # px
     # the uncertainty printed for the minimum is the right size (within 5x of the actual error)
     assert wheel["sigma_mm"] < 0.5
+    # ... and its 95 % interval contains the true minimum (truth/distances.csv of the generator)
+    import numpy as np
+    truth = np.genfromtxt(case.parent / "truth" / "distances.csv", delimiter=",", names=True, dtype=None,
+                          encoding="utf-8")
+    true_min = float(truth["distance_mm"][truth["object"] == "steering_wheel"].min())
+    lo, hi = wheel["interval_mm"]
+    assert lo == pytest.approx(wheel["min_distance_mm"] - 1.959964 * wheel["sigma_mm"])
+    assert lo <= true_min <= hi, (lo, true_min, hi)
+    # the QA table has a row per camera and tracked target, its rows counting tracks.csv's
+    import csv
+    with open(out / "tracking_qc.csv", newline="") as f:
+        qc = list(csv.DictReader(f))
+    with open(out / "tracks.csv", newline="") as f:
+        tr = list(csv.DictReader(f))
+    counts = {}
+    for r in tr:
+        counts[(r["camera"], r["target"])] = counts.get((r["camera"], r["target"]), 0) + 1
+    assert {(r["camera"], r["target"]): int(r["rows_tracked"]) for r in qc} == counts
+    report = json.loads((out / "tracking_report.json").read_text())
+    for cam, targets in report["cameras"].items():
+        for tgt, ranges in targets.items():
+            row = next(r for r in qc if (r["camera"], r["target"]) == (cam, tgt))
+            assert int(row["frames_lost"]) >= 1 and ranges[0]["reason"] in row["lost_reasons"]
 
 
 def test_run_bad_case(tmp_path, capsys):
