@@ -184,7 +184,8 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
                     else:
                         lines.append("head pose not solved in this frame")
                     if qc is not None:
-                        _draw_marks(img, qc, marks.get((c, f), ()), qc.lost_pred.get((c, f), ()), sc)
+                        _draw_marks(img, qc, marks.get((c, f), ()), qc.lost_pred.get((c, f), ()), sc,
+                                    legend=c == cams[0])
                     put_label(img, lines, scale=0.6)
                     tiles.append(img)
                 frame = np.concatenate(tiles, axis=1)
@@ -213,12 +214,14 @@ def _write_png(path, image_bgr):
             raise MdhInputError(f"{path}: cannot write the PNG")
 
 
-def _draw_marks(img, qc, idx, lost, s):
-    """The QA marks of one tile: observations ``idx`` of ``qc`` and ``lost`` predictions, scaled by ``s``."""
+def _draw_marks(img, qc, idx, lost, s, legend=True):
+    """The QA marks of one tile: observations ``idx`` of ``qc`` and ``lost`` predictions, scaled by
+    ``s``; with ``legend`` their key (drawn in the first camera's tile only)."""
     measured = [(qc.target[i], _scaled_uv(qc.uv_px[i], s), _scaled_uv(qc.uv_pred_px[i], s), qc.residual_px[i],
                  bool(qc.outlier[i])) for i in idx]
     draw_target_marks(img, measured, [(t, _scaled_uv(uv, s)) for t, uv in lost])
-    draw_marks_legend(img)
+    if legend:
+        draw_marks_legend(img)
 
 
 def scaled_K(K, s):
