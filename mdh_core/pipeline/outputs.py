@@ -105,7 +105,7 @@ def write_solution(out_dir, solution, cfc=None):
     return names
 
 
-def write_distance_outputs(out_dir, case, rows, plotter, mode="exact", cfc=None):
+def write_distance_outputs(out_dir, case, rows, plotter, mode="exact", cfc=None, sigma_mm=None):
     """Write ``distances.csv`` and ``min_distance.png`` (and, with ``cfc``, their filtered copies).
 
     Parameters
@@ -121,6 +121,9 @@ def write_distance_outputs(out_dir, case, rows, plotter, mode="exact", cfc=None)
         Names the method in the graph's title.
     cfc : float, optional
         Also the ``_cfc<CLASS>`` table and graph of the filtered series.
+    sigma_mm : ndarray (N,), optional
+        1-sigma of each row (:func:`mdh_core.distance.stage.distance_sigmas_mm`): the graphs draw
+        the band ``distance +- sigma`` (the filtered graph the sigma of the same frame).
 
     Returns
     -------
@@ -134,11 +137,72 @@ def write_distance_outputs(out_dir, case, rows, plotter, mode="exact", cfc=None)
     several = sum(b.mesh is not None for b in case.bodies.values()) > 1
     write_distances(out / "distances.csv", rows)
     title = f"Minimum distance ({'exact mesh-mesh' if mode == 'exact' else 'vertex method'})"
-    plotter.plot_min_distance(distance_curves(rows, several), out / "min_distance.png", title=title)
+    plotter.plot_min_distance(distance_curves(rows, several, sigma_mm), out / "min_distance.png", title=title)
     names = ["distances.csv", "min_distance.png"]
     if cfc is not None:
         frows = cfc_filtered_distances(rows, case.fps, cfc)
+        fsigma = None
+        if sigma_mm is not None:
+            of = {(b, o, int(f)): s for b, o, f, s in zip(rows.body, rows.object, rows.frame, sigma_mm)}
+            fsigma = np.array([of.get((b, o, int(f)), np.nan) for b, o, f in zip(frows.body, frows.object, frows.frame)])
         names += [filtered_name("distances.csv", cfc), filtered_name("min_distance.png", cfc)]
         write_distances(out / names[-2], frows)
-        plotter.plot_min_distance(distance_curves(frows, several), out / names[-1], title=f"{title}, CFC {cfc:g}")
+        plotter.plot_min_distance(distance_curves(frows, several, fsigma), out / names[-1],
+                                  title=f"{title}, CFC {cfc:g}")
     return names
+
+
+def write_tracking_qc(out_dir, case, tracks, solution, report=None, n_frames=None):
+    """Write ``tracking_qc.csv`` (one row per camera and target) and return the QA data.
+
+    Parameters
+    ----------
+    out_dir : path-like
+        An existing folder.
+    case : mdh_core.io.case.Case
+    tracks : mdh_core.io.tables.Tracks
+        As measured (``tracks.csv``).
+    solution : mdh_core.solve.solver.SolveResult
+    report : dict, optional
+        ``tracking_report.json``'s content (the tracker's reasons for the frames lost).
+    n_frames : dict camera -> int, optional
+        Frames per video (for the corrections).
+
+    Returns
+    -------
+    mdh_core.show.qc.TrackingQC
+        For :func:`plot_tracking_qc` and the overlay.
+    """
+    from mdh_core.show.qc import qc_table, tracking_qc, write_tracking_qc as write_table
+
+    qc = tracking_qc(case, tracks, solution, report, n_frames=n_frames)
+    write_table(Path(out_dir) / "tracking_qc.csv", qc_table(qc, case))
+    return qc
+
+
+def qc_panels(case, qc):
+    """The heat map panels of ``qc_residuals.png``, one per camera of the case with observations."""
+    from mdh_core.show.qc import residual_grid
+
+    panels = []
+    for cam in case.cameras:
+        targets, frames, res, state = residual_grid(qc, cam)
+        if targets:
+            panels.append({"camera": cam, "targets": targets, "frames": frames,
+                           "time_ms": np.asarray(case.time_ms(frames), float), "residual_px": res, "state": state})
+    return panels
+
+
+def plot_tracking_qc(out_dir, case, qc, plotter):
+    """Draw ``qc_residuals.png`` (:func:`mdh_core.show.plots.plot_qc_residuals`) with ``plotter``.
+
+    Returns
+    -------
+    list of str
+        ``["qc_residuals.png"]``, or empty when no camera has observations.
+    """
+    panels = qc_panels(case, qc)
+    if not panels:
+        return []
+    plotter.plot_qc_residuals(panels, Path(out_dir) / "qc_residuals.png")
+    return ["qc_residuals.png"]
