@@ -82,7 +82,7 @@ def distance_command(case_path, poses_path, out_dir, mode="exact", progress=None
     if plotter is None:
         with PlotProcess() as plotter:
             return distance_command(case_path, poses_path, out_dir, mode, progress, cfc, plotter)
-    from mdh_core.distance.stage import distance_case
+    from mdh_core.distance.stage import distance_case, distance_sigmas_mm
     from mdh_core.io.case import load_case
     from mdh_core.io.tables import read_poses
     from mdh_core.pipeline.checks import (
@@ -99,5 +99,7 @@ def distance_command(case_path, poses_path, out_dir, mode="exact", progress=None
     check_meshes(case)
     with output_folder(out_dir) as out:
         rows = distance_case(case, poses, mode=mode, progress=progress, poses_source=str(poses_path))
-        outputs.write_distance_outputs(out, case, rows, plotter, mode=mode, cfc=cfc)
+        # the band from the poses' sigma_mm column (poses.csv carries no full covariance)
+        outputs.write_distance_outputs(out, case, rows, plotter, mode=mode, cfc=cfc,
+                                       sigma_mm=distance_sigmas_mm(rows, poses))
     return rows
