@@ -11,9 +11,14 @@ $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "mdh: need $(PYTHON) (Python >= 3.11) on PATH, or run: make PYTHON=python3"; exit 2; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
+	@# the distribution was called mdh before it became mdh-crashlab: drop an old editable install
+	$(BIN)/python -m pip uninstall --quiet --yes mdh 2>/dev/null || true
 	$(BIN)/python -m pip install --quiet -e '.[test,batch]'
 	$(BIN)/python -m pip install --quiet --no-deps 'pycine>=0.3.2,<0.4'
-	$(BIN)/python -m pip install --quiet --no-deps 'bpy==5.0.*' 'zstandard>=0.22' 'requests>=2.31'
+	@# bpy 5.0 declares numpy<2 but runs with numpy 2: its other requirements with their own
+	@# dependencies, then bpy alone (README "Blender")
+	$(BIN)/python -m pip install --quiet 'zstandard>=0.22' 'requests>=2.31' 'cython>=3'
+	$(BIN)/python -m pip install --quiet --no-deps 'bpy==5.0.*'
 	@# numpy 1.26 only (the generation Blender bundles): tests run the add-on's vendored layer in it
 	test -x $(NP126)/bin/python || $(PYTHON) -m venv $(NP126)
 	$(NP126)/bin/python -m pip install --quiet --disable-pip-version-check 'numpy==1.26.*'
@@ -22,7 +27,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python scripts/demo.py --out results
+	$(BIN)/mdh demo --out results
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

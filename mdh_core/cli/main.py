@@ -1,4 +1,4 @@
-"""The ``mdh`` command line (verbs of CONTRACT.md, plus extensions).
+"""The ``mdh`` command line (the verbs of docs/contract.md, plus extensions).
 
 Every verb exits 0 on success, 2 with a one-line ``mdh: error: ...`` on bad input, and 1 with a
 one-line ``mdh: internal error: ...`` on a bug (``--debug`` shows the traceback).
@@ -184,7 +184,8 @@ def build_parser(verb=None):
     p = _Parser(
         prog="mdh",
         description="Minimum Distance of the Head: photogrammetry for crash and sled tests. "
-                    "Units: mm, ms, px; see the README and CONTRACT.md.")
+                    "Units: mm, ms, px; frames, file formats and verbs: docs/contract.md (the "
+                    "interface promise); every case key: docs/case-reference.md.")
     p.add_argument("--version", action="version", version=f"mdh {__version__}")
     p.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     sub = p.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
@@ -271,6 +272,8 @@ def build_parser(verb=None):
     add_seed_parser(sub)
     from mdh_core.cli.init import add_init_parser
     add_init_parser(sub)
+    from mdh_core.cli.demo import add_demo_parser
+    add_demo_parser(sub)
     return p
 
 

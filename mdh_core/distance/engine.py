@@ -3,7 +3,9 @@
 The paper measured the distance from each *vertex* of the head scan to the car part, which
 depends on the scan density. mdh computes the exact triangle-to-triangle minimum distance
 between the two meshes with a bounding-volume hierarchy (OBBRSS) built once per mesh:
-``coal`` (the maintained successor of FCL) when it is installed, else ``python-fcl``.
+``python-fcl`` (required), or ``coal`` (the maintained successor of FCL, the optional extra
+``mdh-crashlab[coal]``) when it is installed: same distances, its BVH build is ~1.5x faster and
+runs in two processes; 318 MB installed against python-fcl's 43 MB (README "Install footprint").
 The body is moved by ``T_car_from_body`` each frame; the objects are in ``car``.
 
 Interpenetration: where the surfaces intersect the distance is reported as **0** (never a
@@ -64,7 +66,7 @@ def _fork_context():
 
 # ----------------------------------------------------------------------------- BVH backends
 class _CoalBackend:
-    """coal (``pip install coal``): OBBRSS BVH; builds ~2.5x faster than python-fcl."""
+    """coal (optional: ``pip install 'mdh-crashlab[coal]'``): OBBRSS BVH; builds ~1.5x faster than python-fcl."""
 
     name = "coal"
 
@@ -169,13 +171,18 @@ def _make_backend(name=None):
     if name is not None:
         if name not in _BACKENDS:
             raise MdhInputError(f"unknown distance backend {name!r}; use one of {', '.join(_BACKENDS)}")
-        return _BACKENDS[name]()
+        try:
+            return _BACKENDS[name]()
+        except ImportError:
+            hint = "'mdh-crashlab[coal]'" if name == "coal" else "'python-fcl>=0.7,<0.8'"
+            raise MdhInputError(f"distance backend {name!r} is not installed: pip install {hint}") from None
     for cls in _BACKENDS.values():
         try:
             return cls()
         except ImportError:
             continue
-    raise MdhInputError("no BVH library installed: pip install coal (or python-fcl)")
+    raise MdhInputError("no BVH library installed for mesh distances: pip install 'python-fcl>=0.7,<0.8' "
+                        "(or 'mdh-crashlab[coal]')")
 
 
 def _mesh_arrays(mesh, what):
@@ -336,7 +343,7 @@ class DistanceEngine:
         ``"exact"``: triangle-to-triangle minimum distance. ``"vertices"``: the paper's method,
         minimum over the body's vertices of the distance to the object surface.
     backend : {"coal", "fcl"}, optional
-        Default: coal if installed, else python-fcl.
+        Default: coal if installed (the extra ``[coal]``), else python-fcl (required).
     workers : int, optional
         Processes used to build the BVHs (coal only: a forked process builds some and hands
         them over as binary files). Default :func:`default_workers`; 1 builds serially.
