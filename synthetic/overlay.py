@@ -41,7 +41,8 @@ def ensure_addon():
         from synthetic.render import import_bpy
         bpy = import_bpy()
     except ImportError:
-        raise _mdh_error("mdh blender needs the bpy module: pip install 'mdh[blender]' (bpy==5.0.*)") from None
+        raise _mdh_error("mdh blender needs the bpy module (Blender 5.0, Python 3.11): pip install zstandard requests "
+                         "cython, then pip install --no-deps 'bpy==5.0.*' (README \"Blender\")") from None
     if not hasattr(bpy.types, "MDH_OT_import_case"):
         try:
             import mdh_blender  # installed with mdh (pyproject maps it from blender_addon/)

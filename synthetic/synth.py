@@ -179,8 +179,9 @@ def synth_command(scenario_path, out_dir, progress=None, render=True, frames=Non
         from synthetic.render import render_world
 
         if importlib.util.find_spec("bpy") is None:
-            raise MdhInputError("mdh synth needs Blender as a Python module: pip install 'bpy==5.0.*' "
-                                "(or pass render=False for truth only)")
+            raise MdhInputError("mdh synth needs Blender as a Python module: pip install zstandard requests cython, "
+                                "then pip install --no-deps 'bpy==5.0.*' (README \"Blender\"; "
+                                "or --no-render for truth only)")
         video = out / "video"
         if frames is None and video.exists():
             shutil.rmtree(video)

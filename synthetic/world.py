@@ -4,7 +4,7 @@ The numpy fast path (:mod:`synthetic.fastcase`, :mod:`synthetic.fastvideo`) and 
 path (:mod:`synthetic.scene`, :mod:`synthetic.render`) build their scenes from these pieces, so
 a head lunge, a camera layout or a seed file means the same in both. No bpy, no rendering.
 
-Frames (all mm, ms, px; see CONTRACT.md)
+Frames (all mm, ms, px; see docs/contract.md)
 ----------------------------------------
 ``car``
     SAE-like, right-handed: x forward, y right, z down. The origin is 700 mm below the centre

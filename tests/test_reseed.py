@@ -1,5 +1,5 @@
 """Several seeds per target and camera: a later seed row re-seeds the target from that frame on
-(CONTRACT.md "Seeds and hints"), checked against the exact truth of a synthetic video case."""
+(docs/contract.md "Seeds and hints"), checked against the exact truth of a synthetic video case."""
 
 import numpy as np
 import pytest

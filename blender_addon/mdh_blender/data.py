@@ -6,7 +6,7 @@ see :mod:`._deps`). This module adds only what the add-on needs on top: meshes t
 the closest object per frame, Blender's fps and keyframe conventions, the compositor's UV map.
 
 Frames and units: ``car`` is Blender's world frame; lengths in mm (one Blender unit = 1 mm);
-time in ms; ``T_a_from_b`` 4x4 as in CONTRACT.md.
+time in ms; ``T_a_from_b`` 4x4 as in docs/contract.md.
 """
 
 from __future__ import annotations

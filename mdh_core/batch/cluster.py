@@ -51,7 +51,7 @@ def import_ray():
     try:
         import ray
     except ImportError:
-        raise MdhInputError("mdh batch needs Ray: pip install 'ray>=2.9,<3' (or pip install 'mdh[batch]')")
+        raise MdhInputError("mdh batch needs Ray: pip install 'ray>=2.9,<3' (or pip install 'mdh-crashlab[batch]')")
     return ray
 
 

@@ -83,7 +83,8 @@ def blender_synth_command():
         raise MdhInputError("renderer = \"blender\" needs the 'synthetic' package (the Blender renderer) "
                             "importable; it is not installed here (use renderer = \"numpy\")")
     if importlib.util.find_spec("bpy") is None:
-        raise MdhInputError("renderer = \"blender\" needs Blender as a Python module: pip install 'bpy==5.0.*'")
+        raise MdhInputError("renderer = \"blender\" needs Blender as a Python module: pip install zstandard "
+                             "requests cython, then pip install --no-deps 'bpy==5.0.*' (README \"Blender\")")
     return synth_command
 
 

@@ -1,6 +1,6 @@
 """Frame names and the one place where the OpenCV/Blender camera axis flip is defined.
 
-Frames (see ../CONTRACT.md): ``car`` (vehicle frame of the CMM reference targets),
+Frames (see docs/contract.md): ``car`` (vehicle frame of the CMM reference targets),
 a body's own frame (e.g. ``head``), and ``cam_<id>`` (OpenCV camera frame:
 x right, y down, z along the optical axis).
 

@@ -1,4 +1,4 @@
-"""Loading and validating a case file (TOML, see CONTRACT.md "Case file").
+"""Loading and validating a case file (TOML, see docs/contract.md "Case file").
 
 Paths in a case are relative to the case file. Everything a later stage needs is checked here,
 so that a wrong path, column, duplicate id or too few targets is reported at once, in one line

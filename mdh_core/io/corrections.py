@@ -1,4 +1,4 @@
-"""Corrections of 2-D tracks (CONTRACT.md "Corrections"): ``frame,camera,target,action,u,v``.
+"""Corrections of 2-D tracks (docs/contract.md "Corrections"): ``frame,camera,target,action,u,v``.
 
 A person's fixes to what the tracker measured, named by ``[tracking] corrections`` and applied
 to the 2-D tracks before solving, by every verb that solves (``mdh solve``, ``mdh run``,

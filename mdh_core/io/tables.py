@@ -1,6 +1,6 @@
 """Readers and writers for the contract's CSV tables, and atomic output files.
 
-Tables (see CONTRACT.md): points ``id,x,y,z``; 2-D tracks ``frame,camera,target,u,v[,quality]``;
+Tables (see docs/contract.md): points ``id,x,y,z``; 2-D tracks ``frame,camera,target,u,v[,quality]``;
 poses ``frame,time_ms,body,qw,qx,qy,qz,x,y,z``; camera poses ``frame,camera,qw,qx,qy,qz,x,y,z``;
 distances ``frame,time_ms,body,object,distance_mm,body_x,body_y,body_z,object_x,object_y,object_z``.
 
@@ -512,7 +512,7 @@ def _read_pose_rows(path, key, columns, what):
     return out
 
 
-#: The optional ``status`` column of poses (and distances) tables, and its values (CONTRACT.md):
+#: The optional ``status`` column of poses (and distances) tables, and its values (docs/contract.md):
 #: ``ok``; ``suspect`` (kept, flagged); ``rejected`` (kept for inspection, left out of minima and
 #: pictures); ``filled`` (bridged over a gap where the case asks for it).
 STATUS_COLUMN = "status"

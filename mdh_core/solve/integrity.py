@@ -1,7 +1,7 @@
 """Solver integrity: is each frame's body pose the one its observations support?
 
 Two checks after the per-frame joint solve (:func:`mdh_core.solve.pose.solve_joint`), both per
-(frame, body), giving the ``status`` column of ``poses.csv`` (CONTRACT.md):
+(frame, body), giving the ``status`` column of ``poses.csv`` (docs/contract.md):
 
 1. **Alternatives of a single view** (:func:`check_alternatives`). A body seen by one camera only
    (6DoF) can have two poses that explain its image almost equally well: the mirror/flip
