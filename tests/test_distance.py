@@ -241,6 +241,9 @@ def test_bvh_hand_over_folder(monkeypatch, tmp_path):
     the parallel build gives the same distances either way."""
     import tempfile
 
+    if "coal" not in BACKENDS:
+        pytest.skip("the parallel BVH build and its hand-over folder are coal's: coal (extra [coal]) is not installed")
+
     import mdh_core.distance.engine as dist
     if dist.os.access("/dev/shm", dist.os.W_OK):
         assert dist.bvh_scratch_dir(1000) == "/dev/shm"
