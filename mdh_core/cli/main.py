@@ -258,6 +258,8 @@ def build_parser(verb=None):
 
     from mdh_core.cli.compare import add_compare_parser
     add_compare_parser(sub)
+    from mdh_core.cli.report import add_report_parser
+    add_report_parser(sub)
     from mdh_core.cli.video import add_video_parsers
     add_video_parsers(sub)
     if verb == "calibrate":
