@@ -8,6 +8,7 @@ pages in headless Chromium through Playwright; without one they skip and say how
 """
 
 import csv
+import hashlib
 import json
 import os
 import re
@@ -19,7 +20,7 @@ import pytest
 
 from mdh_core.cli import main
 from mdh_core.errors import MdhInputError
-from mdh_core.show.report import object_interval, write_report
+from mdh_core.show.report import case_inputs, object_interval, write_report
 from synthetic.fastcase import SynthSpec, make_case
 
 DOCS_IMG = Path(__file__).resolve().parents[1] / "docs" / "img"
@@ -53,7 +54,7 @@ def _flag_frame(run, frame, status="suspect"):
 def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("report")
     a = make_case(SynthSpec(seed=5, **SPEC), root / "sled_a")
-    b = make_case(SynthSpec(seed=1, pixel_noise_px=0.3, **SPEC), root / "sled_b")
+    b = make_case(SynthSpec(seed=1, fps=800.0, pixel_noise_px=0.3, **SPEC), root / "sled_b")   # slower lunge
     ra, rb = _run(a, root / "sled_a" / "run"), _run(b, root / "sled_b" / "run")
     _flag_frame(ra, FLAGGED_FRAME)
     return ra, rb
@@ -92,7 +93,7 @@ def test_run_report_shows_minimum_lost_target_and_flagged_frame(runs, tmp_path, 
     assert ("cam_0", "H04") in {(c, t) for c, t, _ in lost}
     assert all(int(f) >= 12 for c, t, f in lost if t == "H04")
     # the case: hashes of the inputs, the overlay frames, graph and animation
-    case_sha = __import__("hashlib").sha256((ra.parent / "case.toml").read_bytes()).hexdigest()
+    case_sha = hashlib.sha256((ra.parent / "case.toml").read_bytes()).hexdigest()
     assert case_sha in page
     for role in ("calibration cam_0", "video cam_1", "targets car", "mesh object steering_wheel"):
         assert f"<td>{role}</td>" in page, role
@@ -122,6 +123,25 @@ def test_run_report_embeds_qc_table_picture_and_interval_when_present(runs, tmp_
     assert "[60.10, 61.30] mm (95 %)" in page
     assert "qc_residuals.png: reprojection residuals" in page
     assert page.count("data:image/png;base64,") == 2                   # graph + QC picture
+
+
+def test_case_inputs_calibration_rms_and_missing_files(runs, tmp_path):
+    ra, _ = runs
+    case = tmp_path / "case"
+    for sub in ("calib", "targets", "meshes"):
+        shutil.copytree(ra.parent / sub, case / sub)
+    shutil.copy(ra.parent / "case.toml", case / "case.toml")            # no seeds.csv, no video/
+    cal = json.loads((case / "calib" / "cam_0.json").read_text())
+    cal["rms_px"] = 0.137
+    (case / "calib" / "cam_0.json").write_text(json.dumps(cal))
+    info = case_inputs(case / "case.toml")
+    rms = {c["id"]: c["rms_px"] for c in info["cameras"]}
+    assert rms == {"cam_0": 0.137, "cam_1": None}
+    files = {role: (h, what) for role, _, h, what in info["files"]}
+    assert files["video cam_0"] == (None, "missing") and files["seeds"] == (None, "missing")
+    assert files["calibration cam_0"][0] == hashlib.sha256((case / "calib" / "cam_0.json").read_bytes()).hexdigest()
+    page = write_report([ra], tmp_path / "r.html", case=case)["out"].read_text()
+    assert '<td class="num">0.137</td>' in page and '<td class="hash">missing</td>' in page
 
 
 def test_object_interval_forms():
@@ -167,11 +187,13 @@ def test_compare_from_run_folders_and_from_a_batch_folder(runs, tmp_path, capsys
     _self_contained(page)
     cells = _minima_cells(page)
     sa, sb = (_summary(r)["objects"]["steering_wheel"] for r in (ra, rb))
-    la, lb = ra.parent.name + "/run", rb.parent.name + "/run"       # both folders are called run
+    la, lb = ra.parent.name, rb.parent.name          # both folders are called run: their parents' names
     assert cells == {("steering_wheel", la): round(sa["min_distance_mm"], 2),
                      ("steering_wheel", lb): round(sb["min_distance_mm"], 2)}
     d = sb["min_distance_mm"] - sa["min_distance_mm"]
-    assert f"<td class=\"num\">{d:.2f}</td>" in page                  # difference to the first test
+    assert f"<td class=\"num\">{d:+.2f}</td>".replace("-0.00", "+0.00") in page   # difference to the first
+    dt = sb["time_ms"] - sa["time_ms"]
+    assert dt != 0 and f"<td class=\"num\">{dt:+.1f}</td>" in page
     assert "distance curves steering_wheel" in page and "trajectory head" in page
     # a batch output folder: one results folder per case (order of its summary.csv)
     batch = tmp_path / "batch"
@@ -272,7 +294,7 @@ def test_compare_report_in_chromium(runs, browser, tmp_path):
     _check_in_browser(page, outside)
     shown = page.evaluate("Array.from(document.querySelectorAll('.min-mm'))"
                           ".map(e => [e.dataset.test, parseFloat(e.textContent)])")
-    want = [[f"{r.parent.name}/run", round(_summary(r)["objects"]["steering_wheel"]["min_distance_mm"], 2)]
+    want = [[r.parent.name, round(_summary(r)["objects"]["steering_wheel"]["min_distance_mm"], 2)]
             for r in runs]
     assert shown == want
     assert _screenshot(page, tmp_path, "compare.png").stat().st_size > 0

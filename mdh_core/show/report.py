@@ -711,8 +711,8 @@ def _num_text(v):
         x = float(v)
     except (TypeError, ValueError):
         return v
-    if x.is_integer() and "." not in str(v):
-        return str(v)
+    if x.is_integer():
+        return str(int(x))
     return f"{x:.3f}"
 
 
@@ -892,11 +892,19 @@ def _trajectory_figure(runs, trajs, body):
 
 
 def _unique_labels(runs):
+    """Tell the runs apart: folder names, else their parents' (``sled_a/run`` -> ``sled_a``), else both."""
     names = [r.label for r in runs]
     if len(set(names)) == len(names):
         return
-    for r in runs:
-        r.label = f"{r.folder.resolve().parent.name}/{r.folder.resolve().name}"
+    parents = [r.folder.resolve().parent.name for r in runs]
+    both = [f"{p}/{n}" for p, n in zip(parents, names)]
+    use = parents if len(set(parents)) == len(parents) else both
+    for r, lab in zip(runs, use):
+        r.label = lab
+
+
+def _signed(x, nd):
+    return "—" if not _finite(x) else f"{x + 0.0:+.{nd}f}".replace("-0." + "0" * nd, "+0." + "0" * nd)
 
 
 def compare_report_html(runs):
@@ -937,10 +945,10 @@ def compare_report_html(runs):
             rows.append((obj, r.label,
                          _Raw(f'<td class="num min-mm" data-object="{_e(obj)}" data-test="{_e(r.label)}">{_e(_fmt(m))}</td>'),
                          _fmt(o.get("sigma_mm"), 3), f"[{iv[0]:.2f}, {iv[1]:.2f}] ({iv[2]})" if iv else "—",
-                         _fmt(t, 1), o.get("frame", "—"), "ref." if r is runs[0] else _fmt(dm, 2),
-                         "ref." if r is runs[0] else _fmt(dt, 1)))
+                         _fmt(t, 1), o.get("frame", "—"), "ref." if r is runs[0] else _signed(dm, 2),
+                         "ref." if r is runs[0] else _signed(dt, 1)))
     out.append(_table(("object", "test", "minimum mm", "sigma mm", "interval mm", "time ms", "frame",
-                       "Δ minimum mm", "Δ time ms"), rows, num=(2, 3, 5, 6, 7, 8)))
+                       "Δ minimum mm", "Δ time ms"), rows, num=(2, 3, 5, 6, 7, 8), wide=True))
     out.append("<h2>Distance curves</h2>")
     for key in keys:
         out.append(_figure(_data_uri(_distance_figure(runs, curves, key), "image/png"),
