@@ -167,6 +167,10 @@ def test_report_errors_are_one_line_naming_the_file(tmp_path, capsys):
     (empty / "distances.csv").write_text("frame,time\n0,0\n")
     with pytest.raises(MdhInputError, match=r"distances\.csv: missing column"):
         write_report([empty], tmp_path / "r.html")
+    (empty / "distances.csv").unlink()
+    (empty / "poses.csv").write_text("frame,time_ms,body,x,y,z,status\nseven,7,head,0,0,0,suspect\n")
+    with pytest.raises(MdhInputError, match=r"poses\.csv: line 2: frame = 'seven' is not a number"):
+        write_report([empty], tmp_path / "r.html")
     assert not (tmp_path / "r.html").exists()
 
 

@@ -312,10 +312,11 @@ def flagged_frames(run):
         ``frame`` (int), ``time_ms``, ``body``, ``status``, ``rms_px``, ``n_obs`` (as strings from the file).
     """
     out = []
-    for r in run.poses or []:
+    path = run.folder / "poses.csv"
+    for i, r in enumerate(run.poses or [], start=2):
         st = (r.get("status") or "ok").strip()
         if st in FLAGGED_STATUSES:
-            out.append({"frame": int(float(r["frame"])), "time_ms": r.get("time_ms", ""), "body": r.get("body", ""),
+            out.append({"frame": int(_float(path, r, "frame", i)), "time_ms": r.get("time_ms", ""), "body": r.get("body", ""),
                         "status": st, "rms_px": r.get("rms_px", ""), "n_obs": r.get("n_obs", "")})
     # frames summary.json flags without a poses.csv row (e.g. rejected and left out)
     seen = {(f["body"], f["frame"]) for f in out}
@@ -559,7 +560,9 @@ def overlay_frames(run, frames):
 
 
 def _frames_around(run, centre):
-    fr = sorted({int(float(r["frame"])) for r in run.distances or run.poses or []})
+    name = "distances.csv" if run.distances else "poses.csv"
+    fr = sorted({int(_float(run.folder / name, r, "frame", i))
+                 for i, r in enumerate(run.distances or run.poses or [], start=2)})
     if not fr:
         return [centre]
     step = max(1, round(len(fr) / 20))
@@ -797,7 +800,7 @@ def run_report_html(run):
 
 
 # ----------------------------------------------------------------------------- comparison
-def _curves(run, path_hint):
+def _curves(run):
     """``{(body, object): (time_ms, distance_mm)}`` sorted by frame, NaN-broken at gaps."""
     from mdh_core.show.plots import curve_with_gaps
 
@@ -920,7 +923,7 @@ def compare_report_html(runs):
     str
     """
     _unique_labels(runs)
-    curves = [_curves(r, None) for r in runs]
+    curves = [_curves(r) for r in runs]
     trajs = [_trajectories(r) for r in runs]
     title = f"mdh comparison — {len(runs)} tests"
     out = [f"<h1>{_e(title)}</h1><p class=\"meta\">Reference (differences are to it): {_e(runs[0].label)}</p>"]
