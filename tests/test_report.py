@@ -275,7 +275,7 @@ def _screenshot(page, tmp_path, name):
 
 
 @pytest.mark.slow
-def test_run_report_in_chromium(runs, browser, tmp_path):
+def test_run_report_in_chromium(browser, runs, tmp_path):     # browser first: a skip costs no run
     ra, _ = runs
     res = write_report([ra], tmp_path / "report.html")
     print(f"report: {res['bytes'] / 1e6:.2f} MB in {res['seconds']:.2f} s")
@@ -291,7 +291,7 @@ def test_run_report_in_chromium(runs, browser, tmp_path):
 
 
 @pytest.mark.slow
-def test_compare_report_in_chromium(runs, browser, tmp_path):
+def test_compare_report_in_chromium(browser, runs, tmp_path):
     res = write_report(list(runs), tmp_path / "compare.html")
     print(f"comparison: {res['bytes'] / 1e6:.2f} MB in {res['seconds']:.2f} s")
     page, outside = _open(browser, res["out"])
