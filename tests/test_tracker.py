@@ -799,10 +799,12 @@ def test_fast_motion_followed_without_false_locks(fast_case, tmp_path, capsys):
 
 
 def test_fast_motion_without_fallbacks_fails(fast_case, tmp_path, capsys, monkeypatch):
-    """Control: without the acceleration fallback, the wide search and the neighbour gate the
-    head targets are lost and false locks are written, so the test above can fail."""
+    """Control: without the acceleration fallback, the wide search, the group search and the
+    neighbour gate the head targets are lost and false locks are written, so the test above can
+    fail."""
     monkeypatch.setattr(loop, "ACCEL_FALLBACK_MIN_PX", math.inf)
     monkeypatch.setattr(loop, "wide_search", lambda *a, **k: [])
+    monkeypatch.setattr(loop, "group_shift", lambda *a, **k: None)
     monkeypatch.setattr(predict, "NEIGHBOUR_GATE_MIN", 10**6)
     spec, case = fast_case
     fig = _fast_figures(spec, case, tmp_path / "o", capsys)

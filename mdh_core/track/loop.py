@@ -42,6 +42,7 @@ import numpy as np
 
 from mdh_core.io.tables import Tracks
 from mdh_core.track.detectors import detect
+from mdh_core.track.group_search import GROUP_MIN_TARGETS, group_shift
 from mdh_core.track.options import resolve_options
 from mdh_core.track import predict
 from mdh_core.track.predict import (neighbour_anchor, neighbour_prediction, no_velocity, passes_neighbour_gate,
@@ -82,6 +83,9 @@ ACCEL_FALLBACK_MIN_PX = 0.5
 ACCEL_RADIUS_FACTOR = 1.0
 #: ... to at most this radius, px.
 ACCEL_MAX_RADIUS_PX = 12.0
+#: Group search (:mod:`mdh_core.track.group_search`): each target is measured within this
+#: radius of its own correlation peak at the body's shift (whole px), px.
+GROUP_FINE_RADIUS_PX = 2.0
 #: Motion blur: ``quality_drop`` grows by this much per px of the target's blur length. A smeared
 #: pattern has less contrast left against the same noise (and a path-traced render samples the
 #: exposure with a few rays per pixel), so its quality falls with its speed even when it is
@@ -343,6 +347,60 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             anchor = anchors[k] = neighbour_anchor(k, hists, owners, starts, active) + (affines[k],)
         return anchor
 
+    def rescue_groups(ks, i, img, measured):
+        """Targets ``ks`` are still to be measured in frame i (failed steady ones and lost or
+        just re-acquired ones): the owners of which none is measured in frame i yet are searched
+        as a group (:func:`group_shift`); a target found at its prediction plus the group's
+        shift with its quality is accepted (a row)."""
+        if not use_neighbours:
+            return
+        by_owner = {}
+        for k in ks:
+            if owners[k] is not None:
+                by_owner.setdefault(owners[k], []).append(k)
+        for o, group in by_owner.items():
+            # a neighbour measured in frame i (not just seeded there) predicts them instead
+            if len(group) < GROUP_MIN_TARGETS or any(owners[j] == o and hists[j][-1][0] == i and starts[j] < i
+                                                     for j in active):
+                continue
+            fresh = [k for k in group if hists[k][-1][0] == i - 1]
+            if len(fresh) >= GROUP_MIN_TARGETS:
+                group = fresh              # lost ones coast apart; they follow from these
+            preds = [predict_position(hists[k], i, coast, acceleration) for k in group]
+            found = group_shift(img, preds, [models[k] for k in group], [affines[k] for k in group])
+            for k, uv in zip(group, found or ()):
+                if uv is None:
+                    continue
+                qu, qv = uv
+                det = detect(img, (qu, qv), models[k], algorithm, GROUP_FINE_RADIUS_PX, affines[k])
+                if det is None or not 0.0 <= det.u <= w - 1 or not 0.0 <= det.v <= h - 1:
+                    continue
+                if det.quality < quality_floor(k, lost[k] > 0, None):
+                    continue
+                sep = MIN_SEPARATION_RADII * models[k].radius_px
+                if not all(math.hypot(det.u - mu, det.v - mv) >= sep for mu, mv in measured):
+                    continue
+                accept(k, i, det, qu, qv, measured)
+
+    def reopen(k, i):
+        """Target k, already noted as without a row in frame i, is measured in frame i after
+        all: its open range of frames without rows ends at i - 1."""
+        g = gaps[k]
+        if g is not None and g[0] == i:
+            gaps[k] = None
+        elif g is not None:
+            g[4] -= 1
+
+    def quality_floor(k, is_lost, blur):
+        """The quality target k needs to be accepted (min_quality, quality_drop)."""
+        to = tops[k]
+        q_min = to.min_quality
+        drop = DEFAULT_QUALITY_DROP.get(algorithm) if to.quality_drop is None else to.quality_drop
+        if drop is not None and lost[k] <= coast and quals[k]:
+            extra = 0.0 if blur is None else MOTION_BLUR_DROP_PER_PX * math.hypot(blur[0], blur[1])
+            q_min = max(q_min, _median(quals[k]) - (drop * REACQUIRE_DROP_FRACTION if is_lost else drop) - extra)
+        return q_min
+
     def measure(k, i, img, measured, retrying):
         """Measure target k in frame i; True when a row was written. A steadily tracked target
         that fails is not yet counted lost when ``retry_ok[0]`` is set on return."""
@@ -369,12 +427,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             return False
         # Lost for longer than coast_frames: the appearance may have changed for good, so
         # only min_quality applies until the target is re-acquired.
-        q_min = to.min_quality
-        drop = DEFAULT_QUALITY_DROP.get(algorithm) if to.quality_drop is None else to.quality_drop
         blur = motion_blur_px(hist, i, (pu, pv), shutter) if shutter > 0 else None
-        if drop is not None and lost[k] <= coast and quals[k]:
-            extra = 0.0 if blur is None else MOTION_BLUR_DROP_PER_PX * math.hypot(blur[0], blur[1])
-            q_min = max(q_min, _median(quals[k]) - (drop * REACQUIRE_DROP_FRACTION if is_lost else drop) - extra)
+        q_min = quality_floor(k, is_lost, blur)
         model = models[k]
         det = None
         fast = False
@@ -452,15 +506,24 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         # predicted from already measured neighbours, and checked against them.
         todo.sort(key=lambda k: 2 * (lost[k] > 0) + no_velocity(hists[k]))
         retry = []
-        for k in todo:
-            if retry and (lost[k] > 0 or no_velocity(hists[k])):     # end of the steady ones
+        rescued = False
+        for n, k in enumerate(todo):
+            if not rescued and (lost[k] > 0 or no_velocity(hists[k])):     # end of the steady ones
+                rescued = True
+                rescue_groups(retry + todo[n:], i, img, measured)
                 for r in retry:
-                    measure(r, i, img, measured, True)
+                    if hists[r][-1][0] < i:
+                        measure(r, i, img, measured, True)
                 retry = []
+            if hists[k][-1][0] == i:
+                continue                   # measured by the group search
             if not measure(k, i, img, measured, False) and retry_ok[0]:
                 retry.append(k)
+        if not rescued:
+            rescue_groups(retry, i, img, measured)
         for r in retry:
-            measure(r, i, img, measured, True)
+            if hists[r][-1][0] < i:
+                measure(r, i, img, measured, True)
     for k in active:
         close_gap(k, n_frames - 1)
     return _tracks(rows_f, rows_t, rows_u, rows_v, rows_q, camera_id)

@@ -49,6 +49,10 @@ NEIGHBOUR_CANDIDATES = 8
 NEIGHBOUR_GATE_MIN = 2
 NEIGHBOUR_GATE_PX = 1.5
 NEIGHBOUR_GATE_PER_FRAME_PX = 0.5
+#: ... plus this fraction of the neighbours' displacement since the anchor frame (the
+#: similarity does not model perspective and out-of-plane rotation: on the 10-frame compressed
+#: crash, head at 74 px/frame, the exact tracks' prediction is off by up to 2.1 px, 2.8 %).
+NEIGHBOUR_GATE_MOTION_FRACTION = 0.04
 
 
 def predict_position(hist, frame, coast_frames, acceleration):
@@ -256,7 +260,7 @@ def passes_neighbour_gate(anchor, hists, frame, uv_last_px, uv_px):
     widened search, is a false lock when at least :data:`NEIGHBOUR_GATE_MIN` neighbours are
     measured in ``frame`` and in the anchor frame, and their similarity maps the target's last
     position farther than ``NEIGHBOUR_GATE_PX + NEIGHBOUR_GATE_PER_FRAME_PX * (frames since the
-    anchor - 1)`` from it.
+    anchor - 1) + NEIGHBOUR_GATE_MOTION_FRACTION * (the predicted displacement)`` from it.
 
     Parameters
     ----------
@@ -279,6 +283,8 @@ def passes_neighbour_gate(anchor, hists, frame, uv_last_px, uv_px):
     fit = _neighbour_fit(anchor, hists, frame)
     if fit is None or fit[2] < NEIGHBOUR_GATE_MIN:
         return True
-    z = fit[0] * complex(*uv_last_px) + fit[1]
-    gate = NEIGHBOUR_GATE_PX + NEIGHBOUR_GATE_PER_FRAME_PX * (frame - anchor[0] - 1)
+    z0 = complex(*uv_last_px)
+    z = fit[0] * z0 + fit[1]
+    gate = (NEIGHBOUR_GATE_PX + NEIGHBOUR_GATE_PER_FRAME_PX * (frame - anchor[0] - 1)
+            + NEIGHBOUR_GATE_MOTION_FRACTION * abs(z - z0))
     return abs(z - complex(*uv_px)) <= gate
