@@ -25,6 +25,7 @@ from mdh_core.track.predict import (fit_similarity, neighbour_anchor, neighbour_
 from mdh_core.track.seeding import (SeededTarget, estimate_target_shape, seed_shape_hypotheses, seed_target,
                                     seed_targets)
 from mdh_core.track.stage import seed_case, track_case
+from mdh_core.track import acquire
 from mdh_core.track.workers import run_jobs, split_targets
 from mdh_core.cli import main
 from mdh_core.track.detectors import ALGORITHMS, template_size_px
@@ -657,11 +658,12 @@ def test_crash_occluded_targets_reacquired(crash_cases, tmp_path, capsys):
 
 
 def test_crash_without_neighbour_prediction_fails(crash_cases, tmp_path, capsys, monkeypatch):
-    """Control: with the neighbour prediction and the wide search off (constant velocity and
-    coasting only), the handover target is lost after its seed and the occluded targets are not
-    re-acquired, so the two tests above can fail."""
+    """Control: with the neighbour prediction, the wide search and the acquisition from the
+    geometry off (constant velocity and coasting only), the handover target is lost after its
+    seed and the occluded targets are not re-acquired, so the two tests above can fail."""
     monkeypatch.setattr(predict, "NEIGHBOUR_COUNT", 0)
     monkeypatch.setattr(loop, "wide_search", lambda *a, **k: [])
+    monkeypatch.setattr(acquire, "PNP_MIN_TARGETS", 10**6)
     spec, case = crash_cases["occluder"]
     fig = _crash_figures(spec, case, tmp_path / "o", capsys)
     assert fig["handover_cam_0"] < 0.5 and fig["handover_cam_1"] < 0.5, fig

@@ -41,14 +41,16 @@ import math
 import numpy as np
 
 from mdh_core.io.tables import Tracks
-from mdh_core.track.detectors import detect
+from mdh_core.errors import MdhInputError
+from mdh_core.track import acquire as acq
+from mdh_core.track.detectors import detect, template_size_px
 from mdh_core.track.group_search import GROUP_MIN_TARGETS, group_shift
 from mdh_core.track.options import resolve_options
 from mdh_core.track import predict
 from mdh_core.track.predict import (neighbour_anchor, neighbour_prediction, no_velocity, passes_neighbour_gate,
                                     predict_position, rotate_affine)
 from mdh_core.track.prefetch import prefetch_frames
-from mdh_core.track.seeding import seed_targets
+from mdh_core.track.seeding import seed_target, seed_targets
 from mdh_core.track.wide import (MIN_CONTRAST_RATIO, WIDE_GROWTH_PX_PER_FRAME, WIDE_MAX_RADIUS_PX,
                                 WIDE_SEARCH_RADIUS_PX, intensity_spread, wide_search)
 
@@ -186,7 +188,7 @@ def motion_blur_px(hist, frame, uv_pred_px, shutter_fraction):
 
 
 def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress=None, last_frame=None,
-                 report=None, estimated=None):
+                 report=None, estimated=None, geometry=None):
     """Track already-seeded targets through a video (the measurement loop).
 
     Parameters
@@ -210,6 +212,11 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     estimated : list, optional
         With ``shutter_fraction = "auto"``: receives the estimated shutter fraction (nothing
         when too few fast measurements were seen to estimate it).
+    geometry : CameraGeometry, optional
+        The camera's intrinsics and the owners' target coordinates
+        (:mod:`mdh_core.track.acquire`): each frame, an owner's targets not tracked in it are
+        predicted from the pose its tracked ones give, and acquired there (also those never
+        seeded in this camera). Default: no acquisition from the geometry.
 
     Returns
     -------
@@ -247,6 +254,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     gaps = []                          # open range without rows: [from_frame, kind, worst, limit, n] or None
     report = [] if report is None else report
     current = {}                       # target -> index of its state from its latest seed
+    poses = {}                         # owner -> its last pose in this camera (acquire)
+    tries = {}                         # target never tracked here -> (seed attempts, last frame)
     retry_ok = [False]                 # set by measure(): the failed target may be retried
 
     def close_gap(k, to_frame):
@@ -277,10 +286,12 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         if i is not None:
             note(k, i, kind, value, limit)
 
-    def give_up(k, i, img, measured, pu, pv, q_min, det, blur=None):
+    def give_up(k, i, img, measured, pu, pv, q_min, det, blur=None, rejected=False):
         """Target k was not found around its prediction (pu, pv) in frame i: searched wider
         (coarse to fine); True when a row was written. Else the frame is noted as occluded (no
-        contrast left at the prediction), of too low quality, or not found."""
+        contrast left at the prediction), rejected (a match of the quality, but off its
+        neighbours' prediction, on another target or beyond the search radius), of too low
+        quality, or not found."""
         spread = intensity_spread(img, (pu, pv), models[k].radius_px)
         if spread is None:
             fail(k, i, "left")
@@ -290,7 +301,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         sep = MIN_SEPARATION_RADII * models[k].radius_px
         wide_r = min(WIDE_SEARCH_RADIUS_PX + WIDE_GROWTH_PX_PER_FRAME * lost[k], WIDE_MAX_RADIUS_PX)
         cands = wide_search(img, (pu, pv), models[k], algorithm, affines[k], measured, wide_r, blur) \
-            if not (use_neighbours and owner_count[owners[k]] > 1) else []
+            if not (use_neighbours and owner_count.get(owners[k], 0) > 1) else []
         for cand in cands:
             if not (0.0 <= cand.u <= w - 1 and 0.0 <= cand.v <= h - 1):
                 continue
@@ -304,8 +315,13 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                 continue
             accept(k, i, cand, pu, pv, measured)
             return True
-        if ratio < MIN_CONTRAST_RATIO:
+        half = template_size_px(models[k].radius_px) // 2
+        if not (half <= pu <= w - 1 - half and half <= pv <= h - 1 - half):
+            fail(k, i, "left")           # its template is cut by the image border
+        elif ratio < MIN_CONTRAST_RATIO:
             fail(k, i, "occluded", ratio, MIN_CONTRAST_RATIO)
+        elif rejected:
+            fail(k, i, "rejected")
         elif best_q is not None:
             fail(k, i, "quality", best_q, q_min)
         else:
@@ -347,11 +363,97 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             anchor = anchors[k] = neighbour_anchor(k, hists, owners, starts, active) + (affines[k],)
         return anchor
 
+    def add_target(s, i, img, measured):
+        """Start tracking seeded target s (a SeededTarget) in frame i: state and seed row."""
+        if s.target in current:    # re-seeded: its earlier track ends before this frame
+            if current[s.target] in active:
+                active.remove(current[s.target])
+            close_gap(current[s.target], i - 1)
+        k = current[s.target] = len(names)
+        names.append(s.target)
+        models.append(s.model)
+        tops.append(s.options)
+        hists.append([(i, s.seed.u, s.seed.v)])
+        affines.append(s.seed.affine)
+        lost.append(0)
+        last_err.append(math.inf)
+        quals.append([s.seed.quality])
+        owners.append(s.owner)
+        starts.append(i)
+        anchors.append(None)
+        spreads.append(intensity_spread(img, (s.seed.u, s.seed.v), s.model.radius_px) or 0.0)
+        gaps.append(None)
+        rows_f.append(i), rows_t.append(s.target), rows_u.append(s.seed.u), rows_v.append(s.seed.v)
+        rows_q.append(s.seed.quality)
+        measured.append((s.seed.u, s.seed.v))
+        active.append(k)
+
+    def acquire(i, img, measured):
+        """Frame i is measured: every owner's targets not tracked in it are predicted from the
+        pose its tracked ones give (:mod:`mdh_core.track.acquire`) and, where the prediction is
+        inside the image, measured there (a lost target with its model; one never tracked in
+        this camera is seeded there)."""
+        now = {names[k]: k for k in active if hists[k][-1][0] == i}
+        for owner, (ids, xyz_mm) in geometry.owners.items():
+            have = [j for j, t in enumerate(ids) if t in now]
+            if len(have) == len(ids) or len(have) < acq.PNP_MIN_TARGETS:
+                continue
+            uv_have = [hists[now[ids[j]]][-1][1:] for j in have]
+            pose = acq.solve_pose(xyz_mm[have], uv_have, geometry.K, geometry.dist, poses.get(owner))
+            if pose is None:
+                poses.pop(owner, None)
+                continue
+            poses[owner] = pose
+            missing = [j for j in range(len(ids)) if ids[j] not in now]
+            for j, (pu, pv) in zip(missing, acq.project_points(xyz_mm[missing], pose, geometry.K, geometry.dist)):
+                t = ids[j]
+                k = current.get(t)
+                if k is not None and k not in active:
+                    k = None
+                topts = opts.for_target(t)
+                radius = models[k].radius_px if k is not None else topts.target_radius_px
+                margin = acq.ACQUIRE_DEFAULT_MARGIN_PX if radius is None else template_size_px(radius) // 2 + 1.0
+                inside = margin <= pu <= w - 1 - margin and margin <= pv <= h - 1 - margin
+                if not inside:
+                    tries.pop(t, None)
+                    continue
+                if radius is not None and any(math.hypot(pu - mu, pv - mv) < acq.ACQUIRE_CLEARANCE_RADII * radius
+                                              for mu, mv in measured):
+                    continue
+                if k is None:
+                    n_tried, last = tries.get(t, (0, -math.inf))
+                    if n_tried >= acq.ACQUIRE_EVERY_FRAME_TRIES and i - last < acq.ACQUIRE_RETRY_FRAMES:
+                        continue
+                    tries[t] = (n_tried + 1, i)
+                    if not acq.worth_seeding(img, (pu, pv), algorithm, topts):
+                        continue
+                    try:
+                        sd = seed_target(img, t, i, (pu, pv), algorithm, topts, owner=owner, explain=False)
+                    except MdhInputError:
+                        continue
+                    det, q_min = sd.seed, max(topts.min_quality, acq.ACQUIRE_MIN_QUALITY)
+                else:
+                    det = detect(img, (pu, pv), models[k], algorithm, acq.ACQUIRE_SEARCH_RADIUS_PX, affines[k])
+                    q_min = quality_floor(k, True, None)
+                if det is None or det.quality < q_min or math.hypot(det.u - pu, det.v - pv) > acq.ACQUIRE_MAX_OFFSET_PX:
+                    continue
+                sep = MIN_SEPARATION_RADII * (models[k].radius_px if k is not None else sd.model.radius_px)
+                if not all(math.hypot(det.u - mu, det.v - mv) >= sep for mu, mv in measured):
+                    continue
+                if k is None:
+                    tries.pop(t, None)
+                    add_target(sd, i, img, measured)
+                    now[t] = current[t]
+                else:
+                    reopen(k, i)
+                    accept(k, i, det, pu, pv, measured)
+                    now[t] = k
+
     def rescue_groups(ks, i, img, measured):
         """Targets ``ks`` are still to be measured in frame i (failed steady ones and lost or
-        just re-acquired ones): the owners of which none is measured in frame i yet are searched
-        as a group (:func:`group_shift`); a target found at its prediction plus the group's
-        shift with its quality is accepted (a row)."""
+        just re-acquired ones): those of an owner of which fewer than ``NEIGHBOUR_GATE_MIN``
+        targets are measured in frame i yet are searched as a group (:func:`group_shift`); a
+        target found at its prediction plus the group's shift with its quality is accepted."""
         if not use_neighbours:
             return
         by_owner = {}
@@ -359,9 +461,10 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             if owners[k] is not None:
                 by_owner.setdefault(owners[k], []).append(k)
         for o, group in by_owner.items():
-            # a neighbour measured in frame i (not just seeded there) predicts them instead
-            if len(group) < GROUP_MIN_TARGETS or any(owners[j] == o and hists[j][-1][0] == i and starts[j] < i
-                                                     for j in active):
+            # NEIGHBOUR_GATE_MIN neighbours measured in frame i (not just seeded there) predict
+            # them instead (one gives only a shift: off by the body's rotation)
+            if len(group) < GROUP_MIN_TARGETS or sum(owners[j] == o and hists[j][-1][0] == i and starts[j] < i
+                                                     for j in active) >= predict.NEIGHBOUR_GATE_MIN:
                 continue
             fresh = [k for k in group if hists[k][-1][0] == i - 1]
             if len(fresh) >= GROUP_MIN_TARGETS:
@@ -467,7 +570,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             if use_neighbours and not is_lost and not retrying and not no_velocity(hist):
                 retry_ok[0] = True   # retried after the other steadily tracked targets
                 return False
-            return give_up(k, i, img, measured, pu, pv, q_min, det, blur)
+            rejected = det is not None and det.quality >= q_min
+            return give_up(k, i, img, measured, pu, pv, q_min, None if rejected else det, blur, rejected)
         accept(k, i, det, pu, pv, measured, img)
         return True
 
@@ -478,27 +582,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     for i, img in it:
         measured = []                  # (u, v) of targets measured in this frame
         for s in by_start.get(i, ()):
-            if s.target in current:    # re-seeded: its earlier track ends before this frame
-                active.remove(current[s.target])
-                close_gap(current[s.target], i - 1)
-            k = current[s.target] = len(names)
-            names.append(s.target)
-            models.append(s.model)
-            tops.append(s.options)
-            hists.append([(i, s.seed.u, s.seed.v)])
-            affines.append(s.seed.affine)
-            lost.append(0)
-            last_err.append(math.inf)
-            quals.append([s.seed.quality])
-            owners.append(s.owner)
-            starts.append(i)
-            anchors.append(None)
-            spreads.append(intensity_spread(img, (s.seed.u, s.seed.v), s.model.radius_px) or 0.0)
-            gaps.append(None)
-            rows_f.append(i), rows_t.append(s.target), rows_u.append(s.seed.u), rows_v.append(s.seed.v)
-            rows_q.append(s.seed.quality)
-            measured.append((s.seed.u, s.seed.v))
-            active.append(k)
+            add_target(s, i, img, measured)
         todo = [k for k in active if hists[k][-1][0] < i]
         # Tracked targets with a velocity first; those of them whose measurement fails are
         # retried at once, predicted from the neighbours measured so far; then the targets
@@ -524,6 +608,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         for r in retry:
             if hists[r][-1][0] < i:
                 measure(r, i, img, measured, True)
+        if geometry is not None:
+            acquire(i, img, measured)
     for k in active:
         close_gap(k, n_frames - 1)
     return _tracks(rows_f, rows_t, rows_u, rows_v, rows_q, camera_id)
@@ -534,9 +620,11 @@ def loss_reason(kind, value=None, limit=None, n_frames=1):
 
     Parameters
     ----------
-    kind : {"left", "occluded", "quality", "not found"}
+    kind : {"left", "occluded", "rejected", "quality", "not found"}
         Predicted outside the image or so near its border that the window leaves it; the
-        intensity spread around the prediction fell below ``limit`` times the seed frame's;
+        intensity spread around the prediction fell below ``limit`` times the seed frame's; a
+        match of the quality was rejected (off the neighbours' prediction, on another target
+        measured in the frame, or beyond the search radius);
         the best match's quality stayed below ``limit``; no match within ``limit`` px.
     value : float, optional
         The lowest contrast ratio (occluded) or best quality seen in the range.
@@ -555,6 +643,9 @@ def loss_reason(kind, value=None, limit=None, n_frames=1):
         return "left the image"
     if kind == "occluded":
         return f"occluded (contrast {value:.2f} < {limit:.2f})"
+    if kind == "rejected":
+        return (f"a match off its neighbours' prediction or on another target for {n_frames} "
+                f"frame{'s' if n_frames != 1 else ''}")
     if kind == "quality":
         return f"quality {value:.2f} < {limit:.2f} for {n_frames} frame{'s' if n_frames != 1 else ''}"
     return f"not found within {limit:.0f} px for {n_frames} frame{'s' if n_frames != 1 else ''}"

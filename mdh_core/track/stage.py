@@ -17,6 +17,7 @@ from functools import partial
 from mdh_core.errors import MdhInputError
 from mdh_core.io.tables import Tracks, read_tracks
 from mdh_core.io.video import open_video
+from mdh_core.track.acquire import case_geometry
 from mdh_core.track.detectors import ALGORITHMS
 from mdh_core.track.loop import concat_tracks
 from mdh_core.track.options import TrackOptions, resolve_options
@@ -40,12 +41,16 @@ class SeededCase:
         :func:`mdh_core.track.workers.run_jobs` takes them.
     seeds : Tracks
         The seeds file's rows, as read.
+    geometry : dict str -> CameraGeometry, optional
+        Per camera, what the acquisition from the geometry needs
+        (:mod:`mdh_core.track.acquire`); None: no such acquisition.
     """
 
     algorithm: str
     options: TrackOptions
     jobs: tuple
     seeds: Tracks
+    geometry: dict | None = None
 
     @property
     def n_frames(self) -> dict:
@@ -111,7 +116,8 @@ def seed_case(case, algorithm=None) -> SeededCase:
             reader.close()
     if not any(seeded for *_, seeded in jobs):
         raise MdhInputError(f"{case.tracking.seeds}: no seed could be measured in any camera (see the warnings)")
-    return SeededCase(algorithm, opts, tuple(jobs), seeds)
+    geometry = case_geometry(case, [cam_id for cam_id, *_ in jobs])
+    return SeededCase(algorithm, opts, tuple(jobs), seeds, geometry)
 
 
 def track_seeded_case(seeded_case, progress=None, report=None) -> Tracks:
@@ -133,7 +139,7 @@ def track_seeded_case(seeded_case, progress=None, report=None) -> Tracks:
         As :func:`track_case`.
     """
     return concat_tracks(run_jobs(list(seeded_case.jobs), seeded_case.algorithm, seeded_case.options, progress,
-                                  report=report))
+                                  report=report, geometry=seeded_case.geometry))
 
 
 def tracking_report(ranges) -> dict:

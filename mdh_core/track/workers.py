@@ -49,12 +49,13 @@ def _queue_progress(it, total=None, desc=None):
         _PROGRESS_QUEUE.put(n)
 
 
-def _run_job(open_reader, seeded, algorithm, options, camera_id):
+def _run_job(open_reader, seeded, algorithm, options, camera_id, geometry=None):
     reader = open_reader()
     report = []
     try:
         tracks = track_seeded(reader, seeded, algorithm, options, camera_id,
-                              progress=_queue_progress if _PROGRESS_QUEUE is not None else None, report=report)
+                              progress=_queue_progress if _PROGRESS_QUEUE is not None else None, report=report,
+                              geometry=geometry)
         return tracks, report
     finally:
         reader.close()
@@ -96,7 +97,36 @@ def split_targets(seeded, n_groups):
     return groups
 
 
-def run_jobs(jobs, algorithm, options, progress=None, report=None):
+def group_geometry(geometry, groups):
+    """The acquisition geometry of each group of a camera's targets (:func:`split_targets`).
+
+    Each owner's targets are acquired by one group only: the first that tracks any of its
+    seeded targets (so no target is acquired twice).
+
+    Parameters
+    ----------
+    geometry : CameraGeometry or None
+    groups : list of list of SeededTarget
+
+    Returns
+    -------
+    list of (CameraGeometry or None), one per group
+    """
+    if geometry is None:
+        return [None] * len(groups)
+    taken = set()
+    out = []
+    for g in groups:
+        mine = {}
+        for s in g:
+            if s.owner in geometry.owners and s.owner not in taken:
+                mine[s.owner] = geometry.owners[s.owner]
+        taken.update(mine)
+        out.append(replace(geometry, owners=mine) if mine else None)
+    return out
+
+
+def run_jobs(jobs, algorithm, options, progress=None, report=None, geometry=None):
     """Track several (camera, video, seeded targets) jobs, in worker processes if worth it.
 
     Parameters
@@ -110,6 +140,8 @@ def run_jobs(jobs, algorithm, options, progress=None, report=None):
     report : list, optional
         Receives the ranges of frames without rows, with their reasons (see
         :func:`mdh_core.track.loop.track_seeded`).
+    geometry : dict str -> CameraGeometry, optional
+        Per camera id, for the acquisition from the geometry (:mod:`mdh_core.track.acquire`).
 
     Returns
     -------
@@ -128,15 +160,16 @@ def run_jobs(jobs, algorithm, options, progress=None, report=None):
     n_cams = max(1, len(jobs))
     for cam, open_reader, n, seeded in jobs:
         groups = split_targets(seeded, max(1, opts.workers // n_cams)) if opts.workers > 1 else [seeded]
-        for g in groups:
-            tasks.append((open_reader, g, cam))
+        for g, geo in zip(groups, group_geometry((geometry or {}).get(cam), groups)):
+            tasks.append((open_reader, g, cam, geo))
             total_frames += n - min((s.frame0 for s in g), default=n)
     if opts.workers <= 1 or len(tasks) <= 1 or work < PARALLEL_MIN_MEASUREMENTS:
         out = []
         for cam, open_reader, n, seeded in jobs:
             reader = open_reader()
             try:
-                out.append(track_seeded(reader, seeded, algorithm, opts, cam, progress, report=report))
+                out.append(track_seeded(reader, seeded, algorithm, opts, cam, progress, report=report,
+                                        geometry=(geometry or {}).get(cam)))
             finally:
                 reader.close()
         return out
@@ -146,7 +179,7 @@ def run_jobs(jobs, algorithm, options, progress=None, report=None):
     q = ctx.Queue()
     with ProcessPoolExecutor(max_workers=min(opts.workers, len(tasks)), mp_context=ctx,
                              initializer=_worker_init, initargs=(q,)) as ex:
-        futures = [ex.submit(_run_job, opener, g, algorithm, opts, cam) for opener, g, cam in tasks]
+        futures = [ex.submit(_run_job, opener, g, algorithm, opts, cam, geo) for opener, g, cam, geo in tasks]
 
         def ticks():
             pending = set(futures)

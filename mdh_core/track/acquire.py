@@ -1,0 +1,202 @@
+"""Acquisition from the geometry: untracked targets predicted from the pose of their owner.
+
+A car target that was not in view in the seed frame (not seeded), or that left the image and
+came back, has no prediction of its own. Its CMM coordinates are known, so are the camera's
+intrinsics (``K``, ``dist``): the camera's pose relative to the car in a frame follows from the
+car targets tracked in it (``cv2.solvePnP``, :func:`solve_pose`), and every untracked car
+target projects into the frame (:func:`project_points`). The loop
+(:func:`mdh_core.track.loop.track_seeded`) starts tracking one where its prediction lies inside
+the image with its template margin and the tracker's detector finds it there, within
+:data:`ACQUIRE_MAX_OFFSET_PX` and with its quality. A body's untracked targets are predicted the
+same way when at least :data:`PNP_MIN_TARGETS` of its targets are tracked in that camera (its
+target model, body frame). One PnP per owner, frame and camera, and only when one of the
+owner's targets is not tracked in that frame.
+
+Frames: ``T_cam_from_<owner>`` (as ``rvec_cam_from_owner``, ``tvec_cam_from_owner_mm``) maps the
+owner's frame (car, or the body's) in mm to the camera frame in mm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from mdh_core.track.detectors import TargetModel, detect
+from mdh_core.track.shape import measure_target_shape
+
+#: A pose needs at least this many tracked targets of the owner in the frame.
+PNP_MIN_TARGETS = 4
+#: A pose whose RMS reprojection error on its own targets exceeds this is not used, px
+#: (tracked targets are measured to ~0.02 px; a mis-tracked one or a wrong model shows).
+PNP_MAX_RMS_PX = 1.0
+#: The detector searches within this radius of the predicted centre, px ...
+ACQUIRE_SEARCH_RADIUS_PX = 4.0
+#: ... and a target is acquired only within this distance of its prediction, px (the PnP
+#: prediction from the car's tracked targets is good to ~0.1 px on the synthetic cases).
+ACQUIRE_MAX_OFFSET_PX = 3.0
+#: A target never tracked in the camera is seeded at its prediction only with at least this
+#: quality (dimensionless; above ``min_quality``): an unobstructed rendered or Blender target
+#: seeds at 0.97-0.998 (:data:`mdh_core.track.seeding.SEED_ACCEPT_QUALITY`); one half hidden
+#: behind a nearer target seeded at 0.81 on the synthetic crash and drifted by 9 px.
+ACQUIRE_MIN_QUALITY = 0.95
+#: Seeding costs ~0.1 s (shape hypotheses); a target never tracked in the camera is seeded
+#: only when the untilted model of its measured shape
+#: (:func:`mdh_core.track.shape.measure_target_shape`) reaches this quality at its prediction
+#: (~2 ms): on the synthetic crash cases hidden targets reached at most 0.925 (half behind a
+#: nearer target) or nothing, whole ones 0.98-0.999.
+ACQUIRE_PRECHECK_QUALITY = 0.93
+#: A prediction within this many of the target's radii of a target measured in the frame is
+#: not tried: the nearer target covers it (a card is twice its pattern's radius).
+ACQUIRE_CLEARANCE_RADII = 2.0
+#: A target whose prediction is inside the image is tried every frame this many times; then
+#: (hidden behind something) every ACQUIRE_RETRY_FRAMES frames, until it leaves the image.
+ACQUIRE_EVERY_FRAME_TRIES = 3
+ACQUIRE_RETRY_FRAMES = 8
+#: Margin from the image border of a prediction worth trying when the target's radius is not
+#: known yet (not given, never measured), px.
+ACQUIRE_DEFAULT_MARGIN_PX = 16.0
+
+
+@dataclass(frozen=True)
+class CameraGeometry:
+    """What the tracker needs to predict a camera's untracked targets.
+
+    Attributes
+    ----------
+    K : ndarray, shape (3, 3)
+        Camera matrix, px.
+    dist : ndarray, shape (n,)
+        OpenCV distortion coefficients.
+    owners : dict str -> (tuple of str, ndarray shape (N, 3))
+        Per owner (``"car"`` or a body name): its target ids and their coordinates in the
+        owner's frame, mm (car: CMM; body: the body's target model).
+    """
+
+    K: np.ndarray
+    dist: np.ndarray
+    owners: dict
+
+
+def case_geometry(case, camera_ids=None):
+    """The :class:`CameraGeometry` of every camera of a case.
+
+    Parameters
+    ----------
+    case : mdh_core.io.case.Case
+    camera_ids : iterable of str, optional
+        Default: all cameras of the case.
+
+    Returns
+    -------
+    dict str -> CameraGeometry
+    """
+    owners = {"car": (tuple(case.car_targets.ids), np.asarray(case.car_targets.xyz_mm, float))}
+    for name, body in case.bodies.items():
+        owners[name] = (tuple(body.targets.ids), np.asarray(body.targets.xyz_mm, float))
+    out = {}
+    for cam_id in (case.cameras if camera_ids is None else camera_ids):
+        cal = case.cameras[cam_id].calibration
+        out[cam_id] = CameraGeometry(np.asarray(cal.K, float), np.asarray(cal.dist, float), owners)
+    return out
+
+
+def project_points(xyz_mm, pose, K, dist):
+    """Project points of the owner's frame into the image.
+
+    Parameters
+    ----------
+    xyz_mm : ndarray, shape (N, 3)
+        Points in the owner's frame, mm.
+    pose : (ndarray shape (3,), ndarray shape (3,))
+        ``(rvec_cam_from_owner, tvec_cam_from_owner_mm)``.
+    K : ndarray, shape (3, 3)
+    dist : ndarray, shape (n,)
+
+    Returns
+    -------
+    uv_px : ndarray, shape (N, 2)
+        Projections, px; NaN for points not in front of the camera.
+    """
+    xyz_mm = np.asarray(xyz_mm, float).reshape(-1, 3)
+    R = cv2.Rodrigues(pose[0])[0]
+    z = xyz_mm @ R[2] + pose[1][2]
+    uv, _ = cv2.projectPoints(xyz_mm, pose[0], pose[1], K, dist)
+    uv = uv.reshape(-1, 2)
+    uv[z <= 0] = np.nan
+    return uv
+
+
+def solve_pose(xyz_mm, uv_px, K, dist, guess=None):
+    """The pose of the owner in the camera from its tracked targets (PnP).
+
+    Parameters
+    ----------
+    xyz_mm : ndarray, shape (N, 3)
+        The tracked targets in the owner's frame, mm, N >= :data:`PNP_MIN_TARGETS`.
+    uv_px : ndarray, shape (N, 2)
+        Their measured centres, px.
+    K : ndarray, shape (3, 3)
+    dist : ndarray, shape (n,)
+    guess : (ndarray, ndarray), optional
+        The last frame's pose, the starting point of the iterative solver.
+
+    Returns
+    -------
+    (rvec_cam_from_owner, tvec_cam_from_owner_mm) or None
+        None with fewer than :data:`PNP_MIN_TARGETS` targets, when the solver fails or the
+        RMS reprojection error exceeds :data:`PNP_MAX_RMS_PX`.
+    """
+    obj = np.ascontiguousarray(np.asarray(xyz_mm, float).reshape(-1, 3))
+    img = np.ascontiguousarray(np.asarray(uv_px, float).reshape(-1, 2))
+    if len(obj) < PNP_MIN_TARGETS:
+        return None
+    starts = ([guess] if guess is not None else []) + [None]
+    for start in starts:
+        try:
+            if start is None:
+                ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_SQPNP)
+                if ok:
+                    rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, dist, rvec, tvec)
+            else:
+                ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, start[0].copy(), start[1].copy(),
+                                              useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
+        except cv2.error:
+            continue
+        if not ok:
+            continue
+        pose = (rvec.reshape(3), tvec.reshape(3))
+        uv = project_points(obj, pose, K, dist)
+        err = uv - img
+        if np.all(np.isfinite(err)) and float(np.sqrt(np.mean(np.sum(err ** 2, axis=1)))) <= PNP_MAX_RMS_PX:
+            return pose
+    return None
+
+
+def worth_seeding(image, uv_px, algorithm, topts):
+    """Whether a target never tracked in the camera is worth seeding at its prediction.
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w)
+    uv_px : (float, float)
+        The predicted centre, px.
+    algorithm : str
+        The tracker's detector.
+    topts : TargetOptions
+        The target's options (its kind, polarity and radius when given).
+
+    Returns
+    -------
+    bool
+        True when the untilted model of the shape measured there reaches
+        :data:`ACQUIRE_PRECHECK_QUALITY` within :data:`ACQUIRE_SEARCH_RADIUS_PX`.
+    """
+    fit = measure_target_shape(image, uv_px, topts.target_kind, topts.polarity, topts.target_radius_px,
+                               topts.seed_search_radius_px)
+    if not np.isfinite(fit.score):
+        return False
+    model = TargetModel(fit.kind, fit.radius_px, polarity=fit.polarity, angle_deg=fit.angle_deg)
+    det = detect(image, uv_px, model, algorithm, ACQUIRE_SEARCH_RADIUS_PX)
+    return det is not None and det.quality >= ACQUIRE_PRECHECK_QUALITY
