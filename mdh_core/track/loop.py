@@ -16,7 +16,8 @@ frame's starting guess.
    constant-velocity prediction is used (coasting).
 2. **Lost and re-acquired.** A target is lost when the detector finds nothing (occluded, at or
    beyond the image border, fit diverged) or the quality is below ``min_quality`` (or drops by
-   more than ``quality_drop``). No row is written while it is lost. Its prediction follows its
+   more than ``quality_drop``) for ``quality_lost_frames`` consecutive frames (a shorter quality
+   dip has no rows, but the target keeps its tracked state). No row is written while it is lost. Its prediction follows its
    neighbours (or, without any, keeps extrapolating for ``coast_frames`` frames, then holds)
    and the search radius widens to ``lost_search_radius_px``. The target is re-acquired when a
    measurement within that radius of the prediction has the quality again and is not on top of
@@ -249,6 +250,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     # Per-target state, in plain Python lists (cheaper than numpy scalars at this size).
     active = []                        # indices into the lists below
     names, models, tops, hists, affines, lost, last_err, quals = [], [], [], [], [], [], [], []
+    dips = []                          # consecutive frames of too low quality while not lost
     owners, starts, anchors = [], [], []   # anchors: (frame, neighbours, affine) or None
     spreads = []                       # intensity spread around the target in its seed frame
     gaps = []                          # open range without rows: [from_frame, kind, worst, limit, n] or None
@@ -279,6 +281,14 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                 g[2] = value
 
     def fail(k, i=None, kind=None, value=None, limit=None):
+        if kind == "quality" and lost[k] == 0:
+            if dips[k] + 1 < opts.quality_lost_frames:
+                dips[k] += 1           # a quality dip: no row, not lost (yet)
+                last_err[k] = math.inf
+                note(k, i, kind, value, limit)
+                return
+            lost[k] = dips[k]          # lost: its dip frames count as lost frames
+        dips[k] = 0
         lost[k] += 1
         last_err[k] = math.inf
         if lost[k] > coast:
@@ -343,6 +353,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         close_gap(k, i - 1)
         last_err[k] = math.hypot(det.u - pu, det.v - pv)
         lost[k] = 0
+        dips[k] = 0
         hist = hists[k]
         hist.append((i, det.u, det.v))
         if len(hist) > 3:
@@ -376,6 +387,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         hists.append([(i, s.seed.u, s.seed.v)])
         affines.append(s.seed.affine)
         lost.append(0)
+        dips.append(0)
         last_err.append(math.inf)
         quals.append([s.seed.quality])
         owners.append(s.owner)
@@ -478,7 +490,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                 det = detect(img, (qu, qv), models[k], algorithm, GROUP_FINE_RADIUS_PX, affines[k])
                 if det is None or not 0.0 <= det.u <= w - 1 or not 0.0 <= det.v <= h - 1:
                     continue
-                if det.quality < quality_floor(k, lost[k] > 0, None):
+                if det.quality < quality_floor(k, lost[k] > 0 or dips[k] > 0, None):
                     continue
                 sep = MIN_SEPARATION_RADII * models[k].radius_px
                 if not all(math.hypot(det.u - mu, det.v - mv) >= sep for mu, mv in measured):
@@ -531,7 +543,9 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         # Lost for longer than coast_frames: the appearance may have changed for good, so
         # only min_quality applies until the target is re-acquired.
         blur = motion_blur_px(hist, i, (pu, pv), shutter) if shutter > 0 else None
-        q_min = quality_floor(k, is_lost, blur)
+        # in a quality dip only the re-acquisition quality is accepted (a partly covered
+        # target correlates well but its centre is biased)
+        q_min = quality_floor(k, is_lost or dips[k] > 0, blur)
         model = models[k]
         det = None
         fast = False

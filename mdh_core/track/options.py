@@ -25,6 +25,11 @@ Options (case file ``[tracking]`` table, all optional)
 ``seed_search_radius_px`` Search radius around a seed click, px (default 4).
 ``lost_search_radius_px`` Search radius around the prediction while lost, px (default 6).
 ``coast_frames``          Frames a lost target's prediction keeps moving (default 25).
+``quality_lost_frames``   A target whose quality stays below ``min_quality`` / ``quality_drop``
+                          for this many consecutive frames is declared lost (default 3); before
+                          that a bad frame only has no row: the target keeps its reference
+                          quality and its tracked state (it is accepted again only with the
+                          re-acquisition quality, as a partly covered target's centre is biased).
 ``prediction``            ``"velocity"`` (default) or ``"acceleration"``.
 ``shutter_fraction``      Exposure time as a fraction of the frame interval, in [0, 1] (default 0:
                           no motion-blur model). With a shutter, correlation and
@@ -85,6 +90,8 @@ class TrackOptions:
     default : TargetOptions
     per_target : dict str -> TargetOptions
     coast_frames : int
+    quality_lost_frames : int
+        Consecutive frames of too low quality after which a target is declared lost.
     prediction : {"velocity", "acceleration"}
     workers : int
     on_seed_failure : {"skip", "error"}
@@ -100,6 +107,7 @@ class TrackOptions:
     workers: int = 1
     on_seed_failure: str = "skip"
     shutter_fraction: float | str = 0.0
+    quality_lost_frames: int = 3
 
     def for_target(self, target_id: str) -> TargetOptions:
         """The options of target ``target_id``: its overrides, else the defaults."""
@@ -107,7 +115,7 @@ class TrackOptions:
 
 
 _TARGET_KEYS = {f.name for f in fields(TargetOptions)}
-_JOB_KEYS = {"coast_frames", "prediction", "workers", "on_seed_failure", "shutter_fraction"}
+_JOB_KEYS = {"coast_frames", "quality_lost_frames", "prediction", "workers", "on_seed_failure", "shutter_fraction"}
 #: Keys of ``[tracking.targets.<id>]`` and of ``[tracking]`` besides ``algorithm`` and ``seeds``
 #: (read by ``load_case``); ``docs/case-reference.md`` documents them, its test checks that.
 PER_TARGET_KEYS = frozenset(_TARGET_KEYS)
@@ -181,6 +189,9 @@ def resolve_options(raw=None, where="[tracking]") -> TrackOptions:
     coast = raw.get("coast_frames", 25)
     if not isinstance(coast, int) or isinstance(coast, bool) or coast < 0:
         raise MdhInputError(f"{where}: coast_frames = {coast!r}; an integer >= 0 is needed")
+    q_lost = raw.get("quality_lost_frames", 3)
+    if not isinstance(q_lost, int) or isinstance(q_lost, bool) or q_lost < 1:
+        raise MdhInputError(f"{where}: quality_lost_frames = {q_lost!r}; an integer >= 1 is needed")
     prediction = raw.get("prediction", "velocity")
     if prediction not in PREDICTIONS:
         raise MdhInputError(f"{where}: prediction = {prediction!r}; use one of {', '.join(PREDICTIONS)}"
@@ -198,4 +209,4 @@ def resolve_options(raw=None, where="[tracking]") -> TrackOptions:
         raise MdhInputError(f"{where}: shutter_fraction = {shutter!r}; a number in [0, 1] is needed "
                             f"(exposure time / frame interval, 0 = no motion-blur model) or \"auto\"")
     return TrackOptions(default, per_target, coast, prediction, workers, on_fail,
-                        shutter if shutter == "auto" else float(shutter))
+                        shutter if shutter == "auto" else float(shutter), q_lost)
