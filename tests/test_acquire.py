@@ -211,3 +211,38 @@ def test_group_shift_without_the_body_finds_nothing():
     grid = [(100.0 + 30.0 * a, 100.0 + 30.0 * b) for a in range(4) for b in range(2)]
     model = TargetModel("quadrant", 7.0)
     assert group_shift(img, grid, [model] * len(grid), [None] * len(grid)) is None
+
+
+def _set_tracking_option(case, line):
+    """Add ``line`` to the case's ``[tracking]`` table."""
+    text = case.read_text()
+    assert "\n[tracking]\n" in text
+    case.write_text(text.replace("\n[tracking]\n", f"\n[tracking]\n{line}\n", 1))
+
+
+@pytest.mark.parametrize("lost_after", [3, 1])
+def test_one_frame_quality_dip_is_not_a_loss(tmp_path, capsys, lost_after):
+    """Half of car target C07's pattern is covered in frame 4 only: that frame has no row (its
+    quality drops), the target is tracked again from frame 5 to within MAX_ERROR_PX, and the
+    report calls frame 4 a dip, not a loss, unless ``quality_lost_frames = 1``."""
+    spec = SynthSpec(video=True, n_frames=10)
+    case = make_case(spec, tmp_path / "case", truth_distances=False)
+    if lost_after != 3:
+        _set_tracking_option(case, f"quality_lost_frames = {lost_after}")
+    truth = _rows(read_tracks(case.parent / "truth" / "tracks.csv"))
+    path = case.parent / "video" / "cam_0" / "frame_000004.png"
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    u, v = (int(round(x)) for x in truth[(4, "cam_0", "C07")])
+    img[v - 8:v + 9, u + 4:u + 9] = np.median(img)          # C07's radius: 5.7 px
+    cv2.imwrite(str(path), img)
+    out = tmp_path / "o"
+    assert main(["track", str(case), "--out", str(out)]) == 0, capsys.readouterr().err
+    got = _rows(read_tracks(out / "tracks.csv"))
+    assert (4, "cam_0", "C07") not in got
+    err = [float(np.linalg.norm(got[(f, "cam_0", "C07")] - truth[(f, "cam_0", "C07")])) for f in range(5, 10)]
+    assert max(err) < MAX_ERROR_PX, err
+    report = json.loads((out / "tracking_report.json").read_text())["cameras"]["cam_0"]["C07"]
+    assert [(r["from_frame"], r["to_frame"]) for r in report] == [(4, 4)], report
+    assert report[0]["reason"].startswith("quality"), report
+    assert report[0]["reason"].endswith("(a dip, not lost: lost after 3)" if lost_after == 3 else "(lost after 1)"), \
+        report

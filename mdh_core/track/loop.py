@@ -33,6 +33,22 @@ frame's starting guess.
 4. **No false locks.** A measurement of a lost, just seeded or re-acquired target, or from a
    retry or a widened search, is rejected when the neighbours disagree
    (:func:`mdh_core.track.predict.passes_neighbour_gate`).
+5. **A whole body missed.** When fewer than ``NEIGHBOUR_GATE_MIN`` targets of an owner are
+   measured in a frame, so that they cannot predict the others (a head jumping 34-80
+   px/frame on the 10-frame compressed crash: every target leaves its search window at
+   once), the owner's remaining targets are searched together
+   (:mod:`mdh_core.track.group_search`: their common shift by mean correlation).
+6. **Acquisition from the geometry** (``geometry``, :mod:`mdh_core.track.acquire`). After each
+   frame, the targets of an owner not measured in it are predicted from the pose its measured
+   ones give (PnP with the CMM coordinates or the body's target model, from
+   :data:`~mdh_core.track.acquire.PNP_MIN_TARGETS` measured targets on) and measured there: a lost one with its
+   model (it came back into the image or from behind something), one never tracked in this
+   camera is seeded there (not in view in its seed frame).
+
+Every range of frames without a row has a stated reason (:func:`loss_reason`): left the image
+(predicted outside or its template cut by the border), occluded (the contrast at the prediction
+is gone), rejected (a match off the neighbours' prediction or on another target), quality
+(a dip shorter than ``quality_lost_frames``, or lost after that many frames) or not found.
 """
 
 from __future__ import annotations
@@ -264,7 +280,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         g = gaps[k]
         if g is not None:
             report.append({"camera": camera_id, "target": names[k], "from_frame": g[0], "to_frame": to_frame,
-                           "reason": loss_reason(*g[1:])})
+                           "reason": loss_reason(*g[1:5], lost_after=opts.quality_lost_frames, declared=g[5])})
             gaps[k] = None
 
     def note(k, i, kind, value=None, limit=None):
@@ -274,9 +290,10 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             close_gap(k, i - 1)
             g = None
         if g is None:
-            gaps[k] = [i, kind, value, limit, 1]
+            gaps[k] = [i, kind, value, limit, 1, lost[k] > 0]
         else:
             g[4] += 1
+            g[5] = lost[k] > 0
             if value is not None and (g[2] is None or value < g[2]):
                 g[2] = value
 
@@ -629,7 +646,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     return _tracks(rows_f, rows_t, rows_u, rows_v, rows_q, camera_id)
 
 
-def loss_reason(kind, value=None, limit=None, n_frames=1):
+def loss_reason(kind, value=None, limit=None, n_frames=1, lost_after=None, declared=True):
     """The reason of a range of frames without rows, in words.
 
     Parameters
@@ -646,12 +663,18 @@ def loss_reason(kind, value=None, limit=None, n_frames=1):
         The threshold it failed.
     n_frames : int
         Frames in the range.
+    lost_after : int, optional
+        ``quality_lost_frames``: a quality range then says whether the target was declared
+        lost (``declared``) or the range was a dip shorter than that.
+    declared : bool
+        The target was declared lost in the range.
 
     Returns
     -------
     str
         E.g. ``"left the image"``, ``"occluded (contrast 0.03 < 0.25)"``,
-        ``"quality 0.41 < 0.60 for 3 frames"``.
+        ``"quality 0.41 < 0.60 for 3 frames"``, ``"quality 0.41 < 0.60 for 4 frames (lost
+        after 3)"``, ``"quality 0.67 < 0.96 for 1 frame (a dip, not lost: lost after 3)"``.
     """
     if kind == "left":
         return "left the image"
@@ -661,7 +684,10 @@ def loss_reason(kind, value=None, limit=None, n_frames=1):
         return (f"a match off its neighbours' prediction or on another target for {n_frames} "
                 f"frame{'s' if n_frames != 1 else ''}")
     if kind == "quality":
-        return f"quality {value:.2f} < {limit:.2f} for {n_frames} frame{'s' if n_frames != 1 else ''}"
+        text = f"quality {value:.2f} < {limit:.2f} for {n_frames} frame{'s' if n_frames != 1 else ''}"
+        if lost_after is None:
+            return text
+        return text + (f" (lost after {lost_after})" if declared else f" (a dip, not lost: lost after {lost_after})")
     return f"not found within {limit:.0f} px for {n_frames} frame{'s' if n_frames != 1 else ''}"
 
 
