@@ -246,3 +246,19 @@ def test_one_frame_quality_dip_is_not_a_loss(tmp_path, capsys, lost_after):
     assert report[0]["reason"].startswith("quality"), report
     assert report[0]["reason"].endswith("(a dip, not lost: lost after 3)" if lost_after == 3 else "(lost after 1)"), \
         report
+
+
+def test_each_owner_is_acquired_by_one_worker_group():
+    """Split over worker groups, an owner's targets are acquired only by the first group that
+    tracks one of its seeded targets (no target acquired twice); a group without any gets no
+    geometry."""
+    from types import SimpleNamespace
+
+    from mdh_core.track.workers import group_geometry
+
+    geo = acquire.CameraGeometry(np.eye(3), np.zeros(5), {"car": ((), np.zeros((0, 3))),
+                                                          "head": ((), np.zeros((0, 3)))})
+    st = [SimpleNamespace(owner=o) for o in ("car", "head", "car", None)]
+    out = group_geometry(geo, [[st[0]], [st[1], st[2]], [st[3]]])
+    assert set(out[0].owners) == {"car"} and set(out[1].owners) == {"head"} and out[2] is None
+    assert group_geometry(None, [[st[0]]]) == [None]
