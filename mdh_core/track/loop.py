@@ -17,8 +17,9 @@ frame's starting guess.
 2. **Lost and re-acquired.** A target is lost when the detector finds nothing (occluded, at or
    beyond the image border, fit diverged) or the quality is below ``min_quality`` (or drops by
    more than ``quality_drop``) for ``quality_lost_frames`` consecutive frames (a shorter quality
-   dip has no rows, but the target keeps its tracked state). No row is written while it is lost. Its prediction follows its
-   neighbours (or, without any, keeps extrapolating for ``coast_frames`` frames, then holds)
+   dip has no rows, but the target keeps its tracked state). No row is written while it is
+   lost. Its prediction follows its neighbours (or, without any, keeps extrapolating for
+   ``coast_frames`` frames, then holds)
    and the search radius widens to ``lost_search_radius_px``. The target is re-acquired when a
    measurement within that radius of the prediction has the quality again and is not on top of
    another target measured in the same frame.
