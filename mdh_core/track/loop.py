@@ -16,8 +16,10 @@ frame's starting guess.
    constant-velocity prediction is used (coasting).
 2. **Lost and re-acquired.** A target is lost when the detector finds nothing (occluded, at or
    beyond the image border, fit diverged) or the quality is below ``min_quality`` (or drops by
-   more than ``quality_drop``). No row is written while it is lost. Its prediction follows its
-   neighbours (or, without any, keeps extrapolating for ``coast_frames`` frames, then holds)
+   more than ``quality_drop``) for ``quality_lost_frames`` consecutive frames (a shorter quality
+   dip has no rows, but the target keeps its tracked state). No row is written while it is
+   lost. Its prediction follows its neighbours (or, without any, keeps extrapolating for
+   ``coast_frames`` frames, then holds)
    and the search radius widens to ``lost_search_radius_px``. The target is re-acquired when a
    measurement within that radius of the prediction has the quality again and is not on top of
    another target measured in the same frame.
@@ -32,6 +34,22 @@ frame's starting guess.
 4. **No false locks.** A measurement of a lost, just seeded or re-acquired target, or from a
    retry or a widened search, is rejected when the neighbours disagree
    (:func:`mdh_core.track.predict.passes_neighbour_gate`).
+5. **A whole body missed.** When fewer than ``NEIGHBOUR_GATE_MIN`` targets of an owner are
+   measured in a frame, so that they cannot predict the others (a head jumping 34-80
+   px/frame on the 10-frame compressed crash: every target leaves its search window at
+   once), the owner's remaining targets are searched together
+   (:mod:`mdh_core.track.group_search`: their common shift by mean correlation).
+6. **Acquisition from the geometry** (``geometry``, :mod:`mdh_core.track.acquire`). After each
+   frame, the targets of an owner not measured in it are predicted from the pose its measured
+   ones give (PnP with the CMM coordinates or the body's target model, from
+   :data:`~mdh_core.track.acquire.PNP_MIN_TARGETS` measured targets on) and measured there: a lost one with its
+   model (it came back into the image or from behind something), one never tracked in this
+   camera is seeded there (not in view in its seed frame).
+
+Every range of frames without a row has a stated reason (:func:`loss_reason`): left the image
+(predicted outside or its template cut by the border), occluded (the contrast at the prediction
+is gone), rejected (a match off the neighbours' prediction or on another target), quality
+(a dip shorter than ``quality_lost_frames``, or lost after that many frames) or not found.
 """
 
 from __future__ import annotations
@@ -41,13 +59,16 @@ import math
 import numpy as np
 
 from mdh_core.io.tables import Tracks
-from mdh_core.track.detectors import detect
+from mdh_core.errors import MdhInputError
+from mdh_core.track import acquire as acq
+from mdh_core.track.detectors import detect, template_size_px
+from mdh_core.track.group_search import GROUP_MIN_TARGETS, group_shift
 from mdh_core.track.options import resolve_options
 from mdh_core.track import predict
 from mdh_core.track.predict import (neighbour_anchor, neighbour_prediction, no_velocity, passes_neighbour_gate,
                                     predict_position, rotate_affine)
 from mdh_core.track.prefetch import prefetch_frames
-from mdh_core.track.seeding import seed_targets
+from mdh_core.track.seeding import seed_target, seed_targets
 from mdh_core.track.wide import (MIN_CONTRAST_RATIO, WIDE_GROWTH_PX_PER_FRAME, WIDE_MAX_RADIUS_PX,
                                 WIDE_SEARCH_RADIUS_PX, intensity_spread, wide_search)
 
@@ -82,6 +103,9 @@ ACCEL_FALLBACK_MIN_PX = 0.5
 ACCEL_RADIUS_FACTOR = 1.0
 #: ... to at most this radius, px.
 ACCEL_MAX_RADIUS_PX = 12.0
+#: Group search (:mod:`mdh_core.track.group_search`): each target is measured within this
+#: radius of its own correlation peak at the body's shift (whole px), px.
+GROUP_FINE_RADIUS_PX = 2.0
 #: Motion blur: ``quality_drop`` grows by this much per px of the target's blur length. A smeared
 #: pattern has less contrast left against the same noise (and a path-traced render samples the
 #: exposure with a few rays per pixel), so its quality falls with its speed even when it is
@@ -182,7 +206,7 @@ def motion_blur_px(hist, frame, uv_pred_px, shutter_fraction):
 
 
 def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress=None, last_frame=None,
-                 report=None, estimated=None):
+                 report=None, estimated=None, geometry=None):
     """Track already-seeded targets through a video (the measurement loop).
 
     Parameters
@@ -206,6 +230,11 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     estimated : list, optional
         With ``shutter_fraction = "auto"``: receives the estimated shutter fraction (nothing
         when too few fast measurements were seen to estimate it).
+    geometry : CameraGeometry, optional
+        The camera's intrinsics and the owners' target coordinates
+        (:mod:`mdh_core.track.acquire`): each frame, an owner's targets not tracked in it are
+        predicted from the pose its tracked ones give, and acquired there (also those never
+        seeded in this camera). Default: no acquisition from the geometry.
 
     Returns
     -------
@@ -238,18 +267,21 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     # Per-target state, in plain Python lists (cheaper than numpy scalars at this size).
     active = []                        # indices into the lists below
     names, models, tops, hists, affines, lost, last_err, quals = [], [], [], [], [], [], [], []
+    dips = []                          # consecutive frames of too low quality while not lost
     owners, starts, anchors = [], [], []   # anchors: (frame, neighbours, affine) or None
     spreads = []                       # intensity spread around the target in its seed frame
     gaps = []                          # open range without rows: [from_frame, kind, worst, limit, n] or None
     report = [] if report is None else report
     current = {}                       # target -> index of its state from its latest seed
+    poses = {}                         # owner -> its last pose in this camera (acquire)
+    tries = {}                         # target never tracked here -> (seed attempts, last frame)
     retry_ok = [False]                 # set by measure(): the failed target may be retried
 
     def close_gap(k, to_frame):
         g = gaps[k]
         if g is not None:
             report.append({"camera": camera_id, "target": names[k], "from_frame": g[0], "to_frame": to_frame,
-                           "reason": loss_reason(*g[1:])})
+                           "reason": loss_reason(*g[1:5], lost_after=opts.quality_lost_frames, declared=g[5])})
             gaps[k] = None
 
     def note(k, i, kind, value=None, limit=None):
@@ -259,13 +291,22 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             close_gap(k, i - 1)
             g = None
         if g is None:
-            gaps[k] = [i, kind, value, limit, 1]
+            gaps[k] = [i, kind, value, limit, 1, lost[k] > 0]
         else:
             g[4] += 1
+            g[5] = lost[k] > 0
             if value is not None and (g[2] is None or value < g[2]):
                 g[2] = value
 
     def fail(k, i=None, kind=None, value=None, limit=None):
+        if kind == "quality" and lost[k] == 0:
+            if dips[k] + 1 < opts.quality_lost_frames:
+                dips[k] += 1           # a quality dip: no row, not lost (yet)
+                last_err[k] = math.inf
+                note(k, i, kind, value, limit)
+                return
+            lost[k] = dips[k]          # lost: its dip frames count as lost frames
+        dips[k] = 0
         lost[k] += 1
         last_err[k] = math.inf
         if lost[k] > coast:
@@ -273,10 +314,12 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         if i is not None:
             note(k, i, kind, value, limit)
 
-    def give_up(k, i, img, measured, pu, pv, q_min, det, blur=None):
+    def give_up(k, i, img, measured, pu, pv, q_min, det, blur=None, rejected=False):
         """Target k was not found around its prediction (pu, pv) in frame i: searched wider
         (coarse to fine); True when a row was written. Else the frame is noted as occluded (no
-        contrast left at the prediction), of too low quality, or not found."""
+        contrast left at the prediction), rejected (a match of the quality, but off its
+        neighbours' prediction, on another target or beyond the search radius), of too low
+        quality, or not found."""
         spread = intensity_spread(img, (pu, pv), models[k].radius_px)
         if spread is None:
             fail(k, i, "left")
@@ -286,7 +329,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         sep = MIN_SEPARATION_RADII * models[k].radius_px
         wide_r = min(WIDE_SEARCH_RADIUS_PX + WIDE_GROWTH_PX_PER_FRAME * lost[k], WIDE_MAX_RADIUS_PX)
         cands = wide_search(img, (pu, pv), models[k], algorithm, affines[k], measured, wide_r, blur) \
-            if not (use_neighbours and owner_count[owners[k]] > 1) else []
+            if not (use_neighbours and owner_count.get(owners[k], 0) > 1) else []
         for cand in cands:
             if not (0.0 <= cand.u <= w - 1 and 0.0 <= cand.v <= h - 1):
                 continue
@@ -300,8 +343,13 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                 continue
             accept(k, i, cand, pu, pv, measured)
             return True
-        if ratio < MIN_CONTRAST_RATIO:
+        half = template_size_px(models[k].radius_px) // 2
+        if not (half <= pu <= w - 1 - half and half <= pv <= h - 1 - half):
+            fail(k, i, "left")           # its template is cut by the image border
+        elif ratio < MIN_CONTRAST_RATIO:
             fail(k, i, "occluded", ratio, MIN_CONTRAST_RATIO)
+        elif rejected:
+            fail(k, i, "rejected")
         elif best_q is not None:
             fail(k, i, "quality", best_q, q_min)
         else:
@@ -323,6 +371,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         close_gap(k, i - 1)
         last_err[k] = math.hypot(det.u - pu, det.v - pv)
         lost[k] = 0
+        dips[k] = 0
         hist = hists[k]
         hist.append((i, det.u, det.v))
         if len(hist) > 3:
@@ -342,6 +391,148 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         if anchor is None or anchor[0] != hists[k][-1][0]:
             anchor = anchors[k] = neighbour_anchor(k, hists, owners, starts, active) + (affines[k],)
         return anchor
+
+    def add_target(s, i, img, measured):
+        """Start tracking seeded target s (a SeededTarget) in frame i: state and seed row."""
+        if s.target in current:    # re-seeded: its earlier track ends before this frame
+            if current[s.target] in active:
+                active.remove(current[s.target])
+            close_gap(current[s.target], i - 1)
+        k = current[s.target] = len(names)
+        names.append(s.target)
+        models.append(s.model)
+        tops.append(s.options)
+        hists.append([(i, s.seed.u, s.seed.v)])
+        affines.append(s.seed.affine)
+        lost.append(0)
+        dips.append(0)
+        last_err.append(math.inf)
+        quals.append([s.seed.quality])
+        owners.append(s.owner)
+        starts.append(i)
+        anchors.append(None)
+        spreads.append(intensity_spread(img, (s.seed.u, s.seed.v), s.model.radius_px) or 0.0)
+        gaps.append(None)
+        rows_f.append(i), rows_t.append(s.target), rows_u.append(s.seed.u), rows_v.append(s.seed.v)
+        rows_q.append(s.seed.quality)
+        measured.append((s.seed.u, s.seed.v))
+        active.append(k)
+
+    def acquire(i, img, measured):
+        """Frame i is measured: every owner's targets not tracked in it are predicted from the
+        pose its tracked ones give (:mod:`mdh_core.track.acquire`) and, where the prediction is
+        inside the image, measured there (a lost target with its model; one never tracked in
+        this camera is seeded there)."""
+        now = {names[k]: k for k in active if hists[k][-1][0] == i}
+        for owner, (ids, xyz_mm) in geometry.owners.items():
+            have = [j for j, t in enumerate(ids) if t in now]
+            if len(have) == len(ids) or len(have) < acq.PNP_MIN_TARGETS:
+                continue
+            uv_have = [hists[now[ids[j]]][-1][1:] for j in have]
+            pose = acq.solve_pose(xyz_mm[have], uv_have, geometry.K, geometry.dist, poses.get(owner))
+            if pose is None:
+                poses.pop(owner, None)
+                continue
+            poses[owner] = pose
+            missing = [j for j in range(len(ids)) if ids[j] not in now]
+            for j, (pu, pv) in zip(missing, acq.project_points(xyz_mm[missing], pose, geometry.K, geometry.dist)):
+                t = ids[j]
+                k = current.get(t)
+                if k is not None and k not in active:
+                    k = None
+                topts = opts.for_target(t)
+                radius = models[k].radius_px if k is not None else topts.target_radius_px
+                margin = acq.ACQUIRE_DEFAULT_MARGIN_PX if radius is None else template_size_px(radius) // 2 + 1.0
+                inside = margin <= pu <= w - 1 - margin and margin <= pv <= h - 1 - margin
+                if not inside:
+                    tries.pop(t, None)
+                    continue
+                if radius is not None and any(math.hypot(pu - mu, pv - mv) < acq.ACQUIRE_CLEARANCE_RADII * radius
+                                              for mu, mv in measured):
+                    continue
+                if k is None:
+                    n_tried, last = tries.get(t, (0, -math.inf))
+                    if n_tried >= acq.ACQUIRE_EVERY_FRAME_TRIES and i - last < acq.ACQUIRE_RETRY_FRAMES:
+                        continue
+                    tries[t] = (n_tried + 1, i)
+                    if not acq.worth_seeding(img, (pu, pv), algorithm, topts):
+                        continue
+                    try:
+                        sd = seed_target(img, t, i, (pu, pv), algorithm, topts, owner=owner, explain=False)
+                    except MdhInputError:
+                        continue
+                    det, q_min = sd.seed, max(topts.min_quality, acq.ACQUIRE_MIN_QUALITY)
+                else:
+                    det = detect(img, (pu, pv), models[k], algorithm, acq.ACQUIRE_SEARCH_RADIUS_PX, affines[k])
+                    q_min = quality_floor(k, True, None)
+                if det is None or det.quality < q_min or math.hypot(det.u - pu, det.v - pv) > acq.ACQUIRE_MAX_OFFSET_PX:
+                    continue
+                sep = MIN_SEPARATION_RADII * (models[k].radius_px if k is not None else sd.model.radius_px)
+                if not all(math.hypot(det.u - mu, det.v - mv) >= sep for mu, mv in measured):
+                    continue
+                if k is None:
+                    tries.pop(t, None)
+                    add_target(sd, i, img, measured)
+                    now[t] = current[t]
+                else:
+                    reopen(k, i)
+                    accept(k, i, det, pu, pv, measured)
+                    now[t] = k
+
+    def rescue_groups(ks, i, img, measured):
+        """Targets ``ks`` are still to be measured in frame i (failed steady ones and lost or
+        just re-acquired ones): those of an owner of which fewer than ``NEIGHBOUR_GATE_MIN``
+        targets are measured in frame i yet are searched as a group (:func:`group_shift`); a
+        target found at its prediction plus the group's shift with its quality is accepted."""
+        if not use_neighbours:
+            return
+        by_owner = {}
+        for k in ks:
+            if owners[k] is not None:
+                by_owner.setdefault(owners[k], []).append(k)
+        for o, group in by_owner.items():
+            # NEIGHBOUR_GATE_MIN neighbours measured in frame i (not just seeded there) predict
+            # them instead (one gives only a shift: off by the body's rotation)
+            if len(group) < GROUP_MIN_TARGETS or sum(owners[j] == o and hists[j][-1][0] == i and starts[j] < i
+                                                     for j in active) >= predict.NEIGHBOUR_GATE_MIN:
+                continue
+            fresh = [k for k in group if hists[k][-1][0] == i - 1]
+            if len(fresh) >= GROUP_MIN_TARGETS:
+                group = fresh              # lost ones coast apart; they follow from these
+            preds = [predict_position(hists[k], i, coast, acceleration) for k in group]
+            found = group_shift(img, preds, [models[k] for k in group], [affines[k] for k in group])
+            for k, uv in zip(group, found or ()):
+                if uv is None:
+                    continue
+                qu, qv = uv
+                det = detect(img, (qu, qv), models[k], algorithm, GROUP_FINE_RADIUS_PX, affines[k])
+                if det is None or not 0.0 <= det.u <= w - 1 or not 0.0 <= det.v <= h - 1:
+                    continue
+                if det.quality < quality_floor(k, lost[k] > 0 or dips[k] > 0, None):
+                    continue
+                sep = MIN_SEPARATION_RADII * models[k].radius_px
+                if not all(math.hypot(det.u - mu, det.v - mv) >= sep for mu, mv in measured):
+                    continue
+                accept(k, i, det, qu, qv, measured)
+
+    def reopen(k, i):
+        """Target k, already noted as without a row in frame i, is measured in frame i after
+        all: its open range of frames without rows ends at i - 1."""
+        g = gaps[k]
+        if g is not None and g[0] == i:
+            gaps[k] = None
+        elif g is not None:
+            g[4] -= 1
+
+    def quality_floor(k, is_lost, blur):
+        """The quality target k needs to be accepted (min_quality, quality_drop)."""
+        to = tops[k]
+        q_min = to.min_quality
+        drop = DEFAULT_QUALITY_DROP.get(algorithm) if to.quality_drop is None else to.quality_drop
+        if drop is not None and lost[k] <= coast and quals[k]:
+            extra = 0.0 if blur is None else MOTION_BLUR_DROP_PER_PX * math.hypot(blur[0], blur[1])
+            q_min = max(q_min, _median(quals[k]) - (drop * REACQUIRE_DROP_FRACTION if is_lost else drop) - extra)
+        return q_min
 
     def measure(k, i, img, measured, retrying):
         """Measure target k in frame i; True when a row was written. A steadily tracked target
@@ -369,12 +560,10 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             return False
         # Lost for longer than coast_frames: the appearance may have changed for good, so
         # only min_quality applies until the target is re-acquired.
-        q_min = to.min_quality
-        drop = DEFAULT_QUALITY_DROP.get(algorithm) if to.quality_drop is None else to.quality_drop
         blur = motion_blur_px(hist, i, (pu, pv), shutter) if shutter > 0 else None
-        if drop is not None and lost[k] <= coast and quals[k]:
-            extra = 0.0 if blur is None else MOTION_BLUR_DROP_PER_PX * math.hypot(blur[0], blur[1])
-            q_min = max(q_min, _median(quals[k]) - (drop * REACQUIRE_DROP_FRACTION if is_lost else drop) - extra)
+        # in a quality dip only the re-acquisition quality is accepted (a partly covered
+        # target correlates well but its centre is biased)
+        q_min = quality_floor(k, is_lost or dips[k] > 0, blur)
         model = models[k]
         det = None
         fast = False
@@ -413,7 +602,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             if use_neighbours and not is_lost and not retrying and not no_velocity(hist):
                 retry_ok[0] = True   # retried after the other steadily tracked targets
                 return False
-            return give_up(k, i, img, measured, pu, pv, q_min, det, blur)
+            rejected = det is not None and det.quality >= q_min
+            return give_up(k, i, img, measured, pu, pv, q_min, None if rejected else det, blur, rejected)
         accept(k, i, det, pu, pv, measured, img)
         return True
 
@@ -424,27 +614,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     for i, img in it:
         measured = []                  # (u, v) of targets measured in this frame
         for s in by_start.get(i, ()):
-            if s.target in current:    # re-seeded: its earlier track ends before this frame
-                active.remove(current[s.target])
-                close_gap(current[s.target], i - 1)
-            k = current[s.target] = len(names)
-            names.append(s.target)
-            models.append(s.model)
-            tops.append(s.options)
-            hists.append([(i, s.seed.u, s.seed.v)])
-            affines.append(s.seed.affine)
-            lost.append(0)
-            last_err.append(math.inf)
-            quals.append([s.seed.quality])
-            owners.append(s.owner)
-            starts.append(i)
-            anchors.append(None)
-            spreads.append(intensity_spread(img, (s.seed.u, s.seed.v), s.model.radius_px) or 0.0)
-            gaps.append(None)
-            rows_f.append(i), rows_t.append(s.target), rows_u.append(s.seed.u), rows_v.append(s.seed.v)
-            rows_q.append(s.seed.quality)
-            measured.append((s.seed.u, s.seed.v))
-            active.append(k)
+            add_target(s, i, img, measured)
         todo = [k for k in active if hists[k][-1][0] < i]
         # Tracked targets with a velocity first; those of them whose measurement fails are
         # retried at once, predicted from the neighbours measured so far; then the targets
@@ -452,28 +622,41 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         # predicted from already measured neighbours, and checked against them.
         todo.sort(key=lambda k: 2 * (lost[k] > 0) + no_velocity(hists[k]))
         retry = []
-        for k in todo:
-            if retry and (lost[k] > 0 or no_velocity(hists[k])):     # end of the steady ones
+        rescued = False
+        for n, k in enumerate(todo):
+            if not rescued and (lost[k] > 0 or no_velocity(hists[k])):     # end of the steady ones
+                rescued = True
+                rescue_groups(retry + todo[n:], i, img, measured)
                 for r in retry:
-                    measure(r, i, img, measured, True)
+                    if hists[r][-1][0] < i:
+                        measure(r, i, img, measured, True)
                 retry = []
+            if hists[k][-1][0] == i:
+                continue                   # measured by the group search
             if not measure(k, i, img, measured, False) and retry_ok[0]:
                 retry.append(k)
+        if not rescued:
+            rescue_groups(retry, i, img, measured)
         for r in retry:
-            measure(r, i, img, measured, True)
+            if hists[r][-1][0] < i:
+                measure(r, i, img, measured, True)
+        if geometry is not None:
+            acquire(i, img, measured)
     for k in active:
         close_gap(k, n_frames - 1)
     return _tracks(rows_f, rows_t, rows_u, rows_v, rows_q, camera_id)
 
 
-def loss_reason(kind, value=None, limit=None, n_frames=1):
+def loss_reason(kind, value=None, limit=None, n_frames=1, lost_after=None, declared=True):
     """The reason of a range of frames without rows, in words.
 
     Parameters
     ----------
-    kind : {"left", "occluded", "quality", "not found"}
+    kind : {"left", "occluded", "rejected", "quality", "not found"}
         Predicted outside the image or so near its border that the window leaves it; the
-        intensity spread around the prediction fell below ``limit`` times the seed frame's;
+        intensity spread around the prediction fell below ``limit`` times the seed frame's; a
+        match of the quality was rejected (off the neighbours' prediction, on another target
+        measured in the frame, or beyond the search radius);
         the best match's quality stayed below ``limit``; no match within ``limit`` px.
     value : float, optional
         The lowest contrast ratio (occluded) or best quality seen in the range.
@@ -481,19 +664,31 @@ def loss_reason(kind, value=None, limit=None, n_frames=1):
         The threshold it failed.
     n_frames : int
         Frames in the range.
+    lost_after : int, optional
+        ``quality_lost_frames``: a quality range then says whether the target was declared
+        lost (``declared``) or the range was a dip shorter than that.
+    declared : bool
+        The target was declared lost in the range.
 
     Returns
     -------
     str
         E.g. ``"left the image"``, ``"occluded (contrast 0.03 < 0.25)"``,
-        ``"quality 0.41 < 0.60 for 3 frames"``.
+        ``"quality 0.41 < 0.60 for 3 frames"``, ``"quality 0.41 < 0.60 for 4 frames (lost
+        after 3)"``, ``"quality 0.67 < 0.96 for 1 frame (a dip, not lost: lost after 3)"``.
     """
     if kind == "left":
         return "left the image"
     if kind == "occluded":
         return f"occluded (contrast {value:.2f} < {limit:.2f})"
+    if kind == "rejected":
+        return (f"a match off its neighbours' prediction or on another target for {n_frames} "
+                f"frame{'s' if n_frames != 1 else ''}")
     if kind == "quality":
-        return f"quality {value:.2f} < {limit:.2f} for {n_frames} frame{'s' if n_frames != 1 else ''}"
+        text = f"quality {value:.2f} < {limit:.2f} for {n_frames} frame{'s' if n_frames != 1 else ''}"
+        if lost_after is None:
+            return text
+        return text + (f" (lost after {lost_after})" if declared else f" (a dip, not lost: lost after {lost_after})")
     return f"not found within {limit:.0f} px for {n_frames} frame{'s' if n_frames != 1 else ''}"
 
 
