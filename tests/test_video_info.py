@@ -305,3 +305,18 @@ def test_frames_errors_write_nothing(tmp_path, capsys):
     with pytest.raises(MdhInputError, match=r"img_002\.png: frame 2 cannot be decoded"):
         write_frames(folder, "0-3", out_dir)
     assert not any(out_dir.iterdir())
+
+
+def test_info_into_a_closed_pipe_is_not_an_error():
+    """``mdh info X | head -1``: the reader leaves early; mdh stops quietly (no internal error)."""
+    import subprocess
+    import sys
+
+    cine = Path("/work/shared/data/highspeed_raw/chart1.cine")
+    cine = cine if cine.exists() else Path(__file__).resolve().parents[2] / "shared/data/highspeed_raw/chart1.cine"
+    if not cine.exists():
+        pytest.skip("needs ../shared/data/highspeed_raw/chart1.cine")
+    cmd = f"{sys.executable} -m mdh_core.cli info {cine} | true"   # the reader is gone before mdh writes
+    r = subprocess.run(["bash", "-o", "pipefail", "-c", cmd], capture_output=True, text=True,
+                       cwd=Path(__file__).resolve().parents[1])
+    assert "internal error" not in r.stderr and "Traceback" not in r.stderr, r.stderr

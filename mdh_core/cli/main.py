@@ -331,6 +331,12 @@ def _run_verb(args):
     except MdhError as exc:
         print(f"mdh: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    except BrokenPipeError:
+        # the reader of stdout went away (``mdh info X | head``): not an error, as for any Unix tool;
+        # stdout is pointed at devnull so that the interpreter's final flush does not fail again
+        with contextlib.suppress(OSError, ValueError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
     except OSError as exc:
         if exc.errno not in _ENVIRONMENT_ERRNOS:
             if args.debug:
