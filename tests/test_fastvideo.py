@@ -46,6 +46,8 @@ COVERAGE_RMS_DIFF = 0.01
 DETECT_TOL_PX = 0.01
 #: Cubic plane maps vs exact projection (px).
 PLANE_MAP_TOL_PX = 1e-3
+#: A tracked row the truth leaves out must lie this close to its target's exact projection, px.
+EXTRA_ROW_TOL_PX = 0.1
 
 SMALL = dict(image_size=(640, 512), focal_px=1000.0)
 
@@ -94,7 +96,39 @@ def test_track_matches_truth(tracked):
           f"{extra} rows not in truth")
     assert rms < TRACK_RMS_PX
     assert coverage > TRACK_COVERAGE
-    assert extra <= 0.01 * len(truth)
+    # rows the truth leaves out (a target whose white card the border or a neighbour cuts, which the
+    # tracker acquires from the geometry when its pattern is whole) must still be on the target
+    extra_err = _extra_row_errors_px(tracked["case"], got, truth)
+    assert len(extra_err) == extra
+    assert not len(extra_err) or extra_err.max() < EXTRA_ROW_TOL_PX, np.sort(extra_err)[-5:]
+
+
+def _extra_row_errors_px(case_path, got, truth):
+    """Distance, px, of every tracked row without a truth row to its target's exact projection."""
+    from mdh_core.geometry.camera import project_points
+    from mdh_core.geometry.transforms import apply_transform, invert_transform
+    from mdh_core.io.tables import read_camera_poses
+
+    d = case_path.parent
+    case = load_case(case_path)
+    cams = read_camera_poses(d / "truth" / "cameras.csv")
+    poses = read_poses(d / "truth" / "poses.csv")
+    car_ids = list(case.car_targets.ids)
+    errs = []
+    for (f, c, t), uv in got.items():
+        if (f, c, t) in truth:
+            continue
+        cal = case.cameras[c].calibration
+        T_cam_from_car = invert_transform(cams[c].T_car_from_body[int(np.flatnonzero(cams[c].frame == f)[0])])
+        if t in car_ids:
+            pts_mm, T = np.asarray(case.car_targets.xyz_mm)[car_ids.index(t)], T_cam_from_car
+        else:
+            body = next(b for b in case.bodies.values() if t in b.targets.ids)
+            track = poses[body.name]
+            pts_mm = np.asarray(body.targets.xyz_mm)[list(body.targets.ids).index(t)]
+            T = T_cam_from_car @ track.T_car_from_body[int(np.flatnonzero(track.frame == f)[0])]
+        errs.append(float(np.hypot(*(uv - project_points(apply_transform(T, pts_mm[None]), cal.K, cal.dist)[0]))))
+    return np.array(errs)
 
 
 def test_solve_close_to_truth(tracked):

@@ -100,7 +100,10 @@ def test_run_report_shows_minimum_lost_target_and_flagged_frame(runs, tmp_path, 
     assert page.count("data:image/jpeg;base64,") == 5     # overlay: the minimum and 2 on each side
     assert page.count("data:image/gif;base64,") == 1
     assert f"overlay.mp4, frame {wheel['frame']} — minimum" in page
-    assert "tracking_qc.csv" in page and "target-frames lost" in page   # no QC table: summary stats
+    if (ra / "tracking_qc.csv").exists():      # mdh run writes the QA table: it is shown
+        assert "tracking_qc.csv: one row per camera and target" in page
+    else:                                        # an older run: the summary's per-camera stats
+        assert "tracking_qc.csv" in page and "target-frames lost" in page
 
 
 def test_run_report_embeds_qc_table_picture_and_interval_when_present(runs, tmp_path):
