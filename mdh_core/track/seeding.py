@@ -37,7 +37,7 @@ from mdh_core.track.detectors import (ALGORITHMS, TEMPLATE_BLUR_PX, Detection, T
 from mdh_core.track.options import TargetOptions, resolve_options
 from mdh_core.track.shape import (ANGLE_FINE_SPAN_DEG, ANGLE_GRID_DEG, QUADRANT_RADII_PX,
                                   DOT_RADII_PX, RADIUS_COARSE_STEP, angles_near, measure_target_shape,
-                                  search_template)
+                                  quadrant_extent_radius, search_template)
 from mdh_core.track.targets import KINDS, render_target, tilt_affine
 
 #: Radii tried when estimating a quadrant target's apparent radius from its seed frame, px
@@ -130,6 +130,11 @@ SEED_RADIUS_REFINE_ANGLES_DEG = (0.0, 90.0)
 #: affine fit (a 3 px quadrant blurred by 0.8 px measured 9 % large with the template's 0.7 px
 #: only, 1 % with these).
 SEED_RADIUS_REFINE_BLURS_PX = (0.3, 0.5, 0.7, 0.9, 1.1, 1.4)
+#: A quadrant's refined radius is finally measured from the pattern's own extent
+#: (``shape.quadrant_extent_radius``: the dark quarter discs' edge against the white sectors, through
+#: the affine fit's shape and centre), which the carrier's width does not bias (the affine fit
+#: measured Blender head targets, on a 1.35-radii ring on skin, up to 14 % small).
+RADIUS_FROM_EXTENT = True
 #: The affine fit that measures the radius (the tracker's detector with an affine warp).
 RADIUS_REFINE_ALGORITHM = "correlation_advanced"
 #: The refinement's iterations render their templates through the shape of the affine fitted so
@@ -444,6 +449,12 @@ def refine_radius(image, model, det, algorithm, uv_click_px=None, reach_px=math.
         if moved:
             break
     q, m, shape, uv = best
+    if m.kind == "quadrant" and RADIUS_FROM_EXTENT:
+        # The affine fit's edges include the carrier's (a head target's narrow ring on skin: 14 %
+        # small); the quarter discs' own extent, seen through the fitted shape, is the radius.
+        r_ext = quadrant_extent_radius(image, uv, m.radius_px, m.angle_deg, shape, m.polarity)
+        if r_ext is not None:
+            m = replace(m, radius_px=r_ext)
     # correlation_advanced: the last fit is the measurement (its template is the tracker's seen through
     # the fitted shape, blurred as the image; rendering the tracker's own costs 5-15 ms a target)
     d = Detection(uv[0], uv[1], q, shape) if algorithm == RADIUS_REFINE_ALGORITHM else \

@@ -278,3 +278,253 @@ def _search_radii(img, iu, iv, kind, radii, angles, search_radius_px, pols):
             fine_cache[key] = run(idx, angs)
         out[p] = table(fine_cache[key], p)
     return out
+
+
+
+
+#: Extent fit (:func:`quadrant_extent_radius`): the rays sampled in each quarter sector lie within
+#: this of the sector's bisector, degrees ...
+EXTENT_SECTOR_SPAN_DEG = 38.0
+#: ... this many rays per sector (evenly over the span) ...
+EXTENT_RAYS_PER_SECTOR = 11
+#: ... sampled from this to this many model radii along each ray (dimensionless) ...
+EXTENT_T_RANGE = (0.3, 1.35)
+#: ... in steps of this many px (bilinear interpolation of the pixels).
+EXTENT_STEP_PX = 0.25
+#: The pattern's radius is searched within these factors on the model radius (dimensionless) ...
+EXTENT_FACTOR_RANGE = (0.75, 1.35)
+#: ... on a grid of this relative step (refined by a parabola through the best and its neighbours) ...
+EXTENT_FACTOR_STEP = 0.015
+#: ... with the camera's blur (Gaussian sigma, px) one of these; the best fit's blur and its
+#: neighbours are refined by a parabola too (blur and radius are confounded on a small target:
+#: 0.1 px of blur moves the radius of a 3.5 px quadrant by ~3 %).
+EXTENT_BLURS_PX = (0.3, 0.45, 0.6, 0.75, 0.9, 1.05, 1.2, 1.4, 1.65, 1.9, 2.2)
+#: The pixel's blurred footprint (a Gaussian convolved with the 1 px box) is integrated over this
+#: many kernel samples per axis.
+EXTENT_KERNEL_SAMPLES = 11
+#: The view is then refined from the extent along this many groups of ray directions (contiguous
+#: runs of the rays of the dark sectors, each group's radius fitted alone at the blur found), an
+#: ellipse fitted to them by linear least squares, at most this many rounds (each resampled
+#: through the view so far, for the carrier to cancel; the first round from an affine fit biased by
+#: the carrier overshoots, the next converge) ...
+EXTENT_DIRECTION_GROUPS = 4
+EXTENT_SHAPE_ROUNDS = 6
+#: ... or until the fitted ellipse's axes lie within this of the view's (relative, on the squared axes).
+EXTENT_SHAPE_TOL = 0.01
+#: ... unless the ellipse's axes differ by more than this factor (dimensionless).
+EXTENT_MAX_ANISOTROPY = 1.6
+
+
+def _extent_kernel(sigma_px):
+    """Offsets (k, 2) px and weights (k,) of a pixel's footprint: a 2D Gaussian of sigma
+    ``sigma_px`` px convolved with the 1 px box (each axis: ``Phi((x + 1/2) / s) - Phi((x - 1/2) / s)``)."""
+    from scipy.special import ndtr
+    reach = 3.0 * sigma_px + 0.5
+    x = np.linspace(-reach, reach, EXTENT_KERNEL_SAMPLES)
+    w1 = ndtr((x + 0.5) / sigma_px) - ndtr((x - 0.5) / sigma_px)
+    gx, gy = np.meshgrid(x, x)
+    w = np.outer(w1, w1).ravel()
+    return np.stack([gx.ravel(), gy.ravel()], axis=1), w / w.sum()
+
+
+def _bilinear_taps(points_px, shape_hw):
+    """Bilinear interpolation of pixel values at ``points_px`` (n, 2) (u, v) px.
+
+    Returns (pixels (p, 2) int (u, v), index (n, 4) into pixels, weights (n, 4)); pixels are clipped
+    to the image.
+    """
+    h, w = shape_hw
+    base = np.floor(points_px).astype(np.int64)
+    fr = points_px - base
+    corners = np.array([[0, 0], [1, 0], [0, 1], [1, 1]])
+    pix = base[:, None, :] + corners[None]                            # (n, 4, 2)
+    pix[..., 0] = np.clip(pix[..., 0], 0, w - 1)
+    pix[..., 1] = np.clip(pix[..., 1], 0, h - 1)
+    wts = np.stack([(1 - fr[:, 0]) * (1 - fr[:, 1]), fr[:, 0] * (1 - fr[:, 1]),
+                    (1 - fr[:, 0]) * fr[:, 1], fr[:, 0] * fr[:, 1]], axis=1)
+    lin = pix[..., 1] * w + pix[..., 0]
+    uniq, index = np.unique(lin.ravel(), return_inverse=True)
+    return np.stack([uniq % w, uniq // w], axis=1), index.reshape(-1, 4), wts
+
+
+def quadrant_extent_radius(image, uv_px, radius_px, angle_deg, shape=None, polarity="dark"):
+    """Apparent radius of a quadrant target from its pattern's own extent, px, or None.
+
+    The two dark quarter discs end at the pattern's radius; the carrier (the white ring or card
+    around them) and its surroundings are the same along a dark sector's ray and along the white
+    sector's ray 90 deg from it, so the difference of the two, ``D(t) = I(white ray, t) -
+    I(dark ray, t)``, is the pattern alone (``white - dark`` inside the quarter discs' radius, 0
+    beyond it, blurred): a narrow carrier (a head target's 1.35-radii ring on skin), which biases
+    a correlation over the pattern and its surroundings low (the affine fit: -13 to -17 % at
+    35-50 deg tilt), cancels. ``D`` is sampled (bilinear interpolation of the pixels) along
+    :data:`EXTENT_RAYS_PER_SECTOR` rays within :data:`EXTENT_SECTOR_SPAN_DEG` of each sector's
+    bisector (the two dark sectors against the two white ones) over :data:`EXTENT_T_RANGE` model
+    radii and fitted (level and offset by linear least squares) with the same difference taken
+    from a model image: the exact pattern of radius ``f * radius_px`` seen through the view,
+    blurred by a Gaussian of sigma ``b`` and integrated over each pixel (:func:`_extent_kernel`),
+    interpolated at the same points. ``f`` runs over :data:`EXTENT_FACTOR_RANGE` (grid
+    :data:`EXTENT_FACTOR_STEP`), ``b`` over :data:`EXTENT_BLURS_PX`; the least squared residual
+    wins, both refined by parabolas. The blurred pattern is modelled, not a step: a small target's
+    edge is blurred over much of its radius (a blurred step fitted alone: +10 to +25 % at 3.5 px).
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w)
+        Grey image.
+    uv_px : (float, float)
+        The target's centre, px.
+    radius_px : float
+        Model radius, px (the tilt convention of ``seeding``: the view's largest singular value
+        is 1, so ``radius_px`` is the apparent semi-major axis).
+    angle_deg : float
+        The pattern's in-plane angle, degrees (``targets.view_matrix``).
+    shape : array-like, shape (2, 2), optional
+        Foreshortening of the view (largest singular value 1), default identity.
+    polarity : {"dark", "bright"}
+        Which level the quarter discs have.
+
+    Returns
+    -------
+    float or None
+        The fitted radius, px; None when the best fit has no contrast of the expected sign or
+        lies at an end of :data:`EXTENT_FACTOR_RANGE`.
+    """
+    c = np.array([float(uv_px[0]), float(uv_px[1])])
+    img = np.asarray(image)
+    mv = float(radius_px) * (np.eye(2) if shape is None else np.asarray(shape, dtype=float)) @ _rotation(angle_deg)
+    factors = np.exp(np.arange(math.log(EXTENT_FACTOR_RANGE[0]), math.log(EXTENT_FACTOR_RANGE[1]) + 1e-9,
+                               math.log1p(EXTENT_FACTOR_STEP)))
+    # 1. scale and blur through the given shape
+    got = _extent_scale_blur(_extent_samples(img, c, mv, polarity), mv, factors)
+    if got is None:
+        return None
+    f, sigma = got
+    mv = f * mv
+    # 2. the pattern's extent along groups of directions (each fitted alone at that blur) gives the
+    #    ellipse the edge makes in the pattern frame of ``mv``: ``rho_g^2 u_g' Q u_g = 1``
+    for _ in range(EXTENT_SHAPE_ROUNDS):
+        smp = _extent_samples(img, c, mv, polarity)
+        rows, rhs = [], []
+        for g in range(EXTENT_DIRECTION_GROUPS):
+            sel = smp["group"] == g
+            ssr, level = _extent_fit(smp, mv, sigma, factors, sel)
+            k = int(np.argmin(ssr))
+            if level[k] <= 0.0 or k == 0 or k == len(factors) - 1:
+                continue
+            rho_g = factors[k] * (1.0 + EXTENT_FACTOR_STEP) ** _parabola_vertex(ssr, k)
+            ux, uy = smp["group_dir"][g]
+            rows.append([ux * ux, 2.0 * ux * uy, uy * uy])
+            rhs.append(1.0 / rho_g ** 2)
+        if len(rows) < 3:
+            break
+        q, *_ = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)
+        qm = np.array([[q[0], q[1]], [q[1], q[2]]])
+        ev, evec = np.linalg.eigh(qm)
+        if ev.min() <= 0.0 or math.sqrt(ev.max() / ev.min()) > EXTENT_MAX_ANISOTROPY:
+            break
+        mv = mv @ (evec @ np.diag(ev ** -0.5) @ evec.T)               # maps the unit circle onto the edge
+        if np.abs(ev - 1.0).max() <= EXTENT_SHAPE_TOL:
+            break
+    # 3. scale and blur again through the fitted view
+    got = _extent_scale_blur(_extent_samples(img, c, mv, polarity), mv, factors)
+    return None if got is None else float(got[0] * np.linalg.norm(mv, 2))
+
+
+def _extent_samples(img, c, mv, polarity):
+    """Sample points of the extent fit for the view ``mv`` (2x2, image px per pattern radius) at ``c``.
+
+    Returns dict: ``n`` rays' samples per sector pair, bilinear taps (``pix`` (p, 2) int px, ``index``,
+    ``wts``), ``y`` pixel centres minus ``c`` (p, 2) px and ``diff`` (n,) the white-ray minus
+    dark-ray image values (sign flipped for a bright pattern).
+    """
+    r_px = float(np.linalg.norm(mv, 2))
+    t = np.arange(EXTENT_T_RANGE[0] * r_px, EXTENT_T_RANGE[1] * r_px + 1e-9, EXTENT_STEP_PX) / r_px
+    half = math.radians(EXTENT_SECTOR_SPAN_DEG)
+    offs = np.linspace(-half, half, EXTENT_RAYS_PER_SECTOR)
+    pts = []
+    for centres in ((45.0, 225.0), (135.0, 315.0)):                    # dark sectors, then white
+        phi = (np.radians(centres)[:, None] + offs[None, :]).ravel()
+        d = np.stack([np.cos(phi), np.sin(phi)])                      # (2, rays) pattern directions
+        uv = (mv @ d)[:, :, None] * t[None, None, :]                  # (2, rays, samples) image offsets
+        pts.append(uv.reshape(2, -1).T + c)
+    n = len(pts[0])
+    pix, index, wts = _bilinear_taps(np.concatenate(pts), img.shape[:2])
+    smp = {"n": n, "pix": pix, "index": index, "wts": wts, "y": pix - c}
+    # direction groups: contiguous runs of ray offsets (the same in both dark sectors)
+    ray_off = (np.arange(n) // len(t)) % EXTENT_RAYS_PER_SECTOR
+    smp["group"] = ray_off * EXTENT_DIRECTION_GROUPS // EXTENT_RAYS_PER_SECTOR
+    off_group = np.arange(EXTENT_RAYS_PER_SECTOR) * EXTENT_DIRECTION_GROUPS // EXTENT_RAYS_PER_SECTOR
+    smp["group_dir"] = [(math.cos(a), math.sin(a)) for a in
+                        (math.radians(45.0) + float(np.mean(offs[off_group == g]))
+                         for g in range(EXTENT_DIRECTION_GROUPS))]
+    diff = _extent_sample(smp, img[pix[:, 1], pix[:, 0]].astype(np.float64))
+    smp["diff"] = diff if polarity == "dark" else -diff
+    return smp
+
+
+def _extent_sample(smp, values):
+    """White-ray minus dark-ray bilinear samples of pixel ``values`` (one per ``smp["pix"]``)."""
+    s = np.sum(values[smp["index"]] * smp["wts"], axis=1)
+    n = smp["n"]
+    return s[n:] - s[:n]
+
+
+def _extent_fit(smp, mv, sigma, factors, select=None):
+    """Least-squares fit of ``smp["diff"]`` by ``level * model + offset``, the model the pattern of
+    view ``f * mv`` blurred by ``sigma`` px, for each ``f`` in ``factors``: (ssr, level) arrays."""
+    off, w = _extent_kernel(sigma)
+    p = (smp["y"][:, None, :] + off[None, :, :]) @ np.linalg.inv(mv).T  # (pixels, k, 2) pattern radii
+    rho = np.hypot(p[..., 0], p[..., 1])
+    # each kernel sample covers a cell of ~h pattern radii: its coverage is linear across an edge
+    # (the fitted residual is then continuous in the view, as the simplex search needs)
+    h = (off[1, 0] - off[0, 0]) / float(np.linalg.norm(mv, 2))
+    sector = np.clip(np.sign(p[..., 0] * p[..., 1]) * np.minimum(np.abs(p[..., 0]), np.abs(p[..., 1])) / h + 0.5,
+                     0.0, 1.0)
+    sel = np.ones(smp["n"], dtype=bool) if select is None else select
+    d = smp["diff"][sel] - smp["diff"][sel].mean()
+    dd = float(d @ d)
+    ssr, level = np.empty(len(factors)), np.empty(len(factors))
+    for i, f in enumerate(factors):
+        cover = np.clip((f - rho) / h + 0.5, 0.0, 1.0) * sector
+        x = -_extent_sample(smp, cover @ w)[sel]                      # dark coverage: white-ray minus dark-ray
+        x = x - x.mean()
+        xx = float(x @ x)
+        level[i] = float(x @ d) / xx if xx > 0 else 0.0
+        ssr[i] = dd - level[i] * float(x @ d)
+    return ssr, level
+
+
+def _extent_scale_blur(smp, mv, factors):
+    """Best (factor, blur px) over ``factors`` x :data:`EXTENT_BLURS_PX` (parabola-refined), or None
+    (no contrast of the expected sign, or the factor at an end of the grid)."""
+    per_blur = []
+    for sigma in EXTENT_BLURS_PX:
+        ssr, level = _extent_fit(smp, mv, sigma, factors)
+        k = int(np.argmin(ssr))
+        x = _parabola_vertex(ssr, k)
+        per_blur.append((float(ssr[k]), k, float(factors[k] * (1.0 + EXTENT_FACTOR_STEP) ** x), level[k]))
+    j = int(np.argmin([b[0] for b in per_blur]))
+    _, k, f_j, level = per_blur[j]
+    if level <= 0.0 or k == 0 or k == len(factors) - 1:
+        return None
+    xb = _parabola_vertex([b[0] for b in per_blur], j)
+    sigma = EXTENT_BLURS_PX[j]
+    if xb != 0.0:                                                     # between blur grid points
+        jn = j + (1 if xb > 0 else -1)
+        f_j = f_j + abs(xb) * (per_blur[jn][2] - f_j)
+        sigma = sigma + abs(xb) * (EXTENT_BLURS_PX[jn] - sigma)
+    return f_j, sigma
+
+
+def _parabola_vertex(values, k):
+    """Offset in [-0.5, 0.5] grid steps of the vertex through values k-1, k, k+1 (0 at an end)."""
+    if k == 0 or k == len(values) - 1:
+        return 0.0
+    y0, y1, y2 = values[k - 1], values[k], values[k + 1]
+    den = y0 - 2.0 * y1 + y2
+    return 0.0 if den <= 0 else min(max(0.5 * (y0 - y2) / den, -0.5), 0.5)
+
+
+def _rotation(angle_deg):
+    a = math.radians(float(angle_deg))
+    return np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
