@@ -37,7 +37,7 @@ from mdh_core.track.detectors import (ALGORITHMS, TEMPLATE_BLUR_PX, Detection, T
 from mdh_core.track.options import TargetOptions, resolve_options
 from mdh_core.track.shape import (ANGLE_FINE_SPAN_DEG, ANGLE_GRID_DEG, QUADRANT_RADII_PX,
                                   DOT_RADII_PX, RADIUS_COARSE_STEP, angles_near, measure_target_shape,
-                                  quadrant_extent_radius, search_template)
+                                  quadrant_carrier_radii, quadrant_extent_radius, search_template)
 from mdh_core.track.targets import KINDS, render_target, tilt_affine
 
 #: Radii tried when estimating a quadrant target's apparent radius from its seed frame, px
@@ -135,6 +135,11 @@ SEED_RADIUS_REFINE_BLURS_PX = (0.3, 0.5, 0.7, 0.9, 1.1, 1.4)
 #: the affine fit's shape and centre), which the carrier's width does not bias (the affine fit
 #: measured Blender head targets, on a 1.35-radii ring on skin, up to 14 % small).
 RADIUS_FROM_EXTENT = True
+#: ... when the carrier is narrow: it ends (``shape.quadrant_carrier_radii``, in radii of the
+#: pattern's extent) within this many radii along the white sectors (a head target's ring: 1.35
+#: radii; a car target's card, 1.6 radii half side: 1.6-2.3; there the affine fit is within 4 % and
+#: the extent, whose view is less well determined, up to 10 % off on Blender renders).
+SEED_NARROW_CARRIER_RADII = 1.5
 #: The affine fit that measures the radius (the tracker's detector with an affine warp).
 RADIUS_REFINE_ALGORITHM = "correlation_advanced"
 #: The refinement's iterations render their templates through the shape of the affine fitted so
@@ -454,7 +459,9 @@ def refine_radius(image, model, det, algorithm, uv_click_px=None, reach_px=math.
         # small); the quarter discs' own extent, seen through the fitted shape, is the radius.
         r_ext = quadrant_extent_radius(image, uv, m.radius_px, m.angle_deg, shape, m.polarity)
         if r_ext is not None:
-            m = replace(m, radius_px=r_ext)
+            carrier = quadrant_carrier_radii(image, uv, m.radius_px, m.angle_deg, shape, m.polarity)
+            if carrier * m.radius_px / r_ext < SEED_NARROW_CARRIER_RADII:
+                m = replace(m, radius_px=r_ext)
     # correlation_advanced: the last fit is the measurement (its template is the tracker's seen through
     # the fitted shape, blurred as the image; rendering the tracker's own costs 5-15 ms a target)
     d = Detection(uv[0], uv[1], q, shape) if algorithm == RADIUS_REFINE_ALGORITHM else \

@@ -400,34 +400,47 @@ def quadrant_extent_radius(image, uv_px, radius_px, angle_deg, shape=None, polar
         return None
     f, sigma = got
     mv = f * mv
-    # 2. the pattern's extent along groups of directions (each fitted alone at that blur) gives the
-    #    ellipse the edge makes in the pattern frame of ``mv``: ``rho_g^2 u_g' Q u_g = 1``
+    # 2. the view refined from the pattern's extent along groups of directions (:func:`_extent_view`;
+    #    the given view comes from a fit the carrier biased too)
+    mv = _extent_view(img, c, mv, sigma, factors, polarity, True)
+    # 3. scale and blur again through the fitted view
+    got = _extent_scale_blur(_extent_samples(img, c, mv, polarity), mv, factors)
+    return None if got is None else float(got[0] * np.linalg.norm(mv, 2))
+
+
+def _extent_view(img, c, mv, sigma, factors, polarity, free):
+    """The view ``mv`` (2x2, image px per pattern radius) refined from the pattern's extent.
+
+    The samples' rays are split into :data:`EXTENT_DIRECTION_GROUPS` groups of directions; each
+    group's radius ``rho_g`` (in radii of ``mv``) is fitted alone (blur ``sigma`` px) and the edge's
+    ellipse ``rho_g^2 u_g' Q u_g = 1`` (``u_g`` the group's direction in the pattern frame) by linear
+    least squares: ``Q`` diagonal (``free`` False: the pattern's axes, the dividing lines, kept) or
+    any symmetric (``free`` True); ``mv`` then maps the unit circle onto that ellipse, over up to
+    :data:`EXTENT_SHAPE_ROUNDS` rounds (each resampled through the view so far).
+    """
     for _ in range(EXTENT_SHAPE_ROUNDS):
         smp = _extent_samples(img, c, mv, polarity)
         rows, rhs = [], []
         for g in range(EXTENT_DIRECTION_GROUPS):
-            sel = smp["group"] == g
-            ssr, level = _extent_fit(smp, mv, sigma, factors, sel)
+            ssr, level = _extent_fit(smp, mv, sigma, factors, smp["group"] == g)
             k = int(np.argmin(ssr))
             if level[k] <= 0.0 or k == 0 or k == len(factors) - 1:
                 continue
             rho_g = factors[k] * (1.0 + EXTENT_FACTOR_STEP) ** _parabola_vertex(ssr, k)
             ux, uy = smp["group_dir"][g]
-            rows.append([ux * ux, 2.0 * ux * uy, uy * uy])
+            rows.append([ux * ux, 2.0 * ux * uy, uy * uy] if free else [ux * ux, uy * uy])
             rhs.append(1.0 / rho_g ** 2)
-        if len(rows) < 3:
+        if len(rows) < (3 if free else 2):
             break
         q, *_ = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)
-        qm = np.array([[q[0], q[1]], [q[1], q[2]]])
+        qm = np.array([[q[0], q[1]], [q[1], q[2]]]) if free else np.diag(q)
         ev, evec = np.linalg.eigh(qm)
         if ev.min() <= 0.0 or math.sqrt(ev.max() / ev.min()) > EXTENT_MAX_ANISOTROPY:
             break
         mv = mv @ (evec @ np.diag(ev ** -0.5) @ evec.T)               # maps the unit circle onto the edge
         if np.abs(ev - 1.0).max() <= EXTENT_SHAPE_TOL:
             break
-    # 3. scale and blur again through the fitted view
-    got = _extent_scale_blur(_extent_samples(img, c, mv, polarity), mv, factors)
-    return None if got is None else float(got[0] * np.linalg.norm(mv, 2))
+    return mv
 
 
 def _extent_samples(img, c, mv, polarity):
@@ -528,3 +541,56 @@ def _parabola_vertex(values, k):
 def _rotation(angle_deg):
     a = math.radians(float(angle_deg))
     return np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+
+
+#: Carrier width (:func:`quadrant_carrier_radii`): the white sectors' rays are sampled out to this
+#: many radii ...
+CARRIER_T_MAX = 2.3
+#: ... the carrier's level taken over this range of radii, the surroundings' over the last
+#: this many radii sampled ...
+CARRIER_INNER_T = (0.6, 0.9)
+CARRIER_OUTER_SPAN_T = 0.3
+#: ... and no edge is seen when they differ by less than this fraction of the pattern's contrast
+#: (a target on a surface as light as its carrier: the carrier is unbounded).
+CARRIER_MIN_STEP = 0.25
+
+
+def quadrant_carrier_radii(image, uv_px, radius_px, angle_deg, shape=None, polarity="dark"):
+    """Where a quadrant target's carrier ends along its white sectors, in pattern radii (inf: no edge).
+
+    Along the white sectors' bisectors (:data:`EXTENT_SECTOR_SPAN_DEG`, :data:`EXTENT_RAYS_PER_SECTOR`
+    rays each, view as in :func:`quadrant_extent_radius`) the image is the carrier's level out to
+    the carrier's edge (a head target's ring: 1.35 radii; a car target's square card of half side
+    1.6 radii: 1.6-2.3 radii), then its surroundings'. Returns the first radius beyond
+    :data:`CARRIER_INNER_T` where the ray-averaged profile crosses the mean of the two levels
+    (linear interpolation), or inf when the levels differ by less than :data:`CARRIER_MIN_STEP` of
+    the pattern's contrast or no crossing lies within :data:`CARRIER_T_MAX`.
+    """
+    c = np.array([float(uv_px[0]), float(uv_px[1])])
+    img = np.asarray(image, dtype=np.float32)
+    m = float(radius_px) * (np.eye(2) if shape is None else np.asarray(shape, dtype=float)) @ _rotation(angle_deg)
+    r_px = float(np.linalg.norm(m, 2))
+    t = np.arange(0.0, CARRIER_T_MAX * r_px + 1e-9, EXTENT_STEP_PX) / r_px
+    half = math.radians(EXTENT_SECTOR_SPAN_DEG)
+    offs = np.linspace(-half, half, EXTENT_RAYS_PER_SECTOR)
+    prof = []
+    for centres in ((45.0, 225.0), (135.0, 315.0)):                    # dark sectors, then white
+        phi = (np.radians(centres)[:, None] + offs[None, :]).ravel()
+        uv = (m @ np.stack([np.cos(phi), np.sin(phi)]))[:, :, None] * t[None, None, :] + c[:, None, None]
+        vals = cv2.remap(img, uv[0].astype(np.float32), uv[1].astype(np.float32), cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)
+        prof.append(vals.mean(axis=0))
+    dark, white = prof
+    inner = (t >= CARRIER_INNER_T[0]) & (t <= CARRIER_INNER_T[1])
+    level_in = float(white[inner].mean())
+    level_out = float(white[t >= t[-1] - CARRIER_OUTER_SPAN_T].mean())
+    contrast = abs(level_in - float(dark[inner].mean()))
+    if abs(level_in - level_out) < CARRIER_MIN_STEP * contrast:
+        return math.inf
+    mid = 0.5 * (level_in + level_out)
+    above = (white - mid) * np.sign(level_in - level_out) > 0.0
+    for i in np.nonzero(t > CARRIER_INNER_T[1])[0]:
+        if not above[i]:
+            a, b = white[i - 1] - mid, white[i] - mid
+            return float(t[i - 1] + (t[i] - t[i - 1]) * a / (a - b))
+    return math.inf
