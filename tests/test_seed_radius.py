@@ -17,7 +17,8 @@ import pytest
 import mdh_core.track.seeding as seeding
 from mdh_core.track.options import TargetOptions
 from mdh_core.track.seeding import seed_target
-from mdh_core.track.targets import render_target
+from mdh_core.track.shape import quadrant_carrier_radii, quadrant_extent_radius
+from mdh_core.track.targets import render_target, tilt_affine
 
 #: Largest relative radius error of a seeded model (dimensionless).
 RADIUS_TOL = 0.05
@@ -108,3 +109,71 @@ def test_dot_radius_measured(polarity):
         st = seed_target(img, "D", 0, (c[0] + 1.1, c[1] - 0.8), "correlation_advanced", TargetOptions())
         assert (st.model.kind, st.model.polarity) == ("dot", polarity), (r, st.model)
         assert abs(st.model.radius_px / r - 1.0) < RADIUS_TOL, (r, st.model.radius_px)
+
+
+# --- head targets: a quadrant on a narrow white ring (carrier) on mid-grey skin -------------------
+#: Ring (carrier) outer radius over the pattern radius: the Blender head targets' 1.35 and around it.
+HEAD_RINGS = (1.2, 1.35, 1.6)
+#: Tilts of the target plane, degrees, and pattern radii, px (the Blender head targets: 4.4-7 px).
+HEAD_TILTS_DEG = (0.0, 35.0, 50.0)
+HEAD_RADII_PX = (4.5, 6.0, 8.0)
+#: Levels: pattern black, ring white, skin, DN.
+HEAD_BLACK, HEAD_WHITE, HEAD_SKIN = 15.0, 200.0, 110.0
+#: The affine fit's radius on such targets is 13-17 % small: the extent fit starts from this factor.
+HEAD_START_FACTOR = 0.87
+#: Largest relative error of the extent radius started from the true view (dimensionless): 5 % on
+#: the Blender head targets, up to 7.3 % on these renders (50 deg tilt, 1.2-radii ring).
+EXTENT_TOL = 0.08
+#: Median relative error of the extent radius over the grid (dimensionless).
+EXTENT_MEDIAN_TOL = 0.02
+#: Largest error of the measured carrier edge, pattern radii (a 0.7-1.1 px blur over a ring 1 px
+#: wide across a 50 deg tilt reads it up to 0.17 radii wider).
+CARRIER_TOL_RADII = 0.2
+
+
+def _head_target(r, ring, tilt, axis, angle, blur, rng):
+    """A quadrant of radius ``r`` px on a white ring of ``ring`` radii on skin, tilted; exact coverage."""
+    size = int(2 * ring * r + 40)
+    c = (size / 2 + rng.uniform(-0.5, 0.5), size / 2 + rng.uniform(-0.5, 0.5))
+    aff = tilt_affine(tilt, axis)
+    kw = dict(affine=aff, blur_sigma_px=blur, dtype=np.float64)
+    pattern = render_target("quadrant", (size, size), c, r, angle_deg=angle, black=HEAD_BLACK, white=HEAD_WHITE, **kw)
+    ring_cov = render_target("dot", (size, size), c, ring * r, black=1.0, white=0.0, **kw)
+    # the pattern lies inside the ring: skin + ring + the pattern's departure from white (linear, blur included)
+    img = HEAD_SKIN + ring_cov * (HEAD_WHITE - HEAD_SKIN) + (pattern - HEAD_WHITE)
+    return (img + rng.normal(0.0, NOISE_DN, img.shape)).astype(np.float32), c, aff
+
+
+def _head_cases(rng_seed):
+    rng = np.random.default_rng(rng_seed)
+    for r in HEAD_RADII_PX:
+        for ring in HEAD_RINGS:
+            for tilt in HEAD_TILTS_DEG:
+                angle, axis, blur = rng.uniform(0.0, 90.0), rng.uniform(0.0, 180.0), rng.uniform(0.6, 1.1)
+                img, c, aff = _head_target(r, ring, tilt, axis, angle, blur, rng)
+                yield r, ring, tilt, angle, aff, img, c
+
+
+def test_extent_radius_on_a_narrow_carrier():
+    # started 13 % small (as the affine fit), through the true view: the quarter discs' own extent
+    errs = []
+    for r, ring, tilt, angle, aff, img, c in _head_cases(21):
+        got = quadrant_extent_radius(img, c, HEAD_START_FACTOR * r, angle, aff)
+        assert got is not None, (r, ring, tilt)
+        errs.append(got / r - 1.0)
+        assert abs(errs[-1]) < EXTENT_TOL, (r, ring, tilt, got)
+    assert np.median(np.abs(errs)) < EXTENT_MEDIAN_TOL, errs
+
+
+def test_carrier_edge_measured():
+    # the ring's edge in pattern radii; a card of half side CARD_FACTOR radii reads wider than
+    # seeding.SEED_NARROW_CARRIER_RADII, every ring of 1.2-1.35 radii narrower (1.6: wider)
+    for r, ring, tilt, angle, aff, img, c in _head_cases(22):
+        got = quadrant_carrier_radii(img, c, r, angle, aff)
+        assert abs(got - ring) < CARRIER_TOL_RADII, (r, ring, tilt, got)
+        assert (got < seeding.SEED_NARROW_CARRIER_RADII) == (ring < seeding.SEED_NARROW_CARRIER_RADII), (ring, got)
+    rng = np.random.default_rng(23)
+    for r in CARD_RADII_PX:
+        angle = rng.uniform(0.0, 90.0)
+        img, c = _card_target(r, angle, rng)
+        assert quadrant_carrier_radii(img, c, r, angle) > seeding.SEED_NARROW_CARRIER_RADII, r

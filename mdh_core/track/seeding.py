@@ -136,10 +136,11 @@ SEED_RADIUS_REFINE_BLURS_PX = (0.3, 0.5, 0.7, 0.9, 1.1, 1.4)
 #: measured Blender head targets, on a 1.35-radii ring on skin, up to 14 % small).
 RADIUS_FROM_EXTENT = True
 #: ... when the carrier is narrow: it ends (``shape.quadrant_carrier_radii``, in radii of the
-#: pattern's extent) within this many radii along the white sectors (a head target's ring: 1.35
-#: radii; a car target's card, 1.6 radii half side: 1.6-2.3; there the affine fit is within 4 % and
-#: the extent, whose view is less well determined, up to 10 % off on Blender renders).
-SEED_NARROW_CARRIER_RADII = 1.5
+#: pattern's extent) within this many radii along the white sectors. Measured: Blender head targets
+#: (a 1.35-radii ring) 1.39-1.46, one at 58 deg tilt 1.61; rendered 1.35-radii rings 1.35-1.52 (the
+#: most at 50 deg tilt); car targets (a card of 1.6 radii half side) 1.63-1.77. There the affine fit
+#: is within ~4 % and the extent, whose view is less well determined, was up to 10 % off.
+SEED_NARROW_CARRIER_RADII = 1.55
 #: The affine fit that measures the radius (the tracker's detector with an affine warp).
 RADIUS_REFINE_ALGORITHM = "correlation_advanced"
 #: The refinement's iterations render their templates through the shape of the affine fitted so

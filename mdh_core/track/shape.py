@@ -362,10 +362,16 @@ def quadrant_extent_radius(image, uv_px, radius_px, angle_deg, shape=None, polar
     radii and fitted (level and offset by linear least squares) with the same difference taken
     from a model image: the exact pattern of radius ``f * radius_px`` seen through the view,
     blurred by a Gaussian of sigma ``b`` and integrated over each pixel (:func:`_extent_kernel`),
-    interpolated at the same points. ``f`` runs over :data:`EXTENT_FACTOR_RANGE` (grid
-    :data:`EXTENT_FACTOR_STEP`), ``b`` over :data:`EXTENT_BLURS_PX`; the least squared residual
-    wins, both refined by parabolas. The blurred pattern is modelled, not a step: a small target's
-    edge is blurred over much of its radius (a blurred step fitted alone: +10 to +25 % at 3.5 px).
+    interpolated at the same points: (1) ``f`` over :data:`EXTENT_FACTOR_RANGE` (grid
+    :data:`EXTENT_FACTOR_STEP`) and ``b`` over :data:`EXTENT_BLURS_PX` through the given view, the
+    least squared residual winning, both refined by parabolas; (2) the view refined by an ellipse
+    fitted to the extent along groups of directions (:func:`_extent_view`: the given view comes
+    from a fit the carrier biased too, a head target's by up to 0.2 in the minor axis); (3) (1)
+    again through that view, unless its radius leaves :data:`EXTENT_FACTOR_RANGE` of (1)'s. The
+    blurred pattern is modelled, not a step: a small target's edge is blurred over much of its
+    radius (a blurred step fitted alone: +10 to +25 % at 3.5 px). The extent is seen along the
+    dark sectors only: the view's other axis is extrapolated (its error, not the carrier's, limits
+    the result: 5-7 % at 50 deg tilt on 4.5-6 px renders).
 
     Parameters
     ----------
@@ -386,8 +392,10 @@ def quadrant_extent_radius(image, uv_px, radius_px, angle_deg, shape=None, polar
     Returns
     -------
     float or None
-        The fitted radius, px; None when the best fit has no contrast of the expected sign or
-        lies at an end of :data:`EXTENT_FACTOR_RANGE`.
+        The fitted radius, px (the semi-major axis of the fitted view); the radius through the
+        given view when the refined one leaves :data:`EXTENT_FACTOR_RANGE` of it; None when the
+        fit through the given view has no contrast of the expected sign or lies at an end of
+        :data:`EXTENT_FACTOR_RANGE`.
     """
     c = np.array([float(uv_px[0]), float(uv_px[1])])
     img = np.asarray(image)
@@ -400,12 +408,18 @@ def quadrant_extent_radius(image, uv_px, radius_px, angle_deg, shape=None, polar
         return None
     f, sigma = got
     mv = f * mv
+    r_given = float(np.linalg.norm(mv, 2))
     # 2. the view refined from the pattern's extent along groups of directions (:func:`_extent_view`;
     #    the given view comes from a fit the carrier biased too)
     mv = _extent_view(img, c, mv, sigma, factors, polarity, True)
     # 3. scale and blur again through the fitted view
     got = _extent_scale_blur(_extent_samples(img, c, mv, polarity), mv, factors)
-    return None if got is None else float(got[0] * np.linalg.norm(mv, 2))
+    r_fit = math.nan if got is None else float(got[0] * np.linalg.norm(mv, 2))
+    # a refined view whose radius leaves the searched range around the given view's is not used
+    # (the ellipse, seen along the dark sectors only, extrapolated: +65 % once on 270 renders)
+    if not EXTENT_FACTOR_RANGE[0] <= r_fit / r_given <= EXTENT_FACTOR_RANGE[1]:
+        return r_given
+    return r_fit
 
 
 def _extent_view(img, c, mv, sigma, factors, polarity, free):
@@ -563,8 +577,28 @@ def quadrant_carrier_radii(image, uv_px, radius_px, angle_deg, shape=None, polar
     the carrier's edge (a head target's ring: 1.35 radii; a car target's square card of half side
     1.6 radii: 1.6-2.3 radii), then its surroundings'. Returns the first radius beyond
     :data:`CARRIER_INNER_T` where the ray-averaged profile crosses the mean of the two levels
-    (linear interpolation), or inf when the levels differ by less than :data:`CARRIER_MIN_STEP` of
-    the pattern's contrast or no crossing lies within :data:`CARRIER_T_MAX`.
+    (linear interpolation), or inf when the surroundings are not darker than the carrier (for a
+    dark pattern; lighter for a bright one) by :data:`CARRIER_MIN_STEP` of the pattern's contrast,
+    or no crossing lies within :data:`CARRIER_T_MAX`.
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w)
+    uv_px : (float, float)
+        The target's centre, px.
+    radius_px : float
+        Model radius, px (the unit of the result).
+    angle_deg : float
+        In-plane angle, degrees.
+    shape : array-like, shape (2, 2), optional
+        Foreshortening (largest singular value 1), default identity.
+    polarity : {"dark", "bright"}
+        Unused: the contrast's sign is measured.
+
+    Returns
+    -------
+    float
+        The carrier's edge in radii of ``radius_px`` (dimensionless), or inf.
     """
     c = np.array([float(uv_px[0]), float(uv_px[1])])
     img = np.asarray(image, dtype=np.float32)
@@ -584,8 +618,10 @@ def quadrant_carrier_radii(image, uv_px, radius_px, angle_deg, shape=None, polar
     inner = (t >= CARRIER_INNER_T[0]) & (t <= CARRIER_INNER_T[1])
     level_in = float(white[inner].mean())
     level_out = float(white[t >= t[-1] - CARRIER_OUTER_SPAN_T].mean())
-    contrast = abs(level_in - float(dark[inner].mean()))
-    if abs(level_in - level_out) < CARRIER_MIN_STEP * contrast:
+    contrast = level_in - float(dark[inner].mean())                  # carrier minus quarter discs
+    # an edge only where the surroundings lie on the quarter discs' side of the carrier (a small
+    # target on a uniform surface: the white sectors brighten outwards, out of the discs' blur)
+    if (level_in - level_out) * np.sign(contrast) < CARRIER_MIN_STEP * abs(contrast):
         return math.inf
     mid = 0.5 * (level_in + level_out)
     above = (white - mid) * np.sign(level_in - level_out) > 0.0
