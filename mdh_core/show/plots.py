@@ -126,7 +126,11 @@ def min_distance_figure(curves, title=None):
     ax.set_title(title or "Minimum distance")
     ax.grid(True, alpha=0.3)
     if minima:
-        ax.legend(loc="best")
+        # below the axes: inside them the legend hid a minimum's label (the lowest curve's, at its
+        # minimum, where the eye looks first)
+        n_entries = len(ax.get_legend_handles_labels()[1])
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=min(3, max(1, (n_entries + 1) // 2)),
+                  fontsize=8, frameon=False)
     fig.tight_layout()
     return fig, minima
 
