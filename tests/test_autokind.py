@@ -9,9 +9,7 @@ the centroid (``cv2.moments``) of the target's filled outline after thresholding
 """
 
 import json
-import os
 import re
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -27,7 +25,7 @@ from mdh_core.track.seeding import seed_target
 from mdh_core.track.shape import measure_target_shape
 from mdh_core.track.targets import render_target
 
-SHARED = Path(os.environ.get("MDH_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+from shared_data import SHARED_DATA as SHARED  # noqa: E402
 RAW = SHARED / "highspeed_raw"
 #: A measured radius may differ from the rendered one by this fraction (the issue's 5 %).
 RADIUS_TOL = 0.05

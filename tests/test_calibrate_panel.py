@@ -14,9 +14,7 @@ from mdh_core.calibrate import panel as cp
 from mdh_core.geometry.camera import load_camera_json, project_points, undistort_points
 from mdh_core.geometry.transforms import apply_transform, invert_transform, rotation_angle_deg, transform_from
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "chessboard_stereo"
-if not DATA.is_dir():  # the checkout may live elsewhere; the shared data does not move
-    DATA = Path("/work/shared/data/chessboard_stereo")
+from shared_data import CHESS_DIR as DATA  # noqa: E402
 LEFT = sorted(glob.glob(str(DATA / "left*.jpg")))
 RIGHT = sorted(glob.glob(str(DATA / "right*.jpg")))
 real_data = pytest.mark.skipif(len(LEFT) != 13 or len(RIGHT) != 13, reason="sample images missing")

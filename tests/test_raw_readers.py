@@ -13,7 +13,6 @@ References, independent of the code under test:
 
 import hashlib
 import json
-import os
 import shutil
 import struct
 from pathlib import Path
@@ -27,9 +26,7 @@ from mdh_core.io.cine_header import P10_TO_LINEAR_12BIT, read_cine_header
 from mdh_core.io.video import open_video, unpack_10bit, unpack_12bit
 from mdh_core.io.video_info import read_video_header
 
-SHARED_DATA = Path(
-    os.environ.get("MDH_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
-)
+from shared_data import SHARED_DATA  # noqa: E402
 RAW_DIR = SHARED_DATA / "highspeed_raw"
 REFERENCE = json.loads((Path(__file__).parent / "data" / "highspeed_raw_reference.json").read_text())
 REAL_FILES = sorted(REFERENCE["files"])

@@ -8,7 +8,6 @@ points for the pose and corner routines. Tolerances in px.
 import json
 import shutil
 import tomllib
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -23,7 +22,7 @@ from mdh_core.track.identify import measure_x_corner, robust_pose
 from mdh_core.track.seed_outputs import seed_command, update_case_text
 from synthetic.fastcase import SynthSpec, make_case
 
-CHESS = Path("/work/shared/data/chessboard_stereo")
+from shared_data import CHESS_DIR as CHESS  # noqa: E402
 #: Hint noise: sigma per image coordinate, px (~1 px radial, as a person clicks).
 HINT_SIGMA_PX = 0.7
 #: Every seed must lie this close to its reference position, px.

@@ -10,7 +10,6 @@ import shutil
 import struct
 import tomllib
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -33,7 +32,7 @@ from mdh_core.pipeline.metrics import surface_error_mm
 from mdh_core.solve.solver import solve_case
 from synthetic.fastcase import SynthSpec, make_case
 
-RAW = Path("/work/shared/data/highspeed_raw")
+from shared_data import RAW_DIR as RAW  # noqa: E402
 CINE = RAW / "chart1.cine"
 MRAW = RAW / "ball_12bit.mraw"
 #: Offset of the shifted camera in the synthetic case, frames (at 1000 fps: ms).

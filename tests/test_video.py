@@ -4,7 +4,6 @@ bit unpacking) on the real camera files in shared/data and on synthetic files ma
 import os
 import shutil
 import struct
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -23,9 +22,7 @@ from mdh_core.io.video import (
     rgb_from_bayer,
 )
 
-SHARED_DATA = Path(
-    os.environ.get("MDH_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
-)
+from shared_data import SHARED_DATA  # noqa: E402
 RAW_DIR = SHARED_DATA / "highspeed_raw"
 #: read_gray vs 0.299 R + 0.587 G + 0.114 B in float (counts): OpenCV uses 15-bit fixed-point
 #: weights, so rounding 0.5 plus a weight error of ~1e-5 times 65535 for 16-bit data.

@@ -20,9 +20,7 @@ from mdh_core.io.video import open_video
 from mdh_core.io.video_info import VideoHeader, read_video_header
 from mdh_core.show.frames import parse_frame_list, stretch_to_uint8, write_frames
 
-SHARED_DATA = Path(
-    os.environ.get("MDH_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
-)
+from shared_data import SHARED_DATA  # noqa: E402
 RAW_DIR = SHARED_DATA / "highspeed_raw"
 #: The keys of ``mdh info --json``, in order (documented in docs/video.md).
 JSON_KEYS = ["path", "format", "width_px", "height_px", "bit_depth", "dtype", "colour", "bayer_pattern",
@@ -312,8 +310,7 @@ def test_info_into_a_closed_pipe_is_not_an_error():
     import subprocess
     import sys
 
-    cine = Path("/work/shared/data/highspeed_raw/chart1.cine")
-    cine = cine if cine.exists() else Path(__file__).resolve().parents[2] / "shared/data/highspeed_raw/chart1.cine"
+    cine = RAW_DIR / "chart1.cine"
     if not cine.exists():
         pytest.skip("needs ../shared/data/highspeed_raw/chart1.cine")
     cmd = f"{sys.executable} -m mdh_core.cli info {cine} | true"   # the reader is gone before mdh writes
