@@ -345,7 +345,8 @@ def test_real_chessboard_corners(tmp_path, chess_cameras, name):
     (tmp_path / "head.csv").write_text("id,x,y,z\n" + "".join(f"H{i},{x},{y},-5000\n" for i, (x, y) in
                                                                enumerate([(0, 0), (50, 0), (0, 50), (50, 50)])))
     (tmp_path / "case.toml").write_text(
-        'fps = 1.0\n[cameras.cam]\ncalibration = "cam.json"\nvideo = "video"\n[car]\ntargets = "car.csv"\n'
+        'fps = 1.0\n[cameras.cam]\ncalibration = "cam.json"\n'
+        f'calibration_id = "{name[:-2]}"\nvideo = "video"\n[car]\ntargets = "car.csv"\n'
         '[bodies.head]\ntargets = "head.csv"\n')
     rng = np.random.default_rng(7)
     hinted = (0, 8, 45, 53)                                   # the board's four outer corners
