@@ -35,7 +35,7 @@ def _table(name, values):
 
 
 def case_toml(comments, fps, camera_ids, with_video, bodies, objects, tracking, tracking_targets, facts_comment,
-              facts, static_ids=()):
+              facts, static_ids=(), video_suffix=""):
     """Text of a synthetic ``case.toml``.
 
     Parameters
@@ -60,6 +60,8 @@ def case_toml(comments, fps, camera_ids, with_video, bodies, objects, tracking, 
         Generator facts, e.g. ``{"synth": {...}}``; an empty table is left out.
     static_ids : sequence of str
         Camera ids written with ``orientation = "static"``.
+    video_suffix : str
+        Appended to ``video/<id>``: ``""`` for a frame folder, ``".cine"`` or ``".mraw"`` for a RAW file.
 
     Returns
     -------
@@ -70,7 +72,7 @@ def case_toml(comments, fps, camera_ids, with_video, bodies, objects, tracking, 
     for cid in camera_ids:
         lines += [f"[cameras.{cid}]", f'calibration = "calib/{cid}.json"']
         if with_video:
-            lines.append(f'video = "video/{cid}"')
+            lines.append(f'video = "video/{cid}{video_suffix}"')
         lines += [f'orientation = "{"static" if cid in static_ids else "dynamic"}"', ""]
     lines += ["[car]", 'targets = "targets/car.csv"', ""]
     for b in bodies:

@@ -171,7 +171,12 @@ class SynthSpec:
     target_radius_mm : float
         Radius of the printed pattern (mm); the white carrier disc is twice that.
     bit_depth : {8, 16}
-        8-bit PNG, or 16-bit PNG holding 12-bit values (0..4095).
+        8-bit PNG, or 16-bit PNG holding 12-bit values (0..4095); with a RAW ``video_format``,
+        8-bit or 12-bit packed samples.
+    video_format : {"png", "cine", "mraw"}
+        How the frames are written (:func:`synthetic.fastvideo.write_videos`): a folder of PNG
+        files per camera, a Phantom ``video/cam_<i>.cine`` or a Photron ``video/cam_<i>.mraw`` +
+        ``.cihx`` (:mod:`synthetic.rawfile`; header frame rate ``fps``, frame 0 = trigger image).
     read_noise_dn : float
         Gaussian read noise per pixel, output DN.
     blur_sigma_px : float
@@ -209,6 +214,7 @@ class SynthSpec:
     target_kind: str = "quadrant"
     target_radius_mm: float = 10.0
     bit_depth: int = 8
+    video_format: str = "png"
     read_noise_dn: float = 1.5
     blur_sigma_px: float = 0.6
     background_dn: float | None = None
@@ -250,6 +256,10 @@ class SynthSpec:
             bad("target_kind", 'use "quadrant" or "dot"')
         if self.bit_depth not in (8, 16):
             bad("bit_depth", "8 or 16 (16-bit PNG holding 12-bit values)")
+        if self.video_format not in fastvideo.VIDEO_FORMATS:
+            bad("video_format", f"one of {', '.join(fastvideo.VIDEO_FORMATS)}")
+        if self.video_format != "png" and not float(self.fps).is_integer():
+            bad("fps", "a whole number of frames/s is needed for RAW video (the CINE header stores an integer rate)")
         for name in ("target_radius_mm",):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.number)) and math.isfinite(v) and v > 0):
@@ -634,7 +644,8 @@ def _case_toml(sc):
                      spec.fps, [c.id for c in sc.cameras], spec.video, ["head"], ["steering_wheel"], tracking,
                      per_target, "# Generator parameters and truth facts (ignored by the loader).",
                      {"synth": params, "synth.truth": facts},
-                     static_ids=[f"cam_{i}" for i in spec.static_cameras])
+                     static_ids=[f"cam_{i}" for i in spec.static_cameras],
+                     video_suffix=fastvideo.VIDEO_SUFFIXES[spec.video_format])
 
 
 def make_case(spec, out_dir, truth_distances=True):
@@ -660,7 +671,8 @@ def make_case(spec, out_dir, truth_distances=True):
     ``meshes/head.ply``, ``meshes/steering_wheel.stl``, ``tracks.csv`` (noisy, with
     ``quality``), ``seeds.csv``, ``truth/poses.csv``, ``truth/cameras.csv``,
     ``truth/tracks.csv`` (exact), ``truth/outliers.csv`` (mis-tracked rows of ``tracks.csv``),
-    with ``spec.video`` ``video/cam_<i>/frame_000000.png ...`` (:mod:`synthetic.fastvideo`) and,
+    with ``spec.video`` ``video/cam_<i>/frame_000000.png ...`` or ``video/cam_<i>.cine`` /
+    ``.mraw`` + ``.cihx`` (``spec.video_format``, :mod:`synthetic.fastvideo`) and,
     unless ``truth_distances`` is False, ``truth/distances.csv``.
     """
     out = Path(out_dir)

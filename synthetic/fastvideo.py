@@ -56,7 +56,9 @@ complete, unobstructed target, and a partly covered target is still drawn (the t
 notice it, ``tracker``'s ``quality_drop``) but has no truth row.
 
 Frames are written as ``video/cam_<i>/frame_000000.png ...``: 8 bit, or 16-bit PNG holding
-12-bit values (0..4095). Noise: Gaussian read noise ``read_noise_dn`` (output DN), then
+12-bit values (0..4095); or, with ``spec.video_format`` ``"cine"`` / ``"mraw"``, as one Phantom
+``video/cam_<i>.cine`` or Photron ``video/cam_<i>.mraw`` + ``.cihx`` per camera (8 bit or 12 bit
+packed, :mod:`synthetic.rawfile`). Noise: Gaussian read noise ``read_noise_dn`` (output DN), then
 rounding and clipping.
 """
 
@@ -130,6 +132,15 @@ SILHOUETTE_POINTS = 256
 #: cv2.fillPoly fractional bits for anti-aliased blobs.
 FILL_SHIFT_BITS = 4
 PNG_COMPRESSION = 1
+#: ``SynthSpec.video_format`` values and the suffix of a camera's ``video`` path in case.toml.
+VIDEO_FORMATS = ("png", "cine", "mraw")
+VIDEO_SUFFIXES = {"png": "", "cine": ".cine", "mraw": ".mraw"}
+#: RAW headers: trigger-relative number of frame 0 (0: frame 0 is the trigger image, matching the
+#: case's ``first_frame_time_ms = 0``; equal for every camera, so no camera time offset).
+RAW_FIRST_IMAGE_NO = 0
+#: RAW headers: exposure as a fraction of the frame period (informative: the renderer has no
+#: motion blur tied to it).
+RAW_EXPOSURE_FRACTION = 0.5
 
 # --- occluder (airbag) geometry ----------------------------------------------------------------
 #: Active in frames [round(a n), round(b n)).
@@ -700,23 +711,47 @@ def render_frame(sc, cam_id, frame, noise=True):
     return r.frame(int(frame)) if noise else r.signal(int(frame))
 
 
-def write_videos(sc, out_dir, workers=2):
-    """Write every camera's frames as ``out_dir/video/<cam_id>/frame_000000.png ...``.
+def _rendered_in_order(renderer, n_frames, ex, in_flight):
+    """Frames ``0..n_frames-1`` of ``renderer`` in order, rendered in ``ex`` with at most
+    ``in_flight`` frames submitted ahead (memory bounded by frames in flight, not the sequence)."""
+    pending = []
+    for f in range(n_frames):
+        pending.append(ex.submit(renderer.frame, f))
+        if len(pending) >= in_flight:
+            yield pending.pop(0).result()
+    for fut in pending:
+        yield fut.result()
 
-    Stale ``frame_*.png`` files in those folders are removed first; each frame is written
-    atomically (temporary file + rename). Frames are rendered and PNG-encoded in ``workers``
-    threads (OpenCV and most numpy work release the GIL; every frame's noise is seeded by its
-    own number, so the output does not depend on the scheduling).
+
+def write_videos(sc, out_dir, workers=2):
+    """Write every camera's frames in ``sc.spec.video_format``.
+
+    * ``"png"``: ``out_dir/video/<cam_id>/frame_000000.png ...``. Stale ``frame_*.png`` files in
+      those folders are removed first; each frame is written atomically (temporary file + rename).
+    * ``"cine"``: ``out_dir/video/<cam_id>.cine`` (Phantom, packed 12 bit or 8 bit).
+    * ``"mraw"``: ``out_dir/video/<cam_id>.mraw`` + ``.cihx`` (Photron, packed 12 bit or 8 bit).
+
+    RAW headers (:mod:`synthetic.rawfile`): frame rate ``spec.fps``, exposure
+    :data:`RAW_EXPOSURE_FRACTION` of the frame period, frame 0 is the trigger image
+    (:data:`RAW_FIRST_IMAGE_NO`, so the case's ``first_frame_time_ms = 0`` is the trigger), serial
+    ``1000 + camera index``. Frames are rendered (and PNG-encoded) in ``workers`` threads (OpenCV
+    and most numpy work release the GIL; every frame's noise is seeded by its own number, so the
+    output does not depend on the scheduling); RAW files are written in frame order with at most
+    ``2 * workers`` frames in flight.
 
     Returns
     -------
     dict cam_id -> Path
-        The frame folders.
+        The frame folders (``"png"``) or the ``.cine`` / ``.mraw`` files.
     """
     from concurrent.futures import ThreadPoolExecutor
 
     from mdh_core.io.tables import atomic_write
 
+    from synthetic import rawfile
+
+    spec = sc.spec
+    fmt = spec.video_format
     params = [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION]
     out = {}
 
@@ -727,16 +762,27 @@ def write_videos(sc, out_dir, workers=2):
         with atomic_write(folder / f"frame_{f:06d}.png", "wb") as fh:
             fh.write(buf.tobytes())
 
+    n = len(sc.frames)
     with ThreadPoolExecutor(max_workers=max(1, int(workers))) as ex:
         for k, cam in enumerate(sc.cameras):
-            folder = Path(out_dir) / "video" / cam.id
-            folder.mkdir(parents=True, exist_ok=True)
-            for old in folder.glob("frame_*.png"):
-                old.unlink()
             r = _Renderer(sc, k)
-            for fut in [ex.submit(one, r, folder, f) for f in range(len(sc.frames))]:
-                fut.result()
-            out[cam.id] = folder
+            if fmt == "png":
+                folder = Path(out_dir) / "video" / cam.id
+                folder.mkdir(parents=True, exist_ok=True)
+                for old in folder.glob("frame_*.png"):
+                    old.unlink()
+                for fut in [ex.submit(one, r, folder, f) for f in range(n)]:
+                    fut.result()
+                out[cam.id] = folder
+                continue
+            w, h = cam.image_size
+            path = Path(out_dir) / "video" / f"{cam.id}{VIDEO_SUFFIXES[fmt]}"
+            write = rawfile.write_cine if fmt == "cine" else rawfile.write_mraw
+            write(path, _rendered_in_order(r, n, ex, 2 * max(1, int(workers))), width=int(w), height=int(h),
+                  n_frames=n, fps=float(spec.fps), bit_depth=8 if spec.bit_depth == 8 else 12,
+                  first_image_no=RAW_FIRST_IMAGE_NO, exposure_us=RAW_EXPOSURE_FRACTION * 1e6 / float(spec.fps),
+                  serial=1000 + k)
+            out[cam.id] = path
     return out
 
 
