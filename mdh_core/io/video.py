@@ -13,9 +13,9 @@ Libraries used and why
 * Image folders: OpenCV ``cv2.imread(IMREAD_UNCHANGED)`` decodes PNG/TIFF/JPEG in 8 and
   16 bit; Pillow reads only the headers (size, mode) for a cheap up-front consistency check.
 * Photron MRAW: :mod:`mdh_core.io.cih_header` (mdh's own reader, standard library only)
-  parses the .cih/.cihx header. The pixel data are a flat file, so frames are read from an
-  ``np.memmap`` (O(1) random access); 12-bit packed frames are unpacked one at a time with
-  vectorised numpy shifts and masks.
+  parses the .cih/.cihx header. The pixel data are a flat file, so each frame is read with one
+  ``os.pread`` (O(1) random access, nothing kept resident between frames, unlike a memory map);
+  12-bit packed frames are unpacked one at a time with vectorised numpy shifts and masks.
 * Phantom CINE: :mod:`mdh_core.io.cine_header` (mdh's own ``struct`` reader of the
   CINEFILEHEADER, BITMAPINFOHEADER, the SETUP fields used and the image offset table; it also
   holds the Phantom SDK's 10-bit-to-12-bit linearisation table). pycine (LGPL-3, metadata pulling
@@ -163,15 +163,39 @@ def unpack_12bit(packed: np.ndarray) -> np.ndarray:
     Returns
     -------
     samples : ndarray of uint16, shape (2 * n,)
+
+    Notes
+    -----
+    Each 3-byte group is read as the top 3 bytes of a big-endian 32-bit word (a strided view,
+    each word overlapping the next group's first byte): ``s0 = word >> 20``,
+    ``s1 = (word >> 8) & 0xFFF``, and both are written with one 32-bit store per group
+    (``s0 | s1 << 16`` is the little-endian pair ``s0, s1``). Half the passes over the frame of
+    three byte columns (13 vs 26 ms a 1024 x 1024 frame, measured on a loaded machine). The last
+    group, whose word would reach past the buffer, is unpacked byte by byte.
     """
-    a = np.asarray(packed, dtype=np.uint8).reshape(-1)
+    a = np.ascontiguousarray(packed, dtype=np.uint8).reshape(-1)
     if a.size % 3:
         raise ValueError(f"12-bit packed data must be a multiple of 3 bytes, got {a.size}")
-    # Strided 1-D slices are ~4x faster than column slices of an (n, 3) array.
-    b0, b1, b2 = a[0::3].astype(np.uint16), a[1::3].astype(np.uint16), a[2::3]
-    out = np.empty(2 * b0.size, dtype=np.uint16)
-    out[0::2] = (b0 << 4) | (b1 >> 4)
-    out[1::2] = ((b1 & 0x0F) << 8) | b2
+    n = a.size // 3
+    out = np.empty(2 * n, dtype=np.uint16)
+    if n == 0:
+        return out
+    m = n - 1
+    if m and sys.byteorder == "little":
+        words = np.ndarray((m,), dtype=">u4", buffer=a, offset=0, strides=(3,)).astype(np.uint32)
+        pairs = out[:2 * m].view(np.uint32)
+        np.right_shift(words, 20, out=pairs)
+        words >>= 8
+        words &= 0xFFF
+        words <<= 16
+        pairs |= words
+    elif m:
+        b0, b1, b2 = a[0:3 * m:3].astype(np.uint16), a[1:3 * m:3].astype(np.uint16), a[2:3 * m:3]
+        out[0:2 * m:2] = (b0 << 4) | (b1 >> 4)
+        out[1:2 * m:2] = ((b1 & 0x0F) << 8) | b2
+    b0, b1, b2 = (int(x) for x in a[-3:])
+    out[-2] = (b0 << 4) | (b1 >> 4)
+    out[-1] = ((b1 & 0x0F) << 8) | b2
     return out
 
 
@@ -261,11 +285,46 @@ def _check_open(reader, k: int) -> None:
         raise MdhInputError(f"{reader.path}: frame {k}: the reader is closed")
 
 
-def _memmap_bytes(path: Path) -> np.ndarray:
-    """Read-only uint8 memory map of a whole file (empty array for an empty file)."""
-    if path.stat().st_size == 0:
-        return np.zeros(0, dtype=np.uint8)
-    return np.memmap(path, dtype=np.uint8, mode="r")
+class _FileBytes:
+    """Random access to a file's bytes with ``os.pread``: O(1) per frame, memory one frame.
+
+    A memory map (used before) keeps every page of the video that was read resident in the
+    reading process: a 1000-frame 1024 x 1024 12-bit video is 1.5 GB of RSS per reader by its
+    end. ``pread`` into a fresh array costs the same copy as touching the mapped pages, holds
+    nothing between reads, and has no shared file position (readers may be used from several
+    threads).
+
+    Attributes
+    ----------
+    size : int
+        File size, bytes.
+    """
+
+    def __init__(self, path: Path):
+        self._fd = os.open(path, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+        self.size = os.fstat(self._fd).st_size
+
+    def read(self, start: int, stop: int) -> np.ndarray:
+        """Bytes ``start:stop`` (within the file) as a new uint8 array."""
+        out = np.empty(stop - start, dtype=np.uint8)
+        view, done = memoryview(out), 0
+        while done < out.size:
+            n = os.preadv(self._fd, [view[done:]], start + done)
+            if n <= 0:
+                raise OSError(f"unexpected end of file at byte {start + done}")
+            done += n
+        return out
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except (OSError, AttributeError):
+            pass
 
 
 class _ReaderBase:
@@ -491,7 +550,7 @@ class MrawReader(_ReaderBase):
         self.bit_depth = 16 if (self._bits == 16 and side == "higher") else min(effective, self._bits)
         self.fps = cih.fps if cih.fps > 0 else None
         self._frame_bytes = w * h * self._bits // 8
-        self._data = _memmap_bytes(self.path)
+        self._data = _FileBytes(self.path)
 
     def read(self, frame: int) -> np.ndarray:
         """Frame ``frame`` as ``(H, W)`` uint8/uint16 native values."""
@@ -504,10 +563,10 @@ class MrawReader(_ReaderBase):
                 f"{self.path}: frame {k} is truncated (needs bytes {start}..{stop}, "
                 f"the file has {self._data.size})"
             )
-        buf = self._data[start:stop]
+        buf = self._data.read(start, stop)
         w, h = self.image_size
         if self._bits == 8:
-            img = np.array(buf)
+            img = buf
         elif self._bits == 16:
             img = buf.view("<u2").astype(np.uint16)
         else:
@@ -523,7 +582,9 @@ class MrawReader(_ReaderBase):
         return self.read(frame)
 
     def close(self) -> None:
-        """Release the memory map."""
+        """Close the file."""
+        if self._data is not None:
+            self._data.close()
         self._data = None
 
 
@@ -593,17 +654,19 @@ class CineReader(_ReaderBase):
                 f"{self._bit_count} bit)"
             )
         self._lut = P10_TO_LINEAR_12BIT
-        self._size = self.path.stat().st_size
-        self._data = _memmap_bytes(self.path)
+        self._data = _FileBytes(self.path)
+        self._size = self._data.size
 
     def _image_bytes(self, k: int) -> np.ndarray:
         off = int(self._offsets[k])
         if off < 0 or off + 8 > self._size:
             raise MdhInputError(f"{self.path}: frame {k} is truncated (image offset {off} beyond the file end {self._size})")
-        annotation_size, = struct.unpack("<I", self._data[off:off + 4].tobytes())
+        annotation_size, = struct.unpack("<I", self._data.read(off, off + 4).tobytes())
         if annotation_size < 8:
             raise MdhInputError(f"{self.path}: frame {k} has a corrupt annotation block (size {annotation_size})")
-        image_size, = struct.unpack("<I", self._data[off + annotation_size - 4:off + annotation_size].tobytes())
+        if off + annotation_size > self._size:
+            raise MdhInputError(f"{self.path}: frame {k} is truncated (annotation block beyond the file end {self._size})")
+        image_size, = struct.unpack("<I", self._data.read(off + annotation_size - 4, off + annotation_size).tobytes())
         if image_size < self._frame_bytes:
             raise MdhInputError(
                 f"{self.path}: frame {k} has {image_size} image bytes, {self._frame_bytes} expected"
@@ -614,7 +677,7 @@ class CineReader(_ReaderBase):
             raise MdhInputError(
                 f"{self.path}: frame {k} is truncated (needs bytes {start}..{stop}, the file has {self._size})"
             )
-        return self._data[start:stop]
+        return self._data.read(start, stop)
 
     def read(self, frame: int) -> np.ndarray:
         """Frame ``frame``: ``(H, W)`` mono/raw CFA, or ``(H, W, 3)`` RGB, native values, top row first."""
@@ -648,7 +711,9 @@ class CineReader(_ReaderBase):
         return img
 
     def close(self) -> None:
-        """Release the memory map."""
+        """Close the file."""
+        if self._data is not None:
+            self._data.close()
         self._data = None
 
 
