@@ -45,7 +45,7 @@ from _study_common import ensure_case  # noqa: E402
 from mdh_core.io.case import load_case  # noqa: E402
 from mdh_core.io.tables import read_tracks  # noqa: E402
 from mdh_core.io.video import open_video  # noqa: E402
-from mdh_core.show.pictures import OVERLAY_FPS, OVERLAY_MAX_HEIGHT, _to_bgr8  # noqa: E402
+from mdh_core.show.pictures import OVERLAY_FPS, OVERLAY_MAX_HEIGHT, display_tile, overlay_step  # noqa: E402
 from synthetic.fastcase import SynthSpec  # noqa: E402
 
 #: The issue's goals (2-core machine, 1000 frames).
@@ -210,7 +210,7 @@ def opencv_tracking(case, seeds, truth):
 
 
 def opencv_pictures(case, out_path):
-    """The overlay's frames (decoded, scaled, tiled) written with plain cv2.VideoWriter: seconds."""
+    """The overlay's frames (the same stride; decoded, scaled, tiled) written with plain cv2.VideoWriter: s."""
     t0 = time.perf_counter()
     readers = [open_video(s.video) for s in case.cameras.values()]
     try:
@@ -219,8 +219,9 @@ def opencv_pictures(case, out_path):
         ww = int(round(w0 * hh / h0))
         vw = cv2.VideoWriter(str(out_path), cv2.VideoWriter_fourcc(*"mp4v"), float(OVERLAY_FPS),
                              (ww * len(readers), hh))
-        for k in range(min(len(r) for r in readers)):
-            tiles = [cv2.resize(_to_bgr8(r.read(k), r.bit_depth), (ww, hh), interpolation=cv2.INTER_AREA)
+        n = min(len(r) for r in readers)
+        for k in range(0, n, overlay_step(n)):
+            tiles = [display_tile(r.read(k), r.bit_depth, (ww, hh))
                      for r in readers]
             vw.write(np.concatenate(tiles, axis=1))
         vw.release()

@@ -109,7 +109,8 @@ def _check(path, width, height, n_frames, fps, bit_depth, exposure_us):
 
     if bit_depth not in RAW_BIT_DEPTHS:
         bad(f"bit_depth {bit_depth!r} is not one of {RAW_BIT_DEPTHS}")
-    if not (isinstance(width, (int, np.integer)) and isinstance(height, (int, np.integer)) and width > 0 and height > 0):
+    ints = isinstance(width, (int, np.integer)) and isinstance(height, (int, np.integer))
+    if not (ints and width > 0 and height > 0):
         bad(f"image size {width!r} x {height!r} px is not two positive integers")
     if bit_depth == 12 and (width * height) % 2:
         bad(f"{width} x {height} px has an odd number of pixels, which 12-bit packing cannot store")

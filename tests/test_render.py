@@ -78,3 +78,27 @@ def test_gif_and_mp4_frame_counts(tmp_path):
     w.write(frames[0])
     w.close(ok=False)
     assert not (tmp_path / "x.mp4").exists() and not list(tmp_path.glob(".x*"))
+
+
+def test_incremental_animation_equals_painting_everything():
+    """The GIF's incremental drawing (car parts painted once) gives the pixels of painting every
+    triangle every frame, with car parts behind, around and in front of the head."""
+    from mdh_core.show.render import render_animation_frames
+
+    head = trimesh.creation.icosphere(subdivisions=3, radius=80)
+    ring = trimesh.creation.annulus(r_min=120, r_max=160, height=30)
+    plate = trimesh.creation.box(extents=(20, 400, 400))
+    plate.apply_translation((-250, 0, 0))
+    objects = {"ring": (np.asarray(ring.vertices), np.asarray(ring.faces)),
+               "plate": (np.asarray(plate.vertices), np.asarray(plate.faces))}
+    T = np.stack([transform_from(np.eye(3), [x, 10.0 * k, 0.0]) for k, x in enumerate(np.linspace(-150, 150, 7))])
+    labels = [[f"frame {k}"] for k in range(len(T))]
+    gaps = [[(np.array([x, 0, 0]), np.array([x + 50, 0, 0]))] for x in np.linspace(-150, 150, 7)]
+    frames = {True: [], False: []}
+    for inc in (True, False):
+        render_animation_frames(head.vertices, head.faces, objects, T, labels, gaps, size_wh=(160, 120),
+                                frame_callback=frames[inc].append, incremental=inc)
+    assert len(frames[True]) == len(frames[False]) == len(T)
+    for a, b in zip(frames[True], frames[False]):
+        np.testing.assert_array_equal(a, b)
+    assert len({f.tobytes() for f in frames[True]}) == len(T)         # the head moves

@@ -665,7 +665,8 @@ class CineReader(_ReaderBase):
         if annotation_size < 8:
             raise MdhInputError(f"{self.path}: frame {k} has a corrupt annotation block (size {annotation_size})")
         if off + annotation_size > self._size:
-            raise MdhInputError(f"{self.path}: frame {k} is truncated (annotation block beyond the file end {self._size})")
+            raise MdhInputError(
+                f"{self.path}: frame {k} is truncated (annotation block beyond the file end {self._size})")
         image_size, = struct.unpack("<I", self._data.read(off + annotation_size - 4, off + annotation_size).tobytes())
         if image_size < self._frame_bytes:
             raise MdhInputError(

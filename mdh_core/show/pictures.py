@@ -14,6 +14,10 @@ GIF_FRAME_MS = 40
 #: Overlay video: display frame rate and the largest height of the tiled camera views (px).
 OVERLAY_FPS = 30
 OVERLAY_MAX_HEIGHT = 540
+#: At most this many frames in the overlay video (every k-th frame is drawn, :func:`overlay_step`):
+#: 500 frames at OVERLAY_FPS is a 17 s slow motion of a 1000-frame (1 s at 1000 fps) test, every
+#: second frame; each frame is still in tracks.csv, tracking_qc.csv and ``mdh frames``.
+OVERLAY_MAX_FRAMES = 500
 #: The overlay's head is drawn with about this many faces (the outline stays smooth at video sizes).
 OVERLAY_FACES_HEAD = 3000
 
@@ -102,13 +106,35 @@ def _scaled_uv(uv, s):
     return s * (np.asarray(uv, float) + 0.5) - 0.5
 
 
-def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=None, frame_step=1, qc=None,
+def overlay_step(n_frames, max_frames=None):
+    """Frame stride of ``overlay.mp4``: every frame up to :data:`OVERLAY_MAX_FRAMES`, else every k-th.
+
+    Parameters
+    ----------
+    n_frames : int
+        Case frames all cameras have.
+    max_frames : int, optional
+        Default :data:`OVERLAY_MAX_FRAMES`.
+
+    Returns
+    -------
+    int
+        ``ceil(n_frames / max_frames)``, at least 1.
+    """
+    cap = OVERLAY_MAX_FRAMES if max_frames is None else int(max_frames)
+    return max(1, -(-int(n_frames) // cap))
+
+
+def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=None, frame_step=None, qc=None,
                   stills=None):
     """The head drawn over each camera's video, cameras side by side, as MP4.
 
     With ``qc`` every tracked target is marked where it was measured (a ring coloured by its
     residual, a cross where the solution projects it, outliers as squares) and the lost ones at
     their prediction (dashed grey rings), with a key (:func:`mdh_core.show.render.draw_target_marks`).
+
+    Each frame is read once per camera, scaled to the tile size while still grey (one channel),
+    and drawn by :func:`_overlay_tile`; the tiles are encoded once, in order.
 
     Parameters
     ----------
@@ -118,18 +144,21 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
     camera_poses : dict camera -> PoseTrack of ``T_car_from_cam``
     distances : DistanceRows or None
     out_path : path of the MP4
-    frame_step : int
-        Draw every this many frames.
+    frame_step : int, optional
+        Draw every this many frames; default :func:`overlay_step` (every frame up to
+        :data:`OVERLAY_MAX_FRAMES` frames).
     qc : mdh_core.show.qc.TrackingQC, optional
         The observations and lost targets to mark.
     stills : dict case frame -> path, optional
-        Also write these frames of the video as PNG images (atomically).
+        Also write these frames of the video as PNG images (atomically), drawn as the video's
+        frames are, also when the stride skips them in the video.
 
     Returns
     -------
     int
-        Frames written: the case frames every camera's video has (camera ``c`` shows its video
-        frame ``case frame - frame_shift_c``, :mod:`mdh_core.io.timing`).
+        Frames written to the video: every ``frame_step``-th of the case frames every camera's
+        video has (camera ``c`` shows its video frame ``case frame - frame_shift_c``,
+        :mod:`mdh_core.io.timing`).
     """
     from mdh_core.io.video import open_video
 
@@ -138,8 +167,6 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
         raise MdhInputError(f"{case.path}: body {body!r} has no mesh to draw")
     hv, hf = _load_mesh(spec.mesh)
     hv, hf = simplify_for_display(hv, hf, OVERLAY_FACES_HEAD)
-    tris = hv[hf]
-    closed = is_closed(hf)
     cams = [c for c in case.cameras if case.cameras[c].video is not None and c in camera_poses]
     if not cams:
         raise MdhInputError(f"{case.path}: no camera has both a video and a solved orientation")
@@ -150,50 +177,37 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
         widths = {c: int(round(sizes[c][0] * h / sizes[c][1])) for c in cams}
         total_w = sum(widths.values())
         total_w += total_w % 2
+        ctx = dict(case=case, cams=cams, readers=readers, h=h, widths=widths, pose=pose,
+                   pose_idx={int(f): i for i, f in enumerate(pose.frame)},
+                   cam_poses=camera_poses,
+                   cam_idx={c: {int(f): i for i, f in enumerate(camera_poses[c].frame)} for c in cams},
+                   rows=_closest_rows(distances, body), colours=_object_colours(case), qc=qc,
+                   marks=_qc_by_camera_frame(qc), shift={c: case.cameras[c].frame_shift for c in cams},
+                   tris=hv[hf], closed=is_closed(hf))
+        shift = ctx["shift"]
+        first = max(shift.values())
+        last = min(shift[c] + len(readers[c]) for c in cams)
+        step = overlay_step(last - first) if frame_step is None else int(frame_step)
+        frames = range(first, last, step)
+        extra = sorted(f for f in (stills or {}) if first <= f < last and (f - first) % step)
+
+        def composed(f):
+            frame = np.concatenate([_overlay_tile(ctx, c, f) for c in cams], axis=1)
+            if frame.shape[1] != total_w:
+                frame = np.concatenate([frame, np.zeros((h, total_w - frame.shape[1], 3), np.uint8)], axis=1)
+            return frame
+
         writer = Mp4Writer(out_path, OVERLAY_FPS, (total_w, h))
         ok = False
         try:
-            pose_idx = {int(f): i for i, f in enumerate(pose.frame)}
-            cam_idx = {c: {int(f): i for i, f in enumerate(camera_poses[c].frame)} for c in cams}
-            rows = _closest_rows(distances, body)
-            colours = _object_colours(case)
-            marks = _qc_by_camera_frame(qc)
-            shift = {c: case.cameras[c].frame_shift for c in cams}
-            first = max(shift.values())
-            frames = range(first, min(shift[c] + len(readers[c]) for c in cams), frame_step)
             it = progress(frames, total=len(frames), desc="overlay") if progress else frames
-            import cv2
             for f in it:
-                tiles = []
-                for c in cams:
-                    img = _to_bgr8(readers[c].read(f - shift[c]), readers[c].bit_depth)
-                    sc = widths[c] / img.shape[1]
-                    img = cv2.resize(img, (widths[c], h), interpolation=cv2.INTER_AREA)
-                    cal = case.cameras[c].calibration
-                    K = scaled_K(cal.K, sc)
-                    lines = [f"{c}  frame {f - shift[c]}  t = {float(case.time_ms(f)):.1f} ms"]
-                    if f in pose_idx and f in cam_idx[c]:
-                        T_cam_from_car = invert_transform(camera_poses[c].T_car_from_body[cam_idx[c][f]])
-                        T = T_cam_from_car @ pose.T_car_from_body[pose_idx[f]]
-                        gap = []
-                        for o, d, a, b in rows.get(f, []):
-                            lines.append((f"{o}: {d:.1f} mm", colours[o]))
-                            pa, pb = apply_transform(T_cam_from_car, np.array([a, b]))
-                            gap.append((pa, pb, colours[o]))
-                        draw_head_overlay(img, tris, T, K, cal.dist, (), gap, closed=closed)
-                    else:
-                        lines.append("head pose not solved in this frame")
-                    if qc is not None:
-                        _draw_marks(img, qc, marks.get((c, f), ()), qc.lost_pred.get((c, f), ()), sc,
-                                    legend=c == cams[0])
-                    put_label(img, lines, scale=0.6)
-                    tiles.append(img)
-                frame = np.concatenate(tiles, axis=1)
-                if frame.shape[1] != total_w:
-                    frame = np.concatenate([frame, np.zeros((h, total_w - frame.shape[1], 3), np.uint8)], axis=1)
+                frame = composed(f)
                 writer.write(frame)
                 if stills and f in stills:
                     _write_png(stills[f], frame)
+            for f in extra:
+                _write_png(stills[f], composed(f))
             ok = True
         finally:
             writer.close(ok)
@@ -201,6 +215,37 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
         for r in readers.values():
             r.close()
     return len(frames)
+
+
+def _overlay_tile(ctx, c, f):
+    """Camera ``c``'s tile of overlay frame ``f`` (case frame): its video frame scaled to the tile,
+    the head at its solved pose, the closest-point lines, the QA marks and the label."""
+    case, h, w = ctx["case"], ctx["h"], ctx["widths"][c]
+    reader = ctx["readers"][c]
+    shift = ctx["shift"][c]
+    img = display_tile(reader.read(f - shift), reader.bit_depth, (w, h))
+    sc = w / reader.image_size[0]
+    cal = case.cameras[c].calibration
+    K = scaled_K(cal.K, sc)
+    lines = [f"{c}  frame {f - shift}  t = {float(case.time_ms(f)):.1f} ms"]
+    pose_idx, cam_idx = ctx["pose_idx"], ctx["cam_idx"][c]
+    if f in pose_idx and f in cam_idx:
+        T_cam_from_car = invert_transform(ctx["cam_poses"][c].T_car_from_body[cam_idx[f]])
+        T = T_cam_from_car @ ctx["pose"].T_car_from_body[pose_idx[f]]
+        gap = []
+        for o, d, a, b in ctx["rows"].get(f, []):
+            lines.append((f"{o}: {d:.1f} mm", ctx["colours"][o]))
+            pa, pb = apply_transform(T_cam_from_car, np.array([a, b]))
+            gap.append((pa, pb, ctx["colours"][o]))
+        draw_head_overlay(img, ctx["tris"], T, K, cal.dist, (), gap, closed=ctx["closed"])
+    else:
+        lines.append("head pose not solved in this frame")
+    qc = ctx["qc"]
+    if qc is not None:
+        _draw_marks(img, qc, ctx["marks"].get((c, f), ()), qc.lost_pred.get((c, f), ()), sc,
+                    legend=c == ctx["cams"][0])
+    put_label(img, lines, scale=0.6)
+    return img
 
 
 def _write_png(path, image_bgr):
@@ -234,13 +279,32 @@ def scaled_K(K, s):
     return K2
 
 
-def _to_bgr8(img, bit_depth):
-    """Native video frame (mono or RGB, 8 or 16 bit) -> BGR uint8 for drawing."""
+def display_tile(img, bit_depth, size_wh):
+    """Native video frame (mono or RGB, 8 or 16 bit) -> BGR uint8 of ``size_wh`` for drawing.
+
+    Scaled (``cv2.INTER_AREA``) while still one channel and native depth, then mapped to 8 bit
+    (``value * 255 / (2**bit_depth - 1)``, rounded, saturated) and to BGR: three times fewer samples
+    to resize than scaling the BGR image.
+
+    Parameters
+    ----------
+    img : ndarray, shape (H, W) or (H, W, 3) RGB, uint8 or uint16
+    bit_depth : int
+        Significant bits of the samples.
+    size_wh : (int, int)
+        Output width and height, px.
+
+    Returns
+    -------
+    ndarray of uint8, shape (size_wh[1], size_wh[0], 3), BGR
+    """
     import cv2
 
     a = np.asarray(img)
+    if (a.shape[1], a.shape[0]) != tuple(size_wh):
+        a = cv2.resize(a, tuple(int(x) for x in size_wh), interpolation=cv2.INTER_AREA)
     if a.dtype != np.uint8:
-        a = np.clip(a.astype(np.float32) * (255.0 / (2 ** int(bit_depth or 16) - 1)), 0, 255).astype(np.uint8)
+        a = cv2.convertScaleAbs(a, alpha=255.0 / (2 ** int(bit_depth or 16) - 1))
     if a.ndim == 2:
         return cv2.cvtColor(a, cv2.COLOR_GRAY2BGR)
     return cv2.cvtColor(a, cv2.COLOR_RGB2BGR)

@@ -124,9 +124,9 @@ def draw_meshes(image, tris_cam, colours_bgr, K, dist=None, scale=1.0, alpha=1.0
     on = ((uv[:, :, 0].max(axis=1) >= 0) & (uv[:, :, 1].max(axis=1) >= 0)
           & (uv[:, :, 0].min(axis=1) < w) & (uv[:, :, 1].min(axis=1) < h))
     tris, col, uv = tris[on], col[on], uv[on]
-    order = np.argsort(-tris[:, :, 2].mean(axis=1))
+    order = np.argsort(-tris[:, :, 2].mean(axis=1), kind="stable")   # ties in input order
     pts = np.round(uv[order] * 16).astype(np.int32)       # 4 fractional bits
-    cols = [tuple(c) for c in np.asarray(col[order], dtype=float).tolist()]
+    cols = np.asarray(col[order], dtype=float).tolist()      # OpenCV takes a list as a colour
     layer = image.copy() if alpha < 1.0 else image
     mask = np.zeros(image.shape[:2], np.uint8)
     for p, c in zip(pts, cols):
@@ -220,7 +220,7 @@ def choose_view(head_pts_car, gap_a_car, gap_b_car, size_wh, up_car=(0.0, 0.0, -
 
 
 def render_animation_frames(head_vertices, head_faces, objects, T_car_from_head, labels, gaps,
-                            size_wh=(640, 480), supersample=2, frame_callback=None):
+                            size_wh=(640, 480), supersample=2, frame_callback=None, incremental=True):
     """Frames of the head moving relative to the static car.
 
     Parameters
@@ -234,6 +234,10 @@ def render_animation_frames(head_vertices, head_faces, objects, T_car_from_head,
     size_wh : (int, int)
     frame_callback : callable(image_bgr), optional
         Called with each finished frame (avoids holding all frames).
+    incremental : bool
+        Paint the static car parts once and only the head and the car triangles not behind it
+        per frame (default); False paints every triangle every frame (the same pixels, slower:
+        the reference of tests/test_render.py).
 
     Returns
     -------
@@ -268,15 +272,24 @@ def render_animation_frames(head_vertices, head_faces, objects, T_car_from_head,
     obj_cam = apply_transform(T_cam_from_car, obj_tris.reshape(-1, 3)).reshape(-1, 3, 3)
     obj_col = _shade(_face_normals(obj_cam), OBJECT_BGR)
     obj_front = facing_camera(obj_cam) | ~obj_closed
+    obj_depth = obj_cam[:, :, 2].mean(axis=1)
+    # Drawn incrementally: the static car parts are painted once into a background. The painter's
+    # order paints a car triangle farther than every head triangle (by mean depth) before the
+    # head, so only the car triangles not farther than the head's farthest one are repainted with
+    # the head each frame, in depth order, over that background: the same pixels as painting all.
+    background = np.full((H, W, 3), 245, np.uint8)
+    if incremental:
+        draw_meshes(background, obj_cam, obj_col, K, scale=s, want_mask=False, front=obj_front)
     head_tris = hv[hf]
     n = 0
     for i in range(len(T_car_from_head)):
         T = T_cam_from_car @ T_car_from_head[i]
         h_cam = apply_transform(T, head_tris.reshape(-1, 3)).reshape(-1, 3, 3)
-        tris = np.concatenate([obj_cam, h_cam])
-        col = np.concatenate([obj_col, _shade(_face_normals(h_cam), HEAD_BGR)])
-        front = np.concatenate([obj_front, facing_camera(h_cam) if head_closed else np.ones(len(h_cam), bool)])
-        img = np.full((H, W, 3), 245, np.uint8)
+        near = obj_depth <= h_cam[:, :, 2].mean(axis=1).max(initial=-np.inf) if incremental else slice(None)
+        tris = np.concatenate([obj_cam[near], h_cam])
+        col = np.concatenate([obj_col[near], _shade(_face_normals(h_cam), HEAD_BGR)])
+        front = np.concatenate([obj_front[near], facing_camera(h_cam) if head_closed else np.ones(len(h_cam), bool)])
+        img = background.copy()
         draw_meshes(img, tris, col, K, scale=s, want_mask=False, front=front)
         for k, gap in enumerate(gaps[i]):
             pa, pb = gap[0], gap[1]
