@@ -102,3 +102,21 @@ def test_incremental_animation_equals_painting_everything():
     for a, b in zip(frames[True], frames[False]):
         np.testing.assert_array_equal(a, b)
     assert len({f.tobytes() for f in frames[True]}) == len(T)         # the head moves
+
+
+def test_overlay_stride_and_tile():
+    from mdh_core.show.pictures import OVERLAY_MAX_FRAMES, display_tile, overlay_step
+
+    assert [overlay_step(n) for n in (2, 60, OVERLAY_MAX_FRAMES, OVERLAY_MAX_FRAMES + 1, 1000, 1001)] == \
+        [1, 1, 1, 2, 2, 3]
+    assert overlay_step(1000, max_frames=100) == 10
+    # 12-bit frame -> BGR tile: area-averaged, then value * 255 / 4095, rounded (independent reference)
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 4096, (64, 80)).astype(np.uint16)
+    tile = display_tile(img, 12, (40, 32))
+    ref = img.reshape(32, 2, 40, 2).mean(axis=(1, 3)) * 255.0 / 4095.0
+    assert tile.shape == (32, 40, 3) and tile.dtype == np.uint8
+    assert (tile[:, :, 0] == tile[:, :, 2]).all()
+    # DN (8 bit): the 16-bit resize rounds to a whole 12-bit value (0.5 * 255 / 4095), then the 8-bit rounding
+    assert np.abs(tile[:, :, 1].astype(float) - ref).max() <= 0.5 + 0.5 * 255 / 4095 + 1e-9
+    assert display_tile(np.full((4, 4), 4095, np.uint16), 12, (4, 4)).min() == 255
