@@ -7,6 +7,7 @@ from mdh_core.errors import MdhInputError
 from mdh_core.show.render import (Mp4Writer, draw_head_overlay, draw_marks_legend, draw_target_marks, is_closed,
                                   put_label, render_animation_frames, simplify_for_display, write_gif)
 from mdh_core.geometry.transforms import apply_transform, invert_transform
+from mdh_core.track.prefetch import prefetch_map
 
 #: At most this many frames in the GIF (every k-th frame is drawn), shown at GIF_FRAME_MS each.
 GIF_MAX_FRAMES = 200
@@ -18,8 +19,12 @@ OVERLAY_MAX_HEIGHT = 540
 #: 500 frames at OVERLAY_FPS is a 17 s slow motion of a 1000-frame (1 s at 1000 fps) test, every
 #: second frame; each frame is still in tracks.csv, tracking_qc.csv and ``mdh frames``.
 OVERLAY_MAX_FRAMES = 500
-#: The overlay's head is drawn with about this many faces (the outline stays smooth at video sizes).
-OVERLAY_FACES_HEAD = 3000
+#: Overlay frames read and scaled ahead of the drawing, in a background thread.
+OVERLAY_PREFETCH_FRAMES = 4
+#: The overlay's head is drawn with about this many faces: in a 540-px tile of a 1024-px camera the
+#: head is ~100 px across, ~10 px^2 per front face; the outline stays smooth. The painter's loop
+#: costs per face, and halving from 3000 halved the overlay's drawing time (issue 21).
+OVERLAY_FACES_HEAD = 1500
 
 
 def _closest_rows(distances, body):
@@ -133,8 +138,9 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
     residual, a cross where the solution projects it, outliers as squares) and the lost ones at
     their prediction (dashed grey rings), with a key (:func:`mdh_core.show.render.draw_target_marks`).
 
-    Each frame is read once per camera, scaled to the tile size while still grey (one channel),
-    and drawn by :func:`_overlay_tile`; the tiles are encoded once, in order.
+    Each frame is read once per camera and scaled to the tile size while still grey (one channel)
+    by :func:`_overlay_base`, in a background thread, while :func:`_overlay_tile` draws the
+    previous frames; the tiles are encoded once, in order.
 
     Parameters
     ----------
@@ -191,8 +197,11 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
         frames = range(first, last, step)
         extra = sorted(f for f in (stills or {}) if first <= f < last and (f - first) % step)
 
-        def composed(f):
-            frame = np.concatenate([_overlay_tile(ctx, c, f) for c in cams], axis=1)
+        def bases(f):
+            return [_overlay_base(ctx, c, f) for c in cams]
+
+        def composed(f, tiles):
+            frame = np.concatenate([_overlay_tile(ctx, c, f, img) for c, img in zip(cams, tiles)], axis=1)
             if frame.shape[1] != total_w:
                 frame = np.concatenate([frame, np.zeros((h, total_w - frame.shape[1], 3), np.uint8)], axis=1)
             return frame
@@ -200,14 +209,17 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
         writer = Mp4Writer(out_path, OVERLAY_FPS, (total_w, h))
         ok = False
         try:
-            it = progress(frames, total=len(frames), desc="overlay") if progress else frames
-            for f in it:
-                frame = composed(f)
+            # the frames are read and scaled in a background thread (GIL released) while this one draws
+            it = prefetch_map(bases, frames, OVERLAY_PREFETCH_FRAMES, name="mdh-overlay-reader")
+            if progress:
+                it = progress(it, total=len(frames), desc="overlay")
+            for f, tiles in it:
+                frame = composed(f, tiles)
                 writer.write(frame)
                 if stills and f in stills:
                     _write_png(stills[f], frame)
             for f in extra:
-                _write_png(stills[f], composed(f))
+                _write_png(stills[f], composed(f, bases(f)))
             ok = True
         finally:
             writer.close(ok)
@@ -217,13 +229,19 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
     return len(frames)
 
 
-def _overlay_tile(ctx, c, f):
-    """Camera ``c``'s tile of overlay frame ``f`` (case frame): its video frame scaled to the tile,
-    the head at its solved pose, the closest-point lines, the QA marks and the label."""
-    case, h, w = ctx["case"], ctx["h"], ctx["widths"][c]
+def _overlay_base(ctx, c, f):
+    """Camera ``c``'s video frame at case frame ``f``, scaled to its tile (BGR uint8)."""
+    reader = ctx["readers"][c]
+    return display_tile(reader.read(f - ctx["shift"][c]), reader.bit_depth, (ctx["widths"][c], ctx["h"]))
+
+
+def _overlay_tile(ctx, c, f, img):
+    """Draw camera ``c``'s tile of overlay frame ``f`` (case frame) on ``img`` (its
+    :func:`_overlay_base`, modified and returned): the head at its solved pose, the closest-point
+    lines, the QA marks and the label."""
+    case, w = ctx["case"], ctx["widths"][c]
     reader = ctx["readers"][c]
     shift = ctx["shift"][c]
-    img = display_tile(reader.read(f - shift), reader.bit_depth, (w, h))
     sc = w / reader.image_size[0]
     cal = case.cameras[c].calibration
     K = scaled_K(cal.K, sc)

@@ -1,4 +1,4 @@
-"""Frames decoded ahead of the measurements, in a background thread."""
+"""Frames decoded ahead of their use, in a background thread (the tracker, the overlay video)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,61 @@ import threading
 
 #: Frames decoded ahead of the measurement by the reader thread.
 PREFETCH_FRAMES = 8
+
+
+def prefetch_map(fn, items, depth=PREFETCH_FRAMES, name="mdh-prefetch"):
+    """Yield ``(item, fn(item))`` for ``items`` in order, ``fn`` run in a background thread.
+
+    Decoding and scaling (OpenCV, numpy, ``os.pread``) release the GIL, so they run on another
+    core while the consumer works. At most ``depth`` results wait (memory bounded by the items in
+    flight, not by their number); an error of ``fn`` is raised in the consumer, and leaving the
+    loop early stops the thread.
+
+    Parameters
+    ----------
+    fn : callable(item) -> object
+    items : iterable
+        Consumed by the background thread, in order.
+    depth : int
+        Results computed ahead, at most.
+    name : str
+        The thread's name.
+
+    Yields
+    ------
+    (item, object)
+    """
+    q: queue.Queue = queue.Queue(maxsize=max(1, int(depth)))
+    stop = threading.Event()
+    done = object()
+
+    def work():
+        try:
+            for i in items:
+                if stop.is_set():
+                    return
+                q.put((i, fn(i)))
+            q.put((done, None))
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
+            q.put((done, exc))
+
+    th = threading.Thread(target=work, name=name, daemon=True)
+    th.start()
+    try:
+        while True:
+            i, value = q.get()
+            if i is done:
+                if value is not None:
+                    raise value
+                return
+            yield i, value
+    finally:
+        stop.set()
+        while th.is_alive():          # unblock a full queue so the thread can end
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                th.join(0.05)
 
 
 def prefetch_frames(reader, frames):
@@ -27,34 +82,4 @@ def prefetch_frames(reader, frames):
     (int, ndarray)
         The frame number and its grey image, shape (h, w).
     """
-    q: queue.Queue = queue.Queue(maxsize=PREFETCH_FRAMES)
-    stop = threading.Event()
-    done = object()
-
-    def work():
-        try:
-            for i in frames:
-                if stop.is_set():
-                    return
-                q.put((i, reader.read_gray(i)))
-            q.put((done, None))
-        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
-            q.put((done, exc))
-
-    th = threading.Thread(target=work, name="mdh-frame-reader", daemon=True)
-    th.start()
-    try:
-        while True:
-            i, img = q.get()
-            if i is done:
-                if img is not None:
-                    raise img
-                return
-            yield i, img
-    finally:
-        stop.set()
-        while th.is_alive():          # unblock a full queue so the thread can end
-            try:
-                q.get_nowait()
-            except queue.Empty:
-                th.join(0.05)
+    return prefetch_map(reader.read_gray, frames, PREFETCH_FRAMES, name="mdh-frame-reader")
