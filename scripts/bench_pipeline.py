@@ -88,7 +88,7 @@ def _tree_rss_mb(root_pid):
 
 def run_mdh(case_path, out_dir, env):
     """``mdh run`` in a child process: (summary, wall s, peak summed RSS MB of the process tree, peak
-    RSS MB of its largest process, output text).
+    RSS MB of its largest process, CPU s (user + system) of the tree, output text).
 
     The tree's RSS is sampled every :data:`RSS_SAMPLE_S` (a process's RSS counts the pages of a
     memory-mapped video it has touched); ``ru_maxrss`` of ``wait4`` is the largest RSS any one
@@ -115,7 +115,8 @@ def run_mdh(case_path, out_dir, env):
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
         sys.exit(f"mdh run failed ({proc.returncode}):\n{out}")
-    return json.loads((Path(out_dir) / "summary.json").read_text()), wall, peak[0], usage.ru_maxrss / 1024.0, out
+    cpu = usage.ru_utime + usage.ru_stime      # the child and its waited-for descendants (the workers)
+    return json.loads((Path(out_dir) / "summary.json").read_text()), wall, peak[0], usage.ru_maxrss / 1024.0, cpu, out
 
 
 def decode_mdh(videos):
@@ -256,7 +257,7 @@ def main():
     gen_s = time.perf_counter() - t0
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "blender_addon")]))
     out_dir = cache / f"run_{args.frames}_{args.format}"
-    summary, wall, rss_mb, rss_one_mb, log = run_mdh(case_path, out_dir, env)
+    summary, wall, rss_mb, rss_one_mb, cpu_s, log = run_mdh(case_path, out_dir, env)
     tim = summary["timings_s"]
     tracks = read_tracks(out_dir / "tracks.csv")
     truth = read_tracks(case_path.parent / "truth" / "tracks.csv")
@@ -294,7 +295,8 @@ def main():
                      f"{cv_pic / tim['pictures_s']:.2f}x"))
     else:
         rows.append(("pictures", f"{tim['pictures_s']:.1f} s", "", ""))
-    rows.append(("whole mdh run (wall, child process)", f"{wall:.1f} s", "", ""))
+    rows.append(("whole mdh run (wall, child process)", f"{wall:.1f} s",
+                 f"CPU time (user + system) of mdh run and its workers: {cpu_s:.1f} s", ""))
     rows.append(("peak RSS (sum over mdh run and its workers, sampled)", f"{rss_mb:.0f} MB",
                  f"largest single process: {rss_one_mb:.0f} MB", ""))
     print("| stage | mdh | best alternative, same run | alternative time / mdh time |")
