@@ -8,8 +8,11 @@ CLI can import it without the ``blender`` extra installed.
 Usage::
 
     mdh blender CASE.toml --results DIR --out overlay.mp4 \
-        [--camera cam_0] [--frames 0 199] [--engine CYCLES] [--samples 8] [--opacity 0.8]
+        [--camera cam_0] [--frames 0 199] [--engine CYCLES] [--samples 8] [--opacity 0.8] [--no-marks]
 
+With ``tracks.csv`` in the results folder the tracked targets are marked as in ``overlay.mp4``
+(``mdh_core.show.marks``: ring at the measured position coloured by the residual, square for an
+outlier, dashed ring for a lost target at its projection, cross at the solution's projection).
 ``--out`` ending in ``.mp4`` writes a movie, anything else a folder of ``frame_<n>.png``.
 Blender reads image folders and AVI/MP4/MOV/MKV; a camera whose video is a Phantom ``.cine`` or
 Photron ``.mraw`` gets no background (export it to an image folder first).
@@ -22,6 +25,7 @@ import os
 import sys
 import tempfile
 from pathlib import Path
+from types import SimpleNamespace
 
 #: Where the add-on's package lies in a source checkout (an installed mdh has ``mdh_blender``).
 ADDON_PARENT = Path(__file__).resolve().parent.parent / "blender_addon"
@@ -66,8 +70,39 @@ def _call(op, **kwargs):
         raise _mdh_error(f"Blender operator {op.idname_py()} did not finish ({', '.join(sorted(res))})")
 
 
+def addon_module(bpy, name):
+    """Submodule ``name`` of the registered add-on (from the repository, or an installed extension)."""
+    import importlib
+
+    return importlib.import_module(bpy.types.MDH_OT_import_case.__module__.rsplit(".", 1)[0] + "." + name)
+
+
+def add_target_marks(bpy, scene, case_path, results, cams):
+    """Mark the tracked targets of every camera (``mdh_core.show.marks``); {camera: number of marks}.
+
+    Nothing is added (empty dict) when the results folder has no ``tracks.csv`` (e.g. a case solved
+    from given tracks elsewhere)."""
+    from mdh_core.io.case import load_case
+    from mdh_core.show.marks import blender_mark_locations, results_marks
+
+    if not (Path(results) / "tracks.csv").is_file():
+        return {}
+    bl_marks = addon_module(bpy, "marks")
+    case = load_case(case_path)
+    counts = {}
+    for cam_id, m in results_marks(case, results).items():
+        if cam_id not in cams:
+            continue
+        cal = case.cameras[cam_id].calibration
+        loc = blender_mark_locations(m.uv_px, cal.K, cal.dist, bl_marks.MARK_DEPTH_MM)
+        loc_pred = blender_mark_locations(m.uv_pred_px, cal.K, cal.dist, bl_marks.MARK_DEPTH_MM)
+        bl_marks.make_target_marks(scene, cams[cam_id], SimpleNamespace(**vars(m), loc_mm=loc, loc_pred_mm=loc_pred))
+        counts[cam_id] = len(m)
+    return counts
+
+
 def blender_addon_command(case, results, out, camera=None, frames=None, engine="CYCLES", samples=8,
-                          opacity=0.8):
+                          opacity=0.8, marks=True):
     """Build the Blender scene of an analysed case and render the overlay, headless.
 
     Parameters
@@ -89,11 +124,14 @@ def blender_addon_command(case, results, out, camera=None, frames=None, engine="
         Render samples per pixel (Cycles/EEVEE).
     opacity : float
         Opacity of the rendered head over the video, 0..1.
+    marks : bool
+        Mark the tracked targets (needs ``tracks.csv`` in ``results``; see the module docstring).
 
     Returns
     -------
     dict
-        The import summary plus ``out`` (Path) and ``camera``.
+        The import summary plus ``out`` (Path), ``camera`` and ``marks`` (number of target marks
+        of the rendered camera, over every frame; 0 without marks).
 
     Raises
     ------
@@ -119,12 +157,15 @@ def blender_addon_command(case, results, out, camera=None, frames=None, engine="
         camera = (with_video or sorted(cams))[0]
     elif camera not in cams:
         raise _mdh_error(f"camera {camera!r} is not in the scene (have {', '.join(sorted(cams))})")
+    n_marks = add_target_marks(bpy, scene, case_path, results, cams) if marks else {}
+    if n_marks:
+        addon_module(bpy, "marks").show_marks_of(scene, camera)
     fmt = "MP4" if out.suffix.lower() == ".mp4" else "PNG"
     fs, fe = (-1, -1) if frames is None else (int(frames[0]), int(frames[1]))
     _call(bpy.ops.mdh.render_overlay, camera=camera, filepath=str(out), file_format=fmt, engine=engine,
           samples=int(samples), opacity=float(opacity), frame_start=fs, frame_end=fe)
     summary = {k: scene.get(k) for k in ("mdh_min_frame", "mdh_min_distance_mm")}
-    summary.update(out=out, camera=camera)
+    summary.update(out=out, camera=camera, marks=n_marks.get(camera, 0))
     return summary
 
 
@@ -138,12 +179,13 @@ def main(argv=None):
     ap.add_argument("--engine", default="CYCLES", choices=ENGINES)
     ap.add_argument("--samples", type=int, default=8)
     ap.add_argument("--opacity", type=float, default=0.8)
+    ap.add_argument("--no-marks", action="store_true", help="do not mark the tracked targets")
     args = ap.parse_args(argv)
     from mdh_core.errors import MdhError
 
     try:
         res = blender_addon_command(args.case, args.results, args.out, args.camera, args.frames,
-                                    args.engine, args.samples, args.opacity)
+                                    args.engine, args.samples, args.opacity, marks=not args.no_marks)
     except MdhError as exc:
         print(f"mdh: error: {exc}", file=sys.stderr)
         return 2

@@ -141,8 +141,9 @@ def cmd_blender(args):
 
     res = blender_addon_command(args.case, args.results, args.out, camera=args.camera,
                                 frames=tuple(args.frames) if args.frames else None,
-                                engine=args.engine, samples=args.samples, opacity=args.opacity)
-    print(f"wrote {res['out']} (camera {res['camera']}; minimum {res['mdh_min_distance_mm']:.2f} mm "
+                                engine=args.engine, samples=args.samples, opacity=args.opacity,
+                                marks=not args.no_marks)
+    print(f"wrote {res['out']} (camera {res['camera']}; {res['marks']} target marks; minimum {res['mdh_min_distance_mm']:.2f} mm "
           f"at frame {res['mdh_min_frame']})")
     return EXIT_OK
 
@@ -255,6 +256,8 @@ def build_parser(verb=None):
     s.add_argument("--engine", choices=("CYCLES", "EEVEE", "WORKBENCH"), default="CYCLES")
     s.add_argument("--samples", type=int, default=8)
     s.add_argument("--opacity", type=float, default=0.8)
+    s.add_argument("--no-marks", action="store_true",
+                   help="do not mark the tracked targets (default: as overlay.mp4, from tracks.csv)")
     s.set_defaults(func=cmd_blender)
 
     from mdh_core.cli.compare import add_compare_parser
