@@ -8,7 +8,9 @@ Usage: ``.venv/bin/python blender_addon/make_screenshots.py [--out docs/img] [--
   from ``truth/tracks.csv`` (car targets white, head targets black). Results = the truth poses
   and camera poses; distances from ``mdh_core.distance.engine``. The frame of minimum distance is
   rendered through ``blender_addon_command`` (Cycles), so the black head-target dots must lie
-  on the rendered head.
+  on the rendered head. The generator's noisy ``tracks.csv`` in the results gives the target
+  marks (``mdh_core.show.marks``: rings at the tracked positions coloured by their residual
+  against the truth poses, crosses at the projections, dashed rings where a target has no row).
 * Panel: the bpy module has no windows, so no real screenshot can be taken. The panel's own
   ``draw_panel(layout, scene)`` is run against a layout object that records every row, property
   (with its RNA name and current value), operator and label, and the recording is drawn with
@@ -71,6 +73,7 @@ def make_case(out):
     res.mkdir()
     shutil.copy(out / "case" / "truth" / "poses.csv", res / "poses.csv")
     shutil.copy(out / "case" / "truth" / "cameras.csv", res / "cameras.csv")
+    shutil.copy(out / "case" / "tracks.csv", res / "tracks.csv")  # the generator's noisy tracks: target marks
     rows = distance_command(case, res / "poses.csv", res)
     return case, res, int(rows.frame[np.argmin(rows.distance_mm)])
 

@@ -102,6 +102,11 @@ def test_run_report_shows_minimum_lost_target_and_flagged_frame(runs, tmp_path, 
     assert f"overlay.mp4, frame {wheel['frame']} — minimum" in page
     if (ra / "tracking_qc.csv").exists():      # mdh run writes the QA table: it is shown
         assert "tracking_qc.csv: one row per camera and target" in page
+        # ... and names the lost target: its row shaded, with its lost frames and their reason
+        row = re.search(r'<tr class="suspect"><td>cam_0</td><td>H04</td>(.*?)</tr>', page, re.DOTALL)
+        assert row, "H04 (lost) is not a shaded row of the QA table"
+        cells = re.findall(r"<td[^>]*>(.*?)</td>", row.group(1))
+        assert any(c.isdigit() and int(c) >= 1 for c in cells), cells       # frames_lost
     else:                                        # an older run: the summary's per-camera stats
         assert "tracking_qc.csv" in page and "target-frames lost" in page
 
