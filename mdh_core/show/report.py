@@ -589,6 +589,11 @@ def _table(header, rows, num=(), row_class=None, wide=False):
     return f"<table{cls}><thead><tr>{h}</tr></thead><tbody>{''.join(body)}</tbody></table>"
 
 
+def _path_cell(p):
+    """A table cell holding a path: it may wrap anywhere (a long path must not widen the page)."""
+    return _Raw(f'<td class="path">{_e(str(p))}</td>')
+
+
 def _kv_table(pairs):
     rows = "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in pairs)
     return f'<table class="kv"><tbody>{rows}</tbody></table>'
@@ -929,7 +934,7 @@ def compare_report_html(runs):
     out = [f"<h1>{_e(title)}</h1><p class=\"meta\">Reference (differences are to it): {_e(runs[0].label)}</p>"]
     rows = []
     for i, r in enumerate(runs):
-        rows.append((i + 1, r.label, str(r.case_path or "not found"), str(r.folder.resolve()),
+        rows.append((i + 1, r.label, _path_cell(r.case_path or "not found"), _path_cell(r.folder.resolve()),
                      len(flagged_frames(r)), len({(c, t) for c, t, *_ in lost_targets(r)})))
     out.append("<h2>Tests</h2>")
     out.append(_table(("#", "test", "case", "results", "flagged frames", "lost (camera, target)"), rows, num=(0, 4, 5)))
