@@ -38,7 +38,8 @@ DEFAULT_SCENARIO = ROOT / "synthetic" / "scenarios" / "default.toml"
 #: The variant: the lunge scaled by this factor (the world's lunge goes 250 mm forward).
 LUNGE_SCALE = 1.08
 BASE, VARIANT = "excursion_250mm", "excursion_270mm"
-VIEWPORT = {"width": 1100, "height": 1500}
+#: Screenshot sizes (px): the run report down to its tracking QA table, the comparison to its first curves.
+VIEWPORTS = {"report": {"width": 1100, "height": 2600}, "compare": {"width": 1100, "height": 1500}}
 
 
 def variant_scenario_text(base_text, lunge_scale=LUNGE_SCALE, name=VARIANT):
@@ -60,14 +61,14 @@ def mdh(args, cwd):
     subprocess.run([sys.executable, "-m", "mdh_core", *args], cwd=cwd, env=env, check=True)
 
 
-def screenshot(html, png):
-    """Screenshot the top of a page (``VIEWPORT``) in headless Chromium."""
+def screenshot(html, png, viewport):
+    """Screenshot the top of a page (``viewport``: width, height px) in headless Chromium."""
     from playwright.sync_api import sync_playwright
 
     exe = os.environ.get("MDH_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
     with sync_playwright() as p:
         b = p.chromium.launch(executable_path=exe, args=["--no-sandbox"])
-        page = b.new_page(viewport=VIEWPORT)
+        page = b.new_page(viewport=viewport)
         page.goto(Path(html).resolve().as_uri(), wait_until="load")
         page.screenshot(path=str(png))
         b.close()
@@ -90,7 +91,7 @@ def main(argv=None):
     mdh(["report", f"{BASE}/results", "--out", "report.html"], out)
     mdh(["report", f"{BASE}/results", f"{VARIANT}/results", "--out", "compare.html"], out)
     for page in ("report", "compare"):
-        screenshot(out / f"{page}.html", out / f"{page}.png")
+        screenshot(out / f"{page}.html", out / f"{page}.png", VIEWPORTS[page])
         if args.docs:
             shutil.copy(out / f"{page}.png", ROOT / "docs" / "img" / f"{page}.png")
     for name in (BASE, VARIANT):

@@ -4,7 +4,8 @@ Two tiny numpy-rendered cases are run once (``mdh run``); the first gets a flagg
 (``poses.csv`` status ``suspect``, as the integrity checks would write it) and loses a target
 (the fast case's handover: H04 is gone from 60 % of the sequence). The browser tests open the
 pages in headless Chromium through Playwright; without one they skip and say how to get it.
-``MDH_DOCS_SCREENSHOTS=1`` also writes the screenshots to docs/img (report.png, compare.png).
+The screenshots are written to the test's tmp folder only: docs/img/report.png and compare.png
+are made from a real (Blender-rendered) default case by ``scripts/make_compare_example.py --docs``.
 """
 
 import csv
@@ -23,7 +24,6 @@ from mdh_core.errors import MdhInputError
 from mdh_core.show.report import case_inputs, object_interval, write_report
 from synthetic.fastcase import SynthSpec, make_case
 
-DOCS_IMG = Path(__file__).resolve().parents[1] / "docs" / "img"
 SPEC = dict(video=True, n_frames=30, n_cameras=2, image_size=(640, 512), focal_px=1000.0)
 FLAGGED_FRAME = 7
 
@@ -126,7 +126,7 @@ def test_run_report_embeds_qc_table_picture_and_interval_when_present(runs, tmp_
     res = write_report([run], tmp_path / "r.html", case=ra.parent / "case.toml")
     page = res["out"].read_text()
     _self_contained(page)
-    assert "<th class=\"num\">residual_rms_px</th>" in page and "<td>occluded</td>" in page
+    assert "<th class=\"num\">residual_<wbr>rms_<wbr>px</th>" in page and "<td>occluded</td>" in page
     assert '<tr class="suspect"><td>cam_0</td><td>H04</td>' in page     # the target with lost frames
     assert "[60.10, 61.30] mm (95 %)" in page
     assert "qc_residuals.png: reprojection residuals" in page
@@ -277,8 +277,6 @@ def _check_in_browser(page, outside):
 def _screenshot(page, tmp_path, name):
     path = tmp_path / name
     page.screenshot(path=str(path))
-    if os.environ.get("MDH_DOCS_SCREENSHOTS"):
-        shutil.copy(path, DOCS_IMG / name)
     return path
 
 

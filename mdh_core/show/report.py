@@ -575,10 +575,12 @@ def _e(x):
     return html.escape(str(x), quote=True)
 
 
-def _table(header, rows, num=(), row_class=None, wide=False):
+def _table(header, rows, num=(), row_class=None, wide=False, break_underscores=False):
     """An HTML table; ``num``: indices of right-aligned columns; ``row_class(i)``: a class per row;
-    ``wide``: the page's width."""
-    h = "".join(f'<th class="num">{_e(c)}</th>' if i in num else f"<th>{_e(c)}</th>" for i, c in enumerate(header))
+    ``wide``: the page's width; ``break_underscores``: headers may wrap after ``_`` (file column names)."""
+    def th(c):
+        return _e(c).replace("_", "_<wbr>") if break_underscores else _e(c)
+    h = "".join(f'<th class="num">{th(c)}</th>' if i in num else f"<th>{th(c)}</th>" for i, c in enumerate(header))
     body = []
     for k, r in enumerate(rows):
         cls = row_class(k) if row_class else ""
@@ -692,7 +694,7 @@ def _qa_section(run):
                 return ""
         rows = [[_num_text(r.get(c, "")) if i in numeric else r.get(c, "") for i, c in enumerate(cols)] for r in qc]
         out.append('<p class="muted">tracking_qc.csv: one row per camera and target (rows with lost frames shaded).</p>')
-        out.append(_table(cols, rows, num=numeric, row_class=cls))
+        out.append(_table(cols, rows, num=numeric, row_class=cls, wide=True, break_underscores=True))
     else:
         cams = run.summary.get("cameras") or {}
         rows = [(c, v.get("rows", "—"), v.get("targets_seeded", "—"), _fmt(v.get("mean_quality"), 3),
