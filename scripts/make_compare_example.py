@@ -19,8 +19,10 @@ Runs, in ``--out`` (so that the pages show paths as a user's)::
     mdh report excursion_250mm/results excursion_270mm/results --out compare.html
 
 then screenshots ``report.html`` and ``compare.html`` in headless Chromium (Playwright with
-``/usr/bin/chromium`` or ``$MDH_CHROMIUM``) to ``report.png`` / ``compare.png``; ``--docs``
-copies them to ``docs/img/``.
+``/usr/bin/chromium`` or ``$MDH_CHROMIUM``) to ``report.png`` / ``compare.png``, and renders the
+Blender overlay with its target marks at the minimum (``mdh blender excursion_250mm/case.toml
+--results excursion_250mm/results --out blender_overlay --camera cam_0 --frames F F``) to
+``blender_overlay_default.png``; ``--docs`` copies the three to ``docs/img/``.
 """
 
 from __future__ import annotations
@@ -94,6 +96,13 @@ def main(argv=None):
         screenshot(out / f"{page}.html", out / f"{page}.png", VIEWPORTS[page])
         if args.docs:
             shutil.copy(out / f"{page}.png", ROOT / "docs" / "img" / f"{page}.png")
+    summary = json.loads((out / BASE / "results" / "summary.json").read_text())
+    f = int(summary["objects"]["steering_wheel"]["frame"])
+    mdh(["blender", f"{BASE}/case.toml", "--results", f"{BASE}/results", "--out", "blender_overlay",
+         "--camera", "cam_0", "--frames", str(f), str(f)], out)
+    shutil.copy(out / "blender_overlay" / f"frame_{f:06d}.png", out / "blender_overlay_default.png")
+    if args.docs:
+        shutil.copy(out / "blender_overlay_default.png", ROOT / "docs" / "img" / "blender_overlay_default.png")
     for name in (BASE, VARIANT):
         s = json.loads((out / name / "results" / "summary.json").read_text())
         for obj, o in s["objects"].items():

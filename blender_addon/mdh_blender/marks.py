@@ -31,27 +31,38 @@ CROSS_RGB = (0.0, 1.0, 1.0)
 COLL_PREFIX = "MDH marks "
 
 
-def _arc_strip(r_in, r_out, a0, a1, segments):
+#: The black outline under the dashed rings and the crosses (as overlay.mp4 draws them): width in
+#: px and its depth behind the coloured strip (mm, object-local: away from the camera).
+OUTLINE_PX, OUTLINE_BEHIND_MM = 3.0, 0.05
+
+
+def _arc_strip(r_in, r_out, a0, a1, segments, z=0.0):
     a = np.radians(np.linspace(a0, a1, segments + 1))
-    verts = [(r * np.cos(t), r * np.sin(t), 0.0) for t in a for r in (r_in, r_out)]
+    verts = [(r * np.cos(t), r * np.sin(t), z) for t in a for r in (r_in, r_out)]
     faces = [(2 * i, 2 * i + 1, 2 * i + 3, 2 * i + 2) for i in range(segments)]
     return verts, faces
 
 
-def _mesh(name, parts):
-    verts, faces = [], []
-    for v, f in parts:
-        off = len(verts)
-        verts += v
-        faces += [tuple(i + off for i in face) for face in f]
+def _quad(x0, y0, x1, y1, z=0.0):
+    return [(x0, y0, z), (x1, y0, z), (x1, y1, z), (x0, y1, z)], [(0, 1, 2, 3)]
+
+
+def _mesh(name, parts, outline=()):
+    """Mesh of ``parts`` (material slot 0: the object's colour) and ``outline`` (slot 1: black)."""
+    verts, faces, slot = [], [], []
+    for k, group in enumerate((parts, outline)):
+        for v, f in group:
+            off = len(verts)
+            verts += v
+            faces += [tuple(i + off for i in face) for face in f]
+            slot += [k] * len(f)
     me = bpy.data.meshes.new(name)
     me.from_pydata(verts, [], faces)
+    me.polygons.foreach_set("material_index", np.asarray(slot, dtype=np.int32))
     me.update()
+    me.materials.append(marks_material())
+    me.materials.append(mdh_scene._material("MDH mark outline", (0.0, 0.0, 0.0, 1.0), emission=True))
     return me
-
-
-def _quad(x0, y0, x1, y1):
-    return [(x0, y0, 0.0), (x1, y0, 0.0), (x1, y1, 0.0), (x0, y1, 0.0)], [(0, 1, 2, 3)]
 
 
 def shape_mesh(shape):
@@ -60,12 +71,14 @@ def shape_mesh(shape):
     me = bpy.data.meshes.get(name)
     if me is not None:
         return me
-    h = LINE_PX / 2
+    h, o, zb = LINE_PX / 2, OUTLINE_PX / 2, -OUTLINE_BEHIND_MM
+    outline = []
     if shape == "ring":
         parts = [_arc_strip(RING_PX - h, RING_PX + h, 0.0, 360.0, 32)]
     elif shape == "dash":
-        parts = [_arc_strip(RING_PX - h, RING_PX + h, a, a + DASH_DEG, 4)
-                 for a in np.arange(0.0, 360.0, DASH_DEG + GAP_DEG)]
+        starts = np.arange(0.0, 360.0, DASH_DEG + GAP_DEG)
+        parts = [_arc_strip(RING_PX - h, RING_PX + h, a, a + DASH_DEG, 4) for a in starts]
+        outline = [_arc_strip(RING_PX - o, RING_PX + o, a, a + DASH_DEG, 4, zb) for a in starts]
     elif shape == "square":
         s = SQUARE_PX
         parts = [_quad(-s - h, -s - h, s + h, -s + h), _quad(-s - h, s - h, s + h, s + h),
@@ -73,9 +86,11 @@ def shape_mesh(shape):
     elif shape == "cross":
         c, w = CROSS_PX, CROSS_LINE_PX / 2
         parts = [_quad(-c, -w, c, w), _quad(-w, w, w, c), _quad(-w, -c, w, -w)]
+        c, w = CROSS_PX + 0.5, OUTLINE_PX / 2
+        outline = [_quad(-c, -w, c, w, zb), _quad(-w, -c, w, c, zb)]
     else:
         raise ValueError(shape)
-    return _mesh(name, parts)
+    return _mesh(name, parts, outline)
 
 
 def marks_material():
@@ -150,7 +165,6 @@ def make_target_marks(scene, cam_ob, marks, depth_mm=MARK_DEPTH_MM):
     coll = mdh_scene._collection(scene, name, mdh_scene._collection(scene, mdh_scene.COLL_ROOT))
     K = np.asarray(cam_ob["mdh_K"], float).reshape(3, 3)
     scale = (depth_mm / K[0, 0], depth_mm / K[1, 1], 1.0)
-    mat = marks_material()
     fs, n = scene.frame_start, scene.frame_end - scene.frame_start + 1
     frame = np.asarray(marks.frame, np.int64)
     in_range = (frame >= fs) & (frame < fs + n)
@@ -159,8 +173,6 @@ def make_target_marks(scene, cam_ob, marks, depth_mm=MARK_DEPTH_MM):
 
     def new_object(shape, tgt):
         ob = bpy.data.objects.new(f"mdh_mark_{cam_id}_{shape}_{tgt}", shape_mesh(shape))
-        if not ob.data.materials:
-            ob.data.materials.append(mat)
         ob.parent = cam_ob
         ob.scale = scale
         ob.visible_shadow = False
