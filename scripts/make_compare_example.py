@@ -5,7 +5,8 @@ The pair: the default head lunge (250 mm forward excursion) and the same lunge s
 (``[bodies.head] lunge_scale``: 270 mm, the head 20 mm further forward at its peak, as with a
 softer belt load limiter). Everything else (cameras, airbag, targets, seeds, noise) is the same.
 
-Usage (from a checkout, ~10 min on 2 idle cores; steps whose outputs exist are skipped)::
+Usage (from a checkout; 5-13 min per render and 1-3 min per run on 2 busy cores; steps whose outputs
+exist are skipped)::
 
     .venv/bin/python scripts/make_compare_example.py --out sled_tests [--docs]
 
