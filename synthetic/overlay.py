@@ -10,7 +10,7 @@ Usage::
     mdh blender CASE.toml --results DIR --out overlay.mp4 \
         [--camera cam_0] [--frames 0 199] [--engine CYCLES] [--samples 8] [--opacity 0.8] [--no-marks]
 
-With ``tracks.csv`` in the results folder the tracked targets are marked as in ``overlay.mp4``
+With ``tracks.csv`` and ``cameras.csv`` in the results folder the tracked targets are marked as in ``overlay.mp4``
 (``mdh_core.show.marks``: ring at the measured position coloured by the residual, square for an
 outlier, dashed ring for a lost target at its projection, cross at the solution's projection).
 ``--out`` ending in ``.mp4`` writes a movie, anything else a folder of ``frame_<n>.png``.
@@ -80,12 +80,12 @@ def addon_module(bpy, name):
 def add_target_marks(bpy, scene, case_path, results, cams):
     """Mark the tracked targets of every camera (``mdh_core.show.marks``); {camera: number of marks}.
 
-    Nothing is added (empty dict) when the results folder has no ``tracks.csv`` (e.g. a case solved
-    from given tracks elsewhere)."""
+    Nothing is added (empty dict) when the results folder lacks ``tracks.csv`` or ``cameras.csv``
+    (e.g. poses solved elsewhere): the marks are evidence on top of the overlay, not needed for it."""
     from mdh_core.io.case import load_case
     from mdh_core.show.marks import blender_mark_locations, results_marks
 
-    if not (Path(results) / "tracks.csv").is_file():
+    if not all((Path(results) / n).is_file() for n in ("tracks.csv", "poses.csv", "cameras.csv")):
         return {}
     bl_marks = addon_module(bpy, "marks")
     case = load_case(case_path)

@@ -168,6 +168,7 @@ def make_target_marks(scene, cam_ob, marks, depth_mm=MARK_DEPTH_MM):
     fs, n = scene.frame_start, scene.frame_end - scene.frame_start + 1
     frame = np.asarray(marks.frame, np.int64)
     in_range = (frame >= fs) & (frame < fs + n)
+    in_range &= np.isfinite(np.asarray(marks.loc_mm, float)).all(axis=1)   # undistortion failed: no mark
     kinds = np.asarray(marks.kind).astype(str)
     targets = np.asarray(marks.target).astype(str)
 
