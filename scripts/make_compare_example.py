@@ -51,9 +51,9 @@ def variant_scenario_text(base_text, lunge_scale=LUNGE_SCALE, name=VARIANT):
     if base_text.count(old_traj) != 1 or base_text.count(old_name) != 1:
         raise SystemExit(f"{DEFAULT_SCENARIO}: expected one '{old_traj.strip()}' and one '{old_name.strip()}'")
     fwd = 250.0 * lunge_scale
-    return (base_text.replace(old_name, f'name = "{name}"\n')
-            .replace(old_traj, f'{old_traj}lunge_scale = {lunge_scale}   # the head travels {fwd - 250.0:.0f} mm further '
-                               f'forward ({fwd:.0f} mm instead of 250 mm)\n'))
+    line = (f"lunge_scale = {lunge_scale}   # the head travels {fwd - 250.0:.0f} mm further forward "
+            f"({fwd:.0f} mm instead of 250 mm)\n")
+    return base_text.replace(old_name, f'name = "{name}"\n').replace(old_traj, old_traj + line)
 
 
 def mdh(args, cwd):
