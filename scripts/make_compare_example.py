@@ -37,6 +37,10 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from synthetic.world import LUNGE_X_MM  # the lunge's forward travel, 250 mm
+
 DEFAULT_SCENARIO = ROOT / "synthetic" / "scenarios" / "default.toml"
 #: The variant: the lunge scaled by this factor (the world's lunge goes 250 mm forward).
 LUNGE_SCALE = 1.08
@@ -50,9 +54,9 @@ def variant_scenario_text(base_text, lunge_scale=LUNGE_SCALE, name=VARIANT):
     old_traj, old_name = 'trajectory = "lunge"\n', 'name = "default"\n'
     if base_text.count(old_traj) != 1 or base_text.count(old_name) != 1:
         raise SystemExit(f"{DEFAULT_SCENARIO}: expected one '{old_traj.strip()}' and one '{old_name.strip()}'")
-    fwd = 250.0 * lunge_scale
-    line = (f"lunge_scale = {lunge_scale}   # the head travels {fwd - 250.0:.0f} mm further forward "
-            f"({fwd:.0f} mm instead of 250 mm)\n")
+    fwd = LUNGE_X_MM * lunge_scale
+    line = (f"lunge_scale = {lunge_scale}   # the head travels {fwd - LUNGE_X_MM:.0f} mm further forward "
+            f"({fwd:.0f} mm instead of {LUNGE_X_MM:.0f} mm)\n")
     return base_text.replace(old_name, f'name = "{name}"\n').replace(old_traj, old_traj + line)
 
 
