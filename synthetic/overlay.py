@@ -10,9 +10,10 @@ Usage::
     mdh blender CASE.toml --results DIR --out overlay.mp4 \
         [--camera cam_0] [--frames 0 199] [--engine CYCLES] [--samples 8] [--opacity 0.8] [--no-marks]
 
-With ``tracks.csv`` and ``cameras.csv`` in the results folder the tracked targets are marked as in ``overlay.mp4``
-(``mdh_core.show.marks``: ring at the measured position coloured by the residual, square for an
-outlier, dashed ring for a lost target at its projection, cross at the solution's projection).
+With ``tracks.csv`` and ``cameras.csv`` in the results folder the tracked targets are marked as
+in ``overlay.mp4`` (``mdh_core.show.marks``: ring at the measured position coloured by the
+residual, square for an outlier, dashed ring for a lost target at its projection, cross at the
+solution's projection).
 ``--out`` ending in ``.mp4`` writes a movie, anything else a folder of ``frame_<n>.png``.
 Blender reads image folders and AVI/MP4/MOV/MKV; a camera whose video is a Phantom ``.cine`` or
 Photron ``.mraw`` gets no background (export it to an image folder first).
@@ -125,7 +126,8 @@ def blender_addon_command(case, results, out, camera=None, frames=None, engine="
     opacity : float
         Opacity of the rendered head over the video, 0..1.
     marks : bool
-        Mark the tracked targets (needs ``tracks.csv`` in ``results``; see the module docstring).
+        Mark the tracked targets (needs ``tracks.csv`` and ``cameras.csv`` in ``results``; see the
+        module docstring).
 
     Returns
     -------

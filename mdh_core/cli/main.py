@@ -143,8 +143,8 @@ def cmd_blender(args):
                                 frames=tuple(args.frames) if args.frames else None,
                                 engine=args.engine, samples=args.samples, opacity=args.opacity,
                                 marks=not args.no_marks)
-    print(f"wrote {res['out']} (camera {res['camera']}; {res['marks']} target marks; minimum {res['mdh_min_distance_mm']:.2f} mm "
-          f"at frame {res['mdh_min_frame']})")
+    print(f"wrote {res['out']} (camera {res['camera']}; {res['marks']} target marks; "
+          f"minimum {res['mdh_min_distance_mm']:.2f} mm at frame {res['mdh_min_frame']})")
     return EXIT_OK
 
 
