@@ -86,6 +86,8 @@ def test_run_report_shows_minimum_lost_target_and_flagged_frame(runs, tmp_path, 
     wheel = _summary(ra)["objects"]["steering_wheel"]
     assert f'data-object="steering_wheel">{wheel["min_distance_mm"]:.2f}</span>' in page
     assert f"frame {wheel['frame']}" in page
+    lo, hi = wheel["interval_mm"]                      # the run's 95 % interval, not a +-2 sigma fallback
+    assert f"[{lo:.2f}, {hi:.2f}] mm (95 %)" in page
     # the flagged frame: a shaded row of the flagged-frames table
     assert re.search(rf'<tr class="suspect"><td>head</td><td class="num">{FLAGGED_FRAME}</td>', page)
     # the lost target (handover): H04 in both cameras, with the frame it was lost from
@@ -121,7 +123,7 @@ def test_run_report_embeds_qc_table_picture_and_interval_when_present(runs, tmp_
         "cam_0,H04,head,18,12,occluded,0.97,0.12,0.43,8;9\n")
     shutil.copy(run / "min_distance.png", run / "qc_residuals.png")
     s = _summary(run)
-    s["objects"]["steering_wheel"]["interval"] = {"low_mm": 60.1, "high_mm": 61.3, "level": 0.95}
+    s["objects"]["steering_wheel"].update(interval_mm=[60.1, 61.3], interval_level=0.95)   # as mdh run writes it
     (run / "summary.json").write_text(json.dumps(s))
     res = write_report([run], tmp_path / "r.html", case=ra.parent / "case.toml")
     page = res["out"].read_text()
@@ -157,6 +159,11 @@ def test_object_interval_forms():
     assert object_interval({"interval": {"lo": 1, "hi": 3, "level": 95}}) == (1.0, 3.0, "95 %")
     assert object_interval({"min_distance_mm": 10.0, "sigma_mm": 0.5}) == (9.0, 11.0, "+-2 sigma")
     assert object_interval({"min_distance_mm": 10.0}) is None
+    # what mdh run writes (pipeline/summary.py): interval_mm and interval_level
+    assert object_interval({"min_distance_mm": 10.0, "sigma_mm": 0.5, "interval_mm": [9.02, 10.98],
+                            "interval_level": 0.95}) == (9.02, 10.98, "95 %")
+    assert object_interval({"min_distance_mm": 10.0, "sigma_mm": 0.5, "interval_mm": None,
+                            "interval_level": 0.95}) == (9.0, 11.0, "+-2 sigma")
 
 
 def test_report_errors_are_one_line_naming_the_file(tmp_path, capsys):

@@ -255,12 +255,13 @@ def object_interval(obj):
     Returns
     -------
     tuple or None
-        ``(low_mm, high_mm, label)``: from ``obj["interval"]`` (a pair, or a table with
+        ``(low_mm, high_mm, label)``: from ``obj["interval_mm"]`` and ``obj["interval_level"]``
+        (what ``mdh run`` writes, docs/outputs.md), or ``obj["interval"]`` (a pair, or a table with
         ``low``/``high`` or ``lo``/``hi`` or ``lower``/``upper`` keys, optional ``level``), else
         ``min +- 2 sigma_mm`` labelled ``"+-2 sigma"``, else None.
     """
-    iv = obj.get("interval")
-    level = None
+    iv = obj.get("interval_mm") if obj.get("interval_mm") is not None else obj.get("interval")
+    level = obj.get("interval_level") if obj.get("interval_mm") is not None else None
     lo = hi = None
     if isinstance(iv, (list, tuple)) and len(iv) == 2:
         lo, hi = iv
