@@ -255,12 +255,13 @@ def object_interval(obj):
     Returns
     -------
     tuple or None
-        ``(low_mm, high_mm, label)``: from ``obj["interval"]`` (a pair, or a table with
+        ``(low_mm, high_mm, label)``: from ``obj["interval_mm"]`` and ``obj["interval_level"]``
+        (what ``mdh run`` writes, docs/outputs.md), or ``obj["interval"]`` (a pair, or a table with
         ``low``/``high`` or ``lo``/``hi`` or ``lower``/``upper`` keys, optional ``level``), else
         ``min +- 2 sigma_mm`` labelled ``"+-2 sigma"``, else None.
     """
-    iv = obj.get("interval")
-    level = None
+    iv = obj.get("interval_mm") if obj.get("interval_mm") is not None else obj.get("interval")
+    level = obj.get("interval_level") if obj.get("interval_mm") is not None else None
     lo = hi = None
     if isinstance(iv, (list, tuple)) and len(iv) == 2:
         lo, hi = iv
@@ -575,10 +576,12 @@ def _e(x):
     return html.escape(str(x), quote=True)
 
 
-def _table(header, rows, num=(), row_class=None, wide=False):
+def _table(header, rows, num=(), row_class=None, wide=False, break_underscores=False):
     """An HTML table; ``num``: indices of right-aligned columns; ``row_class(i)``: a class per row;
-    ``wide``: the page's width."""
-    h = "".join(f'<th class="num">{_e(c)}</th>' if i in num else f"<th>{_e(c)}</th>" for i, c in enumerate(header))
+    ``wide``: the page's width; ``break_underscores``: headers may wrap after ``_`` (file column names)."""
+    def th(c):
+        return _e(c).replace("_", "_<wbr>") if break_underscores else _e(c)
+    h = "".join(f'<th class="num">{th(c)}</th>' if i in num else f"<th>{th(c)}</th>" for i, c in enumerate(header))
     body = []
     for k, r in enumerate(rows):
         cls = row_class(k) if row_class else ""
@@ -587,6 +590,11 @@ def _table(header, rows, num=(), row_class=None, wide=False):
         body.append(f'<tr class="{_e(cls)}">{cells}</tr>' if cls else f"<tr>{cells}</tr>")
     cls = ' class="wide"' if wide else ""
     return f"<table{cls}><thead><tr>{h}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+
+
+def _path_cell(p):
+    """A table cell holding a path: it may wrap anywhere (a long path must not widen the page)."""
+    return _Raw(f'<td class="path">{_e(str(p))}</td>')
 
 
 def _kv_table(pairs):
@@ -687,7 +695,7 @@ def _qa_section(run):
                 return ""
         rows = [[_num_text(r.get(c, "")) if i in numeric else r.get(c, "") for i, c in enumerate(cols)] for r in qc]
         out.append('<p class="muted">tracking_qc.csv: one row per camera and target (rows with lost frames shaded).</p>')
-        out.append(_table(cols, rows, num=numeric, row_class=cls))
+        out.append(_table(cols, rows, num=numeric, row_class=cls, wide=True, break_underscores=True))
     else:
         cams = run.summary.get("cameras") or {}
         rows = [(c, v.get("rows", "—"), v.get("targets_seeded", "—"), _fmt(v.get("mean_quality"), 3),
@@ -929,7 +937,7 @@ def compare_report_html(runs):
     out = [f"<h1>{_e(title)}</h1><p class=\"meta\">Reference (differences are to it): {_e(runs[0].label)}</p>"]
     rows = []
     for i, r in enumerate(runs):
-        rows.append((i + 1, r.label, str(r.case_path or "not found"), str(r.folder.resolve()),
+        rows.append((i + 1, r.label, _path_cell(r.case_path or "not found"), _path_cell(r.folder.resolve()),
                      len(flagged_frames(r)), len({(c, t) for c, t, *_ in lost_targets(r)})))
     out.append("<h2>Tests</h2>")
     out.append(_table(("#", "test", "case", "results", "flagged frames", "lost (camera, target)"), rows, num=(0, 4, 5)))
