@@ -509,16 +509,24 @@ def filter_distance_rows(rows, fs_hz, cfc, method="sae_j211"):
     Returns
     -------
     mdh_core.io.tables.DistanceRows
-        Same rows and order; ``distance_mm`` filtered (NaN for runs too short to filter).
+        Same rows and order; ``distance_mm`` filtered (NaN for runs too short to filter). Rows
+        whose pose is ``rejected`` are left out of the series (a gap) and are NaN.
     """
     from dataclasses import replace
+
+    from mdh_core.io.tables import status_of
 
     if cfc is None:
         return rows
     dist = np.array(rows.distance_mm, dtype=float)
+    rejected = status_of(rows) == "rejected"
+    dist[rejected] = np.nan
     keys = list(zip(rows.body, rows.object))
     for key in dict.fromkeys(keys):
         idx = np.flatnonzero([k == key for k in keys])
+        idx = idx[~rejected[idx]]
+        if not len(idx):
+            continue
         idx = idx[np.argsort(rows.frame[idx], kind="stable")]
         t_ms = rows.frame[idx] * 1000.0 / fs_hz
         dist[idx] = filter_series(dist[idx], t_ms, cfc, method)

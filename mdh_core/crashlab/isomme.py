@@ -247,17 +247,25 @@ def distance_channels(rows, fps, first_frame_time_ms=0.0, cfc=None, objects=None
     -------
     list of IsoChannel
         One per (body, object); a body other than ``head`` keeps main location ``HEAD`` only if it
-        is named head, else the channel is refused (no code for it).
+        is named head, else the channel is refused (no code for it). Frames whose pose is
+        ``rejected`` are NOVALUE samples (a pair with only rejected frames has no channel); ``filled``
+        frames are written (ISO-MME has no per-sample flag: ``summary.json`` lists them).
     """
     objects = list(objects) if objects is not None else list(dict.fromkeys(rows.object))
     if len(objects) > 99:
         raise MdhInputError(f"ISO-MME export: {len(objects)} objects, at most 99 can be numbered")
+    from mdh_core.io.tables import status_of
+
     letter = filter_class_letter(cfc, film=(filter_class == "video"))
+    status = status_of(rows)
     out = []
     for body, obj in dict.fromkeys(zip(rows.body, rows.object)):
         if str(body) != "head":
             raise MdhInputError(f"ISO-MME export: body {body!r} has no channel code (only the head is coded)")
-        m = (rows.body == body) & (rows.object == obj)
+        # rejected poses give no sample (NOVALUE); filled ones are kept, as in kinematics.csv
+        m = (rows.body == body) & (rows.object == obj) & (status != "rejected")
+        if not m.any():
+            continue
         fr = rows.frame[m]
         full = np.arange(fr.min(), fr.max() + 1)
         vals = np.full(len(full), np.nan)

@@ -79,6 +79,7 @@ KINEMATICS_COLUMNS = (
     + tuple(f"a{a}_head_g" for a in _XYZ)
     + tuple(f"w{a}_head_deg_s" for a in _XYZ) + ("w_res_deg_s",)
     + tuple(f"w{a}_car_deg_s" for a in _XYZ)
+    + ("status",)
 )
 
 
@@ -233,7 +234,7 @@ def _run_kinematics(T_raw, T_filt, fs_hz, p_head_mm, cfc, method):
 
 
 def kinematics_table(T_car_from_head, time_ms, frame=None, point_head_mm=(0.0, 0.0, 0.0), cfc=180.0,
-                     body="head", method="sae_j211"):
+                     body="head", method="sae_j211", status=None):
     """Film-derived kinematics of one head point, as the columns of ``kinematics.csv``.
 
     Parameters
@@ -251,14 +252,21 @@ def kinematics_table(T_car_from_head, time_ms, frame=None, point_head_mm=(0.0, 0
         accelerations compared at CFC 180); ``None`` differentiates the raw poses (noisy).
     body : str
     method : {"sae_j211", "iso_6487"}
+    status : array-like of str, shape (F,), optional
+        The poses' ``status`` (``poses.csv``); None: all ``ok``. ``rejected`` poses are left out:
+        they split the series like a missing frame and their rows are NaN. ``filled`` poses (a gap
+        bridged by a fit, only where the case asks for it) are used, so the filter runs across the
+        bridge (the rows near it depend on the fit through the filter); their rows say so in the
+        extra column ``status`` (the pose's).
 
     Returns
     -------
     table : dict str -> ndarray
-        Keys :data:`KINEMATICS_COLUMNS` in order, each of length F. Position ``?_car_mm`` and
-        displacement from the first sample ``d?_car_mm`` (and its head-frame components
-        ``d?_head_mm``) in mm; velocity in m/s; acceleration in m/s^2 and g; angular velocity in
-        deg/s. Samples of runs shorter than ``MIN_RUN_SAMPLES`` are NaN.
+        Keys :data:`KINEMATICS_COLUMNS` in order, each of length F (``status`` str). Position
+        ``?_car_mm`` and displacement from the first sample ``d?_car_mm`` (and its head-frame
+        components ``d?_head_mm``) in mm; velocity in m/s; acceleration in m/s^2 and g; angular
+        velocity in deg/s. Samples of runs shorter than ``MIN_RUN_SAMPLES`` and of rejected poses
+        are NaN.
 
     Raises
     ------
@@ -273,18 +281,27 @@ def kinematics_table(T_car_from_head, time_ms, frame=None, point_head_mm=(0.0, 0
         raise MdhInputError(f"kinematics: {len(T)} poses, at least {MIN_RUN_SAMPLES} consecutive frames are needed")
     p_head = np.asarray(point_head_mm, dtype=float).reshape(3)
     fr = np.arange(len(T)) if frame is None else np.asarray(frame, dtype=np.int64)
-    fs = sampling_rate_hz(t)
-    T_filt = filter_poses(T, t, cfc, method)
     F = len(T)
+    st = np.full(F, "ok", dtype=object) if status is None else np.asarray(status, dtype=object)
+    if st.shape != (F,):
+        raise MdhInputError(f"kinematics: {st.shape} statuses for {F} poses")
+    use = np.flatnonzero(st != "rejected")        # a rejected pose is a missing frame here
+    if len(use) < MIN_RUN_SAMPLES:
+        raise MdhInputError(f"kinematics: {len(use)} poses not rejected, at least {MIN_RUN_SAMPLES} "
+                            "consecutive frames are needed")
+    fs = sampling_rate_hz(t[use])
     acc = {k: np.full((F, 3), np.nan) for k in ("p_car", "v_car", "a_car", "v_head", "a_head", "w_head", "w_car")}
     R_all = np.full((F, 3, 3), np.nan)
-    for run in contiguous_runs(t):
+    T_use, t_use = T[use], t[use]
+    T_filt = filter_poses(T_use, t_use, cfc, method)
+    for run in contiguous_runs(t_use):
         if run.stop - run.start < MIN_RUN_SAMPLES:
             continue
-        res = _run_kinematics(T[run], T_filt[run], fs, p_head, cfc, method)
+        res = _run_kinematics(T_use[run], T_filt[run], fs, p_head, cfc, method)
+        rows = use[run]
         for k in acc:
-            acc[k][run] = res[k]
-        R_all[run] = res["R"]
+            acc[k][rows] = res[k]
+        R_all[rows] = res["R"]
     first = np.flatnonzero(np.all(np.isfinite(acc["p_car"]), axis=1))
     d_car = acc["p_car"] - (acc["p_car"][first[0]] if len(first) else np.nan)
     d_head = np.einsum("fji,fj->fi", R_all, d_car)
@@ -310,6 +327,7 @@ def kinematics_table(T_car_from_head, time_ms, frame=None, point_head_mm=(0.0, 0
     put("a{}_head_g", acc["a_head"], None, 1.0 / G0_M_S2)
     put("w{}_head_deg_s", acc["w_head"], "w_res_deg_s", 180.0 / math.pi)
     put("w{}_car_deg_s", acc["w_car"], None, 180.0 / math.pi)
+    table["status"] = st.copy()
     return {c: table[c] for c in KINEMATICS_COLUMNS}
 
 
@@ -346,7 +364,8 @@ def read_kinematics_csv(path):
     Returns
     -------
     dict str -> ndarray
-        ``frame`` (int), ``body`` (str), every other column as float (NaN for empty fields).
+        ``frame`` (int), ``body`` and ``status`` (str; files written before the column existed
+        have none), every other column as float (NaN for empty fields).
 
     Raises
     ------
@@ -356,6 +375,8 @@ def read_kinematics_csv(path):
     cols, lines = _read_rows(path, ("frame", "time_ms", "body"), "kinematics")
     out = {"frame": _ints(path, cols, "frame", lines), "time_ms": _floats(path, cols, "time_ms", lines),
            "body": _strings(path, cols, "body", lines)}
+    if "status" in cols:
+        out["status"] = _strings(path, cols, "status", lines)
     for c in cols:
         if c in out:
             continue

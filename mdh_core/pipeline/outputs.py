@@ -56,17 +56,21 @@ def cfc_filtered_poses(bodies, cfc):
     Returns
     -------
     list of PoseTrack
-        Frames the filter could produce, with the extra column ``cfc_hz``.
+        Frames the filter could produce, with the extra column ``cfc_hz``. ``rejected`` poses are
+        left out before filtering (a gap: they would spread into their neighbours).
     """
     from mdh_core.crashlab.cfc import filter_poses
+    from mdh_core.io.tables import status_of
 
     out = []
     for b in bodies:
-        if len(b) == 0:
+        use = status_of(b) != "rejected"
+        if not use.any():
             continue
-        Tf = filter_poses(b.T_car_from_body, b.time_ms, cfc)
+        frame, T, t_ms = b.frame[use], b.T_car_from_body[use], b.time_ms[use]
+        Tf = filter_poses(T, t_ms, cfc)
         ok = np.isfinite(Tf[:, 0, 0])
-        out.append(PoseTrack(b.name, b.frame[ok], Tf[ok], b.time_ms[ok], {"cfc_hz": np.full(ok.sum(), float(cfc))}))
+        out.append(PoseTrack(b.name, frame[ok], Tf[ok], t_ms[ok], {"cfc_hz": np.full(ok.sum(), float(cfc))}))
     return out
 
 

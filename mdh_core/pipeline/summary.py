@@ -43,6 +43,10 @@ def distance_sigma_mm(cov_6x6, T_car_from_body, p_body_car, p_obj_car):
 def objects_summary(rows, solution):
     """Per object: minimum distance, its frame and time, closest points and 1-sigma.
 
+    The minimum is over the measured frames (pose ``ok`` or ``suspect``); ``rejected`` frames never
+    count and a ``filled`` frame never gives it while a measured one exists
+    (:mod:`mdh_core.distance.minima`).
+
     Parameters
     ----------
     rows : mdh_core.io.tables.DistanceRows
@@ -51,34 +55,47 @@ def objects_summary(rows, solution):
 
     Returns
     -------
-    dict object -> dict (``body``, ``min_distance_mm``, ``frame``, ``time_ms``,
-    ``body_point_car_mm``, ``object_point_car_mm``, ``sigma_mm``, ``interval_mm``, ``interval_level``)
-        ``sigma_mm`` is the first-order 1-sigma of the minimum from the pose covariance of its
-        frame (:func:`distance_sigma_mm`); ``interval_mm`` ``[lo, hi]`` = ``min +- Z_95 sigma``
-        (95 %, normal errors), None when the sigma is unknown.
+    dict object -> dict (``body``, ``min_distance_mm``, ``frame``, ``time_ms``, ``status``,
+    ``body_point_car_mm``, ``object_point_car_mm``, ``sigma_mm``, ``interval_mm``, ``interval_level``,
+    ``filled_min``)
+        ``status`` is the pose status of the minimum's frame (``filled`` only when the series has
+        no measured frame). ``sigma_mm`` is the first-order 1-sigma of the minimum from the pose
+        covariance of its frame (:func:`distance_sigma_mm`); ``interval_mm`` ``[lo, hi]`` =
+        ``min +- Z_95 sigma`` (95 %, normal errors), None when the sigma is unknown.
+        ``filled_min`` is ``{"min_distance_mm", "frame", "time_ms"}`` of a filled frame lower than
+        the minimum (not measured: reported beside it), else None.
     """
-    from mdh_core.distance.stage import usable_rows
+    from mdh_core.distance.minima import series_minimum
+    from mdh_core.io.tables import status_of
 
     out = {}
     pose_by_body = {b.name: b for b in solution.bodies}
-    use = usable_rows(rows)
+    status = status_of(rows)
     for body, obj in dict.fromkeys(zip(rows.body, rows.object)):
-        m = (rows.body == body) & (rows.object == obj) & use
-        if not m.any():
+        idx = np.flatnonzero((rows.body == body) & (rows.object == obj))
+        k, k_filled = series_minimum(rows.distance_mm[idx], status[idx])
+        if k is None:
             continue
-        i = int(np.argmin(np.where(m, rows.distance_mm, np.inf)))
+        i = int(idx[k])
         pb = pose_by_body[body]
         fi = int(np.flatnonzero(pb.frame == rows.frame[i])[0])
         d_mm = float(rows.distance_mm[i])
         sigma = distance_sigma_mm(solution.covariances[body][fi], pb.T_car_from_body[fi],
                                   rows.body_xyz_mm[i], rows.object_xyz_mm[i])
+        filled_min = None
+        if k_filled is not None:
+            j = int(idx[k_filled])
+            filled_min = {"min_distance_mm": float(rows.distance_mm[j]), "frame": int(rows.frame[j]),
+                          "time_ms": float(rows.time_ms[j])}
         out[obj] = {
             "body": body, "min_distance_mm": d_mm, "frame": int(rows.frame[i]),
-            "time_ms": float(rows.time_ms[i]), "body_point_car_mm": rows.body_xyz_mm[i].tolist(),
+            "time_ms": float(rows.time_ms[i]), "status": str(status[i]),
+            "body_point_car_mm": rows.body_xyz_mm[i].tolist(),
             "object_point_car_mm": rows.object_xyz_mm[i].tolist(),
             "sigma_mm": sigma,
             "interval_mm": [d_mm - Z_95 * sigma, d_mm + Z_95 * sigma] if np.isfinite(sigma) else None,
             "interval_level": INTERVAL_LEVEL,
+            "filled_min": filled_min,
         }
     return out
 
@@ -178,12 +195,24 @@ def format_summary(summary, out_dir):
         iv = v.get("interval_mm")
         ci = f", 95 % [{iv[0]:.2f}, {iv[1]:.2f}]" if iv else ""
         lines.append(f"  {obj:<22}{v['min_distance_mm']:8.2f} mm +- {v['sigma_mm']:.2f} (1 sigma{ci}) "
-                     f"at {v['time_ms']:.1f} ms (frame {v['frame']})")
+                     f"at {v['time_ms']:.1f} ms (frame {v['frame']}"
+                     + (", a filled frame: not measured)" if v.get("status") == "filled" else ")"))
+        fm = v.get("filled_min")
+        if fm:
+            lines.append(f"  {'':<22}a filled (not measured) frame is lower: {fm['min_distance_mm']:.2f} mm "
+                         f"at {fm['time_ms']:.1f} ms (frame {fm['frame']})")
     lines.append("tracking per camera")
     for cam, v in summary["cameras"].items():
         q = "-" if v["mean_quality"] is None else f"{v['mean_quality']:.3f}"
+        sh = v.get("shutter_fraction") or {}
+        auto = ""
+        if sh.get("setting") == "auto":
+            val = sh.get("value")
+            auto = (", shutter_fraction auto: not estimated (no blur model)" if val is None else
+                    f", shutter_fraction auto: {val:.2f}" if not isinstance(val, list) else
+                    ", shutter_fraction auto: " + "/".join("-" if x is None else f"{x:.2f}" for x in val))
         lines.append(f"  {cam:<22}{v['rows']:7d} rows, {v['targets_seeded']} targets, mean quality {q}, "
-                     f"{v['lost_target_frames']} target-frames lost")
+                     f"{v['lost_target_frames']} target-frames lost{auto}")
     for b, v in summary["bodies"].items():
         lines.append(f"body {b}: {v['frames_solved']} frames solved, median rms {v['median_rms_px']:.3f} px, "
                      f"median sigma {v['median_sigma_mm']:.3f} mm")

@@ -77,12 +77,20 @@ def compare_distances(truth, result, fps):
     ``MIN_TIME_TIE_MM`` of the true minimum: where the truth stays at its minimum over several
     frames (``min_time_unique`` false; the span is ``min_time_window_true_ms``), an estimate
     anywhere in that window is on time.
+
+    The estimated minimum is the one ``summary.json`` reports (over the measured frames:
+    :func:`mdh_core.distance.minima.series_minimum`); the per-frame errors leave ``rejected``
+    frames out, as every output does.
     """
+    from mdh_core.distance.minima import series_minimum
+    from mdh_core.io.tables import status_of
+
+    status = status_of(result)
     out = {}
     for body in sorted(set(truth.body)):
         for obj in sorted(set(truth.object[truth.body == body])):
             mt = (truth.body == body) & (truth.object == obj)
-            mr = (result.body == body) & (result.object == obj)
+            mr = (result.body == body) & (result.object == obj) & (status != "rejected")
             if not mr.any():
                 out[f"{body}/{obj}"] = {"missing": True}
                 continue
@@ -92,7 +100,7 @@ def compare_distances(truth, result, fps):
             err = rd[common] - np.array([td[f] for f in rf[common]])
             d_true, t_true_all = truth.distance_mm[mt], truth.time_ms[mt]
             i_t = int(np.argmin(d_true))
-            i_r = int(np.argmin(rd))
+            i_r, _ = series_minimum(rd, status[mr])
             t_true, t_est = t_true_all[i_t], result.time_ms[mr][i_r]
             # every true frame within MIN_TIME_TIE_MM of the minimum is "at the minimum"
             t_tie = t_true_all[d_true <= d_true[i_t] + MIN_TIME_TIE_MM]

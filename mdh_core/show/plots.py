@@ -5,6 +5,8 @@ Uses matplotlib's object API (``Figure`` + Agg canvas, no pyplot state), so it w
 
 import numpy as np
 
+from mdh_core.distance.minima import series_minimum
+
 __all__ = ["curve_with_gaps", "plot_min_distance", "min_distance_figure", "plot_qc_residuals",
            "qc_residuals_figure"]
 
@@ -49,7 +51,9 @@ def plot_min_distance(curves, out_png, title=None):
     curves : dict str -> (frame (N,), time_ms (N,), distance_mm (N,)[, status (N,)[, sigma_mm (N,)]])
         One curve per object (label -> data). Frames missing from ``frame`` become gaps in
         the line, not zeros. ``status``: ``suspect`` frames are drawn as hollow squares,
-        ``filled`` ones as hollow diamonds (``rejected`` rows should not be given).
+        ``filled`` ones as hollow diamonds (``rejected`` rows should not be given). The marked
+        minimum is over the measured (``ok``, ``suspect``) points; a ``filled`` point below it is
+        marked and named in the label beside it (:mod:`mdh_core.distance.minima`).
         ``sigma_mm``: the 1-sigma of each distance, drawn as a band ``d +- sigma``.
     out_png : path-like
         Written atomically (temporary file, then renamed).
@@ -58,7 +62,8 @@ def plot_min_distance(curves, out_png, title=None):
     Returns
     -------
     dict str -> (min_distance_mm, time_ms_at_min)
-        The minimum of every curve, as annotated.
+        The minimum of every curve, as annotated (a measured frame's, unless the curve has only
+        filled ones).
     """
     from mdh_core.io.tables import atomic_output_path
 
@@ -77,6 +82,7 @@ def min_distance_figure(curves, title=None):
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     minima = {}
+    lows = []          # each curve's lowest point (a filled one may be below its minimum)
     t_all = [np.asarray(c[1], dtype=float) for c in curves.values() if len(c[1])]
     t_mid = 0.5 * (np.nanmin(np.concatenate(t_all)) + np.nanmax(np.concatenate(t_all))) if t_all else 0.0
     for label, curve in curves.items():
@@ -84,17 +90,30 @@ def min_distance_figure(curves, title=None):
         t, d = curve_with_gaps(frame, time_ms, distance_mm)
         if not np.any(np.isfinite(d)):
             continue
-        k = int(np.nanargmin(d))
+        # the marked minimum is a measured frame's; a lower filled frame gets its own label
+        # (mdh_core.distance.minima)
+        st_sorted = None
+        if len(curve) > 3 and curve[3] is not None:
+            st_sorted = np.asarray(curve[3], dtype=object)[np.argsort(np.asarray(frame), kind="stable")]
+            st_sorted = np.insert(st_sorted, np.flatnonzero(np.diff(np.sort(np.asarray(frame))) > 1) + 1, "gap")
+        k, k_filled = series_minimum(d, st_sorted)
         minima[label] = (float(d[k]), float(t[k]))
+        lows.append(float(np.nanmin(d)))
         sig = np.nan
         if len(curve) > 4 and curve[4] is not None:
             _, s_all = curve_with_gaps(frame, time_ms, curve[4])
             sig = s_all[k]
         pm = f" \u00b1 {sig:.2f}" if np.isfinite(sig) else ""
         text = f"min {d[k]:.2f}{pm} mm at {t[k]:.1f} ms"
+        if st_sorted is not None and st_sorted[k] == "filled":
+            text += " (filled frame, not measured)"
+        elif k_filled is not None:
+            text += f"; a filled frame: {d[k_filled]:.2f} mm at {t[k_filled]:.1f} ms"
         (line,) = ax.plot(t, d, lw=1.6, label=f"{label} ({text})")
         colour = line.get_color()
         ax.plot([t[k]], [d[k]], "o", ms=8, mfc="none", mew=2, color=colour)
+        if k_filled is not None:
+            ax.plot([t[k_filled]], [d[k_filled]], "D", ms=8, mfc="none", mew=2, color=colour)
         if len(curve) > 4 and curve[4] is not None:
             _, s = curve_with_gaps(frame, time_ms, curve[4])
             if np.any(np.isfinite(s)):
@@ -117,7 +136,7 @@ def min_distance_figure(curves, title=None):
                     bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.85),
                     arrowprops=dict(arrowstyle="-", color=line.get_color()))
     if minima:
-        lowest = min(v[0] for v in minima.values())
+        lowest = min(lows)
         ax.axhline(0.0, color="0.3", lw=0.8, ls="--")
         top = ax.get_ylim()[1]
         ax.set_ylim(min(0.0, lowest) - 0.05 * (top - min(0.0, lowest)), top)
