@@ -225,6 +225,13 @@ def test_from_tracks_equals_solve_and_distance(tmp_path, ray_local):
     # the run mode of the same case is a different job (no video: fails, one line)
     res2 = batch_run([case], tmp_path / "out", log=None)
     assert res2["ran"] == 1 and res2["failed"] == ["nv"] and "no video" in res2["results"]["nv"]["error"]
+    # --camera-model is honoured and part of the resume key: the same case with it runs again
+    res3 = batch_run([case], tmp_path / "out", from_tracks=True, camera_model="smooth", log=None)
+    assert res3["ran"] == 1 and res3["reused"] == 0 and res3["failed"] == []
+    ref_sm = tmp_path / "ref_smooth"
+    assert _mdh("solve", case, "--tracks", case.parent / "tracks.csv", "--out", ref_sm, "--camera-model", "smooth") == 0
+    assert same_table(got / "cameras.csv", ref_sm / "cameras.csv")
+    assert not same_table(ref_sm / "cameras.csv", ref / "cameras.csv")
 
 
 def test_resources_no_node_can_give(cases, ray_local, tmp_path):

@@ -196,3 +196,29 @@ def test_bad_camera_model(tmp_path):
         solve_case(case, tracks, camera_model="spline")
     with pytest.raises(MdhInputError, match="joint estimator"):
         solve_case(case, tracks, camera_model="smooth", estimator="two_step")
+
+
+def test_camera_model_from_the_case_file(tmp_path):
+    """``[solve] camera_model = "smooth"`` in the case is what solve_case does without the argument
+    (bit for bit the same as asking for it), and the argument overrides the case."""
+    make_case(SynthSpec(n_frames=30, n_cameras=2, static_cameras=(0,), seed=5), tmp_path)
+    plain = tmp_path / "case.toml"
+    smooth = tmp_path / "case_smooth.toml"
+    smooth.write_text(plain.read_text() + '\n[solve]\ncamera_model = "smooth"\n')
+    case_plain, case_smooth = load_case(plain), load_case(smooth)
+    assert case_plain.solve.camera_model == "per_frame" and case_smooth.solve.camera_model == "smooth"
+    tracks = read_tracks(tmp_path / "tracks.csv")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        asked = solve_case(case_plain, tracks, camera_model="smooth")
+        from_case = solve_case(case_smooth, tracks)
+        overridden = solve_case(case_smooth, tracks, camera_model="per_frame")
+        default = solve_case(case_plain, tracks)
+    np.testing.assert_array_equal(from_case.cameras[1].T_car_from_body, asked.cameras[1].T_car_from_body)
+    np.testing.assert_array_equal(from_case.bodies[0].T_car_from_body, asked.bodies[0].T_car_from_body)
+    np.testing.assert_array_equal(overridden.cameras[1].T_car_from_body, default.cameras[1].T_car_from_body)
+    assert np.abs(asked.cameras[1].T_car_from_body - default.cameras[1].T_car_from_body).max() > EXACT_TOL
+    bad = tmp_path / "case_bad.toml"
+    bad.write_text(plain.read_text() + '\n[solve]\ncamera_model = "spline"\n')
+    with pytest.raises(MdhInputError, match=r"\[solve\] camera_model = 'spline'"):
+        load_case(bad)

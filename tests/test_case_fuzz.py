@@ -65,7 +65,7 @@ def base(tmp_path_factory):
     tree = tomllib.loads((folder / "case.toml").read_text(encoding="utf-8"))
     del tree["synth"]  # accepted unread: nothing to break there
     tree["check_video_fps"] = False
-    tree["solve"] = {"fill_gaps_ms": 3.0}
+    tree["solve"] = {"fill_gaps_ms": 3.0, "camera_model": "smooth"}
     for cam_id, cam in tree["cameras"].items():
         cam.update(video=f"video/{cam_id}", time_offset_ms=0.0,  # need not exist for load_case
                    calibration_id=cam_id)

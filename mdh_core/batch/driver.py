@@ -69,7 +69,8 @@ def _resolve_case_arg(arg):
 
 def batch_run(cases, out_dir, address=None, from_tracks=False, tracks_name="tracks.csv", cfc=None,
               smooth=False, pictures=True, num_cpus=None, task_cpus=DEFAULT_TASK_CPUS,
-              task_memory_mb=DEFAULT_TASK_MEMORY_MB, retry_failed=False, progress=False, log=None):
+              task_memory_mb=DEFAULT_TASK_MEMORY_MB, retry_failed=False, progress=False, log=None,
+              camera_model=None):
     """Analyse many cases in parallel on Ray; write ``DIR/<case>/``, ``summary.csv``, ``batch.log``.
 
     Parameters
@@ -96,6 +97,9 @@ def batch_run(cases, out_dir, address=None, from_tracks=False, tracks_name="trac
         Show a progress bar over the batch (stderr; only on a terminal).
     log : callable, optional
         ``log(message)`` for every line of ``batch.log`` (the CLI prints them); None: only the file.
+    camera_model : {"per_frame", "smooth"}, optional
+        Overrides every case's ``[solve] camera_model`` (which, being in the case file, is in the
+        resume key already); part of the resume key.
 
     Returns
     -------
@@ -115,7 +119,11 @@ def batch_run(cases, out_dir, address=None, from_tracks=False, tracks_name="trac
     out.mkdir(parents=True, exist_ok=True)
     blog = _batch_logger(out, log)
     stage = "solve" if from_tracks else "run"
-    options = {"stage": stage, "cfc": cfc, "smooth": bool(smooth), "pictures": bool(pictures),
+    if camera_model is not None:
+        from mdh_core.solve.camera_motion import check_camera_model
+        check_camera_model(camera_model)
+    options = {"stage": stage, "cfc": cfc, "smooth": bool(smooth), "camera_model": camera_model,
+               "pictures": bool(pictures),
                "tracks_name": tracks_name if from_tracks else None, "mdh_version": __version__}
     names = {}
     for c in cases:
@@ -158,7 +166,8 @@ def batch_run(cases, out_dir, address=None, from_tracks=False, tracks_name="trac
             n_reused -= 1
         todo.append({"name": name, "case": str(path), "out": str(case_out), "key": key, "inputs": records,
                      "stage": stage, "tracks": str(tracks) if tracks is not None else None, "cfc": cfc,
-                     "smooth": bool(smooth), "pictures": bool(pictures), "cpus": task_cpus})
+                     "smooth": bool(smooth), "camera_model": camera_model, "pictures": bool(pictures),
+                     "cpus": task_cpus})
 
     if todo:
         blog(f"batch: {len(todo)} case(s) to run, {n_reused} up to date")

@@ -29,14 +29,15 @@ __all__ = [
 ]
 
 
-def _analyse(case_path, out, stage, cfc, smooth, pictures, tracks, log):
-    """``mdh run`` on one case (stage ``run``), or its solve + distance from given tracks (``solve``)."""
+def _analyse(case_path, out, stage, cfc, smooth, pictures, tracks, log, camera_model=None):
+    """``mdh run`` on one case (stage ``run``), or its solve + distance from given tracks (``solve``);
+    ``camera_model`` None: the case's ``[solve] camera_model``."""
     from mdh_core.pipeline.run import run_case
 
     if stage not in ("run", "solve"):
         raise MdhInputError(f"unknown batch stage {stage!r}; use 'run' or 'solve'")
     return run_case(case_path, out, cfc=cfc, smooth=smooth, progress=None, pictures=pictures, log=log,
-                    tracks_path=tracks if stage == "solve" else None)
+                    tracks_path=tracks if stage == "solve" else None, camera_model=camera_model)
 
 
 def run_case_job(job):
@@ -46,7 +47,8 @@ def run_case_job(job):
     ----------
     job : dict
         ``name``, ``case`` (path), ``out`` (folder), ``stage`` ("run" or "solve"), ``tracks``
-        (path or None), ``cfc`` (Hz or None), ``smooth``, ``pictures``, ``key`` (resume key),
+        (path or None), ``cfc`` (Hz or None), ``smooth``, ``camera_model`` (None: the case's),
+        ``pictures``, ``key`` (resume key),
         ``inputs`` (hash records for the stamp), ``cpus``.
 
     Returns
@@ -58,7 +60,7 @@ def run_case_job(job):
     out, t0 = start_task(job)
     summary, error, kind = run_isolated(out / CASE_LOG_NAME, lambda log: _analyse(
         job["case"], out, job["stage"], job.get("cfc"), job.get("smooth", False), job.get("pictures", True),
-        job.get("tracks"), log))
+        job.get("tracks"), log, job.get("camera_model")))
     res = {"name": job["name"], "status": "failed" if error else "ok", "error": error, "error_kind": kind,
            "summary": summary, "seconds": time.perf_counter() - t0, "node_id": node_id()}
     write_stamp(out, {"key": job["key"], "status": res["status"], "error": error, "error_kind": kind,
@@ -183,7 +185,7 @@ def analyse_point_job(render, job):
     render : dict
         The :func:`render_job` result (Ray passes it once the render task is done).
     job : dict
-        ``name``, ``scenario_dir``, ``out``, ``algorithm``, ``smooth``, ``pictures``, ``cfc``,
+        ``name``, ``scenario_dir``, ``out``, ``algorithm``, ``smooth``, ``camera_model``, ``pictures``, ``cfc``,
         ``stage``, ``key``, ``cpus``.
 
     Returns
@@ -203,7 +205,7 @@ def analyse_point_job(render, job):
             scen = Path(job["scenario_dir"])
             case_path = case_with_algorithm(scen / "case.toml", job.get("algorithm"))
             _analyse(case_path, out, job["stage"], job.get("cfc"), job.get("smooth", False),
-                     job.get("pictures", False), scen / "tracks.csv", log)
+                     job.get("pictures", False), scen / "tracks.csv", log, job.get("camera_model"))
             report = validate(scen, out)
             if "tracking" in report and job.get("algorithm"):
                 report["tracking"]["algorithm"] = job["algorithm"]

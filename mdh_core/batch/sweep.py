@@ -21,7 +21,7 @@ __all__ = ["load_sweep", "sweep_metrics", "SWEEP_METRIC_COLUMNS", "ANALYSIS_KEYS
 #: Longest point/scenario folder name built from the swept values before a hash is used.
 MAX_NAME_CHARS = 80
 #: Sweep keys that are options of the analysis, not of the scenario renderer.
-ANALYSIS_KEYS = ("algorithm", "smooth")
+ANALYSIS_KEYS = ("algorithm", "smooth", "camera_model")
 RENDERERS = ("numpy", "blender")
 #: ``sweep.csv`` metric columns (:func:`sweep_metrics`), after the swept keys.
 SWEEP_METRIC_COLUMNS = (
@@ -78,7 +78,7 @@ def load_sweep(path):
         ``path``, ``renderer``, ``keys`` (swept keys in file order), ``run`` (analysis options),
         ``points``: list of dicts ``name``, ``scenario`` (render folder name), ``params``
         (scenario parameters: SynthSpec keyword arguments, or the nested Blender scenario),
-        ``analysis`` (``algorithm``, ``smooth``), ``values`` (this point's swept values).
+        ``analysis`` (``algorithm``, ``smooth``, ``camera_model``), ``values`` (this point's swept values).
 
     Raises
     ------
@@ -122,7 +122,12 @@ def load_sweep(path):
                             f"(got {', '.join(f'{k}: {len(v)}' for k, v in sweep.items())})")
     keys = list(sweep)
     combos = (itertools.product(*sweep.values()) if combine == "grid" else zip(*sweep.values())) if keys else [()]
-    analysis_base = {"algorithm": base.get("algorithm"), "smooth": bool(base.get("smooth", False))}
+    analysis_base = {"algorithm": base.get("algorithm"), "smooth": bool(base.get("smooth", False)),
+                     "camera_model": base.get("camera_model")}
+    from mdh_core.io.case import CAMERA_MODELS
+    for cm in [analysis_base["camera_model"]] + list(sweep.get("camera_model", [])):
+        if cm is not None and cm not in CAMERA_MODELS:
+            raise MdhInputError(f"{path}: camera_model = {cm!r}; use one of {', '.join(CAMERA_MODELS)}")
     points = []
     for combo in combos:
         values = dict(zip(keys, combo))

@@ -40,7 +40,7 @@ def cmd_batch_run(args):
                     tracks_name=args.tracks_name, cfc=parse_cfc(args.cfc), smooth=args.smooth,
                     pictures=not args.no_pictures, num_cpus=args.num_cpus, task_cpus=args.task_cpus,
                     task_memory_mb=args.task_memory_mb, retry_failed=args.retry_failed,
-                    progress=not args.no_progress, log=_print_log)
+                    progress=not args.no_progress, log=_print_log, camera_model=args.camera_model)
     if res["failed"]:
         first = res["failed"][0]
         raise MdhError(f"{len(res['failed'])} of {len(res['results'])} case(s) failed (first: {first}: "
@@ -75,6 +75,10 @@ def add_batch_parser(subparsers):
                    help="with --from-tracks: the tracks file beside each case file (default tracks.csv)")
     s.add_argument("--smooth", action="store_true", help="RTS-smooth the poses (see mdh solve --smooth)")
     s.add_argument("--cfc", default=None, metavar="CLASS", help="also write CFC-filtered outputs (see mdh run)")
+    from mdh_core.io.case import CAMERA_MODELS
+    s.add_argument("--camera-model", choices=CAMERA_MODELS, default=None,
+                   help="dynamic cameras per_frame or smooth for every case (see mdh run --camera-model); "
+                        "default: each case's [solve] camera_model")
     s.add_argument("--no-pictures", action="store_true", help="skip animation.gif and overlay.mp4")
     s.set_defaults(func=cmd_batch_run)
 

@@ -35,7 +35,9 @@ OBJECT_KEYS = ("mesh",)
 #: loaded, and again by the verbs that track) by ``mdh_core.track.options.resolve_options``.
 TRACKING_KEYS = ("algorithm", "seeds", "corrections")
 #: ``[solve]`` keys: choices of the solver that belong to the case (not to a verb's options).
-SOLVE_KEYS = ("fill_gaps_ms",)
+SOLVE_KEYS = ("fill_gaps_ms", "camera_model")
+#: ``[solve] camera_model`` values (:mod:`mdh_core.solve.camera_motion` takes them from here).
+CAMERA_MODELS = ("per_frame", "smooth")
 #: A calibration's focal lengths must lie in this range, px (a 1 px focal length is no lens).
 FOCAL_RANGE_PX = (1.0, 1e7)
 #: Distortion coefficients beyond this in magnitude are no real lens (OpenCV fails on them).
@@ -91,9 +93,12 @@ class TrackingSpec:
 
 @dataclass(frozen=True)
 class SolveSpec:
-    """``[solve]``: ``fill_gaps_ms``: bridge pose gaps up to this long (ms, :mod:`mdh_core.solve.gaps`); 0: never."""
+    """``[solve]``: ``fill_gaps_ms``: bridge pose gaps up to this long (ms, :mod:`mdh_core.solve.gaps`); 0: never.
+    ``camera_model``: dynamic cameras ``"per_frame"`` (free in every frame) or ``"smooth"`` (on a
+    fitted motion model, :mod:`mdh_core.solve.camera_motion`); a verb's ``--camera-model`` overrides it."""
 
     fill_gaps_ms: float = 0.0
+    camera_model: str = "per_frame"
 
 
 @dataclass(frozen=True)
@@ -347,10 +352,14 @@ def load_case(path, need_videos=False, need_meshes=False):
     fill_ms = _number(sv, "fill_gaps_ms", 0.0, case_path, "[solve] ")
     if fill_ms < 0:
         raise MdhInputError(f"{case_path}: [solve] fill_gaps_ms = {fill_ms:g}; a number of ms >= 0 is needed")
+    camera_model = sv.get("camera_model", "per_frame")
+    if camera_model not in CAMERA_MODELS:
+        raise MdhInputError(f"{case_path}: [solve] camera_model = {camera_model!r}; use one of "
+                            f"{', '.join(repr(m) for m in CAMERA_MODELS)}")
 
     return Case(case_path, float(fps), float(t0), cameras, car_targets, bodies, objects,
                 TrackingSpec(algorithm, seeds, options, corrections=corrections), raw, check_fps,
-                SolveSpec(fill_ms))
+                SolveSpec(fill_ms, camera_model))
 
 
 def _check_calibration(case_path, where, cam_id, spec, calib, calib_path):

@@ -6,7 +6,7 @@ from mdh_core.pipeline import outputs
 
 
 def solve_command(case_path, tracks_path, out_dir, cfc=None, method=None, estimator="joint",
-                  static_frames=None, smooth=False, progress=None, camera_model="per_frame"):
+                  static_frames=None, smooth=False, progress=None, camera_model=None):
     """``mdh solve CASE --tracks TRACKS --out DIR``.
 
     Parameters

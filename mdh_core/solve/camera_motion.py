@@ -33,6 +33,7 @@ from scipy.stats import chi2
 
 from mdh_core.errors import MdhInputError
 from mdh_core.geometry.transforms import invert_transform, transform_from
+from mdh_core.io.case import CAMERA_MODELS  # the values of [solve] camera_model
 from mdh_core.solve.pose import (
     JointProblem,
     JointResult,
@@ -40,8 +41,6 @@ from mdh_core.solve.pose import (
     solve_joint,
 )
 from mdh_core.solve.smooth import inverse_left_jacobian
-
-CAMERA_MODELS = ("per_frame", "smooth")
 
 #: Per-frame false-alarm probability of the jolt test (a frame beyond it starts a new segment).
 JOLT_FALSE_ALARM = 1e-6

@@ -153,7 +153,7 @@ def _stereo_angles(T_car_from_cam, cam_ok, body_pos_car, body_ok):
 
 
 def solve_case(case, tracks, method=None, estimator="joint", static_frames=None, progress=None,
-               smooth=False, n_frames=None, check_integrity=True, camera_model="per_frame"):
+               smooth=False, n_frames=None, check_integrity=True, camera_model=None):
     """Solve every camera orientation and body pose of a case, frame by frame.
 
     Parameters
@@ -183,7 +183,8 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
         Check every pose (:mod:`mdh_core.solve.integrity`: single-view alternatives, chi-square of
         the residual) and give it a ``status``; joint estimator only. Gaps up to the case's
         ``[solve] fill_gaps_ms`` are then filled (:mod:`mdh_core.solve.gaps`).
-    camera_model : {"per_frame", "smooth"}
+    camera_model : {"per_frame", "smooth"}, optional
+        Default: the case's ``[solve] camera_model`` (itself ``per_frame`` by default).
         ``per_frame``: each dynamic camera's orientation is free in every frame. ``smooth``: its
         trajectory over all frames follows a motion model fitted to the data, and the bodies are
         re-solved per frame on it (:mod:`mdh_core.solve.camera_motion`; joint estimator only;
@@ -196,6 +197,8 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     if estimator not in ESTIMATORS:
         raise MdhInputError(f"unknown estimator {estimator!r}; use one of {', '.join(ESTIMATORS)}")
     from mdh_core.solve.camera_motion import check_camera_model
+    if camera_model is None:
+        camera_model = case.solve.camera_model
     check_camera_model(camera_model)
     if camera_model != "per_frame" and estimator != "joint":
         raise MdhInputError(f"camera model {camera_model!r} needs the joint estimator")
