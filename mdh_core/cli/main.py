@@ -73,11 +73,25 @@ def cmd_distance(args):
         rows = distance_command(args.case, args.poses, args.out, mode=args.mode, cfc=cfc, plotter=plotter,
                                 progress=counter_progress("distances"))
     import numpy as np
+
+    from mdh_core.distance.minima import series_minimum
+    from mdh_core.io.tables import status_of
+    status = status_of(rows)
     for body in dict.fromkeys(rows.body):
         for obj in dict.fromkeys(rows.object):
             m = np.flatnonzero((rows.body == body) & (rows.object == obj))
-            i = m[np.argmin(rows.distance_mm[m])]
-            print(f"{body} - {obj}: minimum {rows.distance_mm[i]:.2f} mm at {rows.time_ms[i]:.1f} ms (frame {rows.frame[i]})")
+            k, k_filled = series_minimum(rows.distance_mm[m], status[m])
+            if k is None:
+                print(f"{body} - {obj}: no measured frame (all rejected)")
+                continue
+            i = m[k]
+            note = ", a filled frame: not measured" if status[i] == "filled" else ""
+            print(f"{body} - {obj}: minimum {rows.distance_mm[i]:.2f} mm at {rows.time_ms[i]:.1f} ms "
+                  f"(frame {rows.frame[i]}{note})")
+            if k_filled is not None:
+                j = m[k_filled]
+                print(f"{body} - {obj}: a filled (not measured) frame is lower: {rows.distance_mm[j]:.2f} mm "
+                      f"at {rows.time_ms[j]:.1f} ms (frame {rows.frame[j]})")
     print(f"wrote {Path(args.out) / 'distances.csv'} and {Path(args.out) / 'min_distance.png'}")
     return EXIT_OK
 
@@ -96,11 +110,12 @@ def cmd_track(args):
         seeded = seed_case(case, algorithm=args.algorithm)
         t_track = time.perf_counter()
         lost_ranges = []
-        tracks = track_seeded_case(seeded, progress=frame_progress(), report=lost_ranges)
+        shutter_used = []
+        tracks = track_seeded_case(seeded, progress=frame_progress(), report=lost_ranges, shutter_report=shutter_used)
         dt = time.perf_counter() - t_track
         out = folder / "tracks.csv"
         write_tracks(out, tracks)
-        write_tracking_report(folder / "tracking_report.json", lost_ranges)
+        write_tracking_report(folder / "tracking_report.json", lost_ranges, shutter_used)
     print(format_tracking(seeded, len(tracks), dt, time.perf_counter() - t_start))
     print(f"wrote {out}")
     return EXIT_OK
@@ -156,12 +171,13 @@ def _verb_of(argv):
 
 
 def _camera_model_argument(s):
-    from mdh_core.solve.camera_motion import CAMERA_MODELS
+    from mdh_core.io.case import CAMERA_MODELS
 
-    s.add_argument("--camera-model", choices=CAMERA_MODELS, default="per_frame",
-                   help="dynamic cameras: free in every frame (per_frame, default), or on a trajectory "
+    s.add_argument("--camera-model", choices=CAMERA_MODELS, default=None,
+                   help="dynamic cameras: free in every frame (per_frame), or on a trajectory "
                         "over all frames with a motion model fitted to the data, the bodies re-solved "
-                        "per frame on it (smooth; the bodies' own motion is not smoothed)")
+                        "per frame on it (smooth; the bodies' own motion is not smoothed); default: "
+                        "the case's [solve] camera_model, itself per_frame by default")
 
 
 

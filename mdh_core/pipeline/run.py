@@ -25,7 +25,7 @@ def _quiet(message):
 
 
 def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures=True, log=_quiet,
-             isomme_test=None, tracks_path=None, camera_model="per_frame"):
+             isomme_test=None, tracks_path=None, camera_model=None):
     """Run every stage of a case and write all outputs into ``out_dir``.
 
     Parameters
@@ -46,8 +46,9 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
         Receives one line per stage (the CLI prints them); default: nothing.
     isomme_test : str, optional
         Also export head kinematics and distances as the ISO-MME test ``out_dir/isomme/<test>``.
-    camera_model : {"per_frame", "smooth"}
-        Dynamic cameras per frame, or on a fitted motion model (see ``mdh solve --camera-model``).
+    camera_model : {"per_frame", "smooth"}, optional
+        Dynamic cameras per frame, or on a fitted motion model (see ``mdh solve --camera-model``);
+        default: the case's ``[solve] camera_model``.
     tracks_path : path-like, optional
         Solve from these 2-D tracks instead of tracking the videos (``mdh batch run --from-tracks``):
         the tracks are copied to ``tracks.csv``; no kinematics, ISO-MME or pictures.
@@ -106,11 +107,11 @@ def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, i
         log("1/4 tracking targets")
         seeded = seed_case(case)
         t_track = time.perf_counter()
-        lost_ranges = []
-        tracks = track_seeded_case(seeded, progress=progress, report=lost_ranges)
+        lost_ranges, shutter_used = [], []
+        tracks = track_seeded_case(seeded, progress=progress, report=lost_ranges, shutter_report=shutter_used)
         track_s = time.perf_counter() - t_track
         write_tracks(out / "tracks.csv", tracks)
-        write_tracking_report(out / "tracking_report.json", lost_ranges)
+        write_tracking_report(out / "tracking_report.json", lost_ranges, shutter_used)
         log(format_tracking(seeded, len(tracks), track_s, time.perf_counter() - t0))
         timings["track_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -147,6 +148,10 @@ def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, i
         summary["cameras"] = given_tracks_summary(tracks)
     else:
         summary["cameras"] = tracking_summary(tracks, seeded.seeds, seeded.n_frames)
+        from mdh_core.track.stage import shutter_summary
+        for cam, v in shutter_summary(shutter_used).items():
+            if cam in summary["cameras"]:
+                summary["cameras"][cam]["shutter_fraction"] = v
     summary["bodies"] = bodies_summary(solution)
     summary["corrections"] = solution.corrections
     if not from_tracks:
@@ -168,16 +173,19 @@ def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, i
 
 def _kinematics(case, solution, rows, out, cfc, isomme_test, log):
     """Head kinematics from film (CFC 180 unless another class is asked for) and the optional
-    ISO-MME export; returns the summary entries."""
+    ISO-MME export; returns the summary entries. Rejected poses are left out of both (gaps);
+    filled ones are used and flagged (``status``; :func:`mdh_core.crashlab.kinematics.kinematics_table`)."""
     from mdh_core.crashlab.cfc import filtered_name
     from mdh_core.crashlab.kinematics import kinematics_table, write_kinematics_csv
+    from mdh_core.io.tables import status_of
 
     kin_cfc = 180.0 if cfc is None else cfc
     tables = []
     for b in solution.bodies:
         if len(b) >= 8:
             try:
-                tables.append(kinematics_table(b.T_car_from_body, b.time_ms, b.frame, cfc=kin_cfc, body=b.name))
+                tables.append(kinematics_table(b.T_car_from_body, b.time_ms, b.frame, cfc=kin_cfc, body=b.name,
+                                               status=status_of(b)))
             except MdhError as exc:
                 log(f"kinematics of {b.name} skipped: {exc}")
     entries = {}

@@ -30,7 +30,9 @@ frame's starting guess.
    ``shutter_fraction = "auto"`` estimates it from the images (:class:`ShutterEstimate`): the
    tracking starts without a blur model, and the first fast measurements are re-matched with
    templates smeared by :data:`SHUTTER_CANDIDATES` of their velocity; the best mean quality
-   (refined by a parabola) is the shutter fraction from then on.
+   (refined by a parabola) is the shutter fraction from then on. A target smeared so much that
+   the detector fits its centre only has its local affine refitted first with the unsmeared
+   template (:data:`BLUR_AFFINE_REFRESH_RADIUS_PX`): else the affine stays behind a turning body.
 4. **No false locks.** A measurement of a lost, just seeded or re-acquired target, or from a
    retry or a widened search, is rejected when the neighbours disagree
    (:func:`mdh_core.track.predict.passes_neighbour_gate`).
@@ -61,7 +63,7 @@ import numpy as np
 from mdh_core.io.tables import Tracks
 from mdh_core.errors import MdhInputError
 from mdh_core.track import acquire as acq
-from mdh_core.track.detectors import detect, template_size_px
+from mdh_core.track.detectors import MOTION_BLUR_FREEZE_RADII, detect, template_size_px
 from mdh_core.track.group_search import GROUP_MIN_TARGETS, group_shift
 from mdh_core.track.options import resolve_options
 from mdh_core.track import predict
@@ -113,6 +115,15 @@ GROUP_FINE_RADIUS_PX = 2.0
 #: started at the truth, the median quality falls from 0.983 (blur < 1.5 px) to 0.955 (blur 4.5-6
 #: px), single frames to 0.94 (0.005-0.007 per px; scatter +-0.015).
 MOTION_BLUR_DROP_PER_PX = 0.01
+#: A target smeared by at least ``MOTION_BLUR_FREEZE_RADII`` of its radii is fitted for its centre
+#: only (:mod:`mdh_core.track.detectors`), so its local affine would stay as it was while the body
+#: turns. It is first fitted afresh with the unsmeared template from the prediction (this search
+#: radius, px: no coarse search), and the smeared fit starts from that affine. On the onboard
+#: Blender render (shutter 0.5) the carried affine had fallen ~25 deg and 40 % in scale behind
+#: head target H07 after it was lost in frames 12-14, and its smeared fits slipped 1.7 and 2.6 px
+#: in frames 16-17; refreshed, the head's centre errors are RMS 0.098 px, max 0.26 px (were 0.21,
+#: 2.6), one row fewer (300 of 320).
+BLUR_AFFINE_REFRESH_RADIUS_PX = FAST_SEARCH_RADIUS_PX
 
 
 #: ``shutter_fraction = "auto"``: the shutter fractions tried (exposure / frame interval), ...
@@ -206,7 +217,7 @@ def motion_blur_px(hist, frame, uv_pred_px, shutter_fraction):
 
 
 def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress=None, last_frame=None,
-                 report=None, estimated=None, geometry=None):
+                 report=None, shutter_report=None, geometry=None):
     """Track already-seeded targets through a video (the measurement loop).
 
     Parameters
@@ -227,9 +238,14 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     report : list, optional
         Receives one dict ``{"camera", "target", "from_frame", "to_frame", "reason"}`` per range
         of frames in which a target has no row, with its reason (:func:`loss_reason`).
-    estimated : list, optional
-        With ``shutter_fraction = "auto"``: receives the estimated shutter fraction (nothing
-        when too few fast measurements were seen to estimate it).
+    shutter_report : list, optional
+        Receives one dict: the shutter fraction the targets of this call were tracked with,
+        ``{"camera", "targets" (sorted ids), "setting" (the option: a number or "auto"),
+        "value" (the fraction used: the option, or the estimate from ``from_frame`` on; None for
+        "auto" without enough fast measurements to estimate it, when no blur model was used),
+        "from_frame" (first frame tracked with ``value``: the estimate is used from the measurement
+        that completes it on), "samples" (fast measurements the
+        estimate used; 0 for a given number)}``.
     geometry : CameraGeometry, optional
         The camera's intrinsics and the owners' target coordinates
         (:mod:`mdh_core.track.acquire`): each frame, an owner's targets not tracked in it are
@@ -257,6 +273,11 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     fast_ok = algorithm == "correlation_advanced"
     estimate = ShutterEstimate() if opts.shutter_fraction == "auto" else None
     shutter = 0.0 if estimate is not None else opts.shutter_fraction
+    shutter_used = {"camera": camera_id, "targets": sorted({s.target for s in seeded}),
+                    "setting": opts.shutter_fraction, "value": None if estimate is not None else float(shutter),
+                    "from_frame": None if estimate is not None else int(start), "samples": 0}
+    if shutter_report is not None:
+        shutter_report.append(shutter_used)
     # 0: neighbour prediction off; a re-seeded target is one target
     use_neighbours = predict.NEIGHBOUR_COUNT > 0 and len({s.target for s in seeded}) > 1
     # The wide search is for targets without rigid neighbours (none of the same owner): among
@@ -365,9 +386,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                 value = estimate.add(img, (det.u, det.v), models[k], algorithm,
                                      det.affine if det.affine is not None else affines[k], (vu, vv))
                 if value is not None:
+                    shutter_used.update(value=value, from_frame=i, samples=estimate.n)
                     shutter, estimate = value, None
-                    if estimated is not None:
-                        estimated.append(value)
         close_gap(k, i - 1)
         last_err[k] = math.hypot(det.u - pu, det.v - pv)
         lost[k] = 0
@@ -565,6 +585,11 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         # target correlates well but its centre is biased)
         q_min = quality_floor(k, is_lost or dips[k] > 0, blur)
         model = models[k]
+        if blur is not None and fast_ok and math.hypot(*blur) >= MOTION_BLUR_FREEZE_RADII * model.radius_px:
+            # smeared: the fit keeps the affine, so refresh it first (BLUR_AFFINE_REFRESH_RADIUS_PX)
+            ref = detect(img, (pu, pv), model, algorithm, BLUR_AFFINE_REFRESH_RADIUS_PX, guess_affine, None)
+            if ref is not None and ref.affine is not None:
+                guess_affine = ref.affine
         det = None
         fast = False
         wide = False                   # searched beyond a steady target's search radius

@@ -120,7 +120,7 @@ def seed_case(case, algorithm=None) -> SeededCase:
     return SeededCase(algorithm, opts, tuple(jobs), seeds, geometry)
 
 
-def track_seeded_case(seeded_case, progress=None, report=None) -> Tracks:
+def track_seeded_case(seeded_case, progress=None, report=None, shutter_report=None) -> Tracks:
     """Track the seeded targets of a case (step 2 of :func:`track_case`).
 
     Parameters
@@ -132,6 +132,9 @@ def track_seeded_case(seeded_case, progress=None, report=None) -> Tracks:
     report : list, optional
         Receives one dict ``{"camera", "target", "from_frame", "to_frame", "reason"}`` per range
         of frames in which a seeded target has no row (:func:`tracking_report` groups them).
+    shutter_report : list, optional
+        Receives the shutter fraction used per camera and group of targets (the option, or its
+        estimate with ``shutter_fraction = "auto"``; :func:`mdh_core.track.loop.track_seeded`).
 
     Returns
     -------
@@ -139,10 +142,10 @@ def track_seeded_case(seeded_case, progress=None, report=None) -> Tracks:
         As :func:`track_case`.
     """
     return concat_tracks(run_jobs(list(seeded_case.jobs), seeded_case.algorithm, seeded_case.options, progress,
-                                  report=report, geometry=seeded_case.geometry))
+                                  report=report, geometry=seeded_case.geometry, shutter_report=shutter_report))
 
 
-def tracking_report(ranges) -> dict:
+def tracking_report(ranges, shutter=None) -> dict:
     """The ranges of frames without rows, grouped as ``tracking_report.json`` stores them.
 
     Parameters
@@ -150,28 +153,60 @@ def tracking_report(ranges) -> dict:
     ranges : list of dict
         ``{"camera", "target", "from_frame", "to_frame", "reason"}``, as
         :func:`track_seeded_case` reports them.
+    shutter : list of dict, optional
+        The shutter fractions used (``shutter_report`` of :func:`track_seeded_case`).
 
     Returns
     -------
     dict
         ``{"cameras": {camera: {target: [{"from_frame", "to_frame", "reason"}, ...]}}}``, frames
-        in order; cameras and targets sorted.
+        in order; cameras and targets sorted. With ``shutter``, also ``{"shutter_fraction":
+        {camera: [{"targets", "setting", "value", "from_frame", "samples"}, ...]}}``, one entry
+        per group of targets tracked together (one, unless the tracking was split over workers).
     """
     cams = {}
     for r in sorted(ranges, key=lambda r: (r["camera"], r["target"], r["from_frame"])):
         cams.setdefault(r["camera"], {}).setdefault(r["target"], []).append(
             {"from_frame": int(r["from_frame"]), "to_frame": int(r["to_frame"]), "reason": r["reason"]})
-    return {"cameras": cams}
+    out = {"cameras": cams}
+    if shutter is not None:
+        used = {}
+        for g in sorted(shutter, key=lambda g: (g["camera"], g["targets"])):
+            used.setdefault(g["camera"], []).append({k: g[k] for k in ("targets", "setting", "value", "from_frame",
+                                                                        "samples")})
+        out["shutter_fraction"] = used
+    return out
 
 
-def write_tracking_report(path, ranges):
-    """Write :func:`tracking_report` of ``ranges`` as JSON to ``path`` (atomically)."""
+def shutter_summary(shutter):
+    """Per camera, the shutter fraction its targets were tracked with (``summary.json``).
+
+    Returns
+    -------
+    dict camera -> {"setting", "value"}
+        ``value``: the fraction used (a number), None for ``"auto"`` that could not be estimated
+        (no blur model used), or a list per group of targets when the groups differ
+        (:func:`tracking_report` has the details).
+    """
+    out = {}
+    for g in shutter:
+        out.setdefault(g["camera"], []).append(g)
+    res = {}
+    for cam, groups in sorted(out.items()):
+        values = [g["value"] for g in sorted(groups, key=lambda g: g["targets"])]
+        res[cam] = {"setting": groups[0]["setting"],
+                    "value": values[0] if len(set(values)) == 1 else values}
+    return res
+
+
+def write_tracking_report(path, ranges, shutter=None):
+    """Write :func:`tracking_report` of ``ranges`` (and ``shutter``) as JSON to ``path`` (atomically)."""
     import json
 
     from mdh_core.io.tables import atomic_write
 
     with atomic_write(path) as f:
-        json.dump(tracking_report(ranges), f, indent=1)
+        json.dump(tracking_report(ranges, shutter), f, indent=1)
         f.write("\n")
 
 

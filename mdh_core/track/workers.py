@@ -51,12 +51,12 @@ def _queue_progress(it, total=None, desc=None):
 
 def _run_job(open_reader, seeded, algorithm, options, camera_id, geometry=None):
     reader = open_reader()
-    report = []
+    report, shutter = [], []
     try:
         tracks = track_seeded(reader, seeded, algorithm, options, camera_id,
                               progress=_queue_progress if _PROGRESS_QUEUE is not None else None, report=report,
-                              geometry=geometry)
-        return tracks, report
+                              geometry=geometry, shutter_report=shutter)
+        return tracks, report, shutter
     finally:
         reader.close()
 
@@ -126,7 +126,7 @@ def group_geometry(geometry, groups):
     return out
 
 
-def run_jobs(jobs, algorithm, options, progress=None, report=None, geometry=None):
+def run_jobs(jobs, algorithm, options, progress=None, report=None, geometry=None, shutter_report=None):
     """Track several (camera, video, seeded targets) jobs, in worker processes if worth it.
 
     Parameters
@@ -142,6 +142,9 @@ def run_jobs(jobs, algorithm, options, progress=None, report=None, geometry=None
         :func:`mdh_core.track.loop.track_seeded`).
     geometry : dict str -> CameraGeometry, optional
         Per camera id, for the acquisition from the geometry (:mod:`mdh_core.track.acquire`).
+    shutter_report : list, optional
+        Receives the shutter fraction each group of targets was tracked with (one dict per job
+        group, see :func:`mdh_core.track.loop.track_seeded`).
 
     Returns
     -------
@@ -169,7 +172,7 @@ def run_jobs(jobs, algorithm, options, progress=None, report=None, geometry=None
             reader = open_reader()
             try:
                 out.append(track_seeded(reader, seeded, algorithm, opts, cam, progress, report=report,
-                                        geometry=(geometry or {}).get(cam)))
+                                        geometry=(geometry or {}).get(cam), shutter_report=shutter_report))
             finally:
                 reader.close()
         return out
@@ -200,6 +203,9 @@ def run_jobs(jobs, algorithm, options, progress=None, report=None, geometry=None
             pass
         results = [f.result() for f in futures]
         if report is not None:
-            for _, part in results:
+            for _, part, _ in results:
                 report.extend(part)
-        return [tracks for tracks, _ in results]
+        if shutter_report is not None:
+            for _, _, part in results:
+                shutter_report.extend(part)
+        return [tracks for tracks, _, _ in results]
