@@ -254,3 +254,31 @@ def test_shutter_estimate_from_the_images(shutter):
 
 def test_auto_shutter_option():
     assert resolve_options({"shutter_fraction": "auto"}).shutter_fraction == "auto"
+
+
+def test_auto_shutter_records_the_value_used(blurred_frames):
+    """``shutter_fraction = "auto"`` on the blurred sequence: the estimate the tracking used is
+    recorded (a candidate-range value, from the frame in which it was complete, with its sample
+    count); a given shutter is recorded as itself, from the first frame."""
+    from mdh_core.track.loop import SHUTTER_CANDIDATES, track_seeded
+    from mdh_core.track.seeding import seed_targets
+
+    ids = [f"H{j + 1}" for j in range(len(OFFSETS_PX))]
+    p0 = head_positions(0.0)
+    seeds = {tid: (0, tuple(p0[j] + [0.6, -0.4])) for j, tid in enumerate(ids)}
+    used = {}
+    for setting in ("auto", SHUTTER):
+        opts = resolve_options({"workers": 1, "target_kind": "quadrant", "target_radius_px": RADIUS_PX,
+                                "shutter_fraction": setting})
+        seeded = seed_targets(blurred_frames, seeds, "correlation_advanced", opts, "", {t: "head" for t in ids})
+        report = []
+        track_seeded(blurred_frames, seeded, "correlation_advanced", opts, "cam", shutter_report=report)
+        assert len(report) == 1
+        used[setting] = report[0]
+    assert used[SHUTTER] == {"camera": "cam", "targets": sorted(ids), "setting": SHUTTER, "value": SHUTTER,
+                             "from_frame": 0, "samples": 0}
+    u = used["auto"]
+    assert u["setting"] == "auto" and u["targets"] == sorted(ids) and u["samples"] == SHUTTER_ESTIMATE_SAMPLES
+    assert min(SHUTTER_CANDIDATES) <= u["value"] <= max(SHUTTER_CANDIDATES) and 0 < u["from_frame"] < N_FRAMES
+    # what the estimate is on this sequence (0.71 for the render's 0.5; see docs/validation.md)
+    assert abs(u["value"] - SHUTTER) < 0.3, u
