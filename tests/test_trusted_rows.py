@@ -78,7 +78,7 @@ def test_summary_plot_and_validation_minimum_leave_out_the_untrusted_frame(which
     assert minima["wheel"] == pytest.approx((20.0, 40.0))
     labels = fig.axes[0].get_legend_handles_labels()[1]
     assert any("min 20.00 mm at 40.0 ms" in lab for lab in labels)
-    assert any("a filled frame: 5.00 mm" in lab for lab in labels) == (which == "filled")
+    assert any("filled frame 5.00 mm at 30.0 ms (not measured)" in lab for lab in labels) == (which == "filled")
     # mdh validate judges the minimum the summary reports
     truth = _rows(np.full(N, "ok", dtype=object), 20.0 + 0.01 * (np.arange(N) - 40.0) ** 2)
     v = compare_distances(truth, rows, FPS)["head/wheel"]

@@ -106,14 +106,20 @@ def min_distance_figure(curves, title=None):
         pm = f" \u00b1 {sig:.2f}" if np.isfinite(sig) else ""
         text = f"min {d[k]:.2f}{pm} mm at {t[k]:.1f} ms"
         if st_sorted is not None and st_sorted[k] == "filled":
-            text += " (filled frame, not measured)"
-        elif k_filled is not None:
-            text += f"; a filled frame: {d[k_filled]:.2f} mm at {t[k_filled]:.1f} ms"
+            text += " (filled, not measured)"
         (line,) = ax.plot(t, d, lw=1.6, label=f"{label} ({text})")
         colour = line.get_color()
         ax.plot([t[k]], [d[k]], "o", ms=8, mfc="none", mew=2, color=colour)
-        if k_filled is not None:
-            ax.plot([t[k_filled]], [d[k_filled]], "D", ms=8, mfc="none", mew=2, color=colour)
+        if k_filled is not None:      # a filled frame below the measured minimum: named beside it
+            ftext = f"filled frame {d[k_filled]:.2f} mm at {t[k_filled]:.1f} ms (not measured)"
+            ax.plot([t[k_filled]], [d[k_filled]], "D", ms=8, mfc="none", mew=2, color=colour,
+                    label=f"{label}: {ftext}")
+            fright = t[k_filled] <= t_mid
+            ax.annotate(ftext, (t[k_filled], d[k_filled]), xytext=(14 if fright else -14, -18),
+                        textcoords="offset points", ha="left" if fright else "right", va="top",
+                        color=colour, fontsize=9, fontstyle="italic",
+                        bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.85),
+                        arrowprops=dict(arrowstyle="-", color=colour))
         if len(curve) > 4 and curve[4] is not None:
             _, s = curve_with_gaps(frame, time_ms, curve[4])
             if np.any(np.isfinite(s)):
