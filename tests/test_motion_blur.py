@@ -280,5 +280,6 @@ def test_auto_shutter_records_the_value_used(blurred_frames):
     u = used["auto"]
     assert u["setting"] == "auto" and u["targets"] == sorted(ids) and u["samples"] == SHUTTER_ESTIMATE_SAMPLES
     assert min(SHUTTER_CANDIDATES) <= u["value"] <= max(SHUTTER_CANDIDATES) and 0 < u["from_frame"] < N_FRAMES
-    # what the estimate is on this sequence (0.71 for the render's 0.5; see docs/validation.md)
+    # the estimate itself (0.71 for the render's 0.5 here: the first fast targets accelerate, and
+    # their velocity is the one-sided difference to the frame before)
     assert abs(u["value"] - SHUTTER) < 0.3, u

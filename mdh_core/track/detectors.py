@@ -839,9 +839,10 @@ def _lk_prepare(t: np.ndarray, kind: str) -> _LkTemplate:
     if x.size == 0:
         hess += np.eye(hess.shape[0])   # empty fit (detect returns None): keep solve() defined
     vals = t[mask].astype(np.float64)
-    tc = vals - vals.mean()
+    t_mean = float(vals.mean()) if vals.size else 0.0     # empty: no "mean of empty slice" warning
+    tc = vals - t_mean
     g = expand @ np.linalg.solve(hess, sd.T)                             # (6, N)
-    prep = _LkTemplate(template=t, xs=x, ys=y, t=vals, t_c=tc, t_mean=float(vals.mean()), t_ss=float(tc @ tc),
+    prep = _LkTemplate(template=t, xs=x, ys=y, t=vals, t_c=tc, t_mean=t_mean, t_ss=float(tc @ tc),
                        g=g, proj=np.vstack([g, tc[None, :], np.ones((1, x.size))]), xy=np.vstack([x, y]),
                        g_t=g @ vals, g_sum=g.sum(axis=1),
                        extent=float(np.max(np.abs(np.concatenate([x, y])))) if x.size else 0.0)

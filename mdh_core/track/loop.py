@@ -32,7 +32,8 @@ frame's starting guess.
    templates smeared by :data:`SHUTTER_CANDIDATES` of their velocity; the best mean quality
    (refined by a parabola) is the shutter fraction from then on. A target smeared so much that
    the detector fits its centre only has its local affine refitted first with the unsmeared
-   template (:data:`BLUR_AFFINE_REFRESH_RADIUS_PX`): else the affine stays behind a turning body.
+   template, kept if it matches better (:data:`BLUR_AFFINE_REFRESH_RADIUS_PX`): else the affine
+   stays behind a turning body.
 4. **No false locks.** A measurement of a lost, just seeded or re-acquired target, or from a
    retry or a widened search, is rejected when the neighbours disagree
    (:func:`mdh_core.track.predict.passes_neighbour_gate`).
@@ -117,12 +118,14 @@ GROUP_FINE_RADIUS_PX = 2.0
 MOTION_BLUR_DROP_PER_PX = 0.01
 #: A target smeared by at least ``MOTION_BLUR_FREEZE_RADII`` of its radii is fitted for its centre
 #: only (:mod:`mdh_core.track.detectors`), so its local affine would stay as it was while the body
-#: turns. It is first fitted afresh with the unsmeared template from the prediction (this search
-#: radius, px: no coarse search), and the smeared fit starts from that affine. On the onboard
-#: Blender render (shutter 0.5) the carried affine had fallen ~25 deg and 40 % in scale behind
-#: head target H07 after it was lost in frames 12-14, and its smeared fits slipped 1.7 and 2.6 px
-#: in frames 16-17; refreshed, the head's centre errors are RMS 0.098 px, max 0.26 px (were 0.21,
-#: 2.6), one row fewer (300 of 320).
+#: turns. It is first fitted afresh with the unsmeared template at the prediction (this search
+#: radius, px: no coarse search); the smeared fits there from the old and from the refitted affine
+#: are compared, and the affine of the better quality is kept (the refit alone also takes up the
+#: smear as a stretch: always using it lost targets where the old affine was still right). On the
+#: onboard Blender render (shutter 0.5) the carried affine had fallen ~25 deg and 40 % in scale
+#: behind head target H07 after it was lost in frames 12-14, and its smeared fits slipped 1.7 and
+#: 2.6 px in frames 16-17; with the comparison, head centre errors RMS 0.104 px, max 0.26 px (were
+#: 0.211, 2.63), 317 of the 320 head rows (were 301); with ``"auto"`` 309 rows, RMS 0.099 px.
 BLUR_AFFINE_REFRESH_RADIUS_PX = FAST_SEARCH_RADIUS_PX
 
 
@@ -585,16 +588,23 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         # target correlates well but its centre is biased)
         q_min = quality_floor(k, is_lost or dips[k] > 0, blur)
         model = models[k]
+        near = None                    # a smeared fit at the prediction, already made (fast path)
         if blur is not None and fast_ok and math.hypot(*blur) >= MOTION_BLUR_FREEZE_RADII * model.radius_px:
-            # smeared: the fit keeps the affine, so refresh it first (BLUR_AFFINE_REFRESH_RADIUS_PX)
+            # smeared: the fit keeps the affine it starts from, so it is refitted with the
+            # unsmeared template first; the smeared fits from the old and the refitted affine
+            # are compared and the better one's affine kept (BLUR_AFFINE_REFRESH_RADIUS_PX)
             ref = detect(img, (pu, pv), model, algorithm, BLUR_AFFINE_REFRESH_RADIUS_PX, guess_affine, None)
             if ref is not None and ref.affine is not None:
-                guess_affine = ref.affine
+                near = detect(img, (pu, pv), model, algorithm, BLUR_AFFINE_REFRESH_RADIUS_PX, guess_affine, blur)
+                fresh = detect(img, (pu, pv), model, algorithm, BLUR_AFFINE_REFRESH_RADIUS_PX, ref.affine, blur)
+                if fresh is not None and (near is None or fresh.quality > near.quality):
+                    guess_affine, near = ref.affine, fresh
         det = None
         fast = False
         wide = False                   # searched beyond a steady target's search radius
         if fast_ok and not is_lost and not retrying and last_err[k] < FAST_PATH_MAX_ERROR_PX:
-            det = detect(img, (pu, pv), model, algorithm, FAST_SEARCH_RADIUS_PX, guess_affine, blur)
+            det = near if near is not None else detect(img, (pu, pv), model, algorithm, FAST_SEARCH_RADIUS_PX,
+                                                       guess_affine, blur)
             fast = det is not None and det.quality >= q_min
             if not fast:
                 det = None
