@@ -36,6 +36,7 @@ from functools import lru_cache
 
 import cv2
 import numpy as np
+import scipy.sparse
 
 from mdh_core.track.detectors import template_size_px
 from mdh_core.track.targets import KINDS, render_target
@@ -299,6 +300,8 @@ EXTENT_FACTOR_STEP = 0.015
 #: neighbours are refined by a parabola too (blur and radius are confounded on a small target:
 #: 0.1 px of blur moves the radius of a 3.5 px quadrant by ~3 %).
 EXTENT_BLURS_PX = (0.3, 0.45, 0.6, 0.75, 0.9, 1.05, 1.2, 1.4, 1.65, 1.9, 2.2)
+#: The fast fit descends that grid from this blur, px (the cameras' usual 0.6-1.1 px).
+EXTENT_START_BLUR_PX = 0.9
 #: The pixel's blurred footprint (a Gaussian convolved with the 1 px box) is integrated over this
 #: many kernel samples per axis.
 EXTENT_KERNEL_SAMPLES = 11
@@ -347,7 +350,7 @@ def _bilinear_taps(points_px, shape_hw):
     return np.stack([uniq % w, uniq // w], axis=1), index.reshape(-1, 4), wts
 
 
-def quadrant_extent_radius(image, uv_px, radius_px, angle_deg, shape=None, polarity="dark"):
+def quadrant_extent_radius(image, uv_px, radius_px, angle_deg, shape=None, polarity="dark", reference=False):
     """Apparent radius of a quadrant target from its pattern's own extent, px, or None.
 
     The two dark quarter discs end at the pattern's radius; the carrier (the white ring or card
@@ -388,6 +391,13 @@ def quadrant_extent_radius(image, uv_px, radius_px, angle_deg, shape=None, polar
         Foreshortening of the view (largest singular value 1), default identity.
     polarity : {"dark", "bright"}
         Which level the quarter discs have.
+    reference : bool
+        False (default, ~6 times faster): every fit's residuals over the whole factor grid at once,
+        from cumulative sums over the kernel samples' edge ramps (:func:`_extent_fit`), and the blur
+        grid descended from :data:`EXTENT_START_BLUR_PX` (then from the blur found) instead of
+        scanned; True: the brute-force reference (:func:`_extent_fit_reference`: each factor's model
+        coverage evaluated anew, every blur fitted). The residuals are the same (to rounding), the
+        blur the same where the best residual is unimodal in the blur (``tests/test_extent_fast.py``).
 
     Returns
     -------
@@ -402,8 +412,12 @@ def quadrant_extent_radius(image, uv_px, radius_px, angle_deg, shape=None, polar
     mv = float(radius_px) * (np.eye(2) if shape is None else np.asarray(shape, dtype=float)) @ _rotation(angle_deg)
     factors = np.exp(np.arange(math.log(EXTENT_FACTOR_RANGE[0]), math.log(EXTENT_FACTOR_RANGE[1]) + 1e-9,
                                math.log1p(EXTENT_FACTOR_STEP)))
+    fit = _extent_fit_reference if reference else _extent_fit
+    # the fast path descends the blur grid (from EXTENT_START_BLUR_PX, then from the blur found), the
+    # reference scans it
     # 1. scale and blur through the given shape
-    got = _extent_scale_blur(_extent_samples(img, c, mv, polarity), mv, factors)
+    got = _extent_scale_blur(_extent_samples(img, c, mv, polarity), mv, factors, fit,
+                             None if reference else EXTENT_START_BLUR_PX)
     if got is None:
         return None
     f, sigma = got
@@ -411,9 +425,10 @@ def quadrant_extent_radius(image, uv_px, radius_px, angle_deg, shape=None, polar
     r_given = float(np.linalg.norm(mv, 2))
     # 2. the view refined from the pattern's extent along groups of directions (:func:`_extent_view`;
     #    the given view comes from a fit the carrier biased too)
-    mv = _extent_view(img, c, mv, sigma, factors, polarity, True)
+    mv = _extent_view(img, c, mv, sigma, factors, polarity, True, fit)
     # 3. scale and blur again through the fitted view
-    got = _extent_scale_blur(_extent_samples(img, c, mv, polarity), mv, factors)
+    got = _extent_scale_blur(_extent_samples(img, c, mv, polarity), mv, factors, fit,
+                             None if reference else sigma)
     r_fit = math.nan if got is None else float(got[0] * np.linalg.norm(mv, 2))
     # a refined view whose radius leaves the searched range around the given view's is not used
     # (the ellipse, seen along the dark sectors only, extrapolated: +65 % once on 270 renders)
@@ -422,7 +437,7 @@ def quadrant_extent_radius(image, uv_px, radius_px, angle_deg, shape=None, polar
     return r_fit
 
 
-def _extent_view(img, c, mv, sigma, factors, polarity, free):
+def _extent_view(img, c, mv, sigma, factors, polarity, free, fit):
     """The view ``mv`` (2x2, image px per pattern radius) refined from the pattern's extent.
 
     The samples' rays are split into :data:`EXTENT_DIRECTION_GROUPS` groups of directions; each
@@ -430,13 +445,15 @@ def _extent_view(img, c, mv, sigma, factors, polarity, free):
     ellipse ``rho_g^2 u_g' Q u_g = 1`` (``u_g`` the group's direction in the pattern frame) by linear
     least squares: ``Q`` diagonal (``free`` False: the pattern's axes, the dividing lines, kept) or
     any symmetric (``free`` True); ``mv`` then maps the unit circle onto that ellipse, over up to
-    :data:`EXTENT_SHAPE_ROUNDS` rounds (each resampled through the view so far).
+    :data:`EXTENT_SHAPE_ROUNDS` rounds (each resampled through the view so far). ``fit`` is
+    :func:`_extent_fit` or :func:`_extent_fit_reference`.
     """
     for _ in range(EXTENT_SHAPE_ROUNDS):
         smp = _extent_samples(img, c, mv, polarity)
         rows, rhs = [], []
-        for g in range(EXTENT_DIRECTION_GROUPS):
-            ssr, level = _extent_fit(smp, mv, sigma, factors, smp["group"] == g)
+        # one model evaluation serves every group (``fit`` with a list of selections)
+        per_group = fit(smp, mv, sigma, factors, [smp["group"] == g for g in range(EXTENT_DIRECTION_GROUPS)])
+        for g, (ssr, level) in enumerate(per_group):
             k = int(np.argmin(ssr))
             if level[k] <= 0.0 or k == 0 or k == len(factors) - 1:
                 continue
@@ -484,6 +501,10 @@ def _extent_samples(img, c, mv, polarity):
     smp["group_dir"] = [(math.cos(a), math.sin(a)) for a in
                         (math.radians(45.0) + float(np.mean(offs[off_group == g]))
                          for g in range(EXTENT_DIRECTION_GROUPS))]
+    # white-ray minus dark-ray bilinear sampling as one sparse (n, p) operator (the fast fit's)
+    m = len(index)
+    op = scipy.sparse.csr_matrix((wts.ravel(), (np.repeat(np.arange(m), 4), index.ravel())), shape=(m, len(pix)))
+    smp["op"] = op[n:] - op[:n]
     diff = _extent_sample(smp, img[pix[:, 1], pix[:, 0]].astype(np.float64))
     smp["diff"] = diff if polarity == "dark" else -diff
     return smp
@@ -496,9 +517,16 @@ def _extent_sample(smp, values):
     return s[n:] - s[:n]
 
 
-def _extent_fit(smp, mv, sigma, factors, select=None):
+def _extent_fit_reference(smp, mv, sigma, factors, select=None):
     """Least-squares fit of ``smp["diff"]`` by ``level * model + offset``, the model the pattern of
-    view ``f * mv`` blurred by ``sigma`` px, for each ``f`` in ``factors``: (ssr, level) arrays."""
+    view ``f * mv`` blurred by ``sigma`` px, for each ``f`` in ``factors``: (ssr, level) arrays.
+
+    The brute-force reference of :func:`_extent_fit` (each factor's coverage evaluated anew).
+    ``select``: None (every sample), a boolean mask (n,), or a list of masks (then a list of
+    (ssr, level), one per mask).
+    """
+    if isinstance(select, list):
+        return [_extent_fit_reference(smp, mv, sigma, factors, s) for s in select]
     off, w = _extent_kernel(sigma)
     p = (smp["y"][:, None, :] + off[None, :, :]) @ np.linalg.inv(mv).T  # (pixels, k, 2) pattern radii
     rho = np.hypot(p[..., 0], p[..., 1])
@@ -521,15 +549,88 @@ def _extent_fit(smp, mv, sigma, factors, select=None):
     return ssr, level
 
 
-def _extent_scale_blur(smp, mv, factors):
+def _extent_fit(smp, mv, sigma, factors, select=None):
+    """:func:`_extent_fit_reference` for every factor at once (same arguments and result).
+
+    Each kernel sample's coverage is a ramp in the factor ``f``: ``clip((f - rho) / h + 1/2, 0, 1)
+    = ((f - a)+ - (f - b)+) / h`` with ``a, b = rho -+ h/2``, times its (f-independent) sector
+    coverage and weight ``c``. A pixel's model value at each grid factor ``f_i`` is then
+    ``sum_{a < f_i} c (f_i - a) - sum_{b < f_i} c (f_i - b)``: the weights and weighted breakpoints
+    binned by grid interval (``np.bincount``) and summed cumulatively over the grid. Exact (no
+    approximation of the reference's model), in ``O(pixels x kernel + pixels x factors)``.
+    """
+    off, w = _extent_kernel(sigma)
+    mi = np.linalg.inv(mv)
+    yu = smp["y"][:, 0:1] + off[None, :, 0]                           # (pixels, k) px
+    yv = smp["y"][:, 1:2] + off[None, :, 1]
+    p0, p1 = mi[0, 0] * yu + mi[0, 1] * yv, mi[1, 0] * yu + mi[1, 1] * yv  # pattern radii
+    rho = np.hypot(p0, p1)
+    h = (off[1, 0] - off[0, 0]) / float(np.linalg.norm(mv, 2))
+    sector = np.clip(np.sign(p0 * p1) * np.minimum(np.abs(p0), np.abs(p1)) / h + 0.5, 0.0, 1.0)
+    cw = sector * w[None, :]                                          # (pixels, k) coverage weight
+    npix, nf = len(rho), len(factors)
+    f = np.asarray(factors, dtype=float)
+    # a ramp below the grid (b < f_0) covers its weight at every factor, one above it (a >= f_n)
+    # none: only the others are binned
+    full = (rho + 0.5 * h < f[0]) & (cw > 0.0)
+    ramp = (rho - 0.5 * h < f[-1]) & (rho + 0.5 * h >= f[0]) & (cw > 0.0)
+    model = np.broadcast_to(np.bincount(np.nonzero(full)[0], cw[full], npix)[:, None], (npix, nf)).copy()
+    pix_r = np.nonzero(ramp)[0]
+    rho_r, c_r = rho[ramp], cw[ramp] / h
+    # both breakpoints of every ramp, the second's weight negated; each contributes to the grid
+    # factors f_i > brk (i >= its count of grid points <= brk)
+    brk = np.concatenate([rho_r - 0.5 * h, rho_r + 0.5 * h])
+    cwb = np.concatenate([c_r, -c_r])
+    idx = np.tile(pix_r * (nf + 1), 2) + np.searchsorted(f, brk, side="right")
+    cum_w = np.cumsum(np.bincount(idx, cwb, npix * (nf + 1)).reshape(npix, nf + 1)[:, :nf], axis=1)
+    cum_wb = np.cumsum(np.bincount(idx, cwb * brk, npix * (nf + 1)).reshape(npix, nf + 1)[:, :nf], axis=1)
+    model += f[None, :] * cum_w - cum_wb                              # (pixels, factors) dark coverage
+    x_all = -(smp["op"] @ model)                                      # (n, factors) dark coverage: white minus dark
+    masks = select if isinstance(select, list) else [select]
+    out = []
+    for sel in masks:
+        sel = np.ones(smp["n"], dtype=bool) if sel is None else sel
+        d = smp["diff"][sel] - smp["diff"][sel].mean()
+        x = x_all[sel] - x_all[sel].mean(axis=0)
+        xx = np.einsum("ij,ij->j", x, x)
+        xd = x.T @ d
+        level = np.where(xx > 0, xd / np.where(xx > 0, xx, 1.0), 0.0)
+        out.append((float(d @ d) - level * xd, level))
+    return out if isinstance(select, list) else out[0]
+
+
+def _extent_scale_blur(smp, mv, factors, fit, start_blur_px=None):
     """Best (factor, blur px) over ``factors`` x :data:`EXTENT_BLURS_PX` (parabola-refined), or None
-    (no contrast of the expected sign, or the factor at an end of the grid)."""
-    per_blur = []
-    for sigma in EXTENT_BLURS_PX:
-        ssr, level = _extent_fit(smp, mv, sigma, factors)
+    (no contrast of the expected sign, or the factor at an end of the grid).
+
+    ``fit`` is :func:`_extent_fit` or :func:`_extent_fit_reference`. ``start_blur_px`` None: every
+    blur of the grid is fitted (the reference); else a descent over the blur grid from the grid
+    blur nearest it, to the first blur whose neighbours both fit worse (the same blur as the full
+    scan where the best residual over the factors is unimodal in the blur; its neighbours, which
+    the parabolas need, are fitted on the way).
+    """
+    def one(sigma):
+        ssr, level = fit(smp, mv, sigma, factors)
         k = int(np.argmin(ssr))
         x = _parabola_vertex(ssr, k)
-        per_blur.append((float(ssr[k]), k, float(factors[k] * (1.0 + EXTENT_FACTOR_STEP) ** x), level[k]))
+        return float(ssr[k]), k, float(factors[k] * (1.0 + EXTENT_FACTOR_STEP) ** x), level[k]
+
+    nb = len(EXTENT_BLURS_PX)
+    if start_blur_px is None:
+        per_blur = [one(sigma) for sigma in EXTENT_BLURS_PX]
+    else:
+        got = {}
+        j = int(np.argmin(np.abs(np.asarray(EXTENT_BLURS_PX) - float(start_blur_px))))
+        while True:
+            for i in (j - 1, j, j + 1):
+                if 0 <= i < nb and i not in got:
+                    got[i] = one(EXTENT_BLURS_PX[i])
+            best = min((i for i in (j - 1, j, j + 1) if i in got), key=lambda i: got[i][0])
+            if best == j:
+                break
+            j = best
+        # blurs not fitted lie beyond a worse neighbour: never the minimum, never a parabola's point
+        per_blur = [got.get(i, (math.inf, 0, math.nan, 0.0)) for i in range(nb)]
     j = int(np.argmin([b[0] for b in per_blur]))
     _, k, f_j, level = per_blur[j]
     if level <= 0.0 or k == 0 or k == len(factors) - 1:
