@@ -62,6 +62,12 @@ WIDE_SEARCH_MIN_PX = 16.0
 #: synthetic targets reach 0.99, Blender-rendered car targets 0.99-0.998, head targets on the
 #: curved head 0.97-0.985).
 SEED_ACCEPT_QUALITY = 0.98
+#: A measured quadrant radius whose untilted model stays below SEED_ACCEPT_QUALITY (or finds
+#: nothing) is refined (:func:`refine_radius`, from the click when nothing was found) before the
+#: hypothesis search, which is skipped when the refined model reaches that quality (speed: the
+#: shape search's radius on a light card is biased low, by up to half on the synthetic cards,
+#: its untilted quality below SEED_ACCEPT_QUALITY, the refined one above it).
+SEED_REFINE_BEFORE_HYPOTHESES = True
 #: Dots of a larger radius are not searched for foreshortening, px (at full resolution a
 #: 150 px dot's hypotheses take seconds; so large a target is seen close up, little tilted).
 SEED_HYPOTHESES_MAX_RADIUS_PX = 48.0
@@ -358,8 +364,9 @@ def _measure_seed(image, uv_px, fit, algorithm, topts):
     """The best (model, detection) of a shape fit near the click: untilted, else foreshortened.
 
     Candidates: the untilted model of ``fit`` measured from the click, and (unless it reaches
-    :data:`SEED_ACCEPT_QUALITY`) the best foreshortening hypotheses refined from their peaks; the
-    best quality within the seed radius wins. Detection None: nothing measured.
+    :data:`SEED_ACCEPT_QUALITY`, itself or, radius measured, refined by :func:`refine_radius`:
+    :data:`SEED_REFINE_BEFORE_HYPOTHESES`) the best foreshortening hypotheses refined from their
+    peaks; the best quality within the seed radius wins. Detection None: nothing measured.
     """
     u, v = uv_px
     kind, polarity, radius = fit.kind, fit.polarity, fit.radius_px
@@ -370,9 +377,18 @@ def _measure_seed(image, uv_px, fit, algorithm, topts):
     # the quadrant grid's 48 px); a measured quadrant radius is searched again over the disc only.
     grid = (radius,) if topts.target_radius_px is None and kind == "dot" else None
     accepted = det is not None and det.quality >= SEED_ACCEPT_QUALITY
+    reach = topts.seed_search_radius_px + SEED_REFINE_SLACK_PX
+    measured = topts.target_radius_px is None and topts.template == "rendered"
+    if measured and not accepted and SEED_REFINE_BEFORE_HYPOTHESES and kind == "quadrant":
+        # the untilted model's radius and shape refined first (from the click when the untilted model
+        # found nothing: its radius can be half the target's on a card): reaching the acceptance
+        # quality, it is the seed without the hypothesis search
+        start = det if det is not None else Detection(u, v, -math.inf, None)
+        refined = refine_radius(image, model, start, algorithm, (u, v), reach, accept_quality=SEED_ACCEPT_QUALITY)
+        if refined[1] is not start and refined[1].quality >= SEED_ACCEPT_QUALITY:
+            return refined
     hyps = [] if accepted or (kind == "dot" and radius > SEED_HYPOTHESES_MAX_RADIUS_PX) else seed_shape_hypotheses(
         image, (u, v), kind, polarity, topts.target_radius_px, topts.seed_search_radius_px, grid)
-    reach = topts.seed_search_radius_px + SEED_REFINE_SLACK_PX
     for _, r_h, a_h, aff_h, uv_h in _distinct(hyps, SEED_REFINE_COUNT):
         m_h = TargetModel(kind, r_h, polarity=polarity, angle_deg=a_h)
         d_h = detect(image, uv_h, m_h, algorithm, SEED_REFINE_RADIUS_PX, aff_h)
@@ -380,12 +396,12 @@ def _measure_seed(image, uv_px, fit, algorithm, topts):
             continue
         if best is None or d_h.quality > best[1].quality:
             best = (m_h, d_h)
-    if best is not None and topts.target_radius_px is None and topts.template == "rendered":
+    if best is not None and measured:
         best = refine_radius(image, best[0], best[1], algorithm, (u, v), reach)
     return best if best is not None else (model, None)
 
 
-def refine_radius(image, model, det, algorithm, uv_click_px=None, reach_px=math.inf):
+def refine_radius(image, model, det, algorithm, uv_click_px=None, reach_px=math.inf, accept_quality=None):
     """The model's radius rescaled to the size the tracker's affine fit measures, and its detection.
 
     The shape search's radius is biased where the target's surroundings are not the template's
@@ -421,6 +437,9 @@ def refine_radius(image, model, det, algorithm, uv_click_px=None, reach_px=math.
         The click, px: a refined detection farther than ``reach_px`` from it is not used.
     reach_px : float
         See ``uv_click_px``, px.
+    accept_quality : float, optional
+        With ``algorithm`` correlation_advanced: a refined fit of a lower quality is not used
+        (``(model, det)`` returned; its radius is then not measured from the extent, the slow part).
 
     Returns
     -------
@@ -455,6 +474,8 @@ def refine_radius(image, model, det, algorithm, uv_click_px=None, reach_px=math.
         if moved:
             break
     q, m, shape, uv = best
+    if accept_quality is not None and algorithm == RADIUS_REFINE_ALGORITHM and not q >= accept_quality:
+        return model, det
     if m.kind == "quadrant" and RADIUS_FROM_EXTENT:
         # The affine fit's edges include the carrier's (a head target's narrow ring on skin: 14 %
         # small); the quarter discs' own extent, seen through the fitted shape, is the radius.

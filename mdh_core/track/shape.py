@@ -318,9 +318,18 @@ EXTENT_SHAPE_TOL = 0.01
 EXTENT_MAX_ANISOTROPY = 1.6
 
 
+@lru_cache(maxsize=256)
 def _extent_kernel(sigma_px):
     """Offsets (k, 2) px and weights (k,) of a pixel's footprint: a 2D Gaussian of sigma
-    ``sigma_px`` px convolved with the 1 px box (each axis: ``Phi((x + 1/2) / s) - Phi((x - 1/2) / s)``)."""
+    ``sigma_px`` px convolved with the 1 px box (each axis: ``Phi((x + 1/2) / s) - Phi((x - 1/2) / s)``).
+    Cached: read-only arrays."""
+    off, w = _extent_kernel_arrays(float(sigma_px))
+    off.flags.writeable = False
+    w.flags.writeable = False
+    return off, w
+
+
+def _extent_kernel_arrays(sigma_px):
     from scipy.special import ndtr
     reach = 3.0 * sigma_px + 0.5
     x = np.linspace(-reach, reach, EXTENT_KERNEL_SAMPLES)
@@ -559,29 +568,34 @@ def _extent_fit(smp, mv, sigma, factors, select=None):
     binned by grid interval (``np.bincount``) and summed cumulatively over the grid. Exact (no
     approximation of the reference's model), in ``O(pixels x kernel + pixels x factors)``.
     """
-    off, w = _extent_kernel(sigma)
+    off, w = _extent_kernel(float(sigma))
     mi = np.linalg.inv(mv)
     yu = smp["y"][:, 0:1] + off[None, :, 0]                           # (pixels, k) px
     yv = smp["y"][:, 1:2] + off[None, :, 1]
     p0, p1 = mi[0, 0] * yu + mi[0, 1] * yv, mi[1, 0] * yu + mi[1, 1] * yv  # pattern radii
-    rho = np.hypot(p0, p1)
+    rho = np.sqrt(p0 * p0 + p1 * p1)
     h = (off[1, 0] - off[0, 0]) / float(np.linalg.norm(mv, 2))
-    sector = np.clip(np.sign(p0 * p1) * np.minimum(np.abs(p0), np.abs(p1)) / h + 0.5, 0.0, 1.0)
-    cw = sector * w[None, :]                                          # (pixels, k) coverage weight
+    sector = np.minimum(np.abs(p0), np.abs(p1))
+    sector *= np.sign(p0 * p1) / h
+    sector += 0.5
+    np.clip(sector, 0.0, 1.0, out=sector)
     npix, nf = len(rho), len(factors)
     f = np.asarray(factors, dtype=float)
     # a ramp below the grid (b < f_0) covers its weight at every factor, one above it (a >= f_n)
     # none: only the others are binned
-    full = (rho + 0.5 * h < f[0]) & (cw > 0.0)
-    ramp = (rho - 0.5 * h < f[-1]) & (rho + 0.5 * h >= f[0]) & (cw > 0.0)
-    model = np.broadcast_to(np.bincount(np.nonzero(full)[0], cw[full], npix)[:, None], (npix, nf)).copy()
-    pix_r = np.nonzero(ramp)[0]
-    rho_r, c_r = rho[ramp], cw[ramp] / h
+    live = sector > 0.0
+    lo, hi = rho - 0.5 * h, rho + 0.5 * h
+    full = np.flatnonzero(live & (hi < f[0]))
+    ramp = np.flatnonzero(live & (lo < f[-1]) & (hi >= f[0]))
+    cw = sector.ravel() * np.tile(w, npix)                            # coverage weight per kernel sample
+    k = rho.shape[1]
+    model = np.broadcast_to(np.bincount(full // k, cw[full], npix)[:, None], (npix, nf)).copy()
+    c_r = cw[ramp] / h
     # both breakpoints of every ramp, the second's weight negated; each contributes to the grid
     # factors f_i > brk (i >= its count of grid points <= brk)
-    brk = np.concatenate([rho_r - 0.5 * h, rho_r + 0.5 * h])
+    brk = np.concatenate([lo.ravel()[ramp], hi.ravel()[ramp]])
     cwb = np.concatenate([c_r, -c_r])
-    idx = np.tile(pix_r * (nf + 1), 2) + np.searchsorted(f, brk, side="right")
+    idx = np.tile((ramp // k) * (nf + 1), 2) + np.searchsorted(f, brk, side="right")
     cum_w = np.cumsum(np.bincount(idx, cwb, npix * (nf + 1)).reshape(npix, nf + 1)[:, :nf], axis=1)
     cum_wb = np.cumsum(np.bincount(idx, cwb * brk, npix * (nf + 1)).reshape(npix, nf + 1)[:, :nf], axis=1)
     model += f[None, :] * cum_w - cum_wb                              # (pixels, factors) dark coverage
