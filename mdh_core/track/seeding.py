@@ -68,6 +68,13 @@ SEED_ACCEPT_QUALITY = 0.98
 #: shape search's radius on a light card is biased low, by up to half on the synthetic cards,
 #: its untilted quality below SEED_ACCEPT_QUALITY, the refined one above it).
 SEED_REFINE_BEFORE_HYPOTHESES = True
+#: ... from the click (the untilted model found nothing) only when the shape search's NCC reaches
+#: this (dimensionless; synthetic cards whose radius it found 2.3 times too small: 0.64-0.71, hidden
+#: targets 0.15-0.25, where the refinement only costs time).
+SEED_REFINE_FROM_CLICK_MIN_SCORE = 0.5
+#: ... and the untilted model's detection, if any, lies farther than this from the click, px (it
+#: locked onto another feature: 4.4 px off on a synthetic card whose radius it found 2.5 times too small).
+SEED_REFINE_FROM_CLICK_MIN_OFFSET_PX = 1.0
 #: Dots of a larger radius are not searched for foreshortening, px (at full resolution a
 #: 150 px dot's hypotheses take seconds; so large a target is seen close up, little tilted).
 SEED_HYPOTHESES_MAX_RADIUS_PX = 48.0
@@ -380,13 +387,18 @@ def _measure_seed(image, uv_px, fit, algorithm, topts):
     reach = topts.seed_search_radius_px + SEED_REFINE_SLACK_PX
     measured = topts.target_radius_px is None and topts.template == "rendered"
     if measured and not accepted and SEED_REFINE_BEFORE_HYPOTHESES and kind == "quadrant":
-        # the untilted model's radius and shape refined first (from the click when the untilted model
-        # found nothing: its radius can be half the target's on a card): reaching the acceptance
-        # quality, it is the seed without the hypothesis search
-        start = det if det is not None else Detection(u, v, -math.inf, None)
-        refined = refine_radius(image, model, start, algorithm, (u, v), reach, accept_quality=SEED_ACCEPT_QUALITY)
-        if refined[1] is not start and refined[1].quality >= SEED_ACCEPT_QUALITY:
-            return refined
+        # the untilted model's radius and shape refined first, from its detection, then from the click
+        # (the untilted model found nothing or something else: its radius can be 40 % of the target's
+        # on a card): reaching the acceptance quality, it is the seed without the hypothesis search
+        starts = [] if det is None else [det]
+        if fit.score >= SEED_REFINE_FROM_CLICK_MIN_SCORE and (
+                det is None or math.hypot(det.u - u, det.v - v) > SEED_REFINE_FROM_CLICK_MIN_OFFSET_PX):
+            starts.append(Detection(u, v, -math.inf, None))
+        for start in starts:
+            refined = refine_radius(image, model, start, algorithm, (u, v), reach,
+                                    accept_quality=SEED_ACCEPT_QUALITY)
+            if refined[1] is not start and refined[1].quality >= SEED_ACCEPT_QUALITY:
+                return refined
     hyps = [] if accepted or (kind == "dot" and radius > SEED_HYPOTHESES_MAX_RADIUS_PX) else seed_shape_hypotheses(
         image, (u, v), kind, polarity, topts.target_radius_px, topts.seed_search_radius_px, grid)
     for _, r_h, a_h, aff_h, uv_h in _distinct(hyps, SEED_REFINE_COUNT):
@@ -464,13 +476,14 @@ def refine_radius(image, model, det, algorithm, uv_click_px=None, reach_px=math.
     # neighbour of the better quality, while the quality rises.
     blurs = SEED_RADIUS_REFINE_BLURS_PX
     i0 = blurs.index(TEMPLATE_BLUR_PX)
+    blur = TEMPLATE_BLUR_PX
     for direction in (-1, 1):
         i, moved = i0 + direction, False
         while 0 <= i < len(blurs):
             got = _fit_scale(image, best[1], best[1].radius_px, best[2], best[3], blurs[i])
             if got is None or got[0] <= best[0]:
                 break
-            best, moved, i = got, True, i + direction
+            best, moved, blur, i = got, True, blurs[i], i + direction
         if moved:
             break
     q, m, shape, uv = best
@@ -479,7 +492,7 @@ def refine_radius(image, model, det, algorithm, uv_click_px=None, reach_px=math.
     if m.kind == "quadrant" and RADIUS_FROM_EXTENT:
         # The affine fit's edges include the carrier's (a head target's narrow ring on skin: 14 %
         # small); the quarter discs' own extent, seen through the fitted shape, is the radius.
-        r_ext = quadrant_extent_radius(image, uv, m.radius_px, m.angle_deg, shape, m.polarity)
+        r_ext = quadrant_extent_radius(image, uv, m.radius_px, m.angle_deg, shape, m.polarity, blur_px=blur)
         if r_ext is not None:
             carrier = quadrant_carrier_radii(image, uv, m.radius_px, m.angle_deg, shape, m.polarity)
             if carrier * m.radius_px / r_ext < SEED_NARROW_CARRIER_RADII:

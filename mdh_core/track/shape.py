@@ -359,7 +359,8 @@ def _bilinear_taps(points_px, shape_hw):
     return np.stack([uniq % w, uniq // w], axis=1), index.reshape(-1, 4), wts
 
 
-def quadrant_extent_radius(image, uv_px, radius_px, angle_deg, shape=None, polarity="dark", reference=False):
+def quadrant_extent_radius(image, uv_px, radius_px, angle_deg, shape=None, polarity="dark", reference=False,
+                           blur_px=None):
     """Apparent radius of a quadrant target from its pattern's own extent, px, or None.
 
     The two dark quarter discs end at the pattern's radius; the carrier (the white ring or card
@@ -407,6 +408,9 @@ def quadrant_extent_radius(image, uv_px, radius_px, angle_deg, shape=None, polar
         scanned; True: the brute-force reference (:func:`_extent_fit_reference`: each factor's model
         coverage evaluated anew, every blur fitted). The residuals are the same (to rounding), the
         blur the same where the best residual is unimodal in the blur (``tests/test_extent_fast.py``).
+    blur_px : float, optional
+        The fast path's first descent starts at the grid blur nearest this, px (the camera's blur as
+        another fit measured it; default :data:`EXTENT_START_BLUR_PX`). Ignored by the reference.
 
     Returns
     -------
@@ -426,7 +430,7 @@ def quadrant_extent_radius(image, uv_px, radius_px, angle_deg, shape=None, polar
     # reference scans it
     # 1. scale and blur through the given shape
     got = _extent_scale_blur(_extent_samples(img, c, mv, polarity), mv, factors, fit,
-                             None if reference else EXTENT_START_BLUR_PX)
+                             None if reference else EXTENT_START_BLUR_PX if blur_px is None else blur_px)
     if got is None:
         return None
     f, sigma = got
@@ -575,8 +579,8 @@ def _extent_fit(smp, mv, sigma, factors, select=None):
     p0, p1 = mi[0, 0] * yu + mi[0, 1] * yv, mi[1, 0] * yu + mi[1, 1] * yv  # pattern radii
     rho = np.sqrt(p0 * p0 + p1 * p1)
     h = (off[1, 0] - off[0, 0]) / float(np.linalg.norm(mv, 2))
-    sector = np.minimum(np.abs(p0), np.abs(p1))
-    sector *= np.sign(p0 * p1) / h
+    sector = np.copysign(np.minimum(np.abs(p0), np.abs(p1)), p0 * p1)
+    sector *= 1.0 / h
     sector += 0.5
     np.clip(sector, 0.0, 1.0, out=sector)
     npix, nf = len(rho), len(factors)
@@ -595,7 +599,7 @@ def _extent_fit(smp, mv, sigma, factors, select=None):
     # factors f_i > brk (i >= its count of grid points <= brk)
     brk = np.concatenate([lo.ravel()[ramp], hi.ravel()[ramp]])
     cwb = np.concatenate([c_r, -c_r])
-    idx = np.tile((ramp // k) * (nf + 1), 2) + np.searchsorted(f, brk, side="right")
+    idx = np.tile((ramp // k) * (nf + 1), 2) + _grid_count(f, brk)
     cum_w = np.cumsum(np.bincount(idx, cwb, npix * (nf + 1)).reshape(npix, nf + 1)[:, :nf], axis=1)
     cum_wb = np.cumsum(np.bincount(idx, cwb * brk, npix * (nf + 1)).reshape(npix, nf + 1)[:, :nf], axis=1)
     model += f[None, :] * cum_w - cum_wb                              # (pixels, factors) dark coverage
@@ -611,6 +615,20 @@ def _extent_fit(smp, mv, sigma, factors, select=None):
         level = np.where(xx > 0, xd / np.where(xx > 0, xx, 1.0), 0.0)
         out.append((float(d @ d) - level * xd, level))
     return out if isinstance(select, list) else out[0]
+
+
+def _grid_count(grid, x):
+    """Number of ``grid`` points (sorted, > 0) at or below each ``x``: ``searchsorted(grid, x, "right")``,
+    from logarithms when the grid is geometric (3 times faster; an ``x`` within rounding of a grid
+    point may count it or not, which the ramps' zero slope there makes immaterial)."""
+    n = len(grid)
+    if n < 3 or grid[0] <= 0.0:
+        return np.searchsorted(grid, x, side="right")
+    l0, step = math.log(grid[0]), math.log(grid[1] / grid[0])
+    if step <= 0.0 or np.abs(np.diff(np.log(grid)) - step).max() > 1e-9:
+        return np.searchsorted(grid, x, side="right")
+    i = np.floor((np.log(np.maximum(x, 1e-300)) - l0) / step).astype(np.intp) + 1
+    return np.clip(i, 0, n, out=i)
 
 
 def _extent_scale_blur(smp, mv, factors, fit, start_blur_px=None):
