@@ -515,9 +515,10 @@ def _extent_samples(img, c, mv, polarity):
                         (math.radians(45.0) + float(np.mean(offs[off_group == g]))
                          for g in range(EXTENT_DIRECTION_GROUPS))]
     # white-ray minus dark-ray bilinear sampling as one sparse (n, p) operator (the fast fit's)
-    m = len(index)
-    op = scipy.sparse.csr_matrix((wts.ravel(), (np.repeat(np.arange(m), 4), index.ravel())), shape=(m, len(pix)))
-    smp["op"] = op[n:] - op[:n]
+    # (each row: the white ray's 4 taps, then the dark ray's 4 negated; built from CSR arrays directly)
+    data = np.concatenate([wts[n:], -wts[:n]], axis=1).ravel()
+    cols = np.concatenate([index[n:], index[:n]], axis=1).ravel()
+    smp["op"] = scipy.sparse.csr_matrix((data, cols, np.arange(0, 8 * n + 1, 8)), shape=(n, len(pix)))
     diff = _extent_sample(smp, img[pix[:, 1], pix[:, 0]].astype(np.float64))
     smp["diff"] = diff if polarity == "dark" else -diff
     return smp
@@ -591,7 +592,7 @@ def _extent_fit(smp, mv, sigma, factors, select=None):
     lo, hi = rho - 0.5 * h, rho + 0.5 * h
     full = np.flatnonzero(live & (hi < f[0]))
     ramp = np.flatnonzero(live & (lo < f[-1]) & (hi >= f[0]))
-    cw = sector.ravel() * np.tile(w, npix)                            # coverage weight per kernel sample
+    cw = (sector * w[None, :]).ravel()                                # coverage weight per kernel sample
     k = rho.shape[1]
     model = np.broadcast_to(np.bincount(full // k, cw[full], npix)[:, None], (npix, nf)).copy()
     c_r = cw[ramp] / h
@@ -599,7 +600,8 @@ def _extent_fit(smp, mv, sigma, factors, select=None):
     # factors f_i > brk (i >= its count of grid points <= brk)
     brk = np.concatenate([lo.ravel()[ramp], hi.ravel()[ramp]])
     cwb = np.concatenate([c_r, -c_r])
-    idx = np.tile((ramp // k) * (nf + 1), 2) + _grid_count(f, brk)
+    base = (ramp // k) * (nf + 1)
+    idx = np.concatenate([base, base]) + _grid_count(f, brk)
     cum_w = np.cumsum(np.bincount(idx, cwb, npix * (nf + 1)).reshape(npix, nf + 1)[:, :nf], axis=1)
     cum_wb = np.cumsum(np.bincount(idx, cwb * brk, npix * (nf + 1)).reshape(npix, nf + 1)[:, :nf], axis=1)
     model += f[None, :] * cum_w - cum_wb                              # (pixels, factors) dark coverage
