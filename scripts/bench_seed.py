@@ -9,7 +9,10 @@ temporary folder. Per camera, best of ``--repeat`` wall-clock seconds of:
   measurement), and its parts: ``find_candidates`` and ``search_pose`` for the car;
 
 each with the per-target radii in the case (as the generator writes them) and without (as for a
-new case, the radius measured per target). Prints seconds and the ratios b / a.
+new case, the radius measured per target). Prints seconds, the ratios b / a and, per camera, the
+hint-free time with every radius measured over the one with the radii given (same run: the
+issue's 2 s a camera for a new case is this ratio times the radii-given time on an unloaded
+machine, 1.1-1.3 s).
 """
 import argparse
 import tempfile
@@ -27,12 +30,19 @@ from mdh_core.track.pose_search import search_pose
 from synthetic.fastcase import SynthSpec, make_case
 
 
+#: The clock of ``best_of``: wall seconds, or with ``--clock cpu`` this process's CPU seconds (on a
+#: shared machine far less affected by the other processes; the code is single-threaded with
+#: OMP_NUM_THREADS=1, so unloaded they agree).
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+CLOCK = CLOCKS["wall"]
+
+
 def best_of(f, n):
     t = []
     for _ in range(n):
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         f()
-        t.append(time.perf_counter() - t0)
+        t.append(CLOCK() - t0)
     return min(t)
 
 
@@ -48,7 +58,14 @@ def hints_for(truth, cam, rng):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
+                    help="wall seconds (default) or this process's CPU seconds (a loaded machine)")
+    ap.add_argument("--cases", default="radii given,radii measured",
+                    help="comma-separated: radii given, radii measured")
     args = ap.parse_args()
+    global CLOCK
+    CLOCK = CLOCKS[args.clock]
+    labels = [c.strip() for c in args.cases.split(",")]
     rng = np.random.default_rng(0)
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
@@ -59,6 +76,8 @@ def main():
                                                    if not ln.startswith("target_radius_px")) + "\n")
         rows = []
         for label, case_file in (("radii given", "case.toml"), ("radii measured", "noradii.toml")):
+            if label not in labels:
+                continue
             case = load_case(d / case_file)
             for cam in sorted(case.cameras):
                 r = open_video(case.cameras[cam].video)
@@ -75,10 +94,20 @@ def main():
                 ts = best_of(lambda: search_pose(uv, np.asarray(case.car_targets.xyz_mm), cal.K, cal.dist,
                                                  cal.image_size), args.repeat)
                 rows.append((label, cam, a, b, tc, ts, len(s.identified), s.pose_source))
+    print(f"{args.clock} seconds, best of {args.repeat}")
     print("| case | camera | hinted s (baseline) | hint-free s | ratio | candidates s | car pose search s | identified |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for label, cam, a, b, tc, ts, n, src in rows:
         print(f"| {label} | {cam} | {a:.2f} | {b:.2f} | {b / a:.2f} | {tc:.2f} | {ts:.2f} | {n} ({src['car']}) |")
+    given = {cam: b for label, cam, a, b, *_ in rows if label == "radii given"}
+    if not given or len(given) == len(rows):
+        return
+    print()
+    print("| camera | hint-free s, radii given | hint-free s, radii measured | measured / given |")
+    print("| --- | --- | --- | --- |")
+    for label, cam, a, b, *_ in rows:
+        if label == "radii measured":
+            print(f"| {cam} | {given[cam]:.2f} | {b:.2f} | {b / given[cam]:.2f} |")
 
 
 if __name__ == "__main__":
