@@ -61,6 +61,10 @@ CONFIDENT_QUALITY = 0.8
 ROUND_SEARCH_RADIUS_PX = (6.0, 2.5)
 #: Rounds of predict -> measure -> re-solve.
 ROUNDS = len(ROUND_SEARCH_RADIUS_PX)
+#: A target measured in no round so far is not measured again while its prediction moved less than
+#: this since, px: the later round's search lies inside the earlier one's (speed: a hidden target
+#: whose radius is measured costs ~0.2 s a round).
+RETRY_MIN_MOVE_PX = 1.0
 #: A measured target whose reprojection residual exceeds this is rejected as a wrong match, px.
 OUTLIER_PX = 1.5
 #: A target rejected as an outlier in one round and measured again (a new shape) in the next is
@@ -369,6 +373,7 @@ def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, co
     measured = {}
     fixed = {}
     again = set()
+    failed = {}                 # target -> (prediction px, search radius px) where nothing was measured
     for rnd, search_px in enumerate(ROUND_SEARCH_RADIUS_PX):
         uv_pred, z = _project(T, pts, K, dist)
         measured = {}
@@ -377,10 +382,16 @@ def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, co
             if not (z[i] > 0 and BORDER_MARGIN_PX <= u <= w - 1 - BORDER_MARGIN_PX
                     and BORDER_MARGIN_PX <= v <= h - 1 - BORDER_MARGIN_PX):
                 continue
+            if tid in failed and failed[tid][1] >= search_px and math.hypot(
+                    u - failed[tid][0][0], v - failed[tid][0][1]) < RETRY_MIN_MOVE_PX:
+                continue
             topts = fixed.get(tid) or opts.for_target(tid)
             st = _measure(image, tid, seeding.frame, (u, v), algorithm, topts, search_px, where, owner,
                           corner_half_window_px)
-            if st is not None:
+            if st is None:
+                failed[tid] = ((u, v), search_px)
+            else:
+                failed.pop(tid, None)
                 measured[tid] = st
                 if rnd == 0 and corner_half_window_px is None:     # the shape measured once is kept for the next round (speed, stability)
                     m = st.model
