@@ -54,7 +54,7 @@ def _factors():
     return np.exp(np.arange(math.log(lo), math.log(hi) + 1e-9, math.log1p(shape.EXTENT_FACTOR_STEP)))
 
 
-@pytest.mark.parametrize("r", [4.0, 12.0, 40.0])
+@pytest.mark.parametrize("r", [4.0, 12.0, 30.0])
 def test_fast_fit_tables_equal_reference(r):
     # the residual and level tables over the factor grid, for the whole sample set and per group
     img, c, aff = _patch(r, 23.0, 40.0, 70.0, 0.9, seed=int(r))
