@@ -111,7 +111,8 @@ def distortion_maps(camera, K_render, supersample=1):
     return map_u.astype(np.float32), map_v.astype(np.float32)
 
 
-def sensor_image(render_linear, maps, supersample, bit_depth, white_level, read_noise_dn, photon_e_per_dn, rng):
+def sensor_image(render_linear, maps, supersample, bit_depth, white_level, read_noise_dn, photon_e_per_dn, rng,
+                 gain=None, black_level_dn=0.0):
     """Sensor data from a linear render.
 
     Parameters
@@ -130,6 +131,11 @@ def sensor_image(render_linear, maps, supersample, bit_depth, white_level, read_
     photon_e_per_dn : float
         Electrons per DN for photon shot noise; 0 = no shot noise.
     rng : numpy.random.Generator
+    gain : float or ndarray, shape (h, w), optional
+        Light reaching each output pixel relative to the render: the lamps' flicker over the
+        exposure times the hot spot and vignetting (:mod:`synthetic.imaging`); None = 1.
+    black_level_dn : float
+        Offset added after the noise, before clipping to ``[0, full scale]`` (DN).
 
     Returns
     -------
@@ -143,8 +149,12 @@ def sensor_image(render_linear, maps, supersample, bit_depth, white_level, read_
         img = img.reshape(h, s, w, s).mean(axis=(1, 3))
     fs = full_scale_dn(bit_depth)
     signal = img.astype(np.float64) * white_level * fs
+    if gain is not None:
+        signal = signal * gain
     dtype = np.uint8 if bit_depth == 8 else np.uint16
     out = add_sensor_noise(signal, read_noise_dn, photon_e_per_dn if photon_e_per_dn > 0 else None, np.float64, rng)
+    if black_level_dn:
+        out = out + black_level_dn
     return np.clip(np.rint(out), 0, fs).astype(dtype)
 
 

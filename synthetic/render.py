@@ -27,6 +27,8 @@ from mdh_core.geometry.blender_camera import apply_blender_camera_params, blende
 from mdh_core.geometry.transforms import quat_from_matrix
 
 from synthetic.postprocess import distortion_maps, pattern_texture, render_camera, sensor_image
+from synthetic.imaging import exposure_s_from, flicker_gain, illumination_map
+from synthetic.scene import exposure_key_times, poses_at
 from synthetic.world import RNG_RENDER
 
 __all__ = ["render_world", "import_bpy", "RENDER_SETTINGS_NOTE"]
@@ -37,6 +39,8 @@ TEXTURE_SIZE = 1024
 DISC_SEGMENTS = 96
 #: Camera clipping range (mm).
 CLIP_START_MM, CLIP_END_MM = 50.0, 50000.0
+#: Cycles motion steps of moving objects with ``exposure_us`` (2^(steps-1) segments per exposure).
+MOTION_STEPS = 3
 RENDER_SETTINGS_NOTE = "Cycles CPU, no denoising, no adaptive sampling, Blackman-Harris pixel filter, direct light only"
 
 
@@ -191,11 +195,12 @@ def _keyframe_poses(obj, T_seq, frames, scale=None):
     for i, f in enumerate(frames):
         obj.location = tuple(T_seq[i, :3, 3])
         obj.rotation_quaternion = tuple(q[i])
-        obj.keyframe_insert("location", frame=int(f))
-        obj.keyframe_insert("rotation_quaternion", frame=int(f))
+        fr = int(f) if float(f).is_integer() else float(f)     # sub-frame keys: exposure_us
+        obj.keyframe_insert("location", frame=fr)
+        obj.keyframe_insert("rotation_quaternion", frame=fr)
         if scale is not None:
             obj.scale = tuple(scale[i])
-            obj.keyframe_insert("scale", frame=int(f))
+            obj.keyframe_insert("scale", frame=fr)
     _linear(obj)
 
 
@@ -288,6 +293,11 @@ def _build(bpy, world):
     sc = world.scenario
     scene = _setup_scene(bpy, world)
     frames = world.frames
+    # poses keyed at the frames, or (exposure_us) at 5 times across every exposure, so that
+    # Cycles' motion blur follows the curved path instead of the chord between frames
+    key_t = exposure_key_times(world)
+    sub = len(key_t) != len(frames)
+    T_bodies, T_cams = poses_at(world, key_t) if sub else (world.T_car_from_body, world.T_car_from_cam)
     lit = sc.lighting
     # normalise: a white diffuse surface facing the key and fill suns has radiance 1 - ambient,
     # plus the ambient emission (Cycles: a sun of strength E gives a facing white Lambertian
@@ -307,7 +317,9 @@ def _build(bpy, world):
         m = world.body_meshes[b.name]
         obj = _mesh_object(bpy, b.name, m.vertices, m.faces, smooth=(b.mesh == "head"))
         obj.data.materials.append(_grey_material(bpy, f"mat_{b.name}", b.colour, amb))
-        _keyframe_poses(obj, world.T_car_from_body[b.name], frames)
+        _keyframe_poses(obj, T_bodies[b.name], key_t)
+        if sub:
+            obj.cycles.motion_steps = MOTION_STEPS
         body_objs[b.name] = obj
     for owner, ts in world.targets.items():
         v, f, uv = _cards_geometry(ts)
@@ -332,7 +344,9 @@ def _build(bpy, world):
         cd.clip_start, cd.clip_end = CLIP_START_MM, CLIP_END_MM
         obj = bpy.data.objects.new(cid, cd)
         scene.collection.objects.link(obj)
-        _keyframe_poses(obj, blender_matrix_world(world.T_car_from_cam[cid]), frames)
+        _keyframe_poses(obj, blender_matrix_world(T_cams[cid]), key_t)
+        if sub:
+            obj.cycles.motion_steps = MOTION_STEPS
         cams[cid] = obj
     return scene, cams
 
@@ -373,15 +387,25 @@ def render_world(world, video_dir, progress=None, frames=None, keep_render_dir=N
     prepared = {}
     sizes = {}
     t_render = 0.0
+    lit = sc.lighting
+    flicker = flicker_gain(world.time_ms / 1000.0, exposure_s_from(sc.render.motion_blur_shutter, sc.fps),
+                           lit.flicker_hz, lit.flicker_depth, math.radians(lit.flicker_phase_deg))
+    spec_of = {c.id: c for c in sc.cameras}
+    frame_index = {int(f): i for i, f in enumerate(world.frames)}
     for cid, f in it:
         camera = world.cameras[cid]
         if cid not in prepared:
             K_r, size_r, _ = render_camera(camera, sc.render.margin_px, sc.render.supersample)
             params = blender_camera_params(K_r, size_r)
-            prepared[cid] = (params, distortion_maps(camera, K_r, sc.render.supersample))
+            cs = spec_of[cid]
+            light_map = None
+            if cs.vignetting > 0 or cs.hot_spot > 0:
+                light_map = illumination_map(camera.K, camera.image_size, cs.vignetting, cs.hot_spot,
+                                             cs.hot_spot_offset, cs.hot_spot_radius)
+            prepared[cid] = (params, distortion_maps(camera, K_r, sc.render.supersample), light_map)
             sizes[cid] = list(size_r)
             (video_dir / cid).mkdir(parents=True, exist_ok=True)
-        params, maps = prepared[cid]
+        params, maps, light_map = prepared[cid]
         scene.camera = cams[cid]
         apply_blender_camera_params(params, cams[cid].data, scene.render)
         scene.frame_set(int(f))
@@ -396,8 +420,12 @@ def render_world(world, video_dir, progress=None, frames=None, keep_render_dir=N
         if raw.ndim == 3:
             raw = raw[..., 0]
         lin = raw.astype(np.float32) / 65535.0
+        gain = None
+        if lit.flicker_depth > 0 or light_map is not None:
+            gain = flicker[frame_index[int(f)]] * (1.0 if light_map is None else light_map)
         img = sensor_image(lin, maps, sc.render.supersample, sc.render.bit_depth, sc.render.white_level,
-                           sc.render.read_noise_dn, sc.render.photon_e_per_dn, rng)
+                           sc.render.read_noise_dn, sc.render.photon_e_per_dn, rng, gain=gain,
+                           black_level_dn=sc.render.black_level_dn)
         out = video_dir / cid / f"frame_{int(f):06d}.{ext}"
         tmp_out = out.with_name(f".{out.stem}.tmp.{ext}")
         if not cv2.imwrite(str(tmp_out), img):
@@ -407,5 +435,7 @@ def render_world(world, video_dir, progress=None, frames=None, keep_render_dir=N
             raw_path.unlink()
     n = len(jobs)
     return {"engine": sc.render.engine, "samples": sc.render.samples, "supersample": sc.render.supersample,
-            "motion_blur_shutter": sc.render.motion_blur_shutter, "n_images": n, "setup_s": setup_s,
+            "motion_blur_shutter": sc.render.motion_blur_shutter, "exposure_us": sc.render.exposure_us,
+            "flicker_hz": lit.flicker_hz if lit.flicker_depth > 0 else 0.0, "flicker_depth": lit.flicker_depth,
+            "n_images": n, "setup_s": setup_s,
             "seconds_per_image": t_render / max(n, 1), "render_size": sizes, "note": RENDER_SETTINGS_NOTE}

@@ -52,6 +52,8 @@ class RenderSpec:
     white_level: float = 0.8
     threads: int = 0
     pixel_filter_px: float = 1.5
+    exposure_us: float = 0.0                # > 0: motion_blur_shutter = exposure_us * 1e-6 * fps, sub-frame keys
+    black_level_dn: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -65,6 +67,9 @@ class LightingSpec:
     key_strength: float = 1.0
     fill_strength: float = 0.0
     ambient: float = 0.3
+    flicker_hz: float = 100.0               # HMI ripple: twice the mains frequency
+    flicker_depth: float = 0.0              # amplitude, fraction of the mean (0 = steady light)
+    flicker_phase_deg: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -81,6 +86,10 @@ class CameraSpec:
     vibration_amp_deg: float = 0.0
     vibration_amp_mm: float = 0.0
     vibration_hz: float = 35.0
+    vignetting: float = 0.0                 # light lost at the farthest image corner (fraction)
+    hot_spot: float = 0.0                   # peak extra gain of the lamps' hot spot
+    hot_spot_offset: tuple = (0.0, 0.0)     # in image half-sizes from the centre
+    hot_spot_radius: float = 0.5            # Gaussian sigma in image half-diagonals
 
 
 @dataclass(frozen=True)
@@ -242,6 +251,11 @@ class _Reader:
             raise MdhInputError(f"{self.where}: unknown key {self.prefix}{extra[0]} (misspelt?)")
 
 
+def full_scale(bit_depth):
+    """Largest digital number of a bit depth (DN)."""
+    return float(2**bit_depth - 1)
+
+
 def _look_at(position, target, up_car):
     """OpenCV camera pose from a position, a look-at point and an image-up direction (car)."""
     z = np.asarray(target, float) - np.asarray(position, float)
@@ -291,8 +305,12 @@ def _camera(where, cam_id, raw, index, defaults):
         T = _look_at(pos, look, up)
     vib = {k: r.number(k, defaults.get(k, d), lo=0.0) for k, d in
            (("vibration_amp_deg", 0.0), ("vibration_amp_mm", 0.0), ("vibration_hz", 35.0))}
+    light = {"vignetting": r.number("vignetting", defaults.get("vignetting", 0.0), lo=0.0, hi=0.95),
+             "hot_spot": r.number("hot_spot", defaults.get("hot_spot", 0.0), lo=0.0, hi=4.0),
+             "hot_spot_offset": r.vector("hot_spot_offset", defaults.get("hot_spot_offset", (0.0, 0.0)), 2),
+             "hot_spot_radius": r.number("hot_spot_radius", defaults.get("hot_spot_radius", 0.5), positive=True)}
     r.check_unknown()
-    return CameraSpec(cam_id, (w, h), K, dist, mount, T, index, **vib)
+    return CameraSpec(cam_id, (w, h), K, dist, mount, T, index, **vib, **light)
 
 
 def _targets(where, raw, prefix, default_layout, default_n):
@@ -387,14 +405,29 @@ def parse_scenario(raw, where="scenario", base=None):
         white_level=rr.number("white_level", 0.8, positive=True, hi=1.0),
         threads=rr.number("threads", 0, lo=0, integer=True),
         pixel_filter_px=rr.number("pixel_filter_px", 1.5, positive=True, hi=4.0),
+        exposure_us=rr.number("exposure_us", 0.0, lo=0.0),
+        black_level_dn=rr.number("black_level_dn", 0.0, lo=0.0),
     )
+    if render.exposure_us > 0:
+        if "motion_blur_shutter" in rr.table:
+            raise MdhInputError(f"{where}: render.exposure_us and render.motion_blur_shutter: give one of them")
+        shutter = render.exposure_us * 1e-6 * fps
+        if shutter > 1.0:
+            raise MdhInputError(f"{where}: render.exposure_us = {render.exposure_us}: longer than the frame "
+                                f"interval ({1e6 / fps:.1f} us at {fps:g} fps)")
+        render = RenderSpec(**{**render.__dict__, "motion_blur_shutter": shutter})
+    if render.black_level_dn >= full_scale(render.bit_depth):
+        raise MdhInputError(f"{where}: render.black_level_dn = {render.black_level_dn}: must be below full scale")
     rr.check_unknown()
 
     rl = _Reader(where, r.table_of("lighting"), "lighting.")
     d = LightingSpec()
     lighting = LightingSpec(rl.vector("key_from_car", d.key_from_car, 3), rl.vector("fill_from_car", d.fill_from_car, 3),
                             rl.number("key_strength", d.key_strength, lo=0.0),
-                            rl.number("fill_strength", d.fill_strength, lo=0.0), rl.number("ambient", d.ambient, lo=0.0))
+                            rl.number("fill_strength", d.fill_strength, lo=0.0), rl.number("ambient", d.ambient, lo=0.0),
+                            rl.number("flicker_hz", d.flicker_hz, lo=0.0),
+                            rl.number("flicker_depth", d.flicker_depth, lo=0.0, hi=0.5),
+                            rl.number("flicker_phase_deg", d.flicker_phase_deg))
     rl.check_unknown()
 
     ry = _Reader(where, r.table_of("layout"), "layout.")

@@ -149,6 +149,8 @@ class World:
     targets : dict owner -> TargetSet   (``"car"`` and each body)
     occluder_scale : ndarray, shape (F,)
         Deployment 0..1 of the occluder (zeros when there is none).
+    look_at_mm : ndarray, shape (3,)
+        Look-at point of the layout cameras (car, mm).
     """
 
     scenario: object
@@ -161,6 +163,7 @@ class World:
     object_meshes: dict
     targets: dict
     occluder_scale: np.ndarray
+    look_at_mm: np.ndarray = None
 
     def target_points_car(self, owner):
         """Centres and normals of ``owner``'s targets in ``car`` per frame, (F, N, 3) each."""
@@ -600,7 +603,33 @@ def build_world(sc):
     taken = set()
     for b in sc.bodies:
         targets[b.name] = _body_targets(b, body_meshes[b.name], rng, _body_prefix(b.name, taken))
-    return World(sc, frames, time_ms, cameras, T_cams, body_meshes, T_bodies, object_meshes, targets, occ_scale)
+    return World(sc, frames, time_ms, cameras, T_cams, body_meshes, T_bodies, object_meshes, targets, occ_scale,
+                 np.asarray(look_at, float))
+
+
+def exposure_key_times(world, offsets=(-0.5, -0.25, 0.0, 0.25, 0.5)):
+    """Times (in frames, float) at which the renderer keys poses so that its motion blur follows
+    the true (curved) motion over each exposure: every frame ``f`` plus ``offsets`` times the
+    shutter fraction (``f - s/2 .. f + s/2``; the exposure is centred on the frame). Just the
+    frames without ``render.exposure_us``. Shape (K,), sorted, unique."""
+    s = world.scenario.render.motion_blur_shutter
+    f = world.frames.astype(float)
+    if not (world.scenario.render.exposure_us > 0 and s > 0):
+        return f
+    return np.unique(np.round((f[:, None] + s * np.asarray(offsets)[None, :]).ravel(), 9))
+
+
+def poses_at(world, t_frames):
+    """``T_car_from_body`` per body and ``T_car_from_cam`` per camera at any (fractional) frame times.
+
+    Returns
+    -------
+    bodies, cameras : dict name -> ndarray (K, 4, 4)
+    """
+    sc = world.scenario
+    t = np.asarray(t_frames, float)
+    bodies = {b.name: body_trajectory(b, t, sc.n_frames) for b in sc.bodies}
+    return bodies, camera_trajectories(sc, t, world.look_at_mm)
 
 
 def occluders(world):
