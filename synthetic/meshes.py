@@ -211,9 +211,25 @@ def wand_mesh(length_mm=600.0, section_mm=12.0):
     return trimesh.creation.box(bounds=[[-length_mm / 2, 0.5, -h], [length_mm / 2, 0.5 + section_mm, h]])
 
 
-_BODY_BUILDERS = {"head": head_mesh, "plate": plate_mesh, "wand": wand_mesh}
+def _dummy_head_mesh(**params):
+    from synthetic.dummy import dummy_head_mesh   # noqa: PLC0415 (dummy builds on this module)
+
+    return dummy_head_mesh(**params)
+
+
+def _interior(name):
+    def build():
+        from synthetic.interior import interior_part_mesh   # noqa: PLC0415
+
+        return interior_part_mesh(name)
+    return build
+
+
+_BODY_BUILDERS = {"head": head_mesh, "dummy_head": _dummy_head_mesh, "plate": plate_mesh, "wand": wand_mesh}
 _OBJECT_BUILDERS = {"steering_wheel": steering_wheel_mesh, "dashboard": dashboard_mesh,
-                    "b_pillar": b_pillar_mesh, "plate": plate_mesh}
+                    "b_pillar": b_pillar_mesh, "plate": plate_mesh,
+                    **{n: _interior(n) for n in ("dash_panel", "a_pillar", "roof_rail", "door_trim", "far_door_trim",
+                                                 "centre_console", "seat")}}
 
 
 def _build(builders, name, params, what):

@@ -28,7 +28,7 @@ from mdh_core.geometry.transforms import quat_from_matrix
 
 from synthetic.postprocess import distortion_maps, pattern_texture, render_camera, sensor_image
 from synthetic.imaging import exposure_s_from, flicker_gain, illumination_map
-from synthetic.scene import exposure_key_times, poses_at
+from synthetic.scene import airbag_at, dressing_at, exposure_key_times, poses_at
 from synthetic.world import RNG_RENDER
 
 __all__ = ["render_world", "import_bpy", "RENDER_SETTINGS_NOTE"]
@@ -39,8 +39,10 @@ TEXTURE_SIZE = 1024
 DISC_SEGMENTS = 96
 #: Camera clipping range (mm).
 CLIP_START_MM, CLIP_END_MM = 50.0, 50000.0
+#: Grey of the dummy's rubber neck.
+DUMMY_NECK_COLOUR = 0.12
 #: Cycles motion steps of moving objects with ``exposure_us`` (2^(steps-1) segments per exposure).
-MOTION_STEPS = 3
+MOTION_STEPS = 2
 RENDER_SETTINGS_NOTE = "Cycles CPU, no denoising, no adaptive sampling, Blackman-Harris pixel filter, direct light only"
 
 
@@ -216,6 +218,37 @@ def _linear(obj):
             kp.interpolation = "LINEAR"
 
 
+def _airbag_object(bpy, faces, V_seq, key_t, material):
+    """The deforming airbag: one shape key per key time, keyed by hat functions (1 at its time,
+    0 at the neighbours', LINEAR) so that every sub-frame is the linear blend of its two nearest
+    shapes and Cycles' deformation motion blur follows the inflation."""
+    obj = _mesh_object(bpy, "airbag", V_seq[0], faces, smooth=True)
+    obj.data.materials.append(material)
+    obj.shape_key_add(name="Basis", from_mix=False)
+    blocks = []
+    for k in range(len(key_t)):
+        kb = obj.shape_key_add(name=f"t{k:04d}", from_mix=False)
+        kb.data.foreach_set("co", np.asarray(V_seq[k], np.float32).ravel())
+        kb.slider_min, kb.slider_max = 0.0, 1.0
+        blocks.append(kb)
+    for k, kb in enumerate(blocks):
+        for j in (k - 1, k, k + 1):
+            if 0 <= j < len(key_t):
+                kb.value = 1.0 if j == k else 0.0
+                t = float(key_t[j])
+                kb.keyframe_insert("value", frame=int(t) if t.is_integer() else t)
+    from bpy_extras import anim_utils
+
+    ad = obj.data.shape_keys.animation_data
+    bag = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot)
+    for fc in bag.fcurves:
+        for kp in fc.keyframe_points:
+            kp.interpolation = "LINEAR"
+    obj.cycles.use_deform_motion = True
+    obj.cycles.motion_steps = MOTION_STEPS
+    return obj
+
+
 def _sun(bpy, name, from_dir_car, strength):
     d = -np.asarray(from_dir_car, float)
     d /= np.linalg.norm(d)                       # direction the light travels
@@ -293,7 +326,7 @@ def _build(bpy, world):
     sc = world.scenario
     scene = _setup_scene(bpy, world)
     frames = world.frames
-    # poses keyed at the frames, or (exposure_us) at 5 times across every exposure, so that
+    # poses keyed at the frames, or (exposure_us) at the start, middle and end of every exposure, so that
     # Cycles' motion blur follows the curved path instead of the chord between frames
     key_t = exposure_key_times(world)
     sub = len(key_t) != len(frames)
@@ -328,6 +361,23 @@ def _build(bpy, world):
         obj.visible_shadow = False      # thin cards on stand-offs: their shadows would bias neighbours
         if owner != "car":
             obj.parent = body_objs[owner]
+    if sub:
+        T_dress = dressing_at(sc, T_bodies)
+    else:
+        T_dress = world.dressing or {}
+    for name, (mesh, T_seq) in T_dress.items():
+        obj = _mesh_object(bpy, f"dummy_{name}", mesh.vertices, mesh.faces, smooth=(name == "neck"))
+        colour = DUMMY_NECK_COLOUR if name == "neck" else sc.dummy.colour
+        obj.data.materials.append(_grey_material(bpy, f"mat_dummy_{name}", colour, amb))
+        _keyframe_poses(obj, T_seq, key_t)
+        if sub:
+            obj.cycles.motion_steps = MOTION_STEPS
+    if sc.airbag is not None:
+        if sub:
+            faces, V_seq = airbag_at(sc, key_t * 1000.0 / sc.fps, T_bodies)
+        else:
+            faces, V_seq = world.airbag_faces, world.airbag_vertices
+        _airbag_object(bpy, faces, V_seq, key_t, _grey_material(bpy, "mat_airbag", sc.airbag.colour, amb))
     if sc.occluder is not None:
         bpy.ops.mesh.primitive_uv_sphere_add(segments=96, ring_count=48, radius=1.0)
         occ = bpy.context.active_object

@@ -21,7 +21,7 @@ from synthetic.world import CAMERA_ELEVATION_DEG, SEED_OFFSET_MAX_PX
 
 __all__ = [
     "Scenario", "RenderSpec", "CameraSpec", "TargetSpec", "BodySpec", "ObjectSpec", "OccluderSpec",
-    "LightingSpec", "load_scenario", "parse_scenario", "SCENARIO_DIR", "BUILTIN_BODY_MESHES",
+    "LightingSpec", "DummySpec", "AirbagSpec", "load_scenario", "parse_scenario", "SCENARIO_DIR", "BUILTIN_BODY_MESHES",
     "BUILTIN_OBJECT_MESHES", "TRAJECTORIES", "LAYOUTS",
 ]
 
@@ -31,9 +31,10 @@ BIT_DEPTHS = (8, 12, 16)
 FORMATS = ("png", "tiff")
 MOUNTS = ("offboard", "onboard")
 TRAJECTORIES = ("lunge", "static", "keyframes")
-LAYOUTS = ("head_side", "grid", "line")
-BUILTIN_BODY_MESHES = ("head", "plate", "wand")
-BUILTIN_OBJECT_MESHES = ("steering_wheel", "dashboard", "b_pillar", "plate")
+LAYOUTS = ("head_side", "head_back", "grid", "line")
+BUILTIN_BODY_MESHES = ("head", "dummy_head", "plate", "wand")
+BUILTIN_OBJECT_MESHES = ("steering_wheel", "dashboard", "b_pillar", "plate", "dash_panel", "a_pillar", "roof_rail",
+                         "door_trim", "far_door_trim", "centre_console", "seat")
 
 
 @dataclass(frozen=True)
@@ -144,6 +145,27 @@ class OccluderSpec:
 
 
 @dataclass(frozen=True)
+class DummySpec:
+    """Render-only neck and torso of a crash dummy following body ``body`` (they also hide targets)."""
+
+    body: str = "head"
+    colour: float = 0.3
+
+
+@dataclass(frozen=True)
+class AirbagSpec:
+    """A driver airbag deploying from the steering-wheel hub (:mod:`synthetic.airbag`)."""
+
+    start_ms: float = 8.0
+    inflate_ms: float = 22.0
+    radius_mm: float = 320.0
+    depth_mm: float = 280.0
+    vent: float = 0.15
+    body: str = "head"          # the body that dents it ("" = none)
+    colour: float = 0.8
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A parsed scenario file.
 
@@ -184,6 +206,8 @@ class Scenario:
     objects: tuple
     occluder: OccluderSpec | None
     seed_offset_max_px: float = SEED_OFFSET_MAX_PX
+    dummy: DummySpec | None = None
+    airbag: AirbagSpec | None = None
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -364,7 +388,7 @@ def _body(where, name, raw, base):
         frames = [k[0] for k in keyframes]
         if len(keyframes) < 2 or any(b <= a for a, b in zip(frames, frames[1:])):
             r._bad("keyframes", "at least two keyframes with increasing frame numbers are needed")
-    default_layout = {"head": "head_side", "plate": "grid", "wand": "line"}.get(mesh, "head_side")
+    default_layout = {"head": "head_side", "dummy_head": "head_side", "plate": "grid", "wand": "line"}.get(mesh, "head_side")
     targets = _targets(where, r.table_of("targets"), f"bodies.{name}.targets.", default_layout, 8)
     spec = BodySpec(name, mesh, params, traj, pose, keyframes,
                     r.number("lunge_scale", 1.0, lo=0.0), targets, r.number("colour", 0.55, lo=0.0, hi=1.0))
@@ -488,12 +512,33 @@ def parse_scenario(raw, where="scenario", base=None):
             raise MdhInputError(f"{where}: occluder.deploy_full must be later than occluder.deploy_from")
         ro.check_unknown()
 
+    dummy = None
+    if "dummy" in raw:
+        rd = _Reader(where, r.table_of("dummy"), "dummy.")
+        dummy = DummySpec(rd.string("body", "head"), rd.number("colour", 0.3, lo=0.0, hi=1.0))
+        rd.check_unknown()
+        if dummy.body not in {b.name for b in bodies}:
+            raise MdhInputError(f"{where}: dummy.body = {dummy.body!r}: no such body")
+    airbag = None
+    if "airbag" in raw:
+        ra = _Reader(where, r.table_of("airbag"), "airbag.")
+        d = AirbagSpec()
+        airbag = AirbagSpec(ra.number("start_ms", d.start_ms, lo=0.0), ra.number("inflate_ms", d.inflate_ms, positive=True),
+                            ra.number("radius_mm", d.radius_mm, lo=50.0, hi=600.0),
+                            ra.number("depth_mm", d.depth_mm, lo=50.0, hi=600.0),
+                            ra.number("vent", d.vent, lo=0.0, hi=0.8), str(ra.get("body", d.body)),
+                            ra.number("colour", d.colour, lo=0.0, hi=1.0))
+        ra.check_unknown()
+        if airbag.body and airbag.body not in {b.name for b in bodies}:
+            raise MdhInputError(f"{where}: airbag.body = {airbag.body!r}: no such body")
+
     sc = Scenario(
         name=r.string("name", Path(where).stem), description=str(r.get("description", "")),
         path=None, seed=r.number("seed", 0, lo=0, integer=True), n_frames=n_frames, fps=fps,
         render=render, lighting=lighting, cameras=tuple(cameras), layout=layout, car_motion_mm=car_motion,
         car_targets=car_targets, bodies=tuple(bodies), objects=tuple(objects), occluder=occluder,
         seed_offset_max_px=r.number("seed_offset_max_px", SEED_OFFSET_MAX_PX, lo=0.0),
+        dummy=dummy, airbag=airbag,
     )
     r.used |= {"camera_defaults"}
     r.check_unknown()

@@ -44,6 +44,9 @@ from mdh_core.io.mesh import load_mesh_mm
 from mdh_core.io.tables import Tracks
 
 from synthetic import meshes as _meshes
+from synthetic.airbag import AirbagGeometry, airbag_template, airbag_vertices
+from synthetic.dummy import (dummy_feature_dirs, dummy_head_radius_mm, dummy_head_surface, neck_mesh, torso_mesh,
+                             torso_trajectory)
 from synthetic.world import (
     EAR_BUMPS,
     HEAD_BUMPS,
@@ -92,6 +95,10 @@ RIM_RAY_FACTOR = 1.15
 #: the driver-side flank, tilted up over the ear.
 HEAD_CAP_AXIS = (0.0, -1.0, -0.35)
 HEAD_CAP_DEG = 48.0
+#: ... and of ``head_back`` targets: the driver-side flank and the back of the head, where a
+#: crash lab sticks them (the face is hidden by the airbag).
+HEAD_BACK_CAP_AXIS = (-0.55, -0.8, -0.3)
+HEAD_BACK_CAP_DEG = 62.0
 #: Candidate directions on that cap (dimensionless count).
 HEAD_CAP_CANDIDATES = 600
 #: Car target candidates: only every k-th frame is used to rank them (speed).
@@ -151,6 +158,11 @@ class World:
         Deployment 0..1 of the occluder (zeros when there is none).
     look_at_mm : ndarray, shape (3,)
         Look-at point of the layout cameras (car, mm).
+    dressing : dict str -> (trimesh.Trimesh, ndarray (F, 4, 4)) or None
+        Render-only moving meshes that hide targets (the dummy's neck and torso).
+    airbag_faces : ndarray (M, 3) or None
+    airbag_vertices : ndarray (F, V, 3) or None
+        The deforming airbag (:mod:`synthetic.airbag`) at every frame (car, mm).
     """
 
     scenario: object
@@ -164,6 +176,9 @@ class World:
     targets: dict
     occluder_scale: np.ndarray
     look_at_mm: np.ndarray = None
+    dressing: dict = None           # name -> (trimesh in its frame, T_car_from_part (F, 4, 4)): neck, torso
+    airbag_faces: np.ndarray = None  # (M, 3)
+    airbag_vertices: np.ndarray = None  # (F, V, 3), car mm
 
     def target_points_car(self, owner):
         """Centres and normals of ``owner``'s targets in ``car`` per frame, (F, N, 3) each."""
@@ -253,8 +268,8 @@ def _fibonacci_cap(n, axis, cap_deg, twist):
     return cos_t[:, None] * axis + sin_t[:, None] * (np.cos(az)[:, None] * a + np.sin(az)[:, None] * b)
 
 
-def _near_bumps(dirs, radius_mm):
-    bumps = tuple(HEAD_BUMPS) + tuple(EAR_BUMPS)
+def _near_bumps(dirs, radius_mm, bumps=None):
+    bumps = tuple(HEAD_BUMPS) + tuple(EAR_BUMPS) if bumps is None else bumps
     near = np.zeros(len(dirs), bool)
     r_ang = math.degrees(radius_mm * CARD_FACTOR_BODY / 80.0)     # card's angular radius on the head
     for d, radius_deg, _ in bumps:
@@ -287,10 +302,16 @@ def _head_side_layout(body, mesh, rng):
     nearest the cap axis, so the cards are spread and do not overlap."""
     spec = body.targets
     r = spec.diameter_mm / 2.0
-    dirs = _fibonacci_cap(HEAD_CAP_CANDIDATES, HEAD_CAP_AXIS, HEAD_CAP_DEG, rng.uniform(0.0, 2.0 * np.pi))
+    cap_axis, cap_deg = ((HEAD_BACK_CAP_AXIS, HEAD_BACK_CAP_DEG) if spec.layout == "head_back"
+                         else (HEAD_CAP_AXIS, HEAD_CAP_DEG))
+    dirs = _fibonacci_cap(HEAD_CAP_CANDIDATES, cap_axis, cap_deg, rng.uniform(0.0, 2.0 * np.pi))
     if body.mesh == "head":
         dirs = dirs[~_near_bumps(dirs, r)]
         pts, nrm = _meshes.head_surface(dirs)
+    elif body.mesh == "dummy_head":
+        feats = tuple((c, deg, 0.0) for c, deg in dummy_feature_dirs())
+        dirs = dirs[~_near_bumps(dirs, r, feats)]
+        pts, nrm = dummy_head_surface(dirs)
     else:
         pts, nrm = _surface_along(mesh, dirs)
         ok = np.all(np.isfinite(pts), axis=1)
@@ -298,7 +319,7 @@ def _head_side_layout(body, mesh, rng):
             raise MdhInputError(f"bodies.{body.name}: the mesh is not hit along the target cap directions "
                                 "(a head_side layout needs a closed mesh around its origin)")
         pts, nrm = pts[ok], nrm[ok]
-    axis = unit(HEAD_CAP_AXIS)
+    axis = unit(cap_axis)
     keep = [int(np.argmax(unit(pts) @ axis))]
     gap = np.linalg.norm(pts - pts[keep[0]], axis=1)
     while len(keep) < min(spec.n, len(pts)):
@@ -338,7 +359,7 @@ def _line_layout(body, mesh):
 
 def _body_targets(body, mesh, rng, prefix):
     layout = body.targets.layout
-    if layout == "head_side":
+    if layout in ("head_side", "head_back"):
         pts, nrm, ex = _head_side_layout(body, mesh, rng)
     elif layout == "grid":
         pts, nrm, ex = _grid_layout(body, mesh)
@@ -348,7 +369,7 @@ def _body_targets(body, mesh, rng, prefix):
         raise MdhInputError(f"bodies.{body.name}.targets.layout = {layout!r}: not a body layout")
     centres = pts + TARGET_STANDOFF_MM * nrm
     ids = tuple(f"{prefix}{i + 1:02d}" for i in range(len(centres)))
-    card = "disc" if layout == "head_side" else "square"
+    card = "disc" if layout in ("head_side", "head_back") else "square"
     return TargetSet(body.name, ids, centres, nrm, ex, body.targets.kind, body.targets.diameter_mm / 2.0,
                      card, CARD_FACTOR_BODY if card == "disc" else CARD_FACTOR_CAR)
 
@@ -370,20 +391,35 @@ class _Occluders:
     were compared on the same 2,000 rays against the 196k-face head: identical hits).
     """
 
-    def __init__(self, world_parts):
+    def __init__(self, world_parts, deforming=()):
         import fcl
 
         self._fcl = fcl
         self.parts = []
         for mesh, T in world_parts:
-            bvh = fcl.BVHModel()
-            v = np.asarray(mesh.vertices, dtype=np.float64)
-            f = np.asarray(mesh.faces, dtype=np.int32)
-            bvh.beginModel(len(v), len(f))
-            bvh.addSubModel(v, f)
-            bvh.endModel()
-            self.parts.append((fcl.CollisionObject(bvh, fcl.Transform()), T))
+            self.parts.append((fcl.CollisionObject(self._bvh(mesh.vertices, mesh.faces), fcl.Transform()), T))
+        # meshes whose vertices change per frame (the airbag): (faces (M, 3), vertices (F, V, 3))
+        self.deforming = [(np.asarray(f, np.int32), np.asarray(v, np.float64)) for f, v in deforming]
+        self._deform_cache = {}
         self._req = fcl.CollisionRequest()
+
+    def _bvh(self, vertices, faces):
+        bvh = self._fcl.BVHModel()
+        v = np.asarray(vertices, dtype=np.float64)
+        f = np.asarray(faces, dtype=np.int32)
+        bvh.beginModel(len(v), len(f))
+        bvh.addSubModel(v, f)
+        bvh.endModel()
+        return bvh
+
+    def _deformed(self, k, frame):
+        key = (k, int(frame))
+        if key not in self._deform_cache:
+            if len(self._deform_cache) > 64:
+                self._deform_cache.clear()
+            f, v = self.deforming[k]
+            self._deform_cache[key] = self._fcl.CollisionObject(self._bvh(v[int(frame)], f), self._fcl.Transform())
+        return self._deform_cache[key]
 
     def blocked(self, f_idx, origins_car, points_car):
         """True where the segment origin -> point (shortened by ``OCCLUSION_EPS_MM``) crosses a
@@ -396,18 +432,20 @@ class _Occluders:
         tri = np.array([[0, 1, 2]], dtype=np.int32)
         order = np.argsort(f_idx, kind="stable")
         current = None
+        objs = [obj for obj, _ in self.parts]
         for i in order:
             if current != f_idx[i]:
                 current = f_idx[i]
                 for obj, T in self.parts:
                     if T is not None:
                         obj.setTransform(fcl.Transform(T[current, :3, :3], T[current, :3, 3]))
+                objs = [obj for obj, _ in self.parts] + [self._deformed(k, current) for k in range(len(self.deforming))]
             s = fcl.BVHModel()
             s.beginModel(3, 1)
             s.addSubModel(np.array([origins_car[i], ends[i], ends[i] + 1e-7]), tri)
             s.endModel()
             so = fcl.CollisionObject(s, fcl.Transform())
-            for obj, _ in self.parts:
+            for obj in objs:
                 if fcl.collide(obj, so, self._req, fcl.CollisionResult()) > 0:
                     hit[i] = True
                     break
@@ -596,18 +634,59 @@ def build_world(sc):
     if sc.occluder is not None:
         occ_scale = ramp(normalised_time(frames, sc.n_frames), sc.occluder.deploy_from, sc.occluder.deploy_full)
 
+    dressing = dressing_at(sc, T_bodies)
+    bag_faces = bag_v = None
+    if sc.airbag is not None:
+        bag_faces, bag_v = airbag_at(sc, time_ms, T_bodies)
     parts = _Occluders([(body_meshes[n], T_bodies[n]) for n in body_meshes]
-                       + [(m, None) for m in object_meshes.values()])
+                       + [(m, None) for m in object_meshes.values()] + list(dressing.values()),
+                       [(bag_faces, bag_v)] if bag_v is not None else ())
     rng = np.random.default_rng([sc.seed, RNG_SCENE_LAYOUT])
     targets = {"car": _car_targets(sc, cameras, T_cams, parts, occ_scale)}
     taken = set()
     for b in sc.bodies:
         targets[b.name] = _body_targets(b, body_meshes[b.name], rng, _body_prefix(b.name, taken))
     return World(sc, frames, time_ms, cameras, T_cams, body_meshes, T_bodies, object_meshes, targets, occ_scale,
-                 np.asarray(look_at, float))
+                 np.asarray(look_at, float), dressing, bag_faces, bag_v)
 
 
-def exposure_key_times(world, offsets=(-0.5, -0.25, 0.0, 0.25, 0.5)):
+def _radius_fn(body):
+    """Radial surface function of a built-in head (unit dirs (N, 3) -> mm), for the airbag's dent."""
+    if body.mesh == "dummy_head":
+        return dummy_head_radius_mm
+    if body.mesh == "head":
+        return _meshes.blender_head_radius_mm
+    raise MdhInputError(f"airbag.body = {body.name!r}: the airbag wraps only a built-in head (head, dummy_head)")
+
+
+def dressing_at(sc, T_bodies):
+    """The dummy's neck and torso with their ``T_car_from_part`` at the poses ``T_bodies`` (dict
+    name -> (K, 4, 4)); {} without a ``[dummy]`` table."""
+    if sc.dummy is None:
+        return {}
+    T_head = T_bodies[sc.dummy.body]
+    return {"neck": (neck_mesh(), T_head), "torso": (torso_mesh(), torso_trajectory(T_head))}
+
+
+def airbag_geometry(sc):
+    """The :class:`synthetic.airbag.AirbagGeometry` of a scenario's ``[airbag]``."""
+    a = sc.airbag
+    return AirbagGeometry(a.start_ms, a.inflate_ms, a.radius_mm, a.depth_mm, a.vent, seed=sc.seed)
+
+
+def airbag_at(sc, t_ms, T_bodies):
+    """Airbag faces (M, 3) and vertices (K, V, 3) at times ``t_ms`` (K,), dented by the head at
+    its poses ``T_bodies[airbag.body]`` (K, 4, 4)."""
+    g = airbag_geometry(sc)
+    dirs, faces = airbag_template()
+    dent_body = next((b for b in sc.bodies if b.name == sc.airbag.body), None)
+    fn = _radius_fn(dent_body) if dent_body is not None else None
+    V = np.stack([airbag_vertices(float(t), g, dirs, None if fn is None else (T_bodies[dent_body.name][k], fn))
+                  for k, t in enumerate(np.asarray(t_ms, float))])
+    return faces, V
+
+
+def exposure_key_times(world, offsets=(-0.5, 0.0, 0.5)):
     """Times (in frames, float) at which the renderer keys poses so that its motion blur follows
     the true (curved) motion over each exposure: every frame ``f`` plus ``offsets`` times the
     shutter fraction (``f - s/2 .. f + s/2``; the exposure is centred on the frame). Just the
@@ -635,7 +714,8 @@ def poses_at(world, t_frames):
 def occluders(world):
     """Prepared occlusion BVHs of every mesh of the world (bodies at their poses, car parts)."""
     return _Occluders([(world.body_meshes[n], world.T_car_from_body[n]) for n in world.body_meshes]
-                      + [(m, None) for m in world.object_meshes.values()])
+                      + [(m, None) for m in world.object_meshes.values()] + list((world.dressing or {}).values()),
+                      [(world.airbag_faces, world.airbag_vertices)] if world.airbag_vertices is not None else ())
 
 
 def _hide_behind_cards(per_owner):

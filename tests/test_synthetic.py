@@ -72,7 +72,7 @@ def test_shipped_scenarios_parse(name):
     ({"bodies": {"head": {"mesh": "nope.stl"}}}, "bodies.head.mesh"),
     ({"bodies": {"head": {"trajectory": "keyframes", "keyframes": [[0, 0, 0, 0, 0, 0, 0]]}}}, "keyframes"),
     ({"bodies": {"head": {"targets": {"kind": "checker"}}}}, "kind"),
-    ({"objects": {"seat": {}}}, "objects.seat.mesh"),
+    ({"objects": {"sunroof": {}}}, "objects.sunroof.mesh"),
 ])
 def test_bad_scenarios_one_line(patch, match):
     with pytest.raises(MdhInputError, match=match) as ei:
