@@ -182,18 +182,23 @@ def torso_mesh():
 
 
 def torso_trajectory(T_car_from_head):
-    """``T_car_from_torso`` per frame: rotated about the hip (car y) so that the torso's neck socket
-    points at the neck's base (``NECK_BASE_HEAD_MM`` on the head), shape (F, 4, 4)."""
+    """``T_car_from_torso`` per frame: the smallest rotation about the hip that turns the torso's
+    neck socket (``TORSO_SOCKET_MM``) onto the line from the hip to the neck's base
+    (``NECK_BASE_HEAD_MM`` on the head): the torso leans forward in a frontal test and sideways in
+    a far-side one, without twisting. Shape (F, 4, 4)."""
     T = np.asarray(T_car_from_head, float)
     base = np.einsum("fij,j->fi", T[:, :3, :3], NECK_BASE_HEAD_MM) + T[:, :3, 3]
     hip = np.asarray(HIP_CAR_MM)
-    v = base - hip
-    s = np.asarray(TORSO_SOCKET_MM)
-    beta = np.arctan2(v[:, 0], -v[:, 2]) - math.atan2(s[0], -s[2])      # forward lean about +y (x toward -z)
+    a = unit(np.asarray(TORSO_SOCKET_MM, float))
     out = []
-    for b in beta:
-        c, sn = math.cos(b), math.sin(b)
-        # rotation about +y by -b: tilts the top (-z) towards +x
-        R = np.array([[c, 0.0, -sn], [0.0, 1.0, 0.0], [sn, 0.0, c]])
+    for b in unit(base - hip):
+        axis = np.cross(a, b)
+        s, c = np.linalg.norm(axis), float(a @ b)
+        if s < 1e-12:
+            R = np.eye(3)
+        else:
+            k = axis / s
+            K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+            R = np.eye(3) + s * K + (1.0 - c) * K @ K          # Rodrigues
         out.append(transform_from(R, hip))
     return np.stack(out)

@@ -85,12 +85,13 @@ def test_torso_follows_the_neck_base_and_is_closed():
     T = torso_trajectory(T_head)
     socket = np.einsum("fij,j->fi", T[:, :3, :3], TORSO_SOCKET_MM) + T[:, :3, 3]
     base = np.einsum("fij,j->fi", T_head[:, :3, :3], NECK_BASE_HEAD_MM) + T_head[:, :3, 3]
-    # the socket lies on the line from the hip through the neck base (in the car's x-z plane: the
-    # torso only leans forward), every frame
-    xz = [0, 2]
-    a1 = np.arctan2(*(socket - HIP_CAR_MM)[:, xz].T)
-    a2 = np.arctan2(*(base - HIP_CAR_MM)[:, xz].T)
-    assert np.max(np.abs(a1 - a2)) < 1e-9
+    # the socket lies on the line from the hip through the neck base, every frame
+    d1, d2 = unit(socket - HIP_CAR_MM), unit(base - HIP_CAR_MM)
+    assert np.max(np.linalg.norm(np.cross(d1, d2), axis=1)) < 1e-9 and np.all(np.sum(d1 * d2, axis=1) > 0)
+    # no twist: the rotation is the smallest one, its angle that between the rest socket and the line
+    ang_R = np.arccos(np.clip((np.trace(T[:, :3, :3], axis1=1, axis2=2) - 1) / 2, -1, 1))
+    ang = np.arccos(np.clip(d2 @ unit(np.asarray(TORSO_SOCKET_MM, float)), -1, 1))
+    assert np.max(np.abs(ang_R - ang)) < 1e-7
 
 
 def test_airbag_deploys_to_its_size_and_wraps_the_head():
