@@ -388,7 +388,8 @@ def _body(where, name, raw, base):
         frames = [k[0] for k in keyframes]
         if len(keyframes) < 2 or any(b <= a for a, b in zip(frames, frames[1:])):
             r._bad("keyframes", "at least two keyframes with increasing frame numbers are needed")
-    default_layout = {"head": "head_side", "dummy_head": "head_side", "plate": "grid", "wand": "line"}.get(mesh, "head_side")
+    default_layout = {"head": "head_side", "dummy_head": "head_side", "plate": "grid",
+                      "wand": "line"}.get(mesh, "head_side")
     targets = _targets(where, r.table_of("targets"), f"bodies.{name}.targets.", default_layout, 8)
     spec = BodySpec(name, mesh, params, traj, pose, keyframes,
                     r.number("lunge_scale", 1.0, lo=0.0), targets, r.number("colour", 0.55, lo=0.0, hi=1.0))
@@ -523,7 +524,8 @@ def parse_scenario(raw, where="scenario", base=None):
     if "airbag" in raw:
         ra = _Reader(where, r.table_of("airbag"), "airbag.")
         d = AirbagSpec()
-        airbag = AirbagSpec(ra.number("start_ms", d.start_ms, lo=0.0), ra.number("inflate_ms", d.inflate_ms, positive=True),
+        airbag = AirbagSpec(ra.number("start_ms", d.start_ms, lo=0.0),
+                            ra.number("inflate_ms", d.inflate_ms, positive=True),
                             ra.number("radius_mm", d.radius_mm, lo=50.0, hi=600.0),
                             ra.number("depth_mm", d.depth_mm, lo=50.0, hi=600.0),
                             ra.number("vent", d.vent, lo=0.0, hi=0.8), str(ra.get("body", d.body)),
