@@ -21,7 +21,7 @@ from synthetic.world import CAMERA_ELEVATION_DEG, SEED_OFFSET_MAX_PX
 
 __all__ = [
     "Scenario", "RenderSpec", "CameraSpec", "TargetSpec", "BodySpec", "ObjectSpec", "OccluderSpec",
-    "LightingSpec", "load_scenario", "parse_scenario", "SCENARIO_DIR", "BUILTIN_BODY_MESHES",
+    "LightingSpec", "DummySpec", "AirbagSpec", "load_scenario", "parse_scenario", "SCENARIO_DIR", "BUILTIN_BODY_MESHES",
     "BUILTIN_OBJECT_MESHES", "TRAJECTORIES", "LAYOUTS",
 ]
 
@@ -31,9 +31,10 @@ BIT_DEPTHS = (8, 12, 16)
 FORMATS = ("png", "tiff")
 MOUNTS = ("offboard", "onboard")
 TRAJECTORIES = ("lunge", "static", "keyframes")
-LAYOUTS = ("head_side", "grid", "line")
-BUILTIN_BODY_MESHES = ("head", "plate", "wand")
-BUILTIN_OBJECT_MESHES = ("steering_wheel", "dashboard", "b_pillar", "plate")
+LAYOUTS = ("head_side", "head_back", "grid", "line")
+BUILTIN_BODY_MESHES = ("head", "dummy_head", "plate", "wand")
+BUILTIN_OBJECT_MESHES = ("steering_wheel", "dashboard", "b_pillar", "plate", "dash_panel", "a_pillar", "roof_rail",
+                         "door_trim", "far_door_trim", "centre_console", "seat")
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,8 @@ class RenderSpec:
     white_level: float = 0.8
     threads: int = 0
     pixel_filter_px: float = 1.5
+    exposure_us: float = 0.0                # > 0: motion_blur_shutter = exposure_us * 1e-6 * fps, sub-frame keys
+    black_level_dn: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,9 @@ class LightingSpec:
     key_strength: float = 1.0
     fill_strength: float = 0.0
     ambient: float = 0.3
+    flicker_hz: float = 100.0               # HMI ripple: twice the mains frequency
+    flicker_depth: float = 0.0              # amplitude, fraction of the mean (0 = steady light)
+    flicker_phase_deg: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -81,6 +87,10 @@ class CameraSpec:
     vibration_amp_deg: float = 0.0
     vibration_amp_mm: float = 0.0
     vibration_hz: float = 35.0
+    vignetting: float = 0.0                 # light lost at the farthest image corner (fraction)
+    hot_spot: float = 0.0                   # peak extra gain of the lamps' hot spot
+    hot_spot_offset: tuple = (0.0, 0.0)     # in image half-sizes from the centre
+    hot_spot_radius: float = 0.5            # Gaussian sigma in image half-diagonals
 
 
 @dataclass(frozen=True)
@@ -135,6 +145,27 @@ class OccluderSpec:
 
 
 @dataclass(frozen=True)
+class DummySpec:
+    """Render-only neck and torso of a crash dummy following body ``body`` (they also hide targets)."""
+
+    body: str = "head"
+    colour: float = 0.3
+
+
+@dataclass(frozen=True)
+class AirbagSpec:
+    """A driver airbag deploying from the steering-wheel hub (:mod:`synthetic.airbag`)."""
+
+    start_ms: float = 8.0
+    inflate_ms: float = 22.0
+    radius_mm: float = 320.0
+    depth_mm: float = 280.0
+    vent: float = 0.15
+    body: str = "head"          # the body that dents it ("" = none)
+    colour: float = 0.8
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A parsed scenario file.
 
@@ -175,6 +206,8 @@ class Scenario:
     objects: tuple
     occluder: OccluderSpec | None
     seed_offset_max_px: float = SEED_OFFSET_MAX_PX
+    dummy: DummySpec | None = None
+    airbag: AirbagSpec | None = None
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -242,6 +275,11 @@ class _Reader:
             raise MdhInputError(f"{self.where}: unknown key {self.prefix}{extra[0]} (misspelt?)")
 
 
+def full_scale(bit_depth):
+    """Largest digital number of a bit depth (DN)."""
+    return float(2**bit_depth - 1)
+
+
 def _look_at(position, target, up_car):
     """OpenCV camera pose from a position, a look-at point and an image-up direction (car)."""
     z = np.asarray(target, float) - np.asarray(position, float)
@@ -291,8 +329,12 @@ def _camera(where, cam_id, raw, index, defaults):
         T = _look_at(pos, look, up)
     vib = {k: r.number(k, defaults.get(k, d), lo=0.0) for k, d in
            (("vibration_amp_deg", 0.0), ("vibration_amp_mm", 0.0), ("vibration_hz", 35.0))}
+    light = {"vignetting": r.number("vignetting", defaults.get("vignetting", 0.0), lo=0.0, hi=0.95),
+             "hot_spot": r.number("hot_spot", defaults.get("hot_spot", 0.0), lo=0.0, hi=4.0),
+             "hot_spot_offset": r.vector("hot_spot_offset", defaults.get("hot_spot_offset", (0.0, 0.0)), 2),
+             "hot_spot_radius": r.number("hot_spot_radius", defaults.get("hot_spot_radius", 0.5), positive=True)}
     r.check_unknown()
-    return CameraSpec(cam_id, (w, h), K, dist, mount, T, index, **vib)
+    return CameraSpec(cam_id, (w, h), K, dist, mount, T, index, **vib, **light)
 
 
 def _targets(where, raw, prefix, default_layout, default_n):
@@ -346,7 +388,8 @@ def _body(where, name, raw, base):
         frames = [k[0] for k in keyframes]
         if len(keyframes) < 2 or any(b <= a for a, b in zip(frames, frames[1:])):
             r._bad("keyframes", "at least two keyframes with increasing frame numbers are needed")
-    default_layout = {"head": "head_side", "plate": "grid", "wand": "line"}.get(mesh, "head_side")
+    default_layout = {"head": "head_side", "dummy_head": "head_side", "plate": "grid",
+                      "wand": "line"}.get(mesh, "head_side")
     targets = _targets(where, r.table_of("targets"), f"bodies.{name}.targets.", default_layout, 8)
     spec = BodySpec(name, mesh, params, traj, pose, keyframes,
                     r.number("lunge_scale", 1.0, lo=0.0), targets, r.number("colour", 0.55, lo=0.0, hi=1.0))
@@ -387,14 +430,29 @@ def parse_scenario(raw, where="scenario", base=None):
         white_level=rr.number("white_level", 0.8, positive=True, hi=1.0),
         threads=rr.number("threads", 0, lo=0, integer=True),
         pixel_filter_px=rr.number("pixel_filter_px", 1.5, positive=True, hi=4.0),
+        exposure_us=rr.number("exposure_us", 0.0, lo=0.0),
+        black_level_dn=rr.number("black_level_dn", 0.0, lo=0.0),
     )
+    if render.exposure_us > 0:
+        if "motion_blur_shutter" in rr.table:
+            raise MdhInputError(f"{where}: render.exposure_us and render.motion_blur_shutter: give one of them")
+        shutter = render.exposure_us * 1e-6 * fps
+        if shutter > 1.0:
+            raise MdhInputError(f"{where}: render.exposure_us = {render.exposure_us}: longer than the frame "
+                                f"interval ({1e6 / fps:.1f} us at {fps:g} fps)")
+        render = RenderSpec(**{**render.__dict__, "motion_blur_shutter": shutter})
+    if render.black_level_dn >= full_scale(render.bit_depth):
+        raise MdhInputError(f"{where}: render.black_level_dn = {render.black_level_dn}: must be below full scale")
     rr.check_unknown()
 
     rl = _Reader(where, r.table_of("lighting"), "lighting.")
     d = LightingSpec()
     lighting = LightingSpec(rl.vector("key_from_car", d.key_from_car, 3), rl.vector("fill_from_car", d.fill_from_car, 3),
                             rl.number("key_strength", d.key_strength, lo=0.0),
-                            rl.number("fill_strength", d.fill_strength, lo=0.0), rl.number("ambient", d.ambient, lo=0.0))
+                            rl.number("fill_strength", d.fill_strength, lo=0.0), rl.number("ambient", d.ambient, lo=0.0),
+                            rl.number("flicker_hz", d.flicker_hz, lo=0.0),
+                            rl.number("flicker_depth", d.flicker_depth, lo=0.0, hi=0.5),
+                            rl.number("flicker_phase_deg", d.flicker_phase_deg))
     rl.check_unknown()
 
     ry = _Reader(where, r.table_of("layout"), "layout.")
@@ -455,12 +513,34 @@ def parse_scenario(raw, where="scenario", base=None):
             raise MdhInputError(f"{where}: occluder.deploy_full must be later than occluder.deploy_from")
         ro.check_unknown()
 
+    dummy = None
+    if "dummy" in raw:
+        rd = _Reader(where, r.table_of("dummy"), "dummy.")
+        dummy = DummySpec(rd.string("body", "head"), rd.number("colour", 0.3, lo=0.0, hi=1.0))
+        rd.check_unknown()
+        if dummy.body not in {b.name for b in bodies}:
+            raise MdhInputError(f"{where}: dummy.body = {dummy.body!r}: no such body")
+    airbag = None
+    if "airbag" in raw:
+        ra = _Reader(where, r.table_of("airbag"), "airbag.")
+        d = AirbagSpec()
+        airbag = AirbagSpec(ra.number("start_ms", d.start_ms, lo=0.0),
+                            ra.number("inflate_ms", d.inflate_ms, positive=True),
+                            ra.number("radius_mm", d.radius_mm, lo=50.0, hi=600.0),
+                            ra.number("depth_mm", d.depth_mm, lo=50.0, hi=600.0),
+                            ra.number("vent", d.vent, lo=0.0, hi=0.8), str(ra.get("body", d.body)),
+                            ra.number("colour", d.colour, lo=0.0, hi=1.0))
+        ra.check_unknown()
+        if airbag.body and airbag.body not in {b.name for b in bodies}:
+            raise MdhInputError(f"{where}: airbag.body = {airbag.body!r}: no such body")
+
     sc = Scenario(
         name=r.string("name", Path(where).stem), description=str(r.get("description", "")),
         path=None, seed=r.number("seed", 0, lo=0, integer=True), n_frames=n_frames, fps=fps,
         render=render, lighting=lighting, cameras=tuple(cameras), layout=layout, car_motion_mm=car_motion,
         car_targets=car_targets, bodies=tuple(bodies), objects=tuple(objects), occluder=occluder,
         seed_offset_max_px=r.number("seed_offset_max_px", SEED_OFFSET_MAX_PX, lo=0.0),
+        dummy=dummy, airbag=airbag,
     )
     r.used |= {"camera_defaults"}
     r.check_unknown()
