@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from mdh_core.batch.summary import SUMMARY_COLUMNS, summary_rows
 from mdh_core.crashlab.cfc import filter_distance_rows
 from mdh_core.crashlab.isomme import distance_channels
 from mdh_core.crashlab.kinematics import (
@@ -70,6 +71,11 @@ def test_summary_plot_and_validation_minimum_leave_out_the_untrusted_frame(which
         assert s["filled_min"] == {"min_distance_mm": 5.0, "frame": BAD, "time_ms": BAD * 1.0}
     else:
         assert s["filled_min"] is None
+    # mdh batch's summary.csv row says the same: the measured minimum, its status, the filled one beside it
+    row = summary_rows("case", {"objects": {"wheel": s}, "bodies": {}, "cameras": {}})[0]
+    assert row["min_distance_mm"] == pytest.approx(20.0) and row["min_frame"] == 40 and row["min_status"] == "ok"
+    assert (row["filled_min_distance_mm"], row["filled_min_frame"]) == ((5.0, BAD) if which == "filled" else (None, None))
+    assert {"min_status", "filled_min_distance_mm", "filled_min_frame"} <= set(SUMMARY_COLUMNS)
     text = format_summary({"objects": {"wheel": s}, "cameras": {}, "bodies": {}, "timings_s": {}}, "out")
     assert ("a filled (not measured) frame is lower: 5.00 mm" in text) == (which == "filled")
     # the graph marks the measured minimum; a lower filled frame is named beside it

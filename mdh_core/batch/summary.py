@@ -15,7 +15,7 @@ __all__ = ["SUMMARY_COLUMNS", "summary_rows", "failed_row", "sweep_row", "write_
 SUMMARY_COLUMNS = (
     "case", "status", "body", "object", "min_distance_mm", "min_time_ms", "min_frame", "sigma_mm",
     "frames_solved", "median_rms_px", "mean_quality", "lost_target_frames", "reused", "seconds",
-    "error",
+    "error", "min_status", "filled_min_distance_mm", "filled_min_frame",
 )
 
 
@@ -57,7 +57,9 @@ def summary_rows(name, summary, reused=False, seconds=None):
 
     ``mean_quality`` is the row-weighted mean tracking quality over the cameras,
     ``lost_target_frames`` their sum (empty when unknown), ``median_rms_px`` and
-    ``frames_solved`` the body's.
+    ``frames_solved`` the body's. ``min_status`` is the pose status of the minimum's frame
+    (``ok``/``suspect``; ``filled`` only when the series has no measured frame) and
+    ``filled_min_*`` a gap-filled frame lower than the minimum (reported beside it, never as it).
     """
     rows_q = [(c["rows"], c["mean_quality"]) for c in summary.get("cameras", {}).values()
               if c.get("mean_quality") is not None and c.get("rows")]
@@ -75,9 +77,13 @@ def summary_rows(name, summary, reused=False, seconds=None):
     out = []
     for obj, v in objs.items():
         b = summary.get("bodies", {}).get(v["body"], {})
+        filled = v.get("filled_min") or {}
         out.append(dict(common, body=v["body"], object=obj, min_distance_mm=v["min_distance_mm"],
                         min_time_ms=v["time_ms"], min_frame=v["frame"], sigma_mm=v.get("sigma_mm"),
-                        frames_solved=b.get("frames_solved"), median_rms_px=b.get("median_rms_px")))
+                        frames_solved=b.get("frames_solved"), median_rms_px=b.get("median_rms_px"),
+                        min_status=v.get("status"),
+                        filled_min_distance_mm=filled.get("min_distance_mm"),
+                        filled_min_frame=filled.get("frame")))
     return out
 
 
