@@ -120,7 +120,8 @@ def cmd_run(args):
     from mdh_core.pipeline.summary import format_summary
 
     summary = run_case(args.case, args.out, cfc=parse_cfc(args.cfc), smooth=args.smooth, camera_model=args.camera_model,
-                       progress=frame_progress(), log=lambda m: print(m, flush=True), isomme_test=args.isomme)
+                       progress=frame_progress(), log=lambda m: print(m, flush=True), isomme_test=args.isomme,
+                       heatmap=not args.no_heatmap)
     print(format_summary(summary, args.out))
     return EXIT_OK
 
@@ -133,6 +134,14 @@ def cmd_synth(args):
     case = synth_command(args.scenario, args.out, progress=frame_progress(), render=not args.no_render,
                          frames=None if args.frames is None else range(args.frames))
     print(f"wrote the case {case} (truth in {Path(case).parent / 'truth'})")
+    return EXIT_OK
+
+
+def cmd_heatmap(args):
+    from mdh_core.pipeline.heatmap import heatmap_command
+
+    path = heatmap_command(args.results, case_path=args.case, body=args.body)
+    print(f"wrote {path}")
     return EXIT_OK
 
 
@@ -233,7 +242,15 @@ def build_parser(verb=None):
                    help="also write CFC-filtered poses (poses_cfcCLASS.csv): 60, 180, 600, 1000 or a custom class in Hz")
     s.add_argument("--isomme", default=None, metavar="TESTNO",
                    help="also export head kinematics and distances as an ISO-MME test folder DIR/isomme/TESTNO")
+    s.add_argument("--no-heatmap", action="store_true",
+                   help="skip the head's per-vertex distances (<body>_vertex_distance.npz, docs/outputs.md)")
     s.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("heatmap", help="per-vertex head distances of a results folder -> <body>_vertex_distance.npz")
+    s.add_argument("results", help="results folder (poses.csv; summary.json names the case)")
+    s.add_argument("--case", default=None, help="case TOML (default: the one summary.json names)")
+    s.add_argument("--body", default=None, help="body (default: the first with a mesh and poses)")
+    s.set_defaults(func=cmd_heatmap)
 
     s = sub.add_parser("synth", help="render a synthetic case with exact ground truth (headless Blender)")
     s.add_argument("scenario", help="scenario TOML, or a shipped name: default, sled_6dof, onboard, known_gap, wand, panel")

@@ -25,7 +25,7 @@ def _quiet(message):
 
 
 def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures=True, log=_quiet,
-             isomme_test=None, tracks_path=None, camera_model="per_frame"):
+             isomme_test=None, tracks_path=None, camera_model="per_frame", heatmap=True):
     """Run every stage of a case and write all outputs into ``out_dir``.
 
     Parameters
@@ -48,6 +48,9 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
         Also export head kinematics and distances as the ISO-MME test ``out_dir/isomme/<test>``.
     camera_model : {"per_frame", "smooth"}
         Dynamic cameras per frame, or on a fitted motion model (see ``mdh solve --camera-model``).
+    heatmap : bool
+        Write the first body's per-vertex distances, ``<body>_vertex_distance.npz``
+        (:mod:`mdh_core.pipeline.heatmap`), which ``animation.gif`` and ``mdh blender`` colour the head with.
     tracks_path : path-like, optional
         Solve from these 2-D tracks instead of tracking the videos (``mdh batch run --from-tracks``):
         the tracks are copied to ``tracks.csv``; no kinematics, ISO-MME or pictures.
@@ -83,10 +86,11 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
     check_meshes(case)
     with output_folder(out_dir) as out:
         return _run(case, out, from_tracks, tracks if from_tracks else None, cfc, smooth, progress, pictures,
-                    log, isomme_test, camera_model)
+                    log, isomme_test, camera_model, heatmap)
 
 
-def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, isomme_test, camera_model):
+def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, isomme_test, camera_model,
+         heatmap=True):
     """:func:`run_case` once its inputs are checked and ``out`` is locked."""
     from mdh_core.distance.stage import distance_case, distance_sigmas_mm
     from mdh_core.io.corrections import format_corrections
@@ -138,6 +142,12 @@ def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, i
         outputs.write_distance_outputs(out, case, rows, plotter, cfc=cfc, sigma_mm=sigma_mm)
         outputs.plot_tracking_qc(out, case, qc, plotter)
     timings["distance_s"] = time.perf_counter() - t0
+    if heatmap and not from_tracks:
+        from mdh_core.pipeline.heatmap import write_heatmap
+
+        t0 = time.perf_counter()
+        write_heatmap(out, case, poses)
+        timings["heatmap_s"] = time.perf_counter() - t0
 
     summary = {"case": str(case.path)}
     if from_tracks:

@@ -1,0 +1,141 @@
+"""The head's per-vertex distance heat map against brute force and the exact engine (mm).
+
+References: ``trimesh.triangles.closest_point`` over every (vertex, triangle) pair (exact
+point-to-surface distance, brute force), and the exact triangle-to-triangle engine
+(:func:`mdh_core.distance.engine.compute_distances`, what ``distances.csv`` holds).
+
+Bounds checked (derived in :mod:`mdh_core.distance.heatmap`):
+* every value is >= the exact vertex distance and <= it + ``cover_of(value)`` (0.58 mm below
+  60 mm); float32 rounding is upwards, so no tolerance below;
+* per frame, the smallest vertex value ``m`` satisfies ``d_min <= m <= d_min + e_max + cover(m)``,
+  ``e_max`` the head mesh's longest edge, and the vertex holding it lies within ``e_max`` of the
+  head's closest point where the surfaces are apart (the contact of a convex head with a torus
+  is a single point; where they intersect, along a curve, only the value bound is checked).
+"""
+
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+from mdh_core.distance.engine import compute_distances
+from mdh_core.distance.heatmap import (SAMPLE_SPACING_MM, VertexDistanceField, surface_samples,
+                                       vertex_distances, vertex_sampling_bound_mm)
+from mdh_core.errors import MdhInputError
+from mdh_core.geometry.transforms import transform_from_rotvec_xyz
+from mdh_core.io.vertex_distance import (VertexDistances, float16_up, read_vertex_distances,
+                                         write_vertex_distances)
+from mdh_core.show.heatscale import heat_rgb
+
+#: float32 products/sums in the brute-force reference vs float64 in the field (mm)
+ROUND_MM = 1e-6
+
+
+def _brute_vertex_distances(points, mesh):
+    """(N,) exact distance of each point to the mesh surface (every triangle)."""
+    tri = mesh.vertices[mesh.faces]
+    out = np.empty(len(points))
+    for i, p in enumerate(points):
+        cp = trimesh.triangles.closest_point(tri, np.repeat(p[None], len(tri), axis=0))
+        out[i] = np.linalg.norm(cp - p, axis=1).min()
+    return out
+
+
+def test_surface_samples_cover_every_surface_point():
+    mesh = trimesh.creation.torus(60.0, 12.0, major_sections=24, minor_sections=8)
+    s = surface_samples(mesh.vertices, mesh.faces, 2.0)
+    pts, _ = trimesh.sample.sample_surface(mesh, 3000, seed=4)
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(s).query(pts)
+    assert d.max() <= 2.0 / math.sqrt(3.0) + 1e-9
+    assert d.max() > 0.3  # the bound is not vacuous: the samples are not the surface itself
+    assert len(s) > len(mesh.vertices)
+
+
+def test_values_bracket_the_brute_force_distance():
+    rng = np.random.default_rng(0)
+    obj = trimesh.creation.torus(80.0, 15.0, major_sections=32, minor_sections=10)
+    field = VertexDistanceField({"rim": obj})
+    # points near the rim (fine tier), at mid range and far away on the axis (near ties)
+    near = obj.vertices[rng.choice(len(obj.vertices), 40)] + rng.normal(0, 8.0, (40, 3))
+    mid = rng.normal(0, 1, (30, 3)) * [60, 60, 60] + [0, 0, 90]
+    far = np.c_[rng.normal(0, 5, (20, 2)), rng.uniform(200, 400, 20)]
+    pts = np.concatenate([near, mid, far])
+    got = field.query(pts, np.eye(4)).astype(float)
+    ref = _brute_vertex_distances(pts, obj)
+    assert np.all(got >= ref - ROUND_MM)
+    assert np.all(got <= ref + field.cover_of(got) + ROUND_MM)
+    fine = got < field.tier_mm[0]
+    assert fine.sum() >= 30 and (~fine).sum() >= 20
+    assert np.all(got[fine] - ref[fine] <= SAMPLE_SPACING_MM / math.sqrt(3.0) + ROUND_MM)
+
+
+@pytest.fixture(scope="module")
+def approach():
+    """A small head sweeping past a rim, to contact and beyond (12 poses), with exact distances."""
+    head = trimesh.creation.icosphere(subdivisions=3, radius=70.0)
+    head = trimesh.Trimesh(head.vertices * [1.0, 0.85, 1.1], head.faces, process=False)
+    rim = trimesh.creation.torus(150.0, 14.0, major_sections=64, minor_sections=16)
+    # head centre moves from far above the rim's tube towards it, ending slightly inside (0 mm)
+    centres = np.c_[np.full(12, 150.0), np.linspace(-40, 10, 12), np.linspace(330, 80, 12)]
+    T = np.stack([transform_from_rotvec_xyz([0.05 * k, -0.03 * k, 0.02], c) for k, c in enumerate(centres)])
+    rows = compute_distances(head, {"rim": rim}, np.arange(12), T, workers=1)
+    d = vertex_distances(head, {"rim": rim}, T, workers=1)
+    return head, rim, T, rows, d
+
+
+def test_nearest_coloured_vertex_agrees_with_the_exact_minimum(approach):
+    head, rim, T, rows, d = approach
+    e_max = float(head.edges_unique_length.max())
+    field = VertexDistanceField({"rim": rim})
+    bound = vertex_sampling_bound_mm(head.vertices, head.faces)
+    assert bound == pytest.approx(e_max + SAMPLE_SPACING_MM / math.sqrt(3.0))
+    assert rows.distance_mm.min() == 0.0 and rows.distance_mm.max() > 150.0  # contact and far
+    for f in range(len(T)):
+        m, i = float(d[f].min()), int(np.argmin(d[f]))
+        d_min = rows.distance_mm[f]
+        assert m >= d_min - ROUND_MM, f"frame {f}: vertex value {m} below the exact minimum {d_min}"
+        assert m <= d_min + e_max + float(field.cover_of(m)) + ROUND_MM, f"frame {f}"
+        if d_min > 0:  # intersecting surfaces meet along a curve: no single closest point there
+            v_car = T[f, :3, :3] @ head.vertices[i] + T[f, :3, 3]
+            assert np.linalg.norm(v_car - rows.body_xyz_mm[f]) <= e_max + 1e-9, f"frame {f}"
+
+
+def test_file_round_trip_never_rounds_down(tmp_path, approach):
+    head, rim, T, rows, d = approach
+    vd = VertexDistances("head", np.arange(12)[::-1].copy(), np.arange(12)[::-1] * 1.0, d[::-1],
+                         head.vertices, np.array([0.5, 5.0]), np.array([60.0]))
+    path = write_vertex_distances(tmp_path / "head_vertex_distance.npz", vd)
+    back = read_vertex_distances(path)
+    assert back.body == "head" and list(back.frame) == list(range(12))
+    assert back.distance_mm.dtype == np.float16
+    stored = back.distance_mm.astype(np.float64)
+    assert np.all(stored >= d) and np.all(stored - d <= np.abs(d) * 2.0 ** -10 + 1e-7)
+    assert np.array_equal(back.at_frame(5), stored[5].astype(np.float32)) and back.at_frame(99) is None
+    assert back.cover_of([10.0, 70.0]).tolist() == [0.5, 5.0]
+    x = np.array([1e-3, 0.1, 3.3333, 99.99, 512.3])
+    assert np.all(float16_up(x).astype(float) >= x)
+
+
+def test_bad_vertex_distance_files(tmp_path):
+    with pytest.raises(MdhInputError, match="not found"):
+        read_vertex_distances(tmp_path / "nope.npz")
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, frame=np.arange(3))
+    with pytest.raises(MdhInputError, match="missing"):
+        read_vertex_distances(bad)
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip")
+    with pytest.raises(MdhInputError, match="cannot read"):
+        read_vertex_distances(junk)
+    with pytest.raises(MdhInputError, match="no objects"):
+        VertexDistanceField({})
+
+
+def test_colour_scale_fixed_points():
+    rgb = heat_rgb([0.0, 5.0, 10.0, 100.0, 500.0, np.nan])
+    assert rgb[0, 0] > 0.7 and rgb[0, 2] < 0.1 and np.allclose(rgb[1], rgb[0], atol=0.05)  # red under 10 mm
+    assert rgb[3, 2] > rgb[3, 0] and np.allclose(rgb[3], rgb[4])  # blue from 100 mm on
+    assert np.allclose(rgb[5], 0.5)
