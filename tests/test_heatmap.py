@@ -139,3 +139,22 @@ def test_colour_scale_fixed_points():
     assert rgb[0, 0] > 0.7 and rgb[0, 2] < 0.1 and np.allclose(rgb[1], rgb[0], atol=0.05)  # red under 10 mm
     assert rgb[3, 2] > rgb[3, 0] and np.allclose(rgb[3], rgb[4])  # blue from 100 mm on
     assert np.allclose(rgb[5], 0.5)
+
+
+def test_software_animation_colours_the_contact_red(approach):
+    from mdh_core.show.heat import render_heat_frames
+
+    head, rim, T, rows, d = approach
+    frames = []
+    closest = [("rim", rows.distance_mm[f], rows.body_xyz_mm[f], rows.object_xyz_mm[f]) for f in range(len(T))]
+    render_heat_frames(head.vertices, head.faces, {"rim": (rim.vertices, rim.faces)}, T[[0, 11]], d[[0, 11]],
+                       np.array([0.0, 11.0]), [closest[0], closest[11]], (rows.time_ms * 0 + np.arange(12), rows.distance_mm),
+                       size_wh=(200, 160), frame_callback=frames.append)
+    assert len(frames) == 2 and frames[0].shape == (160, 200, 3)
+
+    def red_px(img):  # BGR: strong red, little green/blue, in the 3-D view (left of the colour bar)
+        v = img[: int(160 * 0.7), :140].astype(int)
+        return int(((v[..., 2] > 150) & (v[..., 1] < 90) & (v[..., 0] < 90)).sum())
+
+    assert red_px(frames[0]) == 0  # far: no vertex under 25 mm
+    assert red_px(frames[1]) > 5   # contact: the touching part of the head is red

@@ -11,7 +11,7 @@ from synthetic.fastcase import SynthSpec, make_case
 
 OUTPUTS = ("tracks.csv", "poses.csv", "cameras.csv", "distances.csv", "min_distance.png",
            "animation.gif", "overlay.mp4", "summary.json", "tracking_qc.csv", "qc_residuals.png",
-           "overlay_min_distance.png")
+           "overlay_min_distance.png", "head_vertex_distance.npz")
 
 
 @pytest.fixture(scope="module")

@@ -204,6 +204,14 @@ def _kinematics(case, solution, rows, out, cfc, isomme_test, log):
     return entries
 
 
+def _vertex_distances_if_any(out, body):
+    """The body's ``<body>_vertex_distance.npz`` in ``out`` (the heat map of the pictures), or None."""
+    from mdh_core.io.vertex_distance import read_vertex_distances, vertex_distance_name
+
+    path = Path(out) / vertex_distance_name(body)
+    return read_vertex_distances(path) if path.is_file() else None
+
+
 def write_pictures(case, solution, distances, out_dir, progress=None, qc=None):
     """``animation.gif``, ``overlay.mp4`` and its frame at the smallest distance (:data:`OVERLAY_STILL`)
     of the case's first body, when it has poses.
@@ -245,7 +253,8 @@ def write_pictures(case, solution, distances, out_dir, progress=None, qc=None):
                              status=None if distances.status is None else distances.status[use])
     if not len(poses[body]):
         return []
-    write_animation(case, body, poses[body], distances, out / "animation.gif", progress=progress)
+    heat = _vertex_distances_if_any(out, body)
+    write_animation(case, body, poses[body], distances, out / "animation.gif", progress=progress, heat=heat)
     stills = {}
     m = distances.body == body
     if m.any():     # the overlay frame at the body's smallest distance, as a still for reports

@@ -49,8 +49,11 @@ def _load_mesh(path):
     return np.asarray(m.vertices, dtype=float), np.asarray(m.faces, dtype=np.int64)
 
 
-def write_animation(case, body, pose, distances, out_path, size_wh=(640, 480), progress=None):
+def write_animation(case, body, pose, distances, out_path, size_wh=(640, 480), progress=None, heat=None):
     """The head moving relative to the static car, with the closest-point lines and labels.
+
+    With ``heat`` (``mdh_core.io.vertex_distance.VertexDistances`` of ``body``) the head is coloured
+    by its distance heat map and a distance-time graph runs under the view (:mod:`mdh_core.show.heat`).
 
     Parameters
     ----------
@@ -63,6 +66,10 @@ def write_animation(case, body, pose, distances, out_path, size_wh=(640, 480), p
     spec = case.bodies[body]
     if spec.mesh is None:
         raise MdhInputError(f"{case.path}: body {body!r} has no mesh to animate")
+    if heat is not None:
+        from mdh_core.show.heat import write_heat_animation
+        return write_heat_animation(case, body, pose, distances, heat, out_path, size_wh, progress,
+                                    GIF_MAX_FRAMES, GIF_FRAME_MS)
     hv, hf = _load_mesh(spec.mesh)
     objects = {name: _load_mesh(o.mesh) for name, o in case.objects.items()}
     step = max(1, int(np.ceil(len(pose) / GIF_MAX_FRAMES)))
