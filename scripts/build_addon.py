@@ -27,7 +27,8 @@ CORE_DIR = ROOT / "mdh_core"
 #: The contract layer: the mdh_core modules the add-on imports (see blender_addon/mdh_blender/_deps.py)
 #: and everything they import, even inside functions.
 VENDORED = ("errors", "tolerances", "geometry.frames", "geometry.transforms", "geometry.blender_camera",
-            "geometry.camera", "io.tables", "io.case", "io.timing", "track.options")
+            "geometry.camera", "io.tables", "io.case", "io.timing", "track.options", "io.vertex_distance",
+            "show.heatscale")
 #: Third-party modules a vendored module may import at module level (bundled with Blender).
 ALLOWED_THIRD_PARTY = {"numpy"}
 EXCLUDE = re.compile(r"(__pycache__|\.pyc$|\.pyo$|~$)")

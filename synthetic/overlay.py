@@ -128,6 +128,64 @@ def blender_addon_command(case, results, out, camera=None, frames=None, engine="
     return summary
 
 
+PRESETS = ("review", "camera", "hold", "orbit")
+
+
+def review_command(results, out, preset="review", case=None, camera=None, engine="CYCLES", samples=16,
+                   size_wh=(1280, 720), frames=None):
+    """Render the presentation movie of an analysed case headless (add-on operator ``mdh.render_review``).
+
+    Parameters
+    ----------
+    results : path-like
+        Results folder: ``poses.csv``, ``distances.csv``, ``<body>_vertex_distance.npz``
+        (``mdh heatmap RESULTS`` writes it) and ``summary.json`` naming the case.
+    out : path-like
+        ``*.mp4`` or a folder of PNG frames (``frame_<n>.png``, n = output frame); written atomically.
+    preset : {"review", "camera", "hold", "orbit"}
+    case : path-like, optional
+        Default: the case ``summary.json`` names.
+    camera : str, optional
+        Case camera whose direction the ``camera`` and ``hold`` shots take.
+    engine : {"CYCLES", "EEVEE", "WORKBENCH"}
+    samples : int
+    size_wh : (int, int)
+    frames : (int, int), optional
+        First and last *output* frame (inclusive), e.g. to render a part or measure.
+
+    Returns
+    -------
+    dict
+        ``out``, ``n_frames`` (output frames rendered), ``seconds_per_frame``, ``mdh_min_frame``,
+        ``mdh_min_distance_mm``.
+    """
+    import time
+
+    if preset not in PRESETS:
+        raise _mdh_error(f"preset {preset!r}: use one of {', '.join(PRESETS)}")
+    if engine not in ENGINES:
+        raise _mdh_error(f"engine {engine!r}: use one of {', '.join(ENGINES)}")
+    if frames is not None and (len(frames) != 2 or int(frames[0]) > int(frames[1]) or int(frames[0]) < 0):
+        raise _mdh_error(f"frames {frames!r}: give first and last output frame, 0 <= first <= last")
+    if case is None:
+        from mdh_core.pipeline.heatmap import case_of_results
+        case = case_of_results(results)
+    out = Path(out).resolve()
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="mdh_blender_prefs_"))
+    bpy = ensure_addon()
+    bpy.ops.wm.read_homefile(use_empty=True)
+    fs, fe = (-1, -1) if frames is None else (int(frames[0]), int(frames[1]))
+    t0 = time.perf_counter()
+    _call(bpy.ops.mdh.render_review, case_path=str(Path(case).resolve()), results_dir=str(Path(results).resolve()),
+          filepath=str(out), preset=preset, camera=camera or "", engine=engine, samples=int(samples),
+          width=int(size_wh[0]), height=int(size_wh[1]), frame_start=fs, frame_end=fe)
+    elapsed = time.perf_counter() - t0
+    sc = bpy.data.scenes["MDH review"]
+    n = sc.frame_end - sc.frame_start + 1
+    return {"out": out, "n_frames": n, "seconds_per_frame": elapsed / max(n, 1),
+            "mdh_min_frame": sc.get("mdh_min_frame"), "mdh_min_distance_mm": sc.get("mdh_min_distance_mm")}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description="Render the MDH Blender overlay headless (bpy module).")
     ap.add_argument("case")

@@ -10,9 +10,9 @@ The bpy-dependent modules are imported in :func:`register`, so that the bpy-free
 
 
 def _classes():
-    from . import operators, panel
+    from . import operators, panel, review_ops
 
-    return operators.CLASSES + panel.CLASSES
+    return operators.CLASSES + panel.CLASSES + review_ops.CLASSES
 
 
 def register():
@@ -24,8 +24,12 @@ def register():
     for cls in _classes():
         bpy.utils.register_class(cls)
     bpy.types.Scene.mdh = bpy.props.PointerProperty(type=operators.MDH_Props)
-    if mdh_scene.on_frame_change not in bpy.app.handlers.frame_change_pre:
-        bpy.app.handlers.frame_change_pre.append(mdh_scene.on_frame_change)
+    from . import review, review_ops
+
+    bpy.types.Scene.mdh_review = bpy.props.PointerProperty(type=review_ops.MDH_ReviewProps)
+    for handler in (mdh_scene.on_frame_change, review.on_frame_change):
+        if handler not in bpy.app.handlers.frame_change_pre:
+            bpy.app.handlers.frame_change_pre.append(handler)
 
 
 def unregister():
@@ -33,8 +37,12 @@ def unregister():
 
     from . import scene as mdh_scene
 
-    if mdh_scene.on_frame_change in bpy.app.handlers.frame_change_pre:
-        bpy.app.handlers.frame_change_pre.remove(mdh_scene.on_frame_change)
+    from . import review
+
+    for handler in (mdh_scene.on_frame_change, review.on_frame_change):
+        if handler in bpy.app.handlers.frame_change_pre:
+            bpy.app.handlers.frame_change_pre.remove(handler)
+    del bpy.types.Scene.mdh_review
     del bpy.types.Scene.mdh
     for cls in reversed(_classes()):
         bpy.utils.unregister_class(cls)

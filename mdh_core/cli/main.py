@@ -148,9 +148,23 @@ def cmd_heatmap(args):
 def cmd_blender(args):
     from synthetic.overlay import blender_addon_command
 
+    if args.preset is not None:  # the presentation movie: mdh blender RESULTS --preset review --out review.mp4
+        from synthetic.overlay import review_command
+
+        results, case = (args.results, args.case) if args.results else (args.case, None)
+        res = review_command(results, args.out, preset=args.preset, case=case, camera=args.camera,
+                             engine=args.engine, samples=args.samples if args.samples is not None else 16,
+                             size_wh=tuple(args.size), frames=tuple(args.frames) if args.frames else None)
+        print(f"wrote {res['out']} ({res['n_frames']} frames, {res['seconds_per_frame']:.2f} s a frame with "
+              f"{args.engine}; minimum {res['mdh_min_distance_mm']:.2f} mm at frame {res['mdh_min_frame']})")
+        return EXIT_OK
+    if not args.results:
+        from mdh_core.errors import MdhInputError
+        raise MdhInputError("mdh blender CASE needs --results DIR (or --preset for a results folder)")
     res = blender_addon_command(args.case, args.results, args.out, camera=args.camera,
                                 frames=tuple(args.frames) if args.frames else None,
-                                engine=args.engine, samples=args.samples, opacity=args.opacity)
+                                engine=args.engine, samples=args.samples if args.samples is not None else 8,
+                                opacity=args.opacity)
     print(f"wrote {res['out']} (camera {res['camera']}; minimum {res['mdh_min_distance_mm']:.2f} mm "
           f"at frame {res['mdh_min_frame']})")
     return EXIT_OK
@@ -263,14 +277,19 @@ def build_parser(verb=None):
     s.add_argument("case_dir", help="a case folder with case.toml and truth/")
     s.add_argument("--results", required=True, help="results folder (tracks/poses/cameras/distances CSV)")
     s.set_defaults(func=cmd_validate)
-    s = sub.add_parser("blender", help="headless Blender overlay through the add-on -> overlay.mp4")
-    s.add_argument("case", help="case TOML")
-    s.add_argument("--results", required=True, help="results folder (poses.csv, cameras.csv, distances.csv)")
+    s = sub.add_parser("blender", help="headless Blender through the add-on: overlay.mp4, or with --preset the "
+                                       "presentation movie (review.mp4)")
+    s.add_argument("case", help="case TOML (overlay); with --preset: the results folder (or the case with --results)")
+    s.add_argument("--results", default=None, help="results folder (poses.csv, cameras.csv, distances.csv)")
     s.add_argument("--out", required=True, help="output MP4 (or a folder for PNG frames)")
+    s.add_argument("--preset", choices=("review", "camera", "hold", "orbit"), default=None,
+                   help="presentation movie: heat-mapped head, graph, camera moves (docs/blender.md)")
+    s.add_argument("--size", type=int, nargs=2, metavar=("W", "H"), default=(1280, 720), help="--preset movie size (px)")
     s.add_argument("--camera", default=None, help="camera id (default: the first)")
-    s.add_argument("--frames", type=int, nargs=2, metavar=("FIRST", "LAST"), default=None)
+    s.add_argument("--frames", type=int, nargs=2, metavar=("FIRST", "LAST"), default=None,
+                   help="case frames (overlay) or output frames (--preset) to render")
     s.add_argument("--engine", choices=("CYCLES", "EEVEE", "WORKBENCH"), default="CYCLES")
-    s.add_argument("--samples", type=int, default=8)
+    s.add_argument("--samples", type=int, default=None, help="render samples (default 8; --preset: 16)")
     s.add_argument("--opacity", type=float, default=0.8)
     s.set_defaults(func=cmd_blender)
 

@@ -1,0 +1,488 @@
+"""bpy layer of the presentation ("review") movie: its own scene ``MDH review``. Thin: bpy <-> numpy.
+
+The scene: the car parts in a neutral grey, the head coloured per frame by its distance heat map
+(a colour attribute rewritten by a frame handler from ``<body>_vertex_distance.npz``), soft studio
+light (three large area lights), the closest-point line with its distance as text beside it, and a
+graph (distance against time, a cursor at the current time, the minimum marked) fixed in the
+camera's view. One camera, keyed per output frame from :func:`.review_data.shot_list`; output
+frame ``j`` shows case frame ``case_frame[j]`` (slow motion repeats frames, poses are never
+interpolated). The overlay scene of :mod:`.scene` is left untouched.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import bpy
+import numpy as np
+from bpy.app.handlers import persistent
+
+from . import data, review_data
+from . import scene as mdh_scene
+from ._deps import MdhInputError, blender_camera, vertex_distance
+
+SCENE_NAME = "MDH review"
+HEAT_ATTRIBUTE = "mdh_heat"
+CAR_COLOUR = (0.55, 0.56, 0.58, 1.0)
+LINE_COLOUR = (0.02, 0.02, 0.02, 1.0)
+WORLD_COLOUR = (0.045, 0.05, 0.06, 1.0)
+#: The graph: depth in front of the camera (mm) and its rectangle as fractions of the image
+#: (left, bottom, width, height) from the bottom-left corner.
+HUD_DEPTH_MM = 100.0
+GRAPH_RECT = (0.03, 0.04, 0.46, 0.27)
+#: Line radius and end-point sphere radius of the closest-point display (mm).
+REVIEW_LINE_RADIUS_MM = 0.8
+REVIEW_END_RADIUS_MM = 2.2
+
+#: Height of the distance text beside the closest-point line, as a fraction of the image width.
+LABEL_WIDTH_FRACTION = 0.035
+#: Irradiance of the key light at the head (W per scene unit^2, tuned by eye with AgX).
+LIGHT_IRRADIANCE = 2.0e-3
+
+_HEAT_CACHE = {}
+
+
+# ----------------------------------------------------------------------------- small builders
+def _emission(name, colour, strength=1.0):
+    mat = mdh_scene._material(name, colour, emission=True)
+    mat.node_tree.nodes["Emission"].inputs["Strength"].default_value = strength
+    return mat
+
+
+def _principled(name, colour, roughness=0.5, attribute=None):
+    mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
+    mat.diffuse_color = colour
+    if mat.node_tree is None:
+        mat.use_nodes = True
+    nt = mat.node_tree
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    sh = nt.nodes.new("ShaderNodeBsdfPrincipled")
+    sh.inputs["Base Color"].default_value = colour
+    sh.inputs["Roughness"].default_value = roughness
+    if attribute is not None:
+        at = nt.nodes.new("ShaderNodeVertexColor")
+        at.layer_name = attribute
+        nt.links.new(at.outputs["Color"], sh.inputs["Base Color"])
+    nt.links.new(sh.outputs[0], out.inputs["Surface"])
+    return mat
+
+
+def _quad_mesh(name, x0, y0, x1, y1, z):
+    me = bpy.data.meshes.new(name)
+    me.from_pydata([(x0, y0, z), (x1, y0, z), (x1, y1, z), (x0, y1, z)], [], [(0, 1, 2, 3)])
+    me.update()
+    return me
+
+
+def _polyline_mesh(name, xy, z, half_width):
+    """A ribbon (quads) along ``xy`` (N, 2) at depth ``z``, ``half_width`` wide on each side."""
+    xy = np.asarray(xy, float)
+    t = np.gradient(xy, axis=0)
+    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+    n = np.column_stack([-t[:, 1], t[:, 0]]) * half_width
+    left, right = xy + n, xy - n
+    verts = [(x, y, z) for x, y in left] + [(x, y, z) for x, y in right]
+    N = len(xy)
+    faces = [(i, i + 1, N + i + 1, N + i) for i in range(N - 1)]
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(verts, [], faces)
+    me.update()
+    return me
+
+
+def _text(name, coll, body, size, mat, align="LEFT"):
+    cu = bpy.data.curves.new(name, "FONT")
+    cu.body = body
+    cu.size = size
+    cu.align_x = align
+    ob = bpy.data.objects.new(name, cu)
+    coll.objects.link(ob)
+    cu.materials.append(mat)
+    return ob
+
+
+def _link(coll, ob):
+    coll.objects.link(ob)
+    return ob
+
+
+# ----------------------------------------------------------------------------- scene
+def _new_scene(size_wh):
+    old = bpy.data.scenes.get(SCENE_NAME)
+    if old is not None:
+        for ob in list(old.objects):
+            bpy.data.objects.remove(ob, do_unlink=True)
+        bpy.data.scenes.remove(old)
+    sc = bpy.data.scenes.new(SCENE_NAME)
+    us = sc.unit_settings
+    us.system, us.scale_length, us.length_unit = "METRIC", 0.001, "MILLIMETERS"
+    sc.render.resolution_x, sc.render.resolution_y = int(size_wh[0]), int(size_wh[1])
+    sc.render.resolution_percentage = 100
+    sc.render.fps, sc.render.fps_base = review_data.REVIEW_FPS, 1.0
+    sc.render.use_lock_interface = True  # the handler edits mesh data while rendering
+    sc.view_settings.view_transform = "AgX"
+    sc.view_settings.look = "AgX - Medium High Contrast"
+    world = bpy.data.worlds.new("MDH review world")
+    sc.world = world
+    if world.node_tree is None:
+        world.use_nodes = True
+    bg = world.node_tree.nodes.get("Background")
+    bg.inputs["Color"].default_value = WORLD_COLOUR
+    bg.inputs["Strength"].default_value = 1.0
+    world.color = WORLD_COLOUR[:3]
+    return sc
+
+
+def _studio_lights(sc, coll, target, dist_mm, view_dir):
+    """Key, fill and rim area lights around ``target`` (car frame, up = -z), large and soft."""
+    up = review_data.UP_CAR
+    d = np.asarray(view_dir, float)
+    d = d - np.dot(d, up) * up
+    d /= max(np.linalg.norm(d), 1e-9)
+    side = np.cross(up, d)
+    rigs = (("key", 35.0, 40.0, 1.0, 1.0), ("fill", -50.0, 10.0, 0.35, 1.3), ("rim", 170.0, 50.0, 0.7, 0.8))
+    for name, az, el, power, size in rigs:
+        a, e = math.radians(az), math.radians(el)
+        v = math.cos(e) * (math.cos(a) * d + math.sin(a) * side) + math.sin(e) * up
+        pos = np.asarray(target) + 3.0 * dist_mm * v
+        li = bpy.data.lights.new(f"mdh_review_{name}", "AREA")
+        li.shape = "DISK"
+        li.size = size * dist_mm
+        # Blender's lights fall off with distance in scene units (mm): power ~ 4 pi r^2 x irradiance
+        li.energy = power * LIGHT_IRRADIANCE * 4.0 * math.pi * float(np.linalg.norm(pos - np.asarray(target))) ** 2
+        ob = _link(coll, bpy.data.objects.new(f"mdh_review_{name}", li))
+        T = review_data.look_at(pos, target)  # area lights shine down their -z, as cameras look
+        ob.matrix_world = _to_matrix(blender_camera.blender_matrix_world(T))
+
+
+def _to_matrix(M):
+    import mathutils
+
+    return mathutils.Matrix(np.asarray(M, float).tolist())
+
+
+def _keys_pose(ob, T_world):
+    frames = np.arange(len(T_world))
+    loc, quat = data.loc_quat_from_T(T_world)
+    ob.rotation_mode = "QUATERNION"
+    ob.location, ob.rotation_quaternion = loc[0], quat[0]
+    mdh_scene.set_keys(ob, "location", frames, loc, "CONSTANT")
+    mdh_scene.set_keys(ob, "rotation_quaternion", frames, quat, "CONSTANT")
+
+
+def build_review(case_path, results_dir, preset="review", camera=None, size_wh=(1280, 720)):
+    """Build the scene ``MDH review`` of an analysed case; returns it (it is not made the window's scene).
+
+    Parameters
+    ----------
+    case_path, results_dir : path-like
+        ``case.toml``; the results folder with ``poses.csv``, ``distances.csv`` and
+        ``<body>_vertex_distance.npz`` (``mdh heatmap RESULTS`` writes it).
+    preset : {"review", "camera", "hold", "orbit"}
+    camera : str, optional
+        Case camera whose direction the ``camera`` and ``hold`` shots take (default: the first
+        with a pose).
+    size_wh : (int, int)
+        Output size (px).
+    """
+    case = data.load_case(case_path)
+    results = data.load_results(results_dir)
+    body = next((b for b in results.distances if b in results.poses and case.bodies[b].mesh is not None), None)
+    if body is None:
+        raise MdhInputError(f"{results.folder}: no body with poses, distances and a mesh")
+    vd_path = Path(results.folder) / vertex_distance.vertex_distance_name(body)
+    vd = vertex_distance.read_vertex_distances(vd_path)
+    series, track = results.distances[body], results.poses[body]
+    i_min = series.argmin()
+    f_min = int(series.frame[i_min])
+    p_body, p_obj = series.body_xyz_mm[i_min], series.object_xyz_mm[i_min]
+    pose_of = {int(f): T for f, T in zip(track.frame, track.T_car_from_body)}
+    if f_min not in pose_of:
+        raise MdhInputError(f"{results.folder / 'poses.csv'}: no pose at frame {f_min} of the minimum distance")
+    # the real camera's direction (its pose at the minimum, or the calibration's)
+    cams = [c for c in case.cameras if c in results.camera_poses or case.cameras[c].calibration.T_car_from_cam is not None]
+    if not cams:
+        raise MdhInputError(f"{case.path}: no camera has a pose")
+    cam_id = camera or cams[0]
+    if cam_id not in cams:
+        raise MdhInputError(f"camera {cam_id!r}: not in the case or without a pose (have {', '.join(cams)})")
+    cs = results.camera_poses.get(cam_id)
+    if cs is not None:
+        k = int(np.argmin(np.abs(cs.frame - f_min)))
+        cam_centre = cs.T_car_from_body[k][:3, 3]
+    else:
+        cam_centre = case.cameras[cam_id].calibration.T_car_from_cam[:3, 3]
+
+    sc = _new_scene(size_wh)
+    coll = sc.collection
+    # meshes: car parts (neutral), head with the heat attribute
+    car_mat = _principled("MDH review car", CAR_COLOUR, roughness=0.55)
+    for name, part in case.objects.items():
+        ob = mdh_scene.import_mesh(part.mesh, f"mdh_review_obj_{name}", coll)
+        ob.data.materials.clear()
+        ob.data.materials.append(car_mat)
+    head = mdh_scene.import_mesh(case.bodies[body].mesh, f"mdh_review_{body}", coll)
+    if len(head.data.vertices) != len(vd.vertices_mm):
+        raise MdhInputError(f"{vd_path}: {len(vd.vertices_mm)} vertices, Blender imported {len(head.data.vertices)} "
+                            f"from {case.bodies[body].mesh}: run mdh heatmap again")
+    co = np.empty(3 * len(head.data.vertices), np.float32)
+    head.data.vertices.foreach_get("co", co)
+    if np.abs(co.reshape(-1, 3) - vd.vertices_mm).max() > 1e-3:
+        raise MdhInputError(f"{vd_path}: the vertices differ from {case.bodies[body].mesh} (another mesh?)")
+    for poly in head.data.polygons:
+        poly.use_smooth = True
+    head.data.color_attributes.new(HEAT_ATTRIBUTE, "FLOAT_COLOR", "POINT")
+    head.data.materials.clear()
+    head.data.materials.append(_principled("MDH review head", (0.8, 0.8, 0.8, 1.0), 0.45, HEAT_ATTRIBUTE))
+
+    # shots
+    head_r = float(np.linalg.norm(vd.vertices_mm - vd.vertices_mm.mean(axis=0), axis=1).max())
+    look_min = 0.5 * (p_obj + pose_of[f_min][:3, :3] @ vd.vertices_mm.mean(axis=0) + pose_of[f_min][:3, 3])
+    view_dir = cam_centre - look_min
+    head_centre = vd.vertices_mm.mean(axis=0).astype(float)
+
+    def centre_of_frame(f):
+        T = pose_of.get(f, pose_of[f_min])
+        return 0.5 * (p_obj + T[:3, :3] @ head_centre + T[:3, 3])
+
+    aspect = size_wh[1] / size_wh[0]
+    shots = review_data.shot_list(preset, np.array(sorted(pose_of)), f_min, look_min, view_dir, head_r, aspect,
+                                  centre_of_frame)
+    n = len(shots.case_frame)
+    sc.frame_start, sc.frame_end = 0, n - 1
+    # head pose per output frame (the case frame's pose, CONSTANT keys)
+    _keys_pose(head, np.stack([pose_of[int(f)] for f in shots.case_frame]))
+    # camera
+    cd = bpy.data.cameras.new("mdh_review_camera")
+    cd.sensor_fit, cd.sensor_width, cd.lens = "HORIZONTAL", review_data.SENSOR_MM, review_data.LENS_MM
+    cd.clip_start, cd.clip_end = mdh_scene.CLIP_START_MM, mdh_scene.CLIP_END_MM
+    cam = _link(coll, bpy.data.objects.new("mdh_review_camera", cd))
+    _keys_pose(cam, blender_camera.blender_matrix_world(shots.T_car_from_cvcam))
+    sc.camera = cam
+    _studio_lights(sc, coll, look_min, review_data.framing_distance_mm(head_r, aspect), view_dir)
+    # closest-point line, end spheres, label (keys per output frame from distances.csv)
+    _distance_display(sc, coll, series, shots)
+    _graph(sc, coll, cam, case, series, shots, size_wh)
+    sc["mdh_review"] = 1
+    sc["mdh_review_vd"] = str(vd_path)
+    sc["mdh_review_case_frames"] = [int(f) for f in shots.case_frame]
+    sc["mdh_review_head"] = head.name
+    sc["mdh_review_shots"] = "\n".join(shots.shot)
+    sc["mdh_min_frame"], sc["mdh_min_distance_mm"] = f_min, float(series.distance_mm[i_min])
+    sc["mdh_fps"], sc["mdh_first_frame_time_ms"] = float(case.fps), float(case.first_frame_time_ms)
+    _HEAT_CACHE[str(vd_path)] = vd
+    sc.frame_set(0)
+    update_review(sc)
+    return sc
+
+
+def _distance_display(sc, coll, series, shots):
+    idx = {int(f): i for i, f in enumerate(series.frame)}
+    rows = np.array([idx.get(int(f), -1) for f in shots.case_frame])
+    have = rows >= 0
+    r = np.where(have, rows, 0)
+    p0, p1 = series.body_xyz_mm[r], series.object_xyz_mm[r]
+    frames = np.arange(len(rows))
+    mat = _emission("MDH review line", LINE_COLOUR)
+    line = _link(coll, bpy.data.objects.new("mdh_review_line", mdh_scene._cylinder_mesh("mdh_review_line")))
+    line.data.materials.append(mat)
+    v = p1 - p0
+    length = np.linalg.norm(v, axis=1)
+    unit = np.where(length[:, None] > 1e-9, v / np.maximum(length, 1e-12)[:, None], (0.0, 0.0, 1.0))
+    line.rotation_mode = "QUATERNION"
+    mdh_scene.set_keys(line, "location", frames, p0, "CONSTANT")
+    mdh_scene.set_keys(line, "rotation_quaternion", frames, mdh_scene.quat_z_to(unit), "CONSTANT")
+    mdh_scene.set_keys(line, "scale", frames, np.column_stack([np.full(len(r), REVIEW_LINE_RADIUS_MM)] * 2
+                                                              + [np.maximum(length, 1e-3)]), "CONSTANT")
+    obs = [line]
+    for tag, pts in (("body", p0), ("object", p1)):
+        ob = _link(coll, bpy.data.objects.new(f"mdh_review_{tag}_point",
+                                              mdh_scene._sphere_mesh(f"mdh_review_{tag}_point", REVIEW_END_RADIUS_MM)))
+        ob.data.materials.append(mat)
+        mdh_scene.set_keys(ob, "location", frames, pts, "CONSTANT")
+        obs.append(ob)
+    for ob in obs:
+        mdh_scene.set_keys(ob, "hide_render", frames, (~have).astype(float), "CONSTANT")
+    label = _text("mdh_review_label", coll, "", 1.0, _emission("MDH review label", (1.0, 1.0, 1.0, 1.0), 1.0))
+    label["mdh_dist_mm"] = [float(series.distance_mm[i]) if h else -1.0 for i, h in zip(r, have)]
+    label["mdh_at"] = [[float(x) for x in 0.5 * (a + b)] for a, b in zip(p0, p1)]
+    c = bpy.data.objects["mdh_review_camera"]
+    con = label.constraints.new("COPY_ROTATION")
+    con.target = c
+
+
+def _hud_size(size_wh):
+    """Half width and half height (mm) of the view at ``HUD_DEPTH_MM`` in front of the review camera."""
+    hw = HUD_DEPTH_MM * 0.5 * review_data.SENSOR_MM / review_data.LENS_MM
+    return hw, hw * size_wh[1] / size_wh[0]
+
+
+def _graph(sc, coll, cam, case, series, shots, size_wh):
+    """The distance-time graph, parented to the camera (fixed in the image)."""
+    hw, hh = _hud_size(size_wh)
+    L, B, Wf, Hf = GRAPH_RECT
+    x0, y0 = -hw + 2 * hw * L, -hh + 2 * hh * B
+    gw, gh = 2 * hw * Wf, 2 * hh * Hf
+    z = -HUD_DEPTH_MM
+    pad_l, pad_b, pad_t, pad_r = 0.1 * gw, 0.2 * gh, 0.26 * gh, 0.04 * gw
+    ax0, ay0, aw, ah = x0 + pad_l, y0 + pad_b, gw - pad_l - pad_r, gh - pad_b - pad_t
+    t_ms = np.asarray(case.time_ms(series.frame), float)
+    xy, ticks, d_top = review_data.graph_layout(t_ms, series.distance_mm)
+    pts = np.column_stack([ax0 + xy[:, 0] * aw, ay0 + xy[:, 1] * ah])
+    ink = _emission("MDH review ink", (0.08, 0.08, 0.09, 1.0))
+    grid = _emission("MDH review grid", (0.75, 0.75, 0.76, 1.0))
+    curve_mat = _emission("MDH review curve", (0.05, 0.25, 0.6, 1.0))
+    red = _emission("MDH review min", (0.75, 0.03, 0.03, 1.0))
+    panel = _emission("MDH review panel", (0.94, 0.94, 0.95, 1.0))
+    hud = [(_link(coll, bpy.data.objects.new("mdh_review_graph_bg", _quad_mesh("mdh_review_graph_bg", x0, y0, x0 + gw,
+                                                                              y0 + gh, z - 0.02))), panel)]
+    lw = 0.0022 * hw
+    for tk in ticks:
+        y = ay0 + tk / d_top * ah
+        hud.append((_link(coll, bpy.data.objects.new("mdh_review_grid", _quad_mesh("mdh_review_grid", ax0, y - lw / 2,
+                                                                                   ax0 + aw, y + lw / 2, z - 0.01))), grid))
+        t = _text("mdh_review_tick", coll, f"{tk:g}", 0.085 * gh, ink, "RIGHT")
+        t.location = (ax0 - 0.015 * gw, y - 0.03 * gh, z)
+        hud.append((t, None))
+    hud.append((_link(coll, bpy.data.objects.new("mdh_review_curve", _polyline_mesh("mdh_review_curve", pts, z, 1.6 * lw))),
+                curve_mat))
+    for tick in np.linspace(t_ms.min(), t_ms.max(), 5):
+        t = _text("mdh_review_ttick", coll, f"{tick:.0f}", 0.085 * gh, ink, "CENTER")
+        t.location = (ax0 + (tick - t_ms.min()) / max(np.ptp(t_ms), 1e-9) * aw, y0 + 0.03 * gh, z)
+        hud.append((t, None))
+    title = _text("mdh_review_title", coll, "closest distance (mm) against time (ms)", 0.095 * gh, ink)
+    title.location = (ax0, y0 + gh - 0.14 * gh, z)
+    hud.append((title, None))
+    i_min = series.argmin()
+    pm = pts[i_min]
+    dot = _link(coll, bpy.data.objects.new("mdh_review_min_dot", mdh_scene._sphere_mesh("mdh_review_min_dot", 0.018 * gh)))
+    dot.location = (pm[0], pm[1], z + 0.01)
+    hud.append((dot, red))
+    ml = _text("mdh_review_min_label", coll, f"min {series.distance_mm[i_min]:.1f} mm at {t_ms[i_min]:.1f} ms",
+               0.095 * gh, red)
+    ml.location = (min(pm[0] + 0.03 * gw, ax0 + aw - 0.5 * gw), pm[1] + 0.07 * gh, z)
+    hud.append((ml, None))
+    # cursor: a thin bar keyed per output frame at the case frame's time
+    cursor = _link(coll, bpy.data.objects.new("mdh_review_cursor", _quad_mesh("mdh_review_cursor", -lw, 0.0, lw, ah,
+                                                                              z + 0.005)))
+    hud.append((cursor, ink))
+    tf = np.asarray(case.time_ms(shots.case_frame), float)
+    cx = ax0 + (tf - t_ms.min()) / max(np.ptp(t_ms), 1e-9) * aw
+    mdh_scene.set_keys(cursor, "location", np.arange(len(cx)), np.column_stack([cx, np.full(len(cx), ay0),
+                                                                                np.zeros(len(cx))]), "CONSTANT")
+    now = _text("mdh_review_now", coll, "", 0.095 * gh, ink)
+    now["mdh_hud"] = [float(ax0), float(ay0), float(aw), float(ah), float(d_top), float(z)]
+    hud.append((now, None))
+    for ob, mat in hud:
+        ob.parent = cam
+        ob.matrix_parent_inverse.identity()
+        if mat is not None:
+            ob.data.materials.append(mat)
+        ob.visible_shadow = False  # Cycles: the graph casts no shadow into the scene
+        if hasattr(ob, "visible_diffuse"):
+            ob.visible_diffuse = ob.visible_glossy = False
+
+
+# ----------------------------------------------------------------------------- per-frame update
+def _heat(scene):
+    path = scene.get("mdh_review_vd")
+    if path is None:
+        return None
+    vd = _HEAT_CACHE.get(path)
+    if vd is None and Path(path).is_file():
+        vd = _HEAT_CACHE[path] = vertex_distance.read_vertex_distances(path)
+    return vd
+
+
+def case_frame_of(scene, frame):
+    cf = scene["mdh_review_case_frames"]
+    return int(cf[min(max(int(frame), 0), len(cf) - 1)])
+
+
+def update_review(scene):
+    """Heat colours of the head, distance text and its place, the graph's current value."""
+    if "mdh_review" not in scene:
+        return
+    j = min(max(scene.frame_current, 0), len(scene["mdh_review_case_frames"]) - 1)
+    f = case_frame_of(scene, j)
+    head = bpy.data.objects.get(scene["mdh_review_head"])
+    vd = _heat(scene)
+    if head is not None and vd is not None:
+        values = vd.at_frame(f)
+        attr = head.data.color_attributes.get(HEAT_ATTRIBUTE)
+        if attr is not None:
+            rgba = review_data.heat_colours_linear(values if values is not None else np.full(len(head.data.vertices),
+                                                                                             np.nan))
+            attr.data.foreach_set("color", rgba.ravel())
+            head.data.update()
+    label = bpy.data.objects.get("mdh_review_label")
+    cam = scene.camera
+    if label is not None and cam is not None:
+        d = float(label["mdh_dist_mm"][j])
+        label.data.body = f"{d:.1f} mm" if d >= 0 else ""
+        at = np.asarray(label["mdh_at"][j], float)
+        cam_pos = np.asarray(cam.matrix_world.translation)
+        rng = float(np.linalg.norm(cam_pos - at))
+        size = LABEL_WIDTH_FRACTION * rng * review_data.SENSOR_MM / review_data.LENS_MM
+        R = np.asarray(cam.matrix_world.to_3x3())
+        label.data.size = size
+        label.location = tuple(at + R @ np.array([0.8 * size, 0.8 * size, 0.0]))
+    now = bpy.data.objects.get("mdh_review_now")
+    if now is not None:
+        t_ms = scene["mdh_first_frame_time_ms"] + f * 1000.0 / scene["mdh_fps"]
+        d = float(label["mdh_dist_mm"][j]) if label is not None else -1.0
+        now.data.body = f"t = {t_ms:.1f} ms" + (f"   d = {d:.1f} mm" if d >= 0 else "")
+        ax0, ay0, aw, ah, d_top, z = now["mdh_hud"]
+        now.location = (ax0 + 0.62 * aw, ay0 + ah + 0.1 * ah, z)
+
+
+@persistent
+def on_frame_change(scene, depsgraph=None):
+    """Handler (registered by the add-on): refresh the review scene for the new frame."""
+    update_review(scene)
+
+
+# ----------------------------------------------------------------------------- render
+def render_review(scene, out, engine="CYCLES", samples=16):
+    """Render the review scene to ``out`` (``*.mp4`` or a folder of PNG frames), atomically.
+
+    Returns
+    -------
+    Path
+    """
+    out = Path(out)
+    mdh_scene.configure_engine(scene, engine, samples)
+    if engine == "CYCLES":
+        scene.cycles.use_denoising = True
+        scene.cycles.use_adaptive_sampling = True
+        scene.cycles.max_bounces = 4
+    if engine == "WORKBENCH":
+        sh = scene.display.shading
+        sh.light, sh.color_type = "STUDIO", "VERTEX"
+        sh.show_shadows = True
+    r = scene.render
+    r.film_transparent = False
+    r.use_compositing = False
+    fmt = "MP4" if out.suffix.lower() == ".mp4" else "PNG"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        mdh_scene.configure_output(scene, tmp / ("review_" if fmt == "MP4" else "frame_######"), fmt)
+        bpy.ops.render.render(animation=True, scene=scene.name)
+        if fmt == "MP4":
+            movies = sorted(tmp.glob("*.mp4"))
+            if len(movies) != 1:
+                raise MdhInputError(f"{out}: Blender wrote {len(movies)} movie files, expected 1")
+            os.replace(movies[0], out)
+        else:
+            if out.exists():
+                shutil.rmtree(out) if out.is_dir() else out.unlink()
+            os.replace(tmp, out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
