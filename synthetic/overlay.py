@@ -156,7 +156,8 @@ def review_command(results, out, preset="review", case=None, camera=None, engine
     Returns
     -------
     dict
-        ``out``, ``n_frames`` (output frames rendered), ``seconds_per_frame``, ``mdh_min_frame``,
+        ``out``, ``n_frames`` (output frames rendered), ``seconds_per_frame`` (with the scene's
+        build), ``render_seconds_per_frame`` (rendering only), ``mdh_min_frame``,
         ``mdh_min_distance_mm``.
     """
     import time
@@ -183,6 +184,7 @@ def review_command(results, out, preset="review", case=None, camera=None, engine
     sc = bpy.data.scenes["MDH review"]
     n = sc.frame_end - sc.frame_start + 1
     return {"out": out, "n_frames": n, "seconds_per_frame": elapsed / max(n, 1),
+            "render_seconds_per_frame": float(sc.get("mdh_render_s", elapsed)) / max(n, 1),
             "mdh_min_frame": sc.get("mdh_min_frame"), "mdh_min_distance_mm": sc.get("mdh_min_distance_mm")}
 
 

@@ -27,9 +27,9 @@ from ._deps import MdhInputError, blender_camera, vertex_distance
 
 SCENE_NAME = "MDH review"
 HEAT_ATTRIBUTE = "mdh_heat"
-CAR_COLOUR = (0.55, 0.56, 0.58, 1.0)
+CAR_COLOUR = (0.72, 0.72, 0.73, 1.0)
 LINE_COLOUR = (0.02, 0.02, 0.02, 1.0)
-WORLD_COLOUR = (0.045, 0.05, 0.06, 1.0)
+WORLD_COLOUR = (0.16, 0.17, 0.19, 1.0)
 #: The graph: depth in front of the camera (mm) and its rectangle as fractions of the image
 #: (left, bottom, width, height) from the bottom-left corner.
 HUD_DEPTH_MM = 100.0
@@ -41,7 +41,7 @@ REVIEW_END_RADIUS_MM = 2.2
 #: Height of the distance text beside the closest-point line, as a fraction of the image width.
 LABEL_WIDTH_FRACTION = 0.035
 #: Irradiance of the key light at the head (W per scene unit^2, tuned by eye with AgX).
-LIGHT_IRRADIANCE = 2.0e-3
+LIGHT_IRRADIANCE = 4.0e-2
 
 _HEAT_CACHE = {}
 
@@ -125,8 +125,8 @@ def _new_scene(size_wh):
     sc.render.resolution_percentage = 100
     sc.render.fps, sc.render.fps_base = review_data.REVIEW_FPS, 1.0
     sc.render.use_lock_interface = True  # the handler edits mesh data while rendering
-    sc.view_settings.view_transform = "AgX"
-    sc.view_settings.look = "AgX - Medium High Contrast"
+    sc.view_settings.view_transform = "Standard"  # the heat colours and the graph as the scale defines them
+    sc.view_settings.look = "None"
     world = bpy.data.worlds.new("MDH review world")
     sc.world = world
     if world.node_tree is None:
@@ -308,12 +308,30 @@ def _distance_display(sc, coll, series, shots):
         obs.append(ob)
     for ob in obs:
         mdh_scene.set_keys(ob, "hide_render", frames, (~have).astype(float), "CONSTANT")
-    label = _text("mdh_review_label", coll, "", 1.0, _emission("MDH review label", (1.0, 1.0, 1.0, 1.0), 1.0))
+    label = _text("mdh_review_label", coll, "", 1.0, _emission("MDH review label", (0.01, 0.01, 0.012, 1.0), 1.0))
+    label.data.extrude = 0.0
     label["mdh_dist_mm"] = [float(series.distance_mm[i]) if h else -1.0 for i, h in zip(r, have)]
     label["mdh_at"] = [[float(x) for x in 0.5 * (a + b)] for a, b in zip(p0, p1)]
     c = bpy.data.objects["mdh_review_camera"]
-    con = label.constraints.new("COPY_ROTATION")
-    con.target = c
+    label.parent = c
+    label.matrix_parent_inverse.identity()
+    hw, hh = _hud_size((sc.render.resolution_x, sc.render.resolution_y))
+    label["mdh_hud"] = [hw, hh]
+    label.data.size = LABEL_WIDTH_FRACTION * 2 * hw
+    label.visible_shadow = False
+    # the camera's pose per output frame, for the label's projection (keys are read back in the handler)
+    label["mdh_cam_T"] = [float(v) for v in _camera_matrices(shots).reshape(-1)]
+
+
+def _camera_matrices(shots):
+    """Blender ``matrix_world`` of the review camera per output frame, (N, 4, 4)."""
+    return blender_camera.blender_matrix_world(shots.T_car_from_cvcam)
+
+
+def _camera_matrix_at(cam, j):
+    label = bpy.data.objects.get("mdh_review_label")
+    T = np.asarray(label["mdh_cam_T"], float).reshape(-1, 4, 4)
+    return T[min(max(int(j), 0), len(T) - 1)]
 
 
 def _hud_size(size_wh):
@@ -351,8 +369,8 @@ def _graph(sc, coll, cam, case, series, shots, size_wh):
         hud.append((t, None))
     hud.append((_link(coll, bpy.data.objects.new("mdh_review_curve", _polyline_mesh("mdh_review_curve", pts, z, 1.6 * lw))),
                 curve_mat))
-    for tick in np.linspace(t_ms.min(), t_ms.max(), 5):
-        t = _text("mdh_review_ttick", coll, f"{tick:.0f}", 0.085 * gh, ink, "CENTER")
+    for tick in review_data.nice_ticks(t_ms.min(), t_ms.max(), 5):
+        t = _text("mdh_review_ttick", coll, f"{tick:g}", 0.085 * gh, ink, "CENTER")
         t.location = (ax0 + (tick - t_ms.min()) / max(np.ptp(t_ms), 1e-9) * aw, y0 + 0.03 * gh, z)
         hud.append((t, None))
     title = _text("mdh_review_title", coll, "closest distance (mm) against time (ms)", 0.095 * gh, ink)
@@ -365,16 +383,23 @@ def _graph(sc, coll, cam, case, series, shots, size_wh):
     hud.append((dot, red))
     ml = _text("mdh_review_min_label", coll, f"min {series.distance_mm[i_min]:.1f} mm at {t_ms[i_min]:.1f} ms",
                0.095 * gh, red)
-    ml.location = (min(pm[0] + 0.03 * gw, ax0 + aw - 0.5 * gw), pm[1] + 0.07 * gh, z)
+    ml.location = (min(pm[0] + 0.03 * gw, ax0 + aw - 0.5 * gw), pm[1] + 0.1 * gh, z)
     hud.append((ml, None))
     # cursor: a thin bar keyed per output frame at the case frame's time
-    cursor = _link(coll, bpy.data.objects.new("mdh_review_cursor", _quad_mesh("mdh_review_cursor", -lw, 0.0, lw, ah,
+    cursor = _link(coll, bpy.data.objects.new("mdh_review_cursor", _quad_mesh("mdh_review_cursor", -lw, 0.0, lw, 1.0,
                                                                               z + 0.005)))
     hud.append((cursor, ink))
+    knob = _link(coll, bpy.data.objects.new("mdh_review_knob", mdh_scene._sphere_mesh("mdh_review_knob", 0.014 * gh)))
+    hud.append((knob, ink))
     tf = np.asarray(case.time_ms(shots.case_frame), float)
     cx = ax0 + (tf - t_ms.min()) / max(np.ptp(t_ms), 1e-9) * aw
-    mdh_scene.set_keys(cursor, "location", np.arange(len(cx)), np.column_stack([cx, np.full(len(cx), ay0),
-                                                                                np.zeros(len(cx))]), "CONSTANT")
+    d_now = np.interp(tf, t_ms, series.distance_mm)
+    cy = np.maximum(d_now / d_top * ah, 1e-3)
+    keys = np.arange(len(cx))
+    mdh_scene.set_keys(cursor, "location", keys, np.column_stack([cx, np.full(len(cx), ay0), np.zeros(len(cx))]),
+                       "CONSTANT")
+    mdh_scene.set_keys(cursor, "scale", keys, np.column_stack([np.ones(len(cx)), cy, np.ones(len(cx))]), "CONSTANT")
+    mdh_scene.set_keys(knob, "location", keys, np.column_stack([cx, ay0 + cy, np.full(len(cx), z + 0.01)]), "CONSTANT")
     now = _text("mdh_review_now", coll, "", 0.095 * gh, ink)
     now["mdh_hud"] = [float(ax0), float(ay0), float(aw), float(ah), float(d_top), float(z)]
     hud.append((now, None))
@@ -425,20 +450,24 @@ def update_review(scene):
     if label is not None and cam is not None:
         d = float(label["mdh_dist_mm"][j])
         label.data.body = f"{d:.1f} mm" if d >= 0 else ""
+        # the text lives in the camera's view plane (parented to it, in front of everything) at the
+        # projection of the closest points, a little up and right of them
         at = np.asarray(label["mdh_at"][j], float)
-        cam_pos = np.asarray(cam.matrix_world.translation)
-        rng = float(np.linalg.norm(cam_pos - at))
-        size = LABEL_WIDTH_FRACTION * rng * review_data.SENSOR_MM / review_data.LENS_MM
-        R = np.asarray(cam.matrix_world.to_3x3())
-        label.data.size = size
-        label.location = tuple(at + R @ np.array([0.8 * size, 0.8 * size, 0.0]))
+        M = _camera_matrix_at(cam, j)
+        p = M[:3, :3].T @ (at - M[:3, 3])  # Blender camera frame: looks down -z
+        hw, hh = label["mdh_hud"]
+        if p[2] < -1e-6:
+            x, y = p[0] * HUD_DEPTH_MM / -p[2], p[1] * HUD_DEPTH_MM / -p[2]
+            label.location = (min(x + 0.03 * hw, 0.85 * hw), min(y + 0.03 * hw, 0.9 * hh), -HUD_DEPTH_MM)
+        else:
+            label.data.body = ""
     now = bpy.data.objects.get("mdh_review_now")
     if now is not None:
         t_ms = scene["mdh_first_frame_time_ms"] + f * 1000.0 / scene["mdh_fps"]
         d = float(label["mdh_dist_mm"][j]) if label is not None else -1.0
         now.data.body = f"t = {t_ms:.1f} ms" + (f"   d = {d:.1f} mm" if d >= 0 else "")
         ax0, ay0, aw, ah, d_top, z = now["mdh_hud"]
-        now.location = (ax0 + 0.62 * aw, ay0 + ah + 0.1 * ah, z)
+        now.location = (ax0 + 0.6 * aw, ay0 + ah + 0.1 * ah, z)
 
 
 @persistent
@@ -473,7 +502,11 @@ def render_review(scene, out, engine="CYCLES", samples=16):
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
         mdh_scene.configure_output(scene, tmp / ("review_" if fmt == "MP4" else "frame_######"), fmt)
+        import time
+
+        t0 = time.perf_counter()
         bpy.ops.render.render(animation=True, scene=scene.name)
+        scene["mdh_render_s"] = time.perf_counter() - t0  # rendering only (the scene is built before)
         if fmt == "MP4":
             movies = sorted(tmp.glob("*.mp4"))
             if len(movies) != 1:

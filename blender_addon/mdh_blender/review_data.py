@@ -51,7 +51,7 @@ def look_at(eye, target, up=UP_CAR):
     eye, target = np.asarray(eye, float), np.asarray(target, float)
     z = target - eye
     z /= np.linalg.norm(z)
-    x = np.cross(z, -np.asarray(up, float))
+    x = np.cross(z, np.asarray(up, float))  # image right; then y = z x x points down the image (car down)
     if np.linalg.norm(x) < 1e-9:
         x = np.cross(z, [1.0, 0.0, 0.0])
     x /= np.linalg.norm(x)
@@ -139,6 +139,14 @@ def shot_list(preset, frames, f_min, centre_min_car, view_dir_car, head_radius_m
             v = np.cos(el) * (np.cos(a) * h + np.sin(a) * side) + np.sin(el) * up
             cf.append(int(f_min)); names.append("orbit"); poses.append(look_at(c_min + dist * v, c_min))
     return Shots(np.array(cf, dtype=np.int64), tuple(names), np.stack(poses))
+
+
+def nice_ticks(lo, hi, n=4):
+    """About ``n`` round values (1, 2, 2.5 or 5 x 10^k apart) from ``lo`` to ``hi``."""
+    raw = max(float(hi) - float(lo), 1e-9) / n
+    mag = 10.0 ** np.floor(np.log10(raw))
+    step = mag * min(m for m in (1.0, 2.0, 2.5, 5.0, 10.0) if m * mag >= raw)
+    return np.arange(np.ceil(lo / step) * step, hi + 1e-9 * step, step)
 
 
 def graph_layout(time_ms, distance_mm):

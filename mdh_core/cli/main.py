@@ -155,8 +155,8 @@ def cmd_blender(args):
         res = review_command(results, args.out, preset=args.preset, case=case, camera=args.camera,
                              engine=args.engine, samples=args.samples if args.samples is not None else 16,
                              size_wh=tuple(args.size), frames=tuple(args.frames) if args.frames else None)
-        print(f"wrote {res['out']} ({res['n_frames']} frames, {res['seconds_per_frame']:.2f} s a frame with "
-              f"{args.engine}; minimum {res['mdh_min_distance_mm']:.2f} mm at frame {res['mdh_min_frame']})")
+        print(f"wrote {res['out']} ({res['n_frames']} frames, {res['render_seconds_per_frame']:.2f} s a frame with "
+              f"{args.engine}, {res['seconds_per_frame']:.2f} s with the scene's build; minimum {res['mdh_min_distance_mm']:.2f} mm at frame {res['mdh_min_frame']})")
         return EXIT_OK
     if not args.results:
         from mdh_core.errors import MdhInputError
