@@ -18,10 +18,10 @@ import numpy as np
 import trimesh
 
 from mdh_core.distance.heatmap import VertexDistanceField
-from synthetic.fastcase import SynthSpec, make_case
 from mdh_core.io.case import load_case
 from mdh_core.io.mesh import load_mesh_mm
 from mdh_core.io.tables import read_poses
+from synthetic.fastcase import SynthSpec, make_case
 
 
 def main():

@@ -28,7 +28,11 @@ def main():
     body = next(iter(case.bodies))
     pose = read_poses(args.results / "poses.csv")[body]
     dist = read_distances(args.results / "distances.csv")
-    write_animation(case, body, pose, dist, img / f"{args.prefix}_animation.gif", size_wh=(480, 360))
+    from mdh_core.io.vertex_distance import read_vertex_distances, vertex_distance_name
+
+    npz = args.results / vertex_distance_name(body)  # the heat map, when the results have it
+    heat = read_vertex_distances(npz) if npz.is_file() else None
+    write_animation(case, body, pose, dist, img / f"{args.prefix}_animation.gif", size_wh=(480, 360), heat=heat)
     shutil.copy(args.results / "min_distance.png", img / f"{args.prefix}_min_distance.png")
     shutil.copy(args.results / "overlay.mp4", img / f"{args.prefix}_overlay.mp4")
     # a still of the overlay at the minimum-distance frame, for pages that cannot play video

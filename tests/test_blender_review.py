@@ -18,7 +18,7 @@ import pytest
 from mdh_core.errors import MdhInputError
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "blender_addon"))
-from mdh_blender import review_data  # noqa: E402  (bpy-free)
+from mdh_blender import review_data
 
 
 def _centre_dir():
@@ -110,7 +110,7 @@ def test_review_scene_and_frames(results, tmp_path):
     from mdh_core.show.heatscale import heat_rgb, srgb_to_linear
     from synthetic.overlay import review_command
 
-    case, res = results
+    res = results[1]
     out = tmp_path / "frames"
     r = review_command(res, out, preset="hold", engine="WORKBENCH", size_wh=(96, 64), frames=(0, 1))
     assert r["n_frames"] == 2 and sorted(p.name for p in out.iterdir()) == ["frame_000000.png", "frame_000001.png"]

@@ -20,12 +20,21 @@ import pytest
 import trimesh
 
 from mdh_core.distance.engine import compute_distances
-from mdh_core.distance.heatmap import (SAMPLE_SPACING_MM, VertexDistanceField, surface_samples,
-                                       vertex_distances, vertex_sampling_bound_mm)
+from mdh_core.distance.heatmap import (
+    SAMPLE_SPACING_MM,
+    VertexDistanceField,
+    surface_samples,
+    vertex_distances,
+    vertex_sampling_bound_mm,
+)
 from mdh_core.errors import MdhInputError
 from mdh_core.geometry.transforms import transform_from_rotvec_xyz
-from mdh_core.io.vertex_distance import (VertexDistances, float16_up, read_vertex_distances,
-                                         write_vertex_distances)
+from mdh_core.io.vertex_distance import (
+    VertexDistances,
+    float16_up,
+    read_vertex_distances,
+    write_vertex_distances,
+)
 from mdh_core.show.heatscale import heat_rgb
 
 #: float32 products/sums in the brute-force reference vs float64 in the field (mm)
@@ -104,7 +113,7 @@ def test_nearest_coloured_vertex_agrees_with_the_exact_minimum(approach):
 
 
 def test_file_round_trip_never_rounds_down(tmp_path, approach):
-    head, rim, T, rows, d = approach
+    head, d = approach[0], approach[4]
     vd = VertexDistances("head", np.arange(12)[::-1].copy(), np.arange(12)[::-1] * 1.0, d[::-1],
                          head.vertices, np.array([0.5, 5.0]), np.array([60.0]))
     path = write_vertex_distances(tmp_path / "head_vertex_distance.npz", vd)

@@ -39,7 +39,7 @@ REVIEW_LINE_RADIUS_MM = 0.8
 REVIEW_END_RADIUS_MM = 2.2
 
 #: Height of the distance text beside the closest-point line, as a fraction of the image width.
-LABEL_WIDTH_FRACTION = 0.035
+LABEL_WIDTH_FRACTION = 0.026
 #: Irradiance of the key light at the head (W per scene unit^2, tuned by eye with AgX).
 LIGHT_IRRADIANCE = 4.0e-2
 
@@ -200,7 +200,7 @@ def build_review(case_path, results_dir, preset="review", camera=None, size_wh=(
     series, track = results.distances[body], results.poses[body]
     i_min = series.argmin()
     f_min = int(series.frame[i_min])
-    p_body, p_obj = series.body_xyz_mm[i_min], series.object_xyz_mm[i_min]
+    p_obj = series.object_xyz_mm[i_min]
     pose_of = {int(f): T for f, T in zip(track.frame, track.T_car_from_body)}
     if f_min not in pose_of:
         raise MdhInputError(f"{results.folder / 'poses.csv'}: no pose at frame {f_min} of the minimum distance")
@@ -266,7 +266,8 @@ def build_review(case_path, results_dir, preset="review", camera=None, size_wh=(
     sc.camera = cam
     _studio_lights(sc, coll, look_min, review_data.framing_distance_mm(head_r, aspect), view_dir)
     # closest-point line, end spheres, label (keys per output frame from distances.csv)
-    _distance_display(sc, coll, series, shots)
+    head_c = np.stack([pose_of[int(f)][:3, :3] @ head_centre + pose_of[int(f)][:3, 3] for f in shots.case_frame])
+    _distance_display(sc, coll, series, shots, head_c)
     _graph(sc, coll, cam, case, series, shots, size_wh)
     sc["mdh_review"] = 1
     sc["mdh_review_vd"] = str(vd_path)
@@ -281,7 +282,7 @@ def build_review(case_path, results_dir, preset="review", camera=None, size_wh=(
     return sc
 
 
-def _distance_display(sc, coll, series, shots):
+def _distance_display(sc, coll, series, shots, head_centres):
     idx = {int(f): i for i, f in enumerate(series.frame)}
     rows = np.array([idx.get(int(f), -1) for f in shots.case_frame])
     have = rows >= 0
@@ -321,6 +322,7 @@ def _distance_display(sc, coll, series, shots):
     label.visible_shadow = False
     # the camera's pose per output frame, for the label's projection (keys are read back in the handler)
     label["mdh_cam_T"] = [float(v) for v in _camera_matrices(shots).reshape(-1)]
+    label["mdh_head_c"] = [[float(x) for x in c] for c in head_centres]
 
 
 def _camera_matrices(shots):
@@ -456,9 +458,18 @@ def update_review(scene):
         M = _camera_matrix_at(cam, j)
         p = M[:3, :3].T @ (at - M[:3, 3])  # Blender camera frame: looks down -z
         hw, hh = label["mdh_hud"]
-        if p[2] < -1e-6:
+        c = M[:3, :3].T @ (np.asarray(label["mdh_head_c"][j], float) - M[:3, 3])
+        if p[2] < -1e-6 and c[2] < -1e-6:
             x, y = p[0] * HUD_DEPTH_MM / -p[2], p[1] * HUD_DEPTH_MM / -p[2]
-            label.location = (min(x + 0.03 * hw, 0.85 * hw), min(y + 0.03 * hw, 0.9 * hh), -HUD_DEPTH_MM)
+            cx, cy = c[0] * HUD_DEPTH_MM / -c[2], c[1] * HUD_DEPTH_MM / -c[2]
+            # away from the head's centre in the image, so the text never covers the heat map there
+            u = np.array([x - cx, y - cy])
+            u = u / np.linalg.norm(u) if np.linalg.norm(u) > 1e-9 else np.array([1.0, 0.0])
+            gap = 0.05 * hw
+            label.data.align_x = "RIGHT" if u[0] < 0 else "LEFT"
+            lx, ly = x + gap * u[0], y + gap * u[1] - 0.4 * label.data.size
+            label.location = (float(np.clip(lx, -0.95 * hw, 0.95 * hw)), float(np.clip(ly, -0.9 * hh, 0.9 * hh)),
+                              -HUD_DEPTH_MM)
         else:
             label.data.body = ""
     now = bpy.data.objects.get("mdh_review_now")
@@ -466,7 +477,7 @@ def update_review(scene):
         t_ms = scene["mdh_first_frame_time_ms"] + f * 1000.0 / scene["mdh_fps"]
         d = float(label["mdh_dist_mm"][j]) if label is not None else -1.0
         now.data.body = f"t = {t_ms:.1f} ms" + (f"   d = {d:.1f} mm" if d >= 0 else "")
-        ax0, ay0, aw, ah, d_top, z = now["mdh_hud"]
+        ax0, ay0, aw, ah, _d_top, z = now["mdh_hud"]
         now.location = (ax0 + 0.6 * aw, ay0 + ah + 0.1 * ah, z)
 
 

@@ -33,8 +33,14 @@ import numpy as np
 from mdh_core.errors import MdhInputError
 from mdh_core.geometry.transforms import check_transform
 
-__all__ = ["SAMPLE_SPACING_MM", "surface_samples", "VertexDistanceField", "vertex_distances",
-           "vertex_sampling_bound_mm", "heatmap_case"]
+__all__ = [
+    "SAMPLE_SPACING_MM",
+    "VertexDistanceField",
+    "heatmap_case",
+    "surface_samples",
+    "vertex_distances",
+    "vertex_sampling_bound_mm",
+]
 
 #: Largest edge of the sub-triangles whose corners sample the car parts (mm): the values are at
 #: most SAMPLE_SPACING_MM / sqrt(3) = 0.58 mm above the exact distance (far below the heat map's

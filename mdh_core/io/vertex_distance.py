@@ -83,13 +83,11 @@ def write_vertex_distances(path, vd):
     """Write :class:`VertexDistances` ``vd`` to ``path`` atomically (compressed npz)."""
     from mdh_core.io.tables import atomic_output_path
 
-    with atomic_output_path(path) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez_compressed(f, frame=np.asarray(vd.frame, np.int64), time_ms=np.asarray(vd.time_ms, float),
-                                distance_mm=float16_up(vd.distance_mm),
-                                vertices_mm=np.asarray(vd.vertices_mm, np.float32),
-                                cover_mm=np.asarray(vd.cover_mm, np.float64),
-                                tier_mm=np.asarray(vd.tier_mm, np.float64), body=np.str_(vd.body), format=np.str_(FORMAT))
+    with atomic_output_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, frame=np.asarray(vd.frame, np.int64), time_ms=np.asarray(vd.time_ms, float),
+                            distance_mm=float16_up(vd.distance_mm), vertices_mm=np.asarray(vd.vertices_mm, np.float32),
+                            cover_mm=np.asarray(vd.cover_mm, np.float64), tier_mm=np.asarray(vd.tier_mm, np.float64),
+                            body=np.str_(vd.body), format=np.str_(FORMAT))
     return Path(path)
 
 

@@ -13,9 +13,18 @@ import numpy as np
 from mdh_core.geometry.camera import project_points
 from mdh_core.geometry.transforms import apply_transform
 from mdh_core.show.heatscale import HEAT_TICKS_MM, heat_rgb
-from mdh_core.show.render import (DISPLAY_FACES_HEAD, DISPLAY_FACES_OBJECT, OBJECT_BGR, _face_normals,
-                                  choose_view, draw_meshes, facing_camera, is_closed, put_label,
-                                  simplify_for_display)
+from mdh_core.show.render import (
+    DISPLAY_FACES_HEAD,
+    DISPLAY_FACES_OBJECT,
+    OBJECT_BGR,
+    _face_normals,
+    choose_view,
+    draw_meshes,
+    facing_camera,
+    is_closed,
+    put_label,
+    simplify_for_display,
+)
 
 #: Height of the graph strip as a fraction of the frame height.
 GRAPH_FRACTION = 0.27
