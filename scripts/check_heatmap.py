@@ -44,4 +44,5 @@ def check(res):
 
 
 if __name__ == "__main__":
-    sys.exit(0 if all([check(r) for r in sys.argv[1:]]) else 1)
+    results = [check(r) for r in sys.argv[1:]]  # every folder, then the verdict
+    sys.exit(0 if all(results) else 1)

@@ -167,3 +167,35 @@ def test_software_animation_colours_the_contact_red(approach):
 
     assert red_px(frames[0]) == 0  # far: no vertex under 25 mm
     assert red_px(frames[1]) > 5   # contact: the touching part of the head is red
+
+
+def test_mdh_heatmap_verb(tmp_path, capsys):
+    import json
+    import shutil
+
+    from mdh_core.cli import main
+    from mdh_core.io.mesh import load_mesh_mm
+    from mdh_core.io.tables import read_poses
+    from synthetic.fastcase import SynthSpec, make_case
+
+    case = make_case(SynthSpec(n_frames=3, n_cameras=1, image_size=(240, 200), focal_px=330.0), tmp_path / "case")
+    res = tmp_path / "res"
+    res.mkdir()
+    shutil.copy(tmp_path / "case" / "truth" / "poses.csv", res / "poses.csv")
+    assert main(["heatmap", str(res)]) == 2  # no summary.json naming the case: one line, exit 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "summary.json" in err[0]
+    (res / "summary.json").write_text(json.dumps({"case": str(case)}))
+    assert main(["heatmap", str(res)]) == 0
+    vd = read_vertex_distances(res / "head_vertex_distance.npz")
+    head = load_mesh_mm(tmp_path / "case" / "meshes" / "head.ply")
+    wheel = load_mesh_mm(tmp_path / "case" / "meshes" / "steering_wheel.stl")
+    T = read_poses(res / "poses.csv")["head"].T_car_from_body
+    got = vd.distance_mm.astype(float)
+    assert got.shape == (3, len(head.vertices)) and np.allclose(vd.vertices_mm, head.vertices, atol=1e-4)
+    some = np.arange(0, len(head.vertices), len(head.vertices) // 12)  # brute force on a few vertices
+    for f in range(3):
+        ref = _brute_vertex_distances(head.vertices[some] @ T[f, :3, :3].T + T[f, :3, 3], wheel)
+        g = got[f, some]
+        assert np.all(g >= ref - ROUND_MM)
+        assert np.all(g <= ref + vd.cover_of(g) + g * 2.0 ** -10 + ROUND_MM)

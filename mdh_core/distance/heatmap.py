@@ -235,9 +235,10 @@ def heatmap_case(case, poses, body=None, spacing_mm=SAMPLE_SPACING_MM, progress=
     Returns
     -------
     mdh_core.io.vertex_distance.VertexDistances
+        ``distance_mm`` (F, V) float16, rounded up (as the file stores it).
     """
     from mdh_core.io.mesh import load_mesh_mm
-    from mdh_core.io.vertex_distance import VertexDistances
+    from mdh_core.io.vertex_distance import VertexDistances, float16_up
 
     if not case.objects:
         raise MdhInputError(f"{case.path}: no [objects.*] table: nothing to measure the distance to")
@@ -253,10 +254,11 @@ def heatmap_case(case, poses, body=None, spacing_mm=SAMPLE_SPACING_MM, progress=
     field = VertexDistanceField({n: load_mesh_mm(o.mesh, n) for n, o in case.objects.items()}, spacing_mm)
     order = np.argsort(track.frame, kind="stable")
     frames, T = track.frame[order], track.T_car_from_body[order]
-    d = np.empty((len(frames), len(mesh.vertices)), dtype=np.float32)
+    # float16 as stored (2 bytes a vertex and frame), rounded up chunk by chunk
+    d = np.empty((len(frames), len(mesh.vertices)), dtype=np.float16)
     step = 4 * _FRAMES_PER_CALL
     for a in range(0, len(frames), step):
-        d[a:a + step] = field.query(mesh.vertices, T[a:a + step])
+        d[a:a + step] = float16_up(field.query(mesh.vertices, T[a:a + step]))
         if progress is not None:
             progress(min(a + step, len(frames)), len(frames))
     return VertexDistances(body, frames, np.asarray(case.time_ms(frames), float), d,

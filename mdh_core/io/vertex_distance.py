@@ -71,7 +71,9 @@ class VertexDistances:
 
 
 def float16_up(values_mm):
-    """``values_mm`` as float16, rounded towards +inf (never below the input)."""
+    """``values_mm`` as float16, rounded towards +inf (never below the input); float16 input is returned as is."""
+    if isinstance(values_mm, np.ndarray) and values_mm.dtype == np.float16:
+        return values_mm
     v = np.asarray(values_mm, dtype=np.float64)
     h = v.astype(np.float16)
     low = h.astype(np.float64) < v
