@@ -145,8 +145,7 @@ class VertexDistanceField:
         fine_cover = self.spacing_mm / math.sqrt(3.0)
         self._trees, covers = [], []
         for cell in TIER_CELLS_MM:
-            _, first = np.unique(np.floor(s / cell).astype(np.int64), axis=0, return_index=True)
-            self._trees.append(cKDTree(s[np.sort(first)]))
+            self._trees.append(cKDTree(s[_one_per_cube(s, cell)]))
             covers.append(fine_cover + cell * math.sqrt(3.0))
         self._trees.append(cKDTree(s))
         #: Tier limits (mm): a value below ``tier_mm[k]`` comes from a finer tier than ``k``.
@@ -201,6 +200,16 @@ class VertexDistanceField:
             q = np.einsum("fij,vj->fvi", Tc[:, :3, :3], p) + Tc[:, None, :3, 3]
             out[a:a + len(Tc)] = _float32_up(self.query_points(q, workers)).reshape(len(Tc), len(p))
         return out[0] if single else out
+
+
+def _one_per_cube(points, cell):
+    """Sorted indices of the first point in each occupied ``cell``-sized cube (one 1-D key: fast)."""
+    ijk = np.floor(points / cell).astype(np.int64)
+    ijk -= ijk.min(axis=0)
+    n = ijk.max(axis=0) + 1
+    key = (ijk[:, 0] * n[1] + ijk[:, 1]) * n[2] + ijk[:, 2]
+    _, first = np.unique(key, return_index=True)
+    return np.sort(first)
 
 
 def _float32_up(values):
