@@ -4,7 +4,8 @@ Two tiny numpy-rendered cases are run once (``mdh run``); the first gets a flagg
 (``poses.csv`` status ``suspect``, as the integrity checks would write it) and loses a target
 (the fast case's handover: H04 is gone from 60 % of the sequence). The browser tests open the
 pages in headless Chromium through Playwright; without one they skip and say how to get it.
-``MDH_DOCS_SCREENSHOTS=1`` also writes the screenshots to docs/img (report.png, compare.png).
+The screenshots are written to the test's tmp folder only: docs/img/report.png and compare.png
+are made from a real (Blender-rendered) default case by ``scripts/make_compare_example.py --docs``.
 """
 
 import csv
@@ -23,7 +24,6 @@ from mdh_core.errors import MdhInputError
 from mdh_core.show.report import case_inputs, object_interval, write_report
 from synthetic.fastcase import SynthSpec, make_case
 
-DOCS_IMG = Path(__file__).resolve().parents[1] / "docs" / "img"
 SPEC = dict(video=True, n_frames=30, n_cameras=2, image_size=(640, 512), focal_px=1000.0)
 FLAGGED_FRAME = 7
 
@@ -86,6 +86,8 @@ def test_run_report_shows_minimum_lost_target_and_flagged_frame(runs, tmp_path, 
     wheel = _summary(ra)["objects"]["steering_wheel"]
     assert f'data-object="steering_wheel">{wheel["min_distance_mm"]:.2f}</span>' in page
     assert f"frame {wheel['frame']}" in page
+    lo, hi = wheel["interval_mm"]                      # the run's 95 % interval, not a +-2 sigma fallback
+    assert f"[{lo:.2f}, {hi:.2f}] mm (95 %)" in page
     # the flagged frame: a shaded row of the flagged-frames table
     assert re.search(rf'<tr class="suspect"><td>head</td><td class="num">{FLAGGED_FRAME}</td>', page)
     # the lost target (handover): H04 in both cameras, with the frame it was lost from
@@ -102,6 +104,11 @@ def test_run_report_shows_minimum_lost_target_and_flagged_frame(runs, tmp_path, 
     assert f"overlay.mp4, frame {wheel['frame']} — minimum" in page
     if (ra / "tracking_qc.csv").exists():      # mdh run writes the QA table: it is shown
         assert "tracking_qc.csv: one row per camera and target" in page
+        # ... and names the lost target: its row shaded, with its lost frames and their reason
+        row = re.search(r'<tr class="suspect"><td>cam_0</td><td>H04</td>(.*?)</tr>', page, re.DOTALL)
+        assert row, "H04 (lost) is not a shaded row of the QA table"
+        cells = re.findall(r"<td[^>]*>(.*?)</td>", row.group(1))
+        assert any(c.isdigit() and int(c) >= 1 for c in cells), cells       # frames_lost
     else:                                        # an older run: the summary's per-camera stats
         assert "tracking_qc.csv" in page and "target-frames lost" in page
 
@@ -116,12 +123,12 @@ def test_run_report_embeds_qc_table_picture_and_interval_when_present(runs, tmp_
         "cam_0,H04,head,18,12,occluded,0.97,0.12,0.43,8;9\n")
     shutil.copy(run / "min_distance.png", run / "qc_residuals.png")
     s = _summary(run)
-    s["objects"]["steering_wheel"]["interval"] = {"low_mm": 60.1, "high_mm": 61.3, "level": 0.95}
+    s["objects"]["steering_wheel"].update(interval_mm=[60.1, 61.3], interval_level=0.95)   # as mdh run writes it
     (run / "summary.json").write_text(json.dumps(s))
     res = write_report([run], tmp_path / "r.html", case=ra.parent / "case.toml")
     page = res["out"].read_text()
     _self_contained(page)
-    assert "<th class=\"num\">residual_rms_px</th>" in page and "<td>occluded</td>" in page
+    assert "<th class=\"num\">residual_<wbr>rms_<wbr>px</th>" in page and "<td>occluded</td>" in page
     assert '<tr class="suspect"><td>cam_0</td><td>H04</td>' in page     # the target with lost frames
     assert "[60.10, 61.30] mm (95 %)" in page
     assert "qc_residuals.png: reprojection residuals" in page
@@ -152,6 +159,11 @@ def test_object_interval_forms():
     assert object_interval({"interval": {"lo": 1, "hi": 3, "level": 95}}) == (1.0, 3.0, "95 %")
     assert object_interval({"min_distance_mm": 10.0, "sigma_mm": 0.5}) == (9.0, 11.0, "+-2 sigma")
     assert object_interval({"min_distance_mm": 10.0}) is None
+    # what mdh run writes (pipeline/summary.py): interval_mm and interval_level
+    assert object_interval({"min_distance_mm": 10.0, "sigma_mm": 0.5, "interval_mm": [9.02, 10.98],
+                            "interval_level": 0.95}) == (9.02, 10.98, "95 %")
+    assert object_interval({"min_distance_mm": 10.0, "sigma_mm": 0.5, "interval_mm": None,
+                            "interval_level": 0.95}) == (9.0, 11.0, "+-2 sigma")
 
 
 def test_report_errors_are_one_line_naming_the_file(tmp_path, capsys):
@@ -272,8 +284,6 @@ def _check_in_browser(page, outside):
 def _screenshot(page, tmp_path, name):
     path = tmp_path / name
     page.screenshot(path=str(path))
-    if os.environ.get("MDH_DOCS_SCREENSHOTS"):
-        shutil.copy(path, DOCS_IMG / name)
     return path
 
 
