@@ -174,7 +174,7 @@ def look_at_cam_from_car(eye_car, target_car, up_car=(0.0, 0.0, -1.0)):
     z = np.asarray(target_car, dtype=float) - eye
     z /= np.linalg.norm(z)
     up = np.asarray(up_car, dtype=float)
-    x = np.cross(z, -up)
+    x = np.cross(z, up)  # image right; y = z x x then points down the image, away from up_car
     if np.linalg.norm(x) < 1e-6:
         x = np.cross(z, [1.0, 0, 0])
     x /= np.linalg.norm(x)
