@@ -25,7 +25,7 @@ def _quiet(message):
 
 
 def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures=True, log=_quiet,
-             isomme_test=None, tracks_path=None, camera_model=None):
+             isomme_test=None, tracks_path=None, camera_model=None, heatmap=True):
     """Run every stage of a case and write all outputs into ``out_dir``.
 
     Parameters
@@ -49,6 +49,9 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
     camera_model : {"per_frame", "smooth"}, optional
         Dynamic cameras per frame, or on a fitted motion model (see ``mdh solve --camera-model``);
         default: the case's ``[solve] camera_model``.
+    heatmap : bool
+        Write the first body's per-vertex distances, ``<body>_vertex_distance.npz``
+        (:mod:`mdh_core.pipeline.heatmap`), which ``animation.gif`` and ``mdh blender`` colour the head with.
     tracks_path : path-like, optional
         Solve from these 2-D tracks instead of tracking the videos (``mdh batch run --from-tracks``):
         the tracks are copied to ``tracks.csv``; no kinematics, ISO-MME or pictures.
@@ -84,10 +87,11 @@ def run_case(case_path, out_dir, cfc=None, smooth=False, progress=None, pictures
     check_meshes(case)
     with output_folder(out_dir) as out:
         return _run(case, out, from_tracks, tracks if from_tracks else None, cfc, smooth, progress, pictures,
-                    log, isomme_test, camera_model)
+                    log, isomme_test, camera_model, heatmap)
 
 
-def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, isomme_test, camera_model):
+def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, isomme_test, camera_model,
+         heatmap=True):
     """:func:`run_case` once its inputs are checked and ``out`` is locked."""
     from mdh_core.distance.stage import distance_case, distance_sigmas_mm
     from mdh_core.io.corrections import format_corrections
@@ -139,6 +143,12 @@ def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, i
         outputs.write_distance_outputs(out, case, rows, plotter, cfc=cfc, sigma_mm=sigma_mm)
         outputs.plot_tracking_qc(out, case, qc, plotter)
     timings["distance_s"] = time.perf_counter() - t0
+    if heatmap and not from_tracks:
+        from mdh_core.pipeline.heatmap import write_heatmap
+
+        t0 = time.perf_counter()
+        write_heatmap(out, case, poses)
+        timings["heatmap_s"] = time.perf_counter() - t0
 
     summary = {"case": str(case.path)}
     if from_tracks:
@@ -202,6 +212,14 @@ def _kinematics(case, solution, rows, out, cfc, isomme_test, log):
     return entries
 
 
+def _vertex_distances_if_any(out, body):
+    """The body's ``<body>_vertex_distance.npz`` in ``out`` (the heat map of the pictures), or None."""
+    from mdh_core.io.vertex_distance import read_vertex_distances, vertex_distance_name
+
+    path = Path(out) / vertex_distance_name(body)
+    return read_vertex_distances(path) if path.is_file() else None
+
+
 def write_pictures(case, solution, distances, out_dir, progress=None, qc=None):
     """``animation.gif``, ``overlay.mp4`` and its frame at the smallest distance (:data:`OVERLAY_STILL`)
     of the case's first body, when it has poses.
@@ -243,7 +261,8 @@ def write_pictures(case, solution, distances, out_dir, progress=None, qc=None):
                              status=None if distances.status is None else distances.status[use])
     if not len(poses[body]):
         return []
-    write_animation(case, body, poses[body], distances, out / "animation.gif", progress=progress)
+    heat = _vertex_distances_if_any(out, body)
+    write_animation(case, body, poses[body], distances, out / "animation.gif", progress=progress, heat=heat)
     stills = {}
     m = distances.body == body
     if m.any():     # the overlay frame at the body's smallest distance, as a still for reports
