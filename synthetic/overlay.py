@@ -211,9 +211,11 @@ def review_command(results, out, preset="review", case=None, camera=None, engine
         raise _mdh_error(f"engine {engine!r}: use one of {', '.join(ENGINES)}")
     if frames is not None and (len(frames) != 2 or int(frames[0]) > int(frames[1]) or int(frames[0]) < 0):
         raise _mdh_error(f"frames {frames!r}: give first and last output frame, 0 <= first <= last")
+    from mdh_core.pipeline.heatmap import case_of_results, ensure_full_heatmap
+
     if case is None:
-        from mdh_core.pipeline.heatmap import case_of_results
         case = case_of_results(results)
+    ensure_full_heatmap(results, case, log=lambda line: print(f"mdh blender: {line}", file=sys.stderr, flush=True))
     out = Path(out).resolve()
     os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="mdh_blender_prefs_"))
     bpy = ensure_addon()

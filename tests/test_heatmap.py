@@ -199,3 +199,39 @@ def test_mdh_heatmap_verb(tmp_path, capsys):
         g = got[f, some]
         assert np.all(g >= ref - ROUND_MM)
         assert np.all(g <= ref + vd.cover_of(g) + g * 2.0 ** -10 + ROUND_MM)
+
+    # mdh run's sampled file: one vertex per 4 mm cube, 2 mm car samples; each vertex within the cube's
+    # diagonal of a measured one (the distance is 1-Lipschitz), so below it by at most that diagonal
+    # and above it by at most the file's (grown) cover; the frame minimum never below the exact one.
+    from mdh_core.distance.engine import compute_distances
+    from mdh_core.pipeline.heatmap import RUN_VERTEX_CELL_MM, ensure_full_heatmap, write_run_heatmap
+
+    full = got
+    poses = read_poses(res / "poses.csv")
+    write_run_heatmap(res, load_case_for(case), poses)
+    sv = read_vertex_distances(res / "head_vertex_distance.npz")
+    diag = RUN_VERTEX_CELL_MM * math.sqrt(3.0)
+    assert sv.vertex_cell_mm == RUN_VERTEX_CELL_MM and list(sv.frame) == [0, 1, 2]
+    exact = compute_distances(head, {"steering_wheel": wheel}, np.arange(3), T, workers=1).distance_mm
+    s = sv.distance_mm.astype(float)
+    assert len(np.unique(s[0])) < len(head.vertices) / 3          # really sampled: cubes share values
+    for f in range(3):
+        assert s[f].min() >= exact[f] - ROUND_MM
+        ref = _brute_vertex_distances(head.vertices[some] @ T[f, :3, :3].T + T[f, :3, 3], wheel)
+        g = s[f, some]
+        assert np.all(g >= ref - diag - ROUND_MM)
+        assert np.all(g <= ref + sv.cover_of(g) + g * 2.0 ** -10 + ROUND_MM)
+    # the Blender review needs every vertex: a sampled file is measured again, once, then kept
+    said = []
+    ensure_full_heatmap(res, log=said.append)
+    assert len(said) == 1 and "sampled" in said[0]
+    again = read_vertex_distances(res / "head_vertex_distance.npz")
+    assert again.vertex_cell_mm == 0 and np.array_equal(again.distance_mm.astype(float), full)
+    ensure_full_heatmap(res, log=said.append)
+    assert len(said) == 1
+
+
+def load_case_for(case_path):
+    from mdh_core.io.case import load_case
+
+    return load_case(case_path, need_meshes=True)

@@ -230,7 +230,8 @@ def vertex_distances(body_mesh, object_meshes, T_car_from_body, spacing_mm=SAMPL
     return field.query(np.asarray(body_mesh.vertices, dtype=np.float64), T_car_from_body, workers=workers)
 
 
-def heatmap_case(case, poses, body=None, spacing_mm=SAMPLE_SPACING_MM, progress=None):
+def heatmap_case(case, poses, body=None, spacing_mm=SAMPLE_SPACING_MM, progress=None, frames=None,
+                 vertex_cell_mm=0.0):
     """The vertex distances of one body of a solved case, for ``<body>_vertex_distance.npz``.
 
     Parameters
@@ -240,6 +241,15 @@ def heatmap_case(case, poses, body=None, spacing_mm=SAMPLE_SPACING_MM, progress=
     body : str, optional
         Default: the first body with a mesh and poses.
     progress : callable(n_done, n_total), optional
+    frames : array_like of int, optional
+        Case frames to compute (those with a pose); default every frame of the body's poses.
+    vertex_cell_mm : float
+        0 (default): every vertex is measured. Else one vertex per cube of this size (mm, in the
+        body frame) is measured and its value given to the cube's other vertices (a *sampled*
+        file, ``mdh run``'s for ``animation.gif``): a frame's smallest value is still never below
+        the exact minimum (it is a measured vertex's), and ``cover_mm`` grows by the cube's
+        diagonal (every vertex is within it of its cube's measured vertex; the distance is
+        1-Lipschitz).
 
     Returns
     -------
@@ -258,17 +268,32 @@ def heatmap_case(case, poses, body=None, spacing_mm=SAMPLE_SPACING_MM, progress=
         body = names[0]
     elif body not in names:
         raise MdhInputError(f"{case.path}: body {body!r} has no mesh or no poses")
+    if not (np.isfinite(vertex_cell_mm) and vertex_cell_mm >= 0):
+        raise MdhInputError(f"vertex_cell_mm {vertex_cell_mm!r}: give a cube size >= 0 mm")
     track = poses[body]
     mesh = load_mesh_mm(case.bodies[body].mesh, body)
     field = VertexDistanceField({n: load_mesh_mm(o.mesh, n) for n, o in case.objects.items()}, spacing_mm)
     order = np.argsort(track.frame, kind="stable")
+    if frames is not None:
+        order = order[np.isin(track.frame[order], np.asarray(frames, np.int64))]
     frames, T = track.frame[order], track.T_car_from_body[order]
+    verts = np.asarray(mesh.vertices, float)
+    cover = np.asarray(field.cover_mm, float)
+    if vertex_cell_mm > 0:
+        _, rep, inverse = np.unique(np.floor(verts / vertex_cell_mm).astype(np.int64), axis=0,
+                                    return_index=True, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        query_verts = verts[rep]
+        cover = cover + vertex_cell_mm * math.sqrt(3.0)
+    else:
+        query_verts, inverse = verts, None
     # float16 as stored (2 bytes a vertex and frame), rounded up chunk by chunk
-    d = np.empty((len(frames), len(mesh.vertices)), dtype=np.float16)
+    d = np.empty((len(frames), len(verts)), dtype=np.float16)
     step = 4 * _FRAMES_PER_CALL
     for a in range(0, len(frames), step):
-        d[a:a + step] = float16_up(field.query(mesh.vertices, T[a:a + step]))
+        chunk = float16_up(field.query(query_verts, T[a:a + step]))
+        d[a:a + step] = chunk if inverse is None else chunk[:, inverse]
         if progress is not None:
             progress(min(a + step, len(frames)), len(frames))
     return VertexDistances(body, frames, np.asarray(case.time_ms(frames), float), d,
-                           np.asarray(mesh.vertices, np.float32), field.cover_mm, field.tier_mm)
+                           np.asarray(mesh.vertices, np.float32), cover, field.tier_mm, float(vertex_cell_mm))

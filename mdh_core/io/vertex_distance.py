@@ -21,9 +21,15 @@ key                       shape, dtype                meaning
                                                       21.4 mm beyond
 ``body``                  () str                      body name
 ``format``                () str                      ``"mdh-vertex-distance-1"``
+``vertex_cell_mm``        () float64, optional        0 (or absent): every vertex measured. Else the
+                                                      file is *sampled* (``mdh run``'s, for
+                                                      ``animation.gif``): one vertex per cube of this
+                                                      size measured, its value given to the cube's
+                                                      other vertices, and only the animation's frames
 ========================  ==========================  ===============================================
 
-The values are upper bounds (``mdh_core.distance.heatmap``); float16 rounding is upwards, so
+The values of a full file are upper bounds (``mdh_core.distance.heatmap``; in a sampled file,
+each frame's smallest value still is, and ``cover_mm`` includes the cube's diagonal); float16 rounding is upwards, so
 that stays true in the file. float16 keeps 11 significant bits: 0.008 mm steps below 16 mm, 0.06 mm at 100 mm, 0.25 mm at
 500 mm. Size before compression: 2 bytes per vertex and frame (10k vertices x 200 frames: 4 MB).
 """
@@ -57,6 +63,9 @@ class VertexDistances:
     vertices_mm: np.ndarray
     cover_mm: np.ndarray
     tier_mm: np.ndarray
+    #: 0 when every vertex was measured; else the cube size (mm) of the sampled file ``mdh run``
+    #: writes (one measured vertex per cube, its value given to the cube's other vertices).
+    vertex_cell_mm: float = 0.0
 
     def cover_of(self, value_mm):
         """Bound (mm) on (value - exact distance) of values of this file (before float16 rounding)."""
@@ -89,7 +98,8 @@ def write_vertex_distances(path, vd):
         np.savez_compressed(f, frame=np.asarray(vd.frame, np.int64), time_ms=np.asarray(vd.time_ms, float),
                             distance_mm=float16_up(vd.distance_mm), vertices_mm=np.asarray(vd.vertices_mm, np.float32),
                             cover_mm=np.asarray(vd.cover_mm, np.float64), tier_mm=np.asarray(vd.tier_mm, np.float64),
-                            body=np.str_(vd.body), format=np.str_(FORMAT))
+                            body=np.str_(vd.body), format=np.str_(FORMAT),
+                            vertex_cell_mm=np.float64(vd.vertex_cell_mm))
     return Path(path)
 
 
@@ -119,6 +129,7 @@ def read_vertex_distances(path):
             frame, time_ms, d = z["frame"].astype(np.int64), z["time_ms"].astype(float), z["distance_mm"]
             verts, cover, body = z["vertices_mm"], z["cover_mm"].astype(float), str(z["body"])
             tier = z["tier_mm"].astype(float).reshape(-1)
+            cell = float(z["vertex_cell_mm"]) if "vertex_cell_mm" in z.files else 0.0
     except (OSError, ValueError) as exc:
         raise MdhInputError(f"{path}: cannot read the vertex distances ({exc})") from None
     if len(cover) != len(tier) + 1:
@@ -127,4 +138,4 @@ def read_vertex_distances(path):
         raise MdhInputError(f"{path}: inconsistent shapes (distance_mm {d.shape}, frame {frame.shape}, "
                             f"vertices_mm {verts.shape})")
     order = np.argsort(frame, kind="stable")
-    return VertexDistances(body, frame[order], time_ms[order], d[order], verts, cover.reshape(-1), tier)
+    return VertexDistances(body, frame[order], time_ms[order], d[order], verts, cover.reshape(-1), tier, cell)

@@ -144,10 +144,10 @@ def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, i
         outputs.plot_tracking_qc(out, case, qc, plotter)
     timings["distance_s"] = time.perf_counter() - t0
     if heatmap and not from_tracks:
-        from mdh_core.pipeline.heatmap import write_heatmap
+        from mdh_core.pipeline.heatmap import write_run_heatmap
 
         t0 = time.perf_counter()
-        write_heatmap(out, case, poses)
+        write_run_heatmap(out, case, poses)
         timings["heatmap_s"] = time.perf_counter() - t0
 
     summary = {"case": str(case.path)}

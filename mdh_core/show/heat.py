@@ -270,6 +270,24 @@ def render_heat_frames(head_vertices, head_faces, objects, T_car_from_head, vert
     return n
 
 
+def animation_frames(frame, max_frames=200):
+    """The frames ``animation.gif`` draws of a body's pose frames: every k-th, at most ``max_frames``.
+
+    Parameters
+    ----------
+    frame : ndarray of int (N,)
+        The body's pose frames (rejected ones left out), in order.
+    max_frames : int
+
+    Returns
+    -------
+    ndarray of int
+        ``frame[::k]``, ``k = ceil(N / max_frames)`` (at least 1).
+    """
+    frame = np.asarray(frame)
+    return frame[::max(1, int(np.ceil(len(frame) / max_frames)))]
+
+
 def write_heat_animation(case, body, pose, distances, vd, out_path, size_wh=(640, 480), progress=None,
                          max_frames=200, frame_ms=40):
     """``animation.gif`` with the heat map and the graph (the hook of :func:`mdh_core.show.pictures.write_animation`).
@@ -299,7 +317,7 @@ def write_heat_animation(case, body, pose, distances, vd, out_path, size_wh=(640
                             f"{len(vd.vertices_mm)}: run mdh heatmap again")
     step = max(1, int(np.ceil(len(pose) / max_frames)))
     idx = np.arange(0, len(pose), step)
-    frames = pose.frame[idx]
+    frames = pose.frame[idx]        # = animation_frames(pose.frame, max_frames): mdh run's heat map frames
     time_ms = np.asarray(case.time_ms(frames), float)
     values = np.full((len(idx), len(head.vertices)), np.nan, np.float32)
     for k, f in enumerate(frames):
