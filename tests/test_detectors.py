@@ -371,3 +371,21 @@ def test_template_inside_but_search_window_past_the_border_is_measured(algorithm
     assert d is not None
     tol = NEAR_BORDER_TOL_PX if algorithm == "correlation_advanced" else 0.4
     assert math.hypot(d.u - c[0], d.v - c[1]) < tol
+
+
+def test_bilinear_flat_matches_scipy_linear_interpolation():
+    """The fit's hand-written bilinear sampler (one gather from the raveled window) against
+    scipy.ndimage.map_coordinates(order=1) at random subpixel positions: equal to 1e-9 DN."""
+    from scipy.ndimage import map_coordinates
+
+    from mdh_core.track.detectors import _bilinear_flat
+
+    rng = np.random.default_rng(3)
+    win = rng.uniform(0, 4095, (23, 31))
+    pos = np.vstack([rng.uniform(0, 31 - 1 - 1e-9, 500), rng.uniform(0, 23 - 1 - 1e-9, 500)])  # (u, v)
+    got = _bilinear_flat(win.ravel(), win.shape[1], pos)
+    ref = map_coordinates(win, pos[::-1], order=1)
+    assert np.max(np.abs(got - ref)) < 1e-9
+    # integer positions give the pixels themselves
+    iu, iv = np.array([0, 5, 29]), np.array([0, 7, 21])
+    assert np.array_equal(_bilinear_flat(win.ravel(), win.shape[1], np.vstack([iu, iv]).astype(float)), win[iv, iu])

@@ -413,6 +413,9 @@ def _check_image(image) -> np.ndarray:
 
 
 def _check_uv(uv) -> tuple[float, float]:
+    if isinstance(uv, tuple) and len(uv) == 2 and all(type(x) is float for x in uv):
+        if math.isfinite(uv[0] + uv[1]):        # the tracking loop's guesses: no numpy round trip
+            return uv
     a = np.asarray(uv, dtype=np.float64).reshape(-1)
     if a.shape != (2,) or not np.all(np.isfinite(a)):
         raise MdhInputError(f"target position must be a finite (u, v) pair in px, got {uv!r}")
@@ -423,7 +426,12 @@ def _check_affine(prev_affine) -> np.ndarray:
     if prev_affine is None:
         return np.eye(2)
     a = np.asarray(prev_affine, dtype=np.float64)
-    if a.shape != (2, 2) or not np.all(np.isfinite(a)) or abs(np.linalg.det(a)) < 1e-6:
+    ok = a.shape == (2, 2)
+    if ok:
+        (a00, a01), (a10, a11) = a.tolist()
+        # Python floats: np.isfinite / np.linalg.det cost more than the check at this size
+        ok = math.isfinite(a00 + a01 + a10 + a11) and abs(a00 * a11 - a01 * a10) >= 1e-6
+    if not ok:
         raise MdhInputError(f"prev_affine must be a finite invertible 2x2 matrix, got {np.asarray(prev_affine).tolist()}")
     return a
 
@@ -454,37 +462,35 @@ def _singular_values(a, b, c, d) -> tuple[float, float]:
     return big, (det / big if big > 0 else 0.0)
 
 
-def _quad_stack(win: np.ndarray) -> np.ndarray:
-    """Per pixel the 2x2 neighbourhood (p00, p01, p10, p11), flattened to (h * w, 4).
-
-    The last row and column hold wrap-around values and must not be sampled.
-    """
-    q = np.empty(win.shape + (4,), np.float64)        # float64: no mixed-type arithmetic later
-    q[..., 0] = win
-    q[:, :-1, 1] = win[:, 1:]
-    q[:-1, :, 2] = win[1:, :]
-    q[:-1, :-1, 3] = win[1:, 1:]
-    q[-1, :, 2:] = 0.0
-    q[:, -1, 1] = 0.0
-    q[:, -1, 3] = 0.0
-    return q.reshape(-1, 4)
+@lru_cache(maxsize=64)
+def _quad_offsets(width: int) -> np.ndarray:
+    """Flat offsets (4, 1) of a pixel's 2x2 neighbourhood (p00, p10, p01, p11) in a raveled window
+    of ``width`` columns (read-only, cached)."""
+    off = np.array([[0], [width], [1], [width + 1]], np.intp)
+    off.setflags(write=False)
+    return off
 
 
-def _bilinear_quad(quad: np.ndarray, width: int, pos: np.ndarray) -> np.ndarray:
-    """Bilinear samples at float positions ``pos`` (2, N) = (u, v) from a :func:`_quad_stack`.
+def _bilinear_flat(flat: np.ndarray, width: int, pos: np.ndarray) -> np.ndarray:
+    """Bilinear samples at float positions ``pos`` (2, N) = (u, v) of a float64 window,
+    ``flat`` = its pixels raveled (row-major, ``width`` columns).
 
     Hand-written because OpenCV's remap quantises sample positions to 1/32 px, which biases
-    subpixel fits by up to ~0.015 px. One gather per sample; the caller checks the bounds.
+    subpixel fits by up to ~0.015 px. One gather of the four neighbours per sample, straight from
+    the window, and the two rows interpolated along u together (fewer numpy calls: at a few
+    hundred samples their overhead is the cost); the caller checks the bounds
+    (``0 <= pos < size - 1`` along each axis; truncation is floor).
     """
-    f0 = np.floor(pos)
-    frac = pos - f0
-    i0 = f0.astype(np.intp)
-    p = np.take(quad, i0[1] * width + i0[0], axis=0)   # (N, 4): p00, p01, p10, p11 (take: fast)
-    fu = frac[0]
-    p00, p01, p10, p11 = p[:, 0], p[:, 1], p[:, 2], p[:, 3]
-    top = p00 + fu * (p01 - p00)
-    bot = p10 + fu * (p11 - p10)
-    return top + frac[1] * (bot - top)
+    i0 = pos.astype(np.intp)        # = floor: the positions are >= 0
+    frac = pos - i0
+    base = i0[1] * width
+    base += i0[0]
+    p = flat.take(base + _quad_offsets(width))      # (4, N): p00, p10, p01, p11
+    left = p[:2]
+    rows = left + frac[0] * (p[2:] - left)           # (2, N): top (v0), bottom (v0 + 1)
+    top = rows[0]
+    return top + frac[1] * (rows[1] - top)
+
 
 def parabola_peak(r: np.ndarray, i: int, j: int) -> tuple[float, float]:
     """Subpixel offset of a correlation peak by 1-D parabolas along each axis.
@@ -595,7 +601,10 @@ def _symmetry_quality(stack: np.ndarray, cu: float, cv: float, radius: float) ->
 
 
 def _affine_scale(affine: np.ndarray) -> float:
-    return float(np.linalg.norm(affine, 2))
+    """Largest singular value of a 2x2 ``affine`` (closed form: ``np.linalg.norm(a, 2)`` runs an
+    SVD, ~0.5 ms per call with its overhead, a third of a tracked measurement)."""
+    (a, b), (c, d) = affine.tolist()
+    return _singular_values(a, b, c, d)[0]
 
 
 def _template_inside_px(model, affine: np.ndarray) -> float:
@@ -794,6 +803,8 @@ class _LkTemplate:
     xy: np.ndarray            # (2, N) xs, ys
     g_t: np.ndarray           # (6,) g @ t
     g_sum: np.ndarray         # (6,) g @ ones
+    g_t_list: list            # g_t, g_sum as Python floats (the per-iteration 2x2 algebra)
+    g_sum_list: list
     extent: float             # largest |offset| used, px
 
 
@@ -843,7 +854,8 @@ def _lk_prepare(t: np.ndarray, kind: str) -> _LkTemplate:
     g = expand @ np.linalg.solve(hess, sd.T)                             # (6, N)
     prep = _LkTemplate(template=t, xs=x, ys=y, t=vals, t_c=tc, t_mean=float(vals.mean()), t_ss=float(tc @ tc),
                        g=g, proj=np.vstack([g, tc[None, :], np.ones((1, x.size))]), xy=np.vstack([x, y]),
-                       g_t=g @ vals, g_sum=g.sum(axis=1),
+                       g_t=g @ vals, g_sum=g.sum(axis=1), g_t_list=(g @ vals).tolist(),
+                       g_sum_list=g.sum(axis=1).tolist(),
                        extent=float(np.max(np.abs(np.concatenate([x, y])))) if x.size else 0.0)
     _LK_CACHE[(id(t), kind)] = prep
     while len(_LK_CACHE) > TEMPLATE_CACHE_SIZE:
@@ -904,63 +916,106 @@ def detect_correlation_advanced(image, uv_guess_px, model, search_radius_px=DEFA
         if found is None:
             return None
         cu, cv = found[0], found[1]
-    m00, m01, m10, m11 = (float(x) for x in a0.ravel())
+    st = _lk_start(img, u, v, cu, cv, a0, prep, inside, search_radius_px)
+    if st is None:
+        return None
+    iw = None
+    for _ in range(LK_MAX_ITER):
+        if not st.inside():
+            return None
+        pos = np.array([[st.m00, st.m01], [st.m10, st.m11]]) @ prep.xy
+        pos += ((st.pu,), (st.pv,))
+        iw = _bilinear_flat(st.flat, st.width, pos)
+        done = st.update((prep.proj @ iw).tolist())
+        if done is None:
+            return None
+        if done:
+            break
+    return st.finish(iw)
+
+
+class _LkState:
+    """One inverse-compositional fit in progress (:func:`detect_correlation_advanced`): the warp
+    (2x2 ``m``, centre ``pu, pv`` in window px) and its window. Plain Python floats: numpy's
+    per-call overhead dominates the 2x2 algebra at this size."""
+    __slots__ = ("m00", "m01", "m10", "m11", "pu", "pv", "flat", "width", "half", "iu", "iv", "prep",
+                 "s0_max", "s0_min", "u", "v", "radius", "g_sum", "g_t")
+
+    def inside(self) -> bool:
+        """Whether every sample position lies in the window ([0, 2 half - 1) along each axis):
+        |x|, |y| <= extent over the used pixels bounds them (affine warp)."""
+        ext, limit = self.prep.extent, 2 * self.half - 1
+        reach_u = (abs(self.m00) + abs(self.m01)) * ext
+        reach_v = (abs(self.m10) + abs(self.m11)) * ext
+        return not (self.pu - reach_u < 0 or self.pv - reach_v < 0 or self.pu + reach_u >= limit
+                    or self.pv + reach_v >= limit)
+
+    def update(self, r) -> bool | None:
+        """One Gauss-Newton step from ``r`` = ``proj @ iw`` (8 floats, :class:`_LkTemplate`):
+        True when converged, False to go on, None when the fit failed (gain <= 0)."""
+        prep = self.prep
+        gain = r[6] / prep.t_ss                        # t_c has zero mean
+        if not gain > 0:
+            return None
+        bias = r[7] / prep.xs.size - gain * prep.t_mean
+        # d = g @ ((iw - bias) / gain - t), expanded so that only one matmul touches N values;
+        # the 6 entries in Python floats (the same IEEE operations as numpy's, without its overhead).
+        inv_gain = 1.0 / gain
+        g_sum, g_t = self.g_sum, self.g_t
+        d = [(r[j] - bias * g_sum[j]) * inv_gain - g_t[j] for j in range(6)]   # d00 d01 d10 d11 du dv
+        # W(x; p) <- W(x; p) o W(x; d)^-1 : A <- A inc^-1, c <- c - A inc^-1 (du, dv)
+        i00, i01, i10, i11 = 1.0 + d[0], d[1], d[2], 1.0 + d[3]
+        det = i00 * i11 - i01 * i10
+        j00, j01, j10, j11 = i11 / det, -i01 / det, -i10 / det, i00 / det
+        m00, m01, m10, m11 = self.m00, self.m01, self.m10, self.m11
+        m00, m01, m10, m11 = (m00 * j00 + m01 * j10, m00 * j01 + m01 * j11,
+                              m10 * j00 + m11 * j10, m10 * j01 + m11 * j11)
+        self.m00, self.m01, self.m10, self.m11 = m00, m01, m10, m11
+        shift_u = m00 * d[4] + m01 * d[5]
+        shift_v = m10 * d[4] + m11 * d[5]
+        self.pu -= shift_u
+        self.pv -= shift_v
+        return (abs(shift_u) < LK_STEP_TOL_PX and abs(shift_v) < LK_STEP_TOL_PX
+                and max(abs(d[0]), abs(d[1]), abs(d[2]), abs(d[3])) < LK_STEP_TOL_AFFINE)
+
+    def finish(self, iw) -> "Detection | None":
+        """The detection from the fitted warp and the last samples ``iw`` (None if it diverged:
+        the centre left the search radius, or the 2x2 part changed by more than
+        :data:`LK_MAX_AFFINE_CHANGE`)."""
+        fu, fv = self.pu - self.half + self.iu, self.pv - self.half + self.iv
+        if math.hypot(fu - self.u, fv - self.v) > self.radius + 0.5:
+            return None
+        m00, m01, m10, m11 = self.m00, self.m01, self.m10, self.m11
+        s_max, s_min = _singular_values(m00, m01, m10, m11)
+        if s_max > LK_MAX_AFFINE_CHANGE * self.s0_max or s_min < self.s0_min / LK_MAX_AFFINE_CHANGE:
+            return None
+        prep = self.prep
+        iwc = iw - float(iw.sum()) / prep.xs.size
+        den = math.sqrt(float(iwc @ iwc) * prep.t_ss)
+        q = min(1.0, max(0.0, float(iwc @ prep.t_c) / den)) if den > 0 else 0.0
+        return Detection(fu, fv, q, affine=np.array([[m00, m01], [m10, m11]]))
+
+
+def _lk_start(img, u, v, cu, cv, a0, prep, inside, search_radius_px) -> _LkState | None:
+    """The fit of :func:`detect_correlation_advanced` started at centre (cu, cv) and 2x2 ``a0``,
+    with its window cut from ``img`` (None when the window leaves the image)."""
+    m00, m01, m10, m11 = a0.ravel().tolist()
     s0_max, s0_min = _singular_values(m00, m01, m10, m11)
-    ext = prep.extent
-    half = math.ceil(ext * math.sqrt(2.0) * s0_max + 4.0)
+    half = math.ceil(prep.extent * math.sqrt(2.0) * s0_max + 4.0)
     iu, iv = int(round(cu)), int(round(cv))
     win = _cut(img, iu, iv, half, inside)
     if win is None:
         return None
-    quad = _quad_stack(win)
-    width = win.shape[1]
+    st = _LkState()
+    st.m00, st.m01, st.m10, st.m11 = m00, m01, m10, m11
     # Window coordinates of the centre; sample positions must stay in [0, 2 half - 1).
-    pu, pv = cu - iu + half, cv - iv + half
-    xy, proj, n = prep.xy, prep.proj, prep.xs.size
-    limit = 2 * half - 1
-    iw = None
-    for _ in range(LK_MAX_ITER):
-        # |x|, |y| <= ext over the used pixels bounds the sample positions (affine warp).
-        reach_u = (abs(m00) + abs(m01)) * ext
-        reach_v = (abs(m10) + abs(m11)) * ext
-        if pu - reach_u < 0 or pv - reach_v < 0 or pu + reach_u >= limit or pv + reach_v >= limit:
-            return None
-        pos = np.array([[m00, m01], [m10, m11]]) @ xy
-        pos[0] += pu
-        pos[1] += pv
-        iw = _bilinear_quad(quad, width, pos)
-        r = proj @ iw
-        gain = float(r[6]) / prep.t_ss                   # t_c has zero mean
-        if not gain > 0:
-            return None
-        bias = float(r[7]) / n - gain * prep.t_mean
-        # d = g @ ((iw - bias) / gain - t), expanded so that only one matmul touches N values.
-        d = ((r[:6] - bias * prep.g_sum) * (1.0 / gain) - prep.g_t).tolist()   # d00 d01 d10 d11 du dv
-        # W(x; p) <- W(x; p) o W(x; d)^-1 : A <- A inc^-1, c <- c - A inc^-1 (du, dv);
-        # 2x2 algebra in Python floats (numpy's per-call overhead dominates at this size).
-        i00, i01, i10, i11 = 1.0 + d[0], d[1], d[2], 1.0 + d[3]
-        det = i00 * i11 - i01 * i10
-        j00, j01, j10, j11 = i11 / det, -i01 / det, -i10 / det, i00 / det
-        m00, m01, m10, m11 = (m00 * j00 + m01 * j10, m00 * j01 + m01 * j11,
-                              m10 * j00 + m11 * j10, m10 * j01 + m11 * j11)
-        shift_u = m00 * d[4] + m01 * d[5]
-        shift_v = m10 * d[4] + m11 * d[5]
-        pu -= shift_u
-        pv -= shift_v
-        if (abs(shift_u) < LK_STEP_TOL_PX and abs(shift_v) < LK_STEP_TOL_PX
-                and max(abs(d[0]), abs(d[1]), abs(d[2]), abs(d[3])) < LK_STEP_TOL_AFFINE):
-            break
-    fu, fv = pu - half + iu, pv - half + iv
-    if math.hypot(fu - u, fv - v) > search_radius_px + 0.5:
-        return None
-    s_max, s_min = _singular_values(m00, m01, m10, m11)
-    if s_max > LK_MAX_AFFINE_CHANGE * s0_max or s_min < s0_min / LK_MAX_AFFINE_CHANGE:
-        return None
-    iwc = iw - float(iw.sum()) / n
-    den = math.sqrt(float(iwc @ iwc) * prep.t_ss)
-    q = min(1.0, max(0.0, float(iwc @ prep.t_c) / den)) if den > 0 else 0.0
-    mat = np.array([[m00, m01], [m10, m11]])
-    return Detection(fu, fv, q, affine=mat)
+    st.pu, st.pv = cu - iu + half, cv - iv + half
+    st.flat = win.astype(np.float64).ravel()     # float64: no mixed-type arithmetic later
+    st.width, st.half, st.iu, st.iv = win.shape[1], half, iu, iv
+    st.prep, st.s0_max, st.s0_min = prep, s0_max, s0_min
+    st.u, st.v, st.radius = u, v, search_radius_px
+    st.g_sum, st.g_t = prep.g_sum_list, prep.g_t_list
+    return st
 
 
 _DISPATCH = {
