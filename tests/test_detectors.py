@@ -389,3 +389,46 @@ def test_bilinear_flat_matches_scipy_linear_interpolation():
     # integer positions give the pixels themselves
     iu, iv = np.array([0, 5, 29]), np.array([0, 7, 21])
     assert np.array_equal(_bilinear_flat(win.ravel(), win.shape[1], np.vstack([iu, iv]).astype(float)), win[iv, iu])
+
+
+@pytest.mark.parametrize("max_iter", [20, 2])
+def test_correlation_advanced_many_equals_one_call_per_target(monkeypatch, max_iter):
+    """The batched fits of one frame (the tracker's steady targets) against one
+    detect_correlation_advanced per target: the same centres to 1e-9 px, qualities to 1e-12, the
+    same failures (a target at the image edge), also when the iterations run out (max_iter=2);
+    and the centres of the targets fitted without a blur against the rendered truth (0.05 px;
+    the others are fitted with a smeared template, to exercise that path, on sharp targets)."""
+    from mdh_core.track import detectors as D
+
+    monkeypatch.setattr(D, "LK_MAX_ITER", max_iter)
+    rng = np.random.default_rng(11)
+    tiles, truths, models, affines, blurs = [], [], [], [], []
+    specs = [("quadrant", 8.0, 20.0, None), ("dot", 11.0, 0.0, None), ("quadrant", 6.0, 65.0, (2.5, -1.0)),
+             ("dot", 7.0, 0.0, (0.0, 1.5)), ("quadrant", 9.0, 10.0, None)]
+    for n, (kind, r, ang, blur) in enumerate(specs):
+        aff = tilt_affine(35.0, 40.0 * n) if n % 2 else None
+        c = np.array([40.0 + rng.random(), 40.0 + rng.random()])
+        tiles.append(render_target(kind, (80, 80), c, r, angle_deg=ang, affine=aff, blur_sigma_px=0.7,
+                                   black=BLACK, white=WHITE, dtype=np.uint16, rng=rng, **NOISE))
+        truths.append(c + (80.0 * n, 0.0))
+        models.append(TargetModel(kind, r, angle_deg=ang))
+        affines.append(view_matrix(0.0, aff))      # the model's template holds the rotation
+        blurs.append(blur)
+    img = np.hstack(tiles)
+    guesses = [(float(t[0]) + 0.3, float(t[1]) - 0.2) for t in truths]
+    # a target whose window leaves the image: None both ways
+    guesses.append((2.0, 40.0))
+    models.append(TargetModel("quadrant", 8.0))
+    affines.append(None)
+    blurs.append(None)
+    many = D.detect_correlation_advanced_many(img, guesses, models, 0.9, affines, blurs)
+    one = [D.detect_correlation_advanced(img, g, m, 0.9, a, b) for g, m, a, b in zip(guesses, models, affines, blurs)]
+    assert [d is None for d in many] == [d is None for d in one]
+    assert many[-1] is None and all(d is not None for d in many[:-1]), [d is None for d in many]
+    for a, b in zip(many[:-1], one[:-1]):
+        assert abs(a.u - b.u) < 1e-9 and abs(a.v - b.v) < 1e-9
+        assert abs(a.quality - b.quality) < 1e-12
+        assert np.max(np.abs(a.affine - b.affine)) < 1e-9
+    if max_iter == 20:
+        err = [math.hypot(d.u - t[0], d.v - t[1]) for d, t, b in zip(many, truths, blurs) if b is None]
+        assert max(err) < 0.05, err

@@ -29,6 +29,10 @@ Algorithms (names in :data:`ALGORITHMS`):
   Lucas-Kanade) of an affine warp (6 parameters) plus gain and bias, after a coarse NCC
   search. The warp's translation is the centre; its 2x2 part is returned as
   ``Detection.affine`` for the tracker's next prediction.
+  :func:`detect_correlation_advanced_many` runs the fits of several targets of one frame
+  together (the tracker's steady targets, no coarse search): the same results to ~1e-12 px,
+  about half the CPU time, as the cost of an iteration at a few hundred template pixels is
+  numpy's per-call overhead.
 
 Motion blur (``blur_px`` of :func:`detect`, correlation and correlation_advanced): a target
 moving during the exposure is smeared along its image displacement ``b`` (velocity times shutter
@@ -938,8 +942,8 @@ class _LkState:
     """One inverse-compositional fit in progress (:func:`detect_correlation_advanced`): the warp
     (2x2 ``m``, centre ``pu, pv`` in window px) and its window. Plain Python floats: numpy's
     per-call overhead dominates the 2x2 algebra at this size."""
-    __slots__ = ("m00", "m01", "m10", "m11", "pu", "pv", "flat", "width", "half", "iu", "iv", "prep",
-                 "s0_max", "s0_min", "u", "v", "radius", "g_sum", "g_t")
+    __slots__ = ("flat", "g_sum", "g_t", "half", "iu", "iv", "m00", "m01", "m10", "m11", "prep", "pu", "pv",
+                 "radius", "s0_max", "s0_min", "u", "v", "width")
 
     def inside(self) -> bool:
         """Whether every sample position lies in the window ([0, 2 half - 1) along each axis):
@@ -978,7 +982,7 @@ class _LkState:
         return (abs(shift_u) < LK_STEP_TOL_PX and abs(shift_v) < LK_STEP_TOL_PX
                 and max(abs(d[0]), abs(d[1]), abs(d[2]), abs(d[3])) < LK_STEP_TOL_AFFINE)
 
-    def finish(self, iw) -> "Detection | None":
+    def finish(self, iw) -> Detection | None:
         """The detection from the fitted warp and the last samples ``iw`` (None if it diverged:
         the centre left the search radius, or the 2x2 part changed by more than
         :data:`LK_MAX_AFFINE_CHANGE`)."""
@@ -1016,6 +1020,117 @@ def _lk_start(img, u, v, cu, cv, a0, prep, inside, search_radius_px) -> _LkState
     st.u, st.v, st.radius = u, v, search_radius_px
     st.g_sum, st.g_t = prep.g_sum_list, prep.g_t_list
     return st
+
+
+def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius_px, prev_affines,
+                                     blurs_px=None) -> list:
+    """:func:`detect_correlation_advanced` of several targets of one frame, their Gauss-Newton
+    iterations run together.
+
+    The same fits as one call per target (equal to ~1e-12 px: only the summation order of
+    the sample sums differs), for the tracking loop's steady targets: at a few hundred template
+    pixels per target numpy's per-call overhead is the cost of an iteration, so every iteration
+    samples and sums the windows of all targets still running in one go (the samples of each
+    target gathered from its own window, summed per target with ``np.add.reduceat``) and
+    only the 2x2 algebra runs per target. A search radius of
+    :data:`COARSE_SEARCH_MIN_RADIUS_PX` or more (a coarse NCC search first) runs one call per
+    target.
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w)
+    uv_guesses_px : sequence of (float, float)
+        Guessed centres, px, one per target.
+    models : sequence of TargetModel
+    search_radius_px : float
+        As :func:`detect_correlation_advanced`, for every target.
+    prev_affines : sequence of (ndarray (2, 2) or None)
+    blurs_px : sequence of ((float, float) or None), optional
+
+    Returns
+    -------
+    list of (Detection or None)
+        One per target, in order.
+    """
+    img = _check_image(image)
+    n_targets = len(models)
+    if len(uv_guesses_px) != n_targets or len(prev_affines) != n_targets or (
+            blurs_px is not None and len(blurs_px) != n_targets):
+        raise MdhInputError(f"detect_correlation_advanced_many: {len(uv_guesses_px)} guesses, {n_targets} models, "
+                            f"{len(prev_affines)} affines" + ("" if blurs_px is None else f", {len(blurs_px)} blurs"))
+    blurs_px = [None] * n_targets if blurs_px is None else blurs_px
+    if search_radius_px >= COARSE_SEARCH_MIN_RADIUS_PX:
+        return [detect_correlation_advanced(img, uv, m, search_radius_px, a, b)
+                for uv, m, a, b in zip(uv_guesses_px, models, prev_affines, blurs_px)]
+    out = [None] * n_targets
+    running = []                    # (index, state)
+    for k in range(n_targets):
+        u, v = _check_uv(uv_guesses_px[k])
+        a0 = _check_affine(prev_affines[k])
+        model = models[k]
+        prep = _lk_prepare(blurred_template(model, a0, blurs_px[k]), model.kind)
+        if prep.xs.size < LK_MIN_PIXELS:
+            continue
+        st = _lk_start(img, u, v, u, v, a0, prep, _template_inside_px(model, a0), search_radius_px)
+        if st is not None:
+            running.append((k, st))
+    batch = None
+    for it in range(LK_MAX_ITER):
+        running = [(k, st) for k, st in running if st.inside()]    # else None, as one call
+        if not running:
+            return out
+        if batch is None or batch[0] != len(running):
+            batch = (len(running),) + _lk_batch([st for _, st in running])
+        _, xs, ys, proj, flat, idx4, wrep, starts, counts = batch
+        par = np.array([[st.m00, st.m10, st.m01, st.m11, st.pu, st.pv] for _, st in running]).T
+        rep = np.repeat(par, counts, axis=1)                       # (6, N): per sample its fit's warp
+        pos = rep[0:2] * xs
+        pos += rep[2:4] * ys
+        pos += rep[4:6]
+        i0 = pos.astype(np.intp)        # = floor: the positions are >= 0 (inside())
+        frac = pos - i0
+        base = i0[1] * wrep
+        base += i0[0]
+        p = flat.take(base + idx4)                                 # (4, N): p00, p10, p01, p11
+        left = p[:2]
+        rows = left + frac[0] * (p[2:] - left)
+        top = rows[0]
+        iw = top + frac[1] * (rows[1] - top)
+        sums = np.add.reduceat(proj * iw, starts, axis=1).T.tolist()    # (n_running, 8)
+        still = []
+        last = it == LK_MAX_ITER - 1    # then as one call: finished from the last samples
+        for j, (k, st) in enumerate(running):
+            done = st.update(sums[j])
+            if done is None:
+                continue
+            if done or last:
+                out[k] = st.finish(iw[starts[j]:starts[j] + counts[j]])
+            else:
+                still.append((k, st))
+        running = still
+    return out
+
+
+def _lk_batch(states):
+    """Concatenated per-sample data of the fits ``states`` (:func:`detect_correlation_advanced_many`):
+    template offsets xs, ys (N,), projections (8, N), the windows raveled one after the other,
+    the flat offsets (4, N) of each sample's 2x2 neighbourhood in its window (plus the window's
+    start), each sample's window width (N,), and each fit's first sample and count."""
+    counts = np.array([st.prep.xs.size for st in states], np.intp)
+    starts = np.zeros(len(states), np.intp)
+    np.cumsum(counts[:-1], out=starts[1:])
+    sizes = np.array([st.flat.size for st in states], np.intp)
+    win0 = np.zeros(len(states), np.intp)
+    np.cumsum(sizes[:-1], out=win0[1:])
+    widths = np.array([st.width for st in states], np.intp)
+    wrep = np.repeat(widths, counts)
+    w0rep = np.repeat(win0, counts)
+    idx4 = np.stack([w0rep, w0rep + wrep, w0rep + 1, w0rep + wrep + 1])
+    xs = np.concatenate([st.prep.xs for st in states])
+    ys = np.concatenate([st.prep.ys for st in states])
+    proj = np.concatenate([st.prep.proj for st in states], axis=1)
+    flat = np.concatenate([st.flat for st in states])
+    return xs, ys, proj, flat, idx4, wrep, starts, counts
 
 
 _DISPATCH = {

@@ -61,7 +61,7 @@ import numpy as np
 from mdh_core.io.tables import Tracks
 from mdh_core.errors import MdhInputError
 from mdh_core.track import acquire as acq
-from mdh_core.track.detectors import detect, template_size_px
+from mdh_core.track.detectors import detect, detect_correlation_advanced_many, template_size_px
 from mdh_core.track.group_search import GROUP_MIN_TARGETS, group_shift
 from mdh_core.track.options import resolve_options
 from mdh_core.track import predict
@@ -89,7 +89,8 @@ DEFAULT_QUALITY_DROP = {"correlation_advanced": 0.03, "quadrant_symmetry": 0.03,
 #: an uncovered target's quality returns to within ~0.001 of its reference there.
 REACQUIRE_DROP_FRACTION = 1.0 / 3.0
 #: correlation_advanced: a steadily tracked target is first measured with this search radius,
-#: which skips the coarse NCC search (speed); on failure the full radius is tried.
+#: which skips the coarse NCC search (speed); on failure the full radius is tried. The frame's
+#: steady targets are measured so together, in one ``detect_correlation_advanced_many``.
 FAST_SEARCH_RADIUS_PX = 0.9
 #: ... used when the last prediction error was below this, px.
 FAST_PATH_MAX_ERROR_PX = 0.5
@@ -534,6 +535,34 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             q_min = max(q_min, _median(quals[k]) - (drop * REACQUIRE_DROP_FRACTION if is_lost else drop) - extra)
         return q_min
 
+    batched = {}                       # k -> ((pu, pv, blur), affine, detection) of fast_batch()
+
+    def fast_batch(i, img, todo):
+        """The fast-path detections of frame i's steady targets (tracked, with a velocity, last
+        error small), all in one :func:`detect_correlation_advanced_many`, with the inputs
+        :func:`measure` gives them; measure uses a result when its input is the same (else it
+        detects again: a target whose state changed in between)."""
+        batched.clear()
+        keys, guesses, mods, affs, blurs = [], [], [], [], []
+        for k in todo:
+            hist = hists[k]
+            if lost[k] > 0 or not last_err[k] < FAST_PATH_MAX_ERROR_PX or no_velocity(hist):
+                continue
+            pu, pv = predict_position(hist, i, coast, acceleration)
+            radius = tops[k].search_radius_px
+            if not (-radius <= pu <= w - 1 + radius and -radius <= pv <= h - 1 + radius):
+                continue
+            keys.append((k, (pu, pv, motion_blur_px(hist, i, (pu, pv), shutter) if shutter > 0 else None)))
+            guesses.append((pu, pv))
+            mods.append(models[k])
+            affs.append(affines[k])
+            blurs.append(keys[-1][1][2])
+        if len(keys) < 2:
+            return
+        dets = detect_correlation_advanced_many(img, guesses, mods, FAST_SEARCH_RADIUS_PX, affs, blurs)
+        for (k, key), a, det in zip(keys, affs, dets):
+            batched[k] = (key, a, det)
+
     def measure(k, i, img, measured, retrying):
         """Measure target k in frame i; True when a row was written. A steadily tracked target
         that fails is not yet counted lost when ``retry_ok[0]`` is set on return."""
@@ -569,7 +598,11 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         fast = False
         wide = False                   # searched beyond a steady target's search radius
         if fast_ok and not is_lost and not retrying and last_err[k] < FAST_PATH_MAX_ERROR_PX:
-            det = detect(img, (pu, pv), model, algorithm, FAST_SEARCH_RADIUS_PX, guess_affine, blur)
+            hit = batched.pop(k, None)
+            if hit is not None and hit[0] == (pu, pv, blur) and hit[1] is guess_affine:
+                det = hit[2]           # measured with the frame's other steady targets, same input
+            else:
+                det = detect(img, (pu, pv), model, algorithm, FAST_SEARCH_RADIUS_PX, guess_affine, blur)
             fast = det is not None and det.quality >= q_min
             if not fast:
                 det = None
@@ -623,6 +656,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         todo.sort(key=lambda k: 2 * (lost[k] > 0) + no_velocity(hists[k]))
         retry = []
         rescued = False
+        if fast_ok:
+            fast_batch(i, img, todo)
         for n, k in enumerate(todo):
             if not rescued and (lost[k] > 0 or no_velocity(hists[k])):     # end of the steady ones
                 rescued = True
