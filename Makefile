@@ -4,6 +4,9 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 NP126  := .venv-np126
+# pytest-xdist workers for `make test` (one per core; each test file runs whole in one worker, so its
+# module-scoped fixtures are built once). `make test TEST_JOBS=0` runs the suite in one process.
+TEST_JOBS ?= auto
 
 .PHONY: demo test venv bench clean addon
 
@@ -29,7 +32,7 @@ demo: $(STAMP)
 	$(BIN)/mdh demo --out results
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_JOBS) --dist loadfile
 
 addon: $(STAMP)
 	$(BIN)/python scripts/build_addon.py --out dist
