@@ -121,9 +121,29 @@ def point_metrics(work, row, ref_rows):
 
 
 def _scenario_dir(work, row):
-    """The rendered scenario a point ran on (the case path in its validation.json)."""
-    val = json.loads((work / "points" / row["point"] / "validation.json").read_text())
-    return Path(val["case"]).parent
+    """The rendered scenario a point ran on (the case path in its validation.json; a failed point:
+    the scenario of the same name, as no analysis option is swept here)."""
+    vpath = work / "points" / row["point"] / "validation.json"
+    if not vpath.is_file():
+        return work / "scenarios" / row["point"]
+    return Path(json.loads(vpath.read_text())["case"]).parent
+
+
+def failed_metrics(work, row, objs):
+    """A point whose analysis failed: its scenario's geometry, NaN errors and the one-line error."""
+    scen_dir = _scenario_dir(work, row)
+    ids = head_ids_of(scen_dir)
+    radius = [float(r["radius_px"]) for r in read_rows(scen_dir / "truth" / "radius_px.csv") if r["target"] in ids]
+    scen = tomllib.loads((scen_dir / "scenario.toml").read_text())
+    nan = float("nan")
+    return {"point": row["point"], "status": "failed", "error": row["error"],
+            "exposure_us": float(row[KEY_EXPOSURE]), "airbag_radius_mm": float(row[KEY_RADIUS]),
+            "airbag_start_ms": float(row[KEY_START]), "diameter_mm": float(row[KEY_DIAMETER]),
+            "blur_px": blur_px(scen_dir, ids, float(row[KEY_EXPOSURE]), float(scen["fps"])),
+            "radius_px": float(np.median(radius)), "hidden_target_frames": None, "frames_hidden": None,
+            "most_hidden_at_once": None, "fewest_head_targets": -1, "head_rms_px": nan, "head_coverage": nan,
+            "min_err_mm": dict.fromkeys(objs, nan), "worst_frame_mm": nan, "surface_p95_mm": nan,
+            "no_pose": int(scen["n_frames"]), "frames": int(scen["n_frames"])}
 
 
 def plot_axis(pts, xkey, xlabel, path, title, x2=None):
@@ -134,7 +154,7 @@ def plot_axis(pts, xkey, xlabel, path, title, x2=None):
 
     pts = sorted(pts, key=lambda p: p[xkey])
     x = [p[xkey] for p in pts]
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=FIG_SIZE_IN, dpi=FIG_DPI)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=FIG_SIZE_IN, dpi=FIG_DPI, sharex=True)
     objs = sorted(pts[0]["min_err_mm"])
     for o in objs:
         a1.plot(x, [abs(p["min_err_mm"][o]) for p in pts], "o-", lw=1, ms=3, label=o)
@@ -144,14 +164,21 @@ def plot_axis(pts, xkey, xlabel, path, title, x2=None):
     a1.text(x[0], AIM_MIN_MM, " aim, min distance", va="bottom", fontsize=7, color="tab:green")
     a1.text(x[0], AIM_FRAME_MM, " aim, every frame", va="bottom", fontsize=7, color="tab:red")
     for p in pts:
-        if p["no_pose"]:
+        if p["status"] != "ok":
+            a1.axvline(p[xkey], color="tab:red", lw=6, alpha=0.25)
+            a1.annotate("mdh fails:\nno head pose\n(head targets\nnot found)", (p[xkey], 0.62), fontsize=7,
+                        xycoords=("data", "axes fraction"), xytext=(4, 0), textcoords="offset points",
+                        color="tab:red")
+        elif p["no_pose"]:
             a1.annotate(f"{p['no_pose']} fr no pose", (p[xkey], p["worst_frame_mm"]), fontsize=7,
                         xytext=(3, 3), textcoords="offset points", color="tab:red")
     a1.set_xlabel(xlabel)
-    a1.set_ylabel("|error| (mm)")
-    a1.set_ylim(bottom=0)
+    a1.set_ylabel("|error| (mm, log scale)")
+    a1.set_yscale("log")
+    a1.set_ylim(0.005, 30)
     a1.set_title("minimum-distance error per part", fontsize=9)
-    a1.legend(fontsize=6, loc="upper left")
+    a1.legend(fontsize=6, loc="upper left", ncol=2)
+    a1.margins(x=0.12)
     a1.grid(alpha=0.3)
     a2.plot(x, [p["head_rms_px"] for p in pts], "o-", color="tab:blue", label="head tracking RMS (px)")
     a2.set_xlabel(xlabel)
@@ -165,7 +192,11 @@ def plot_axis(pts, xkey, xlabel, path, title, x2=None):
     a2.grid(alpha=0.3)
     if x2 is not None:
         for p in pts:
-            a2.annotate(x2(p), (p[xkey], p["head_rms_px"]), fontsize=7, xytext=(3, -10), textcoords="offset points")
+            if p["status"] == "ok":
+                a2.annotate(x2(p), (p[xkey], p["head_rms_px"]), fontsize=7, xytext=(3, -10), textcoords="offset points")
+            else:
+                a2.annotate(x2(p) + "\n(failed)", (p[xkey], 0.1), xycoords=("data", "axes fraction"), fontsize=7,
+                            color="tab:red")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
@@ -212,6 +243,9 @@ def main():
     for r in ok:
         same_targets = float(r[KEY_DIAMETER]) == float(base[KEY_DIAMETER])
         pts.append(point_metrics(work, r, ref_all if same_targets else None))
+    objs = sorted(pts[0]["min_err_mm"])
+    pts += [failed_metrics(work, r, objs) for r in rows if r["status"] != "ok"]
+    ok = [r for r in rows if r["status"] == "ok"] + [r for r in rows if r["status"] != "ok"]
 
     def on_axis(keys):
         return [p for p, r in zip(pts, ok) if all(float(r[k]) == float(base[k]) for k in base if k not in keys)]
@@ -227,12 +261,16 @@ def main():
     plot_axis(on_axis({KEY_DIAMETER}), "radius_px", "head target pattern radius (px, median)",
               args.img / "envelope_target.png", "error vs target size (labels: printed diameter)",
               x2=lambda p: f"{p['diameter_mm']:.0f} mm")
-    objs = sorted(pts[0]["min_err_mm"])
     print("| exposure us (blur px) | airbag radius mm, start ms (head target-frames hidden; most in one camera at once; frames) | fewest head targets | "
           "head target d mm (radius px) | head RMS px (coverage) | surface p95 mm | "
           + " | ".join(objs) + " | worst frame mm | no pose |")
     print("|" + " --- |" * (8 + len(objs)))
     for p in pts:
+        if p["status"] != "ok":
+            print(f"| {p['exposure_us']:.0f} ({p['blur_px']:.1f}) | {p['airbag_radius_mm']:.0f}, {p['airbag_start_ms']:.0f} "
+                  f"| - | {p['diameter_mm']:.0f} ({p['radius_px']:.1f}) | failed: {p['error']} |"
+                  + " |" * (len(objs) + 3))
+            continue
         hid = ("-" if p["hidden_target_frames"] is None else
                f"{p['hidden_target_frames']}, up to {p['most_hidden_at_once']} at once, {p['frames_hidden']} fr")
         print(f"| {p['exposure_us']:.0f} ({p['blur_px']:.1f}) | {p['airbag_radius_mm']:.0f}, {p['airbag_start_ms']:.0f} "
