@@ -214,7 +214,7 @@ def main():
     work = args.workdir
     if not args.no_run:
         subprocess.run([sys.executable, "-m", "mdh_core", "batch", "synth", str(SWEEP), "--out", str(work),
-                        "--no-progress"], check=False, cwd=ROOT)
+                        "--no-progress"], check=False, cwd=ROOT, stdout=sys.stderr)
     rows = read_rows(work / "sweep.csv")
     sweep = tomllib.loads(SWEEP.read_text())["sweep"]
     base = {k: v[0] for k, v in sweep.items()}
@@ -237,7 +237,7 @@ def main():
         scen_file = work / "noairbag.scenario.toml"
         scen_file.write_text("\n".join(out) + "\n")
         subprocess.run([sys.executable, "-m", "mdh_core", "synth", str(scen_file), "--out", str(noab), "--no-render"],
-                       check=True, cwd=ROOT)
+                       check=True, cwd=ROOT, stdout=sys.stderr)
     ref_all = head_rows(noab / "truth" / "tracks.csv", head_ids_of(noab))
     pts = []
     for r in ok:
