@@ -193,7 +193,8 @@ def plot_axis(pts, xkey, xlabel, path, title, x2=None):
     if x2 is not None:
         for p in pts:
             if p["status"] == "ok":
-                a2.annotate(x2(p), (p[xkey], p["head_rms_px"]), fontsize=7, xytext=(3, -10), textcoords="offset points")
+                dx = -70 if p[xkey] == max(x) else 3  # the last label left of its point, clear of the right axis
+                a2.annotate(x2(p), (p[xkey], p["head_rms_px"]), fontsize=7, xytext=(dx, -10), textcoords="offset points")
             else:
                 a2.annotate(x2(p) + "\n(failed)", (p[xkey], 0.1), xycoords=("data", "axes fraction"), fontsize=7,
                             color="tab:red")
