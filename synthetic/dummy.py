@@ -137,7 +137,7 @@ def dummy_feature_dirs():
 
 def dummy_head_mesh(grid=DUMMY_GRID):
     """The dummy head in ``head`` (mm): watertight cube-sphere mesh, ``6 (grid-1)^2 + 2`` vertices."""
-    from synthetic.meshes import _cube_sphere_dirs
+    from synthetic.primitives import cube_sphere_dirs as _cube_sphere_dirs
 
     m = _cube_sphere_dirs(int(grid))
     d = np.asarray(m.vertices)
@@ -145,7 +145,7 @@ def dummy_head_mesh(grid=DUMMY_GRID):
 
 
 def _cylinder(p, q, radius, sections=40):
-    from synthetic.meshes import _cylinder_between
+    from synthetic.primitives import cylinder_between as _cylinder_between
 
     return _cylinder_between(p, q, radius, sections)
 

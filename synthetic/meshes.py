@@ -24,7 +24,6 @@ Car parts (``car`` frame, x forward, y right, z down)
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import trimesh
@@ -32,6 +31,8 @@ import trimesh
 from mdh_core.errors import MdhInputError
 from mdh_core.geometry.transforms import transform_from
 
+from synthetic.primitives import cube_sphere_dirs as _cube_sphere_dirs
+from synthetic.primitives import cylinder_between as _cylinder_between
 from synthetic.world import (
     WHEEL_CENTRE_CAR_MM,
     WHEEL_MAJOR_RADIUS_MM,
@@ -89,33 +90,6 @@ def head_surface(dirs):
     return pts, unit(grad)
 
 
-def _cube_sphere_dirs(n):
-    """Unit directions of an equi-angular cube sphere, n x n per face; merged vertices and faces."""
-    a = np.tan(np.linspace(-math.pi / 4, math.pi / 4, n))
-    A, B = np.meshgrid(a, a, indexing="ij")
-    one = np.ones_like(A)
-    faces_xyz = [(one, A, B), (-one, B, A), (A, one, B), (B, -one, A), (A, B, one), (B, A, -one)]
-    verts, tris = [], []
-    idx = np.arange(n * n).reshape(n, n)
-    quad = np.stack([idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]], axis=-1).reshape(-1, 4)
-    for k, (x, y, z) in enumerate(faces_xyz):
-        off = k * n * n
-        verts.append(np.column_stack([x.ravel(), y.ravel(), z.ravel()]))
-        tris.append(np.concatenate([quad[:, [0, 1, 2]], quad[:, [0, 2, 3]]]) + off)
-    v = unit(np.concatenate(verts))
-    f = np.concatenate(tris)
-    m = trimesh.Trimesh(v, f, process=False)
-    m.merge_vertices(digits_vertex=9)
-    # outward winding: on a sphere a face's normal must point along its centroid
-    # (done by hand: trimesh's fix_normals needs networkx)
-    faces = np.asarray(m.faces).copy()
-    tri = np.asarray(m.vertices)[faces]
-    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    flip = np.einsum("ij,ij->i", nrm, tri.mean(axis=1)) < 0
-    faces[flip] = faces[flip][:, ::-1]
-    return trimesh.Trimesh(np.asarray(m.vertices), faces, process=False)
-
-
 def head_mesh(grid=HEAD_GRID):
     """Dummy-like head in ``head`` (mm): skull ellipsoid, nose, chin, ears; ~98k vertices.
 
@@ -142,19 +116,6 @@ def simple_head_mesh():
     dirs = unit(sphere.vertices)
     verts = dirs * head_radius_mm(dirs)[:, None]
     return trimesh.Trimesh(verts, sphere.faces, process=False)
-
-
-def _cylinder_between(p, q, radius, sections=24):
-    p, q = np.asarray(p, float), np.asarray(q, float)
-    axis = q - p
-    length = float(np.linalg.norm(axis))
-    z = axis / length
-    x = unit(np.cross(z, [0.0, 0.0, 1.0] if abs(z[2]) < 0.9 else [1.0, 0.0, 0.0]))
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, :3] = np.column_stack([x, y, z])
-    T[:3, 3] = 0.5 * (p + q)
-    return trimesh.creation.cylinder(radius=radius, height=length, sections=sections, transform=T)
 
 
 def steering_wheel_rim_mesh():
@@ -212,7 +173,7 @@ def wand_mesh(length_mm=600.0, section_mm=12.0):
 
 
 def _dummy_head_mesh(**params):
-    from synthetic.dummy import dummy_head_mesh   # noqa: PLC0415 (dummy builds on this module)
+    from synthetic.dummy import dummy_head_mesh   # noqa: PLC0415 (200k vertices: built only when named)
 
     return dummy_head_mesh(**params)
 
