@@ -28,7 +28,7 @@ CORE_DIR = ROOT / "mdh_core"
 #: and everything they import, even inside functions.
 VENDORED = ("errors", "tolerances", "geometry.frames", "geometry.transforms", "geometry.blender_camera",
             "geometry.camera", "io.tables", "io.case", "io.timing", "track.options", "io.vertex_distance",
-            "show.heatscale")
+            "show.heatscale", "distance.minima")
 #: Third-party modules a vendored module may import at module level (bundled with Blender).
 ALLOWED_THIRD_PARTY = {"numpy"}
 EXCLUDE = re.compile(r"(__pycache__|\.pyc$|\.pyo$|~$)")

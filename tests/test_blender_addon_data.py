@@ -90,6 +90,32 @@ def test_min_distances_match_brute_force_over_rows(case_dir):
     assert mine.distance_mm[mine.argmin()] == rows.distance_mm[rows.body == "head"].min()
 
 
+def test_minimum_leaves_rejected_and_filled_frames_out(case_dir):
+    """The add-on's minimum follows mdh's rule (mdh_core.distance.minima): a rejected frame is not in
+    the series, a filled one is not the minimum while a measured frame exists."""
+    _, res = case_dir
+    rows = tables.read_distances(res / "distances.csv")
+    head = rows.body == "head"
+    d = rows.distance_mm.copy()
+    f_low = int(rows.frame[head][np.argmax(rows.distance_mm[head])])   # made the lowest of all below
+    status = np.full(len(d), "ok", dtype=object)
+    for which in ("rejected", "filled"):
+        d2 = d.copy()
+        d2[head & (rows.frame == f_low)] = -5.0
+        st = status.copy()
+        st[head & (rows.frame == f_low)] = which
+        r2 = tables.DistanceRows(rows.frame, rows.time_ms, rows.body, rows.object, d2, rows.body_xyz_mm,
+                                 rows.object_xyz_mm, status=st)
+        series = data.closest_object_per_frame(r2)["head"]
+        assert (f_low in set(series.frame)) == (which == "filled")
+        k = series.argmin()
+        true_min = d[head & (rows.frame != f_low)].min()
+        assert series.distance_mm[k] == true_min and series.frame[k] != f_low
+    # without a status column every frame counts (files written before it existed)
+    plain = data.closest_object_per_frame(rows)["head"]
+    assert plain.status is None and plain.distance_mm[plain.argmin()] == d[head].min()
+
+
 def test_continuous_quats_and_loc_quat():
     rv = np.linspace(0, 1, 50)[:, None] * np.array([0.0, 0.0, 2 * np.pi * 0.9])  # passes qw = 0
     T = transforms.transform_from_rotvec_xyz(rv, np.arange(150.0).reshape(50, 3))

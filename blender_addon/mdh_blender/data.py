@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _deps
-from ._deps import MdhInputError
+from ._deps import MdhInputError, minima
 
 
 def load_case(path):
@@ -50,6 +50,8 @@ class DistanceSeries:
     object : tuple of str, length F
     distance_mm : ndarray, shape (F,)  negative = penetration depth
     body_xyz_mm, object_xyz_mm : ndarray, shape (F, 3)  closest points in ``car``
+    status : ndarray of str, shape (F,), optional  pose status of each frame (``distances.csv``);
+        None for files without the column (all measured)
     """
 
     body: str
@@ -59,25 +61,38 @@ class DistanceSeries:
     distance_mm: np.ndarray
     body_xyz_mm: np.ndarray
     object_xyz_mm: np.ndarray
+    status: np.ndarray = None
 
     def argmin(self):
-        """Index of the overall minimum distance."""
-        return int(np.argmin(self.distance_mm))
+        """Index of the minimum distance, by mdh's rule (``mdh_core.distance.minima``): over the
+        measured (``ok``/``suspect``) frames; a ``filled`` frame only when none is measured
+        (rejected frames are not in the series)."""
+        k, _ = minima.series_minimum(self.distance_mm, self.status)
+        if k is None:
+            raise MdhInputError(f"{self.body}: no frame with a finite distance")
+        return int(k)
 
 
 def closest_object_per_frame(rows):
     """Reduce ``mdh_core.io.tables.DistanceRows`` to dict body -> :class:`DistanceSeries`.
 
     Per body and frame the row with the smallest ``distance_mm`` is kept (ties: first in the file).
+    Rows of ``rejected`` poses are left out (as in mdh's own minima, graphs and pictures).
     """
     out = {}
+    status = None if getattr(rows, "status", None) is None else np.asarray(rows.status, dtype=object)
     for name in dict.fromkeys(rows.body):
         idx = np.flatnonzero(rows.body == name)
+        if status is not None:
+            idx = idx[status[idx] != "rejected"]
+            if not len(idx):
+                continue
         order = idx[np.lexsort((rows.distance_mm[idx], rows.frame[idx]))]
         keep = order[np.r_[True, np.diff(rows.frame[order]) != 0]]
         out[str(name)] = DistanceSeries(str(name), rows.frame[keep], rows.time_ms[keep],
                                         tuple(str(o) for o in rows.object[keep]), rows.distance_mm[keep],
-                                        rows.body_xyz_mm[keep], rows.object_xyz_mm[keep])
+                                        rows.body_xyz_mm[keep], rows.object_xyz_mm[keep],
+                                        None if status is None else status[keep])
     return out
 
 
