@@ -169,6 +169,34 @@ def test_software_animation_colours_the_contact_red(approach):
     assert red_px(frames[1]) > 5   # contact: the touching part of the head is red
 
 
+
+def test_incremental_heat_animation_equals_painting_everything():
+    """The heat GIF's incremental drawing (car parts painted once) gives the pixels of painting
+    every triangle every frame, with car parts behind, around and in front of the head."""
+    from mdh_core.show.heat import render_heat_frames
+
+    head = trimesh.creation.icosphere(subdivisions=3, radius=80)
+    ring = trimesh.creation.annulus(r_min=120, r_max=160, height=30)
+    plate = trimesh.creation.box(extents=(20, 400, 400))
+    plate.apply_translation((-250, 0, 0))
+    objects = {"ring": (np.asarray(ring.vertices), np.asarray(ring.faces)),
+               "plate": (np.asarray(plate.vertices), np.asarray(plate.faces))}
+    xs = np.linspace(-150, 150, 5)
+    T = np.stack([transform_from_rotvec_xyz([0.0, 0.0, 0.1 * k], [x, 10.0 * k, 0.0]) for k, x in enumerate(xs)])
+    values = np.stack([np.linspace(0.0, 40.0 + 5 * k, len(head.vertices)) for k in range(len(T))])
+    values[2] = np.nan                                     # a frame without distances: grey head
+    closest = [("ring", 50.0, np.array([x, 0, 0]), np.array([x + 50, 0, 0])) for x in xs]
+    closest[3] = None
+    curve = (np.arange(len(T), dtype=float), np.full(len(T), 50.0))
+    frames = {True: [], False: []}
+    for inc in (True, False):
+        render_heat_frames(head.vertices, head.faces, objects, T, values, np.arange(len(T), dtype=float), closest,
+                           curve, size_wh=(200, 160), frame_callback=frames[inc].append, incremental=inc)
+    assert len(frames[True]) == len(frames[False]) == len(T)
+    for a, b in zip(frames[True], frames[False]):
+        np.testing.assert_array_equal(a, b)
+    assert len({f.tobytes() for f in frames[True]}) == len(T)         # the head moves
+
 def test_mdh_heatmap_verb(tmp_path, capsys):
     import json
     import shutil

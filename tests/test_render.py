@@ -80,6 +80,46 @@ def test_gif_and_mp4_frame_counts(tmp_path):
     assert not (tmp_path / "x.mp4").exists() and not list(tmp_path.glob(".x*"))
 
 
+
+def _draw_meshes_whole_image(image, tris_cam, colours_bgr, K, scale=1.0, alpha=1.0):
+    """Reference of draw_meshes' box cropping: the painter's loop, mask and blend over the whole image."""
+    uv = project_points(tris_cam.reshape(-1, 3), K, np.zeros(5)).reshape(-1, 3, 2) * scale + (scale - 1) / 2.0
+    h, w = image.shape[:2]
+    on = (uv[..., 0].max(axis=1) >= 0) & (uv[..., 1].max(axis=1) >= 0) & (uv[..., 0].min(axis=1) < w) & (
+        uv[..., 1].min(axis=1) < h)                      # triangles off the image are not drawn
+    tris_cam, colours_bgr, uv = tris_cam[on], np.asarray(colours_bgr)[on], uv[on]
+    order = np.argsort(-tris_cam[:, :, 2].mean(axis=1), kind="stable")
+    pts = np.round(uv[order] * 16).astype(np.int32)
+    layer = image.copy()
+    mask = np.zeros(image.shape[:2], np.uint8)
+    for p, c in zip(pts, np.asarray(colours_bgr, float)[order].tolist()):
+        cv2.fillConvexPoly(layer, p, c, cv2.LINE_8, 4)
+    cv2.fillPoly(mask, list(pts), 255, cv2.LINE_8, 4)
+    if alpha == 1.0:
+        return layer, mask
+    m = mask > 0
+    out = image.copy()
+    out[m] = (alpha * layer[m] + (1 - alpha) * image[m]).astype(np.uint8)
+    return out, mask
+
+
+@pytest.mark.parametrize("alpha, scale", [(1.0, 1.0), (0.35, 1.0), (1.0, 2.0)])
+def test_draw_meshes_box_equals_whole_image(alpha, scale):
+    """draw_meshes paints and blends only in the triangles' bounding box: the same pixels and mask
+    as over the whole image, also for triangles cut by the image's edges."""
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 256, (240 * int(scale), 320 * int(scale), 3), dtype=np.uint8)
+    for centre in ([0.0, 0.0, 1000.0], [330.0, 0.0, 1000.0], [-310.0, -230.0, 1000.0]):   # inside, cut by edges
+        tris = np.asarray(centre) + rng.normal(0, 40, (60, 3, 3))
+        cols = rng.uniform(0, 255, (60, 3))
+        ref, ref_mask = _draw_meshes_whole_image(img, tris, cols, K, scale, alpha)
+        got = img.copy()
+        mask = draw_meshes(got, tris, cols, K, scale=scale, alpha=alpha)
+        np.testing.assert_array_equal(got, ref)
+        np.testing.assert_array_equal(mask, ref_mask)
+        assert 0 < (mask > 0).sum() < mask.size
+
+
 def test_incremental_animation_equals_painting_everything():
     """The GIF's incremental drawing (car parts painted once) gives the pixels of painting every
     triangle every frame, with car parts behind, around and in front of the head."""

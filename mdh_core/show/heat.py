@@ -177,7 +177,8 @@ def closest_series(distances, body):
 
 
 def render_heat_frames(head_vertices, head_faces, objects, T_car_from_head, vertex_values, time_ms,
-                       closest, curve, size_wh=(640, 480), supersample=2, frame_callback=None, titles=None):
+                       closest, curve, size_wh=(640, 480), supersample=2, frame_callback=None, titles=None,
+                       incremental=True):
     """Frames of the heat-coloured head moving relative to the static car, with the graph strip.
 
     Parameters
@@ -192,6 +193,10 @@ def render_heat_frames(head_vertices, head_faces, objects, T_car_from_head, vert
     curve : (time_ms (N,), distance_mm (N,))
         The whole distance-time curve (all frames, not only the drawn ones).
     titles : list of F lists of label lines, optional
+    incremental : bool
+        Paint the static car parts once and only the head and the car triangles not behind it per
+        frame (default, as :func:`mdh_core.show.render.render_animation_frames`); False paints every
+        triangle every frame (the same pixels, slower: the reference of tests/test_heatmap.py).
 
     Returns
     -------
@@ -229,6 +234,13 @@ def render_heat_frames(head_vertices, head_faces, objects, T_car_from_head, vert
     obj_cam = apply_transform(T_cam_from_car, obj_tris.reshape(-1, 3)).reshape(-1, 3, 3)
     obj_col = _shade_colours(_face_normals(obj_cam), np.tile(np.asarray(OBJECT_BGR[::-1], float) / 255, (len(obj_cam), 1)))
     obj_front = facing_camera(obj_cam) | ~obj_closed
+    obj_depth = obj_cam[:, :, 2].mean(axis=1)
+    # Incremental (issue 21), as render_animation_frames: the car triangles farther than every head
+    # triangle (mean depth) are painted before the head in the painter's order, so once, into a
+    # background; per frame only the head and the car triangles not behind it, in depth order.
+    background = np.full((vh * s, W * s, 3), 242, np.uint8)
+    if incremental:
+        draw_meshes(background, obj_cam, obj_col, K, scale=s, want_mask=False, front=obj_front)
     head_tris = dv[df]
     n = 0
     for i in range(len(T_car_from_head)):
@@ -237,10 +249,11 @@ def render_heat_frames(head_vertices, head_faces, objects, T_car_from_head, vert
         val = _display_values(vertex_values[i], src, len(dv))
         face_val = val[df].mean(axis=1)
         head_col = _shade_colours(_face_normals(h_cam), heat_rgb(np.where(np.isfinite(face_val), face_val, np.nan)))
-        tris = np.concatenate([obj_cam, h_cam])
-        col = np.concatenate([obj_col, head_col])
-        front = np.concatenate([obj_front, facing_camera(h_cam) if head_closed else np.ones(len(h_cam), bool)])
-        img = np.full((vh * s, W * s, 3), 242, np.uint8)
+        near = obj_depth <= h_cam[:, :, 2].mean(axis=1).max(initial=-np.inf) if incremental else slice(None)
+        tris = np.concatenate([obj_cam[near], h_cam])
+        col = np.concatenate([obj_col[near], head_col])
+        front = np.concatenate([obj_front[near], facing_camera(h_cam) if head_closed else np.ones(len(h_cam), bool)])
+        img = background.copy()
         draw_meshes(img, tris, col, K, scale=s, want_mask=False, front=front)
         c = closest[i]
         if c is not None:

@@ -127,15 +127,27 @@ def draw_meshes(image, tris_cam, colours_bgr, K, dist=None, scale=1.0, alpha=1.0
     order = np.argsort(-tris[:, :, 2].mean(axis=1), kind="stable")   # ties in input order
     pts = np.round(uv[order] * 16).astype(np.int32)       # 4 fractional bits
     cols = np.asarray(col[order], dtype=float).tolist()      # OpenCV takes a list as a colour
-    layer = image.copy() if alpha < 1.0 else image
     mask = np.zeros(image.shape[:2], np.uint8)
+    if not len(pts):
+        return mask
+    # Everything is drawn in the triangles' bounding box only (issue 21: the mask, copy and blend
+    # of a whole 540-px tile cost twice the painting of a ~100-px head). Whole-pixel shifts of the
+    # 4-fractional-bit vertices rasterise identically, and the box is clipped where the image is.
+    x0, y0 = (max(int(v) // 16 - 2, 0) for v in pts.reshape(-1, 2).min(axis=0))
+    x1, y1 = (min(int(v) // 16 + 3, n) for v, n in zip(pts.reshape(-1, 2).max(axis=0), (w, h)))
+    if x1 <= x0 or y1 <= y0:
+        return mask
+    pts = pts - np.array([x0 * 16, y0 * 16], np.int32)
+    box = image[y0:y1, x0:x1]
+    layer = box.copy() if alpha < 1.0 else box
     for p, c in zip(pts, cols):
         cv2.fillConvexPoly(layer, p, c, cv2.LINE_8, 4)
-    if len(pts) and (want_mask or alpha < 1.0):
-        cv2.fillPoly(mask, list(pts), 255, cv2.LINE_8, 4)
+    if want_mask or alpha < 1.0:
+        box_mask = mask[y0:y1, x0:x1]
+        cv2.fillPoly(box_mask, list(pts), 255, cv2.LINE_8, 4)
     if alpha < 1.0:
-        m = mask > 0
-        image[m] = (alpha * layer[m] + (1 - alpha) * image[m]).astype(np.uint8)
+        m = box_mask > 0
+        box[m] = (alpha * layer[m] + (1 - alpha) * box[m]).astype(np.uint8)
     return mask
 
 
