@@ -147,7 +147,8 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
 
     Each frame is read once per camera and scaled to the tile size while still grey (one channel)
     by :func:`_overlay_base`, in a background thread, while :func:`_overlay_tile` draws the
-    previous frames; the tiles are encoded once, in order.
+    previous frames; the tiles are encoded once, in order, in a third thread while the next
+    frame is drawn.
 
     Parameters
     ----------
@@ -173,6 +174,8 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
         video has (camera ``c`` shows its video frame ``case frame - frame_shift_c``,
         :mod:`mdh_core.io.timing`).
     """
+    from concurrent.futures import ThreadPoolExecutor
+
     from mdh_core.io.video import open_video
 
     spec = case.bodies[body]
@@ -220,11 +223,19 @@ def write_overlay(case, body, pose, camera_poses, distances, out_path, progress=
             it = prefetch_map(bases, frames, OVERLAY_PREFETCH_FRAMES, name="mdh-overlay-reader")
             if progress:
                 it = progress(it, total=len(frames), desc="overlay")
-            for f, tiles in it:
-                frame = composed(f, tiles)
-                writer.write(frame)
-                if stills and f in stills:
-                    _write_png(stills[f], frame)
+            # each frame is encoded in another thread (cv2 releases the GIL) while the next is drawn;
+            # one frame in flight keeps them in order and an encoding error is raised here
+            with ThreadPoolExecutor(1, thread_name_prefix="mdh-overlay-writer") as encoder:
+                pending = None
+                for f, tiles in it:
+                    frame = composed(f, tiles)
+                    if pending is not None:
+                        pending.result()
+                    pending = encoder.submit(writer.write, frame)
+                    if stills and f in stills:
+                        _write_png(stills[f], frame)
+                if pending is not None:
+                    pending.result()
             for f in extra:
                 _write_png(stills[f], composed(f, bases(f)))
             ok = True
