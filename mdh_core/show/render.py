@@ -137,14 +137,14 @@ def draw_meshes(image, tris_cam, colours_bgr, K, dist=None, scale=1.0, alpha=1.0
     x1, y1 = (min(int(v) // 16 + 3, n) for v, n in zip(pts.reshape(-1, 2).max(axis=0), (w, h)))
     if x1 <= x0 or y1 <= y0:
         return mask
-    pts = pts - np.array([x0 * 16, y0 * 16], np.int32)
+    pts = list(pts - np.array([x0 * 16, y0 * 16], np.int32))    # a list: the loop's cheapest iteration
     box = image[y0:y1, x0:x1]
     layer = box.copy() if alpha < 1.0 else box
     for p, c in zip(pts, cols):
         cv2.fillConvexPoly(layer, p, c, cv2.LINE_8, 4)
     if want_mask or alpha < 1.0:
         box_mask = mask[y0:y1, x0:x1]
-        cv2.fillPoly(box_mask, list(pts), 255, cv2.LINE_8, 4)
+        cv2.fillPoly(box_mask, pts, 255, cv2.LINE_8, 4)
     if alpha < 1.0:
         m = box_mask > 0
         box[m] = (alpha * layer[m] + (1 - alpha) * box[m]).astype(np.uint8)
