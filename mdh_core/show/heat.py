@@ -57,7 +57,8 @@ def display_vertex_values(vertices, faces, values_per_vertex, max_faces=DISPLAY_
 
 def _display_values(values, src, n_display):
     out = np.full(n_display, np.inf)
-    np.minimum.at(out, src, np.asarray(values, float))
+    with np.errstate(invalid="ignore"):   # a frame without values (NaN): NaN propagates, drawn grey
+        np.minimum.at(out, src, np.asarray(values, float))
     return out
 
 
