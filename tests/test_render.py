@@ -160,3 +160,25 @@ def test_overlay_stride_and_tile():
     # DN (8 bit): the 16-bit resize rounds to a whole 12-bit value (0.5 * 255 / 4095), then the 8-bit rounding
     assert np.abs(tile[:, :, 1].astype(float) - ref).max() <= 0.5 + 0.5 * 255 / 4095 + 1e-9
     assert display_tile(np.full((4, 4), 4095, np.uint16), 12, (4, 4)).min() == 255
+
+
+def test_view_of_surfaces_in_contact_is_finite():
+    """A zero gap (head touching a part) has no gap direction: the view looks across the line from
+    the head to the contact instead (was a 0 / 0 and a "K: non-finite" error)."""
+    from mdh_core.show.render import frame_view, render_animation_frames
+
+    head = trimesh.creation.icosphere(subdivisions=2, radius=80)
+    ring = trimesh.creation.annulus(r_min=120, r_max=160, height=30)
+    objects = {"ring": (np.asarray(ring.vertices), np.asarray(ring.faces))}
+    contact = np.array([80.0, 0.0, 0.0])
+    hull = np.asarray(head.vertices)
+    T_cam, K = frame_view(hull, contact, contact, np.asarray(ring.vertices)[ring.faces], (160, 120))
+    assert np.all(np.isfinite(T_cam)) and np.all(np.isfinite(K))
+    # the contact point lies inside the image
+    p = T_cam[:3, :3] @ contact + T_cam[:3, 3]
+    uv = (K @ (p / p[2]))[:2]
+    assert p[2] > 0 and 0 <= uv[0] < 160 and 0 <= uv[1] < 120
+    frames = []
+    render_animation_frames(head.vertices, head.faces, objects, np.eye(4)[None], [["f0"]],
+                            [[(contact, contact)]], size_wh=(160, 120), frame_callback=frames.append)
+    assert len(frames) == 1 and frames[0].std() > 0

@@ -15,12 +15,12 @@ from mdh_core.geometry.transforms import apply_transform
 from mdh_core.show.heatscale import HEAT_TICKS_MM, heat_rgb
 from mdh_core.show.render import (
     DISPLAY_FACES_HEAD,
-    DISPLAY_FACES_OBJECT,
     OBJECT_BGR,
     _face_normals,
-    choose_view,
+    display_object_triangles,
     draw_meshes,
     facing_camera,
+    frame_view,
     is_closed,
     put_label,
     simplify_for_display,
@@ -208,29 +208,16 @@ def render_heat_frames(head_vertices, head_faces, objects, T_car_from_head, vert
     vh = H - gh
     dv, df, src = display_vertex_values(head_vertices, head_faces, None)
     head_closed = is_closed(df)
-    obj_tris, obj_closed = [], []
-    for v, f in objects.values():
-        v2, f2 = simplify_for_display(v, f, DISPLAY_FACES_OBJECT)
-        obj_tris.append(np.asarray(v2)[f2])
-        obj_closed.append(np.full(len(f2), is_closed(f2)))
-    obj_tris = np.concatenate(obj_tris) if obj_tris else np.zeros((0, 3, 3))
-    obj_closed = np.concatenate(obj_closed) if obj_closed else np.zeros(0, dtype=bool)
+    obj_tris, obj_closed = display_object_triangles(objects)
     hull = dv[np.linspace(0, len(dv) - 1, 200).astype(int)]
     pts = apply_transform(T_car_from_head, hull).reshape(-1, 3)
     valid = [c for c in closest if c is not None]
     if valid:
         c = min(valid, key=lambda c: c[1])
         a, b = np.asarray(c[2], float), np.asarray(c[3], float)
-        if np.linalg.norm(b - a) < 1e-6:  # contact: no gap direction; look across the head-to-contact line
-            b = a + (a - pts.mean(axis=0))
     else:
         a, b = pts.mean(axis=0), pts.mean(axis=0) + [1.0, 0, 0]
-    near = obj_tris.reshape(-1, 3)
-    if len(near):
-        dd = np.linalg.norm(near - pts.mean(axis=0), axis=1)
-        near = near[dd < np.percentile(dd, 30)]
-        pts = np.concatenate([pts, near[:: max(1, len(near) // 400)]])
-    T_cam_from_car, K = choose_view(pts, a, b, (W, vh))
+    T_cam_from_car, K = frame_view(pts, a, b, obj_tris, (W, vh))
     s = supersample
     obj_cam = apply_transform(T_cam_from_car, obj_tris.reshape(-1, 3)).reshape(-1, 3, 3)
     obj_col = _shade_colours(_face_normals(obj_cam), np.tile(np.asarray(OBJECT_BGR[::-1], float) / 255, (len(obj_cam), 1)))

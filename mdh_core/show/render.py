@@ -231,6 +231,50 @@ def choose_view(head_pts_car, gap_a_car, gap_b_car, size_wh, up_car=(0.0, 0.0, -
     return T, K
 
 
+def display_object_triangles(objects):
+    """The car parts as drawn: each simplified for display, their triangles stacked.
+
+    Parameters
+    ----------
+    objects : dict name -> (vertices (V, 3) mm, faces (F, 3) int), in ``car``
+
+    Returns
+    -------
+    tris_car : ndarray (T, 3, 3), mm
+    closed : ndarray of bool (T,)
+        Whether each triangle's part is closed (its back faces can be culled).
+    """
+    tris, closed = [], []
+    for v, f in objects.values():
+        v2, f2 = simplify_for_display(v, f, DISPLAY_FACES_OBJECT)
+        tris.append(np.asarray(v2)[f2])
+        closed.append(np.full(len(f2), is_closed(f2)))
+    return (np.concatenate(tris) if tris else np.zeros((0, 3, 3)),
+            np.concatenate(closed) if closed else np.zeros(0, dtype=bool))
+
+
+def frame_view(hull_car, gap_a_car, gap_b_car, obj_tris_car, size_wh):
+    """:func:`choose_view` of the head hull and the car-part points nearest it (the 30 % nearest
+    corners of ``obj_tris_car``, at most ~400 of them), so the view frames the parts the head meets.
+    Surfaces in contact (``gap_a_car == gap_b_car``) have no gap direction: the view then looks
+    across the line from the hull's centre to the contact point.
+
+    Returns
+    -------
+    T_cam_from_car : (4, 4), K : (3, 3)
+    """
+    pts = np.asarray(hull_car, float)
+    a, b = np.asarray(gap_a_car, float), np.asarray(gap_b_car, float)
+    if np.linalg.norm(b - a) < 1e-6:   # contact: choose_view's gap direction would be 0 / 0
+        b = a + (a - pts.mean(axis=0))
+    near = np.asarray(obj_tris_car, float).reshape(-1, 3)
+    if len(near):
+        d = np.linalg.norm(near - pts.mean(axis=0), axis=1)
+        near = near[d < np.percentile(d, 30)]
+        pts = np.concatenate([pts, near[:: max(1, len(near) // 400)]])
+    return choose_view(pts, a, b, size_wh)
+
+
 def render_animation_frames(head_vertices, head_faces, objects, T_car_from_head, labels, gaps,
                             size_wh=(640, 480), supersample=2, frame_callback=None, incremental=True):
     """Frames of the head moving relative to the static car.
@@ -257,13 +301,7 @@ def render_animation_frames(head_vertices, head_faces, objects, T_car_from_head,
     """
     hv, hf = simplify_for_display(head_vertices, head_faces, DISPLAY_FACES_HEAD)
     head_closed = is_closed(hf)
-    obj_tris, obj_closed = [], []
-    for v, f in objects.values():
-        v2, f2 = simplify_for_display(v, f, DISPLAY_FACES_OBJECT)
-        obj_tris.append(np.asarray(v2)[f2])
-        obj_closed.append(np.full(len(f2), is_closed(f2)))
-    obj_tris = np.concatenate(obj_tris) if obj_tris else np.zeros((0, 3, 3))
-    obj_closed = np.concatenate(obj_closed) if obj_closed else np.zeros(0, dtype=bool)
+    obj_tris, obj_closed = display_object_triangles(objects)
     # view from all head positions and the gap at the minimum
     hull = hv[np.linspace(0, len(hv) - 1, 200).astype(int)]
     pts = apply_transform(T_car_from_head, hull).reshape(-1, 3)
@@ -273,12 +311,7 @@ def render_animation_frames(head_vertices, head_faces, objects, T_car_from_head,
         a, b = all_gaps[int(np.argmin(dists))][:2]
     else:
         a, b = pts.mean(axis=0), pts.mean(axis=0) + [1.0, 0, 0]
-    near = obj_tris.reshape(-1, 3)
-    if len(near):
-        d = np.linalg.norm(near - pts.mean(axis=0), axis=1)
-        near = near[d < np.percentile(d, 30)]
-        pts = np.concatenate([pts, near[:: max(1, len(near) // 400)]])
-    T_cam_from_car, K = choose_view(pts, a, b, size_wh)
+    T_cam_from_car, K = frame_view(pts, a, b, obj_tris, size_wh)
     s = supersample
     W, H = size_wh[0] * s, size_wh[1] * s
     obj_cam = apply_transform(T_cam_from_car, obj_tris.reshape(-1, 3)).reshape(-1, 3, 3)
