@@ -12,9 +12,6 @@ interpolated). The overlay scene of :mod:`.scene` is left untouched.
 from __future__ import annotations
 
 import math
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import bpy
@@ -509,24 +506,6 @@ def render_review(scene, out, engine="CYCLES", samples=16):
     r.film_transparent = False
     r.use_compositing = False
     fmt = "MP4" if out.suffix.lower() == ".mp4" else "PNG"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        mdh_scene.configure_output(scene, tmp / ("review_" if fmt == "MP4" else "frame_######"), fmt)
-        import time
-
-        t0 = time.perf_counter()
-        bpy.ops.render.render(animation=True, scene=scene.name)
-        scene["mdh_render_s"] = time.perf_counter() - t0  # rendering only (the scene is built before)
-        if fmt == "MP4":
-            movies = sorted(tmp.glob("*.mp4"))
-            if len(movies) != 1:
-                raise MdhInputError(f"{out}: Blender wrote {len(movies)} movie files, expected 1")
-            os.replace(movies[0], out)
-        else:
-            if out.exists():
-                shutil.rmtree(out) if out.is_dir() else out.unlink()
-            os.replace(tmp, out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    # rendering only (the scene is built before)
+    scene["mdh_render_s"] = mdh_scene.render_to(scene, out, fmt, "review_")
     return out

@@ -702,11 +702,41 @@ def render_overlay(scene, cam_ob, out, file_format="MP4", engine="CYCLES", sampl
     old_range = scene.frame_start, scene.frame_end
     scene.frame_start = old_range[0] if frame_start is None else int(frame_start)
     scene.frame_end = old_range[1] if frame_end is None else int(frame_end)
+    try:
+        render_to(scene, out, file_format, "overlay_")
+    finally:
+        scene.frame_start, scene.frame_end = old_range
+    return out
+
+
+def render_to(scene, out, file_format, prefix):
+    """Render ``scene``'s frame range to ``out`` atomically: an MP4 file, or a folder of PNG frames.
+
+    Blender writes into a temporary folder beside ``out``; the movie (or the folder) replaces
+    ``out`` only when the render has finished, so an interrupted render leaves no half output.
+
+    Parameters
+    ----------
+    scene : bpy.types.Scene
+    out : pathlib.Path
+    file_format : {"MP4", "PNG"}
+    prefix : str
+        File name prefix of the movie Blender writes (``frame_######`` for PNG frames).
+
+    Returns
+    -------
+    float
+        Seconds spent rendering.
+    """
+    import time
+
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
-        configure_output(scene, tmp / ("overlay_" if file_format == "MP4" else "frame_######"), file_format)
+        configure_output(scene, tmp / (prefix if file_format == "MP4" else "frame_######"), file_format)
+        t0 = time.perf_counter()
         bpy.ops.render.render(animation=True, scene=scene.name)
+        seconds = time.perf_counter() - t0
         if file_format == "MP4":
             movies = sorted(tmp.glob("*.mp4"))
             if len(movies) != 1:
@@ -717,9 +747,8 @@ def render_overlay(scene, cam_ob, out, file_format="MP4", engine="CYCLES", sampl
                 shutil.rmtree(out) if out.is_dir() else out.unlink()
             os.replace(tmp, out)
     finally:
-        scene.frame_start, scene.frame_end = old_range
         shutil.rmtree(tmp, ignore_errors=True)
-    return out
+    return seconds
 
 
 # ----------------------------------------------------------------------------- one click
