@@ -432,3 +432,34 @@ def test_correlation_advanced_many_equals_one_call_per_target(monkeypatch, max_i
     if max_iter == 20:
         err = [math.hypot(d.u - t[0], d.v - t[1]) for d, t, b in zip(many, truths, blurs) if b is None]
         assert max(err) < 0.05, err
+
+
+@pytest.mark.parametrize("tilt_deg", [40.0, 60.0])
+def test_quadrant_symmetry_elliptic_window_beside_a_dark_edge(tilt_deg):
+    """A tilted head target beside the head's silhouette (a dark half-plane 1.5 px past its narrow
+    axis): the symmetry window seen through the target's affine stays on the target.
+
+    Reference: the exact centre given to the renderer. With the round window (no affine) the dark
+    edge inside the window pulls the centre of symmetry off by > 0.5 px or loses the target.
+    """
+    from mdh_core.track.detectors import SYM_ELLIPSE_MIN_RATIO
+    assert math.cos(math.radians(tilt_deg)) < SYM_ELLIPSE_MIN_RATIO
+    r, size = 5.0, 41
+    A = tilt_affine(tilt_deg, 30.0)
+    U, sv, _ = np.linalg.svd(A)
+    errs_round, errs_ell = [], []
+    for k in range(6):
+        rng = np.random.default_rng(k)
+        c = np.array([20.0 + rng.random(), 20.0 + rng.random()])
+        img = render_target("quadrant", (size, size), c, r, angle_deg=10.0, affine=A, black=300.0, white=2500.0,
+                            dtype=np.float32, blur_sigma_px=0.6)
+        yy, xx = np.mgrid[0:size, 0:size]
+        across = (xx - c[0]) * U[0, 1] + (yy - c[1]) * U[1, 1]          # along the narrow axis, px
+        img = np.where(across > r * sv[1] + 1.5, 80.0, img).astype(np.float32)
+        guess = (c[0] + 0.4, c[1] - 0.3)
+        model = TargetModel("quadrant", r, polarity="dark")
+        for aff, errs in ((None, errs_round), (A, errs_ell)):
+            d = detect(img, guess, model, "quadrant_symmetry", 3.0, aff)
+            errs.append(math.inf if d is None else math.hypot(d.u - c[0], d.v - c[1]))
+    assert max(errs_ell) < 0.15
+    assert max(errs_round) > 0.5      # the failure the elliptic window removes

@@ -93,6 +93,13 @@ COG_WINDOW_FACTOR = 1.3
 COG_WINDOW_MARGIN_PX = 1.5
 SYM_WINDOW_FACTOR = 1.25
 SYM_WINDOW_MARGIN_PX = 1.0
+#: quadrant_symmetry: a target foreshortened below this ratio of its affine's singular values
+#: (a tilt beyond ~26 deg) is fitted over an elliptic window, the disc seen through the affine,
+#: instead of a disc: the disc reaches past the narrow axis onto what surrounds the target (the
+#: head's silhouette, the dark background behind it) and pulls the centre of symmetry off it
+#: (tests/test_detectors.py: a 60 deg tilt beside a dark edge is lost with the disc, 0.04 px with
+#: the ellipse). Near-frontal targets keep the disc (identical results where the affine is ~round).
+SYM_ELLIPSE_MIN_RATIO = 0.9
 #: centre_of_gravity: pixels count with weight (threshold - I) where the threshold lies this
 #: fraction of the contrast away from the background level (dimensionless).
 COG_THRESHOLD_FRACTION = 0.05
@@ -585,16 +592,37 @@ def _sampled_square(stack: np.ndarray, cu: float, cv: float, rho: int) -> np.nda
     return top + fv * (bot - top)
 
 
-def _disc_mask(radius: float) -> tuple[int, np.ndarray]:
-    """(rho, mask): integer half-size and a boolean disc |(du, dv)| <= radius of shape (2 rho + 1)^2."""
+def _disc_mask(radius: float, affine=None) -> tuple[int, np.ndarray]:
+    """(rho, mask): integer half-size and a boolean disc |(du, dv)| <= radius of shape (2 rho + 1)^2.
+
+    With ``affine`` (2x2, image px per template px, largest singular value <= 1): the disc seen
+    through it, ``|affine^-1 (du, dv)| <= radius`` (an ellipse; point-symmetric like the disc).
+    """
     rho = int(math.floor(radius))
     dv, du = np.mgrid[-rho:rho + 1, -rho:rho + 1]
-    return rho, du * du + dv * dv <= radius * radius
+    if affine is None:
+        return rho, du * du + dv * dv <= radius * radius
+    inv = np.linalg.inv(affine)
+    x = inv[0, 0] * du + inv[0, 1] * dv
+    y = inv[1, 0] * du + inv[1, 1] * dv
+    return rho, x * x + y * y <= radius * radius
 
 
-def _symmetry_quality(stack: np.ndarray, cu: float, cv: float, radius: float) -> float:
-    """1 - |I(c+x) - I(c-x)|^2 / (2 |I - mean|^2) over |x| <= radius, in [0, 1] (stack[0] = I)."""
-    rho, mask = _disc_mask(radius)
+def _symmetry_window_shape(affine: np.ndarray):
+    """The symmetry window's shape for a target seen through ``affine``: the affine scaled to a
+    largest singular value of 1 when it foreshortens the target by more than
+    :data:`SYM_ELLIPSE_MIN_RATIO`, else None (a disc)."""
+    (a, b), (c, d) = affine.tolist()
+    s_max, s_min = _singular_values(a, b, c, d)
+    if not (s_max > 0 and s_min / s_max < SYM_ELLIPSE_MIN_RATIO):
+        return None
+    return np.asarray(affine, dtype=float) / s_max
+
+
+def _symmetry_quality(stack: np.ndarray, cu: float, cv: float, radius: float, shape=None) -> float:
+    """1 - |I(c+x) - I(c-x)|^2 / (2 |I - mean|^2) over |x| <= radius, in [0, 1] (stack[0] = I);
+    ``shape``: the window's ellipse (see :func:`_disc_mask`)."""
+    rho, mask = _disc_mask(radius, shape)
     s = _sampled_square(stack[:1], cu, cv, rho)[0]
     vals = s[mask]
     var = float(np.sum((vals - vals.mean()) ** 2))
@@ -731,6 +759,13 @@ def detect_quadrant_symmetry(image, uv_guess_px, model, search_radius_px=DEFAULT
     guess that may be off by more than 1 px it starts from the peak of the correlation of
     the window with its own 180-degree rotation (which lies at twice the offset).
 
+    The window is a disc, or, when ``prev_affine`` foreshortens the target below
+    :data:`SYM_ELLIPSE_MIN_RATIO`, that disc seen through ``prev_affine`` (scaled to a largest
+    singular value of 1), in the fit, the coarse search and the quality: an ellipse is
+    point-symmetric too, and it keeps a tilted target's surroundings (the head's silhouette
+    beside a side target) out of the fit. The seed passes the shape hypothesis it was measured
+    through (:mod:`mdh_core.track.seeding`), and the tracker carries it.
+
     Parameters, Returns
     -------------------
     As :func:`detect_correlation`; ``quality`` is the point symmetry (1 = perfect). None
@@ -749,10 +784,18 @@ def detect_quadrant_symmetry(image, uv_guess_px, model, search_radius_px=DEFAULT
     if float(win.max() - win.min()) < MIN_CONTRAST_DN:
         return None
     cu, cv = u - iu + half, v - iv + half          # window coordinates
+    shape = _symmetry_window_shape(_check_affine(prev_affine))
     if search_radius_px >= COARSE_SEARCH_MIN_RADIUS_PX:
         rs = math.ceil(radius_s)
-        inner = win[half - rs:half + rs + 1, half - rs:half + rs + 1]
-        res = cv2.matchTemplate(win, np.ascontiguousarray(inner[::-1, ::-1]), cv2.TM_CCOEFF_NORMED)
+        inner = np.ascontiguousarray(win[half - rs:half + rs + 1, half - rs:half + rs + 1][::-1, ::-1])
+        if shape is None:
+            res = cv2.matchTemplate(win, inner, cv2.TM_CCOEFF_NORMED)
+        else:   # the elliptic window (point-symmetric: its flip is itself), padded to the square
+            m = np.zeros(inner.shape, dtype=np.float32)
+            rho, ell = _disc_mask(radius_s, shape)
+            m[rs - rho:rs + rho + 1, rs - rho:rs + rho + 1] = ell
+            res = cv2.matchTemplate(win, inner, cv2.TM_CCOEFF_NORMED, mask=m)
+            res = np.nan_to_num(res, nan=-1.0, posinf=-1.0, neginf=-1.0)
         _, _, _, (j, i) = cv2.minMaxLoc(res)
         if not (0 < i < res.shape[0] - 1 and 0 < j < res.shape[1] - 1):
             return None
@@ -762,7 +805,7 @@ def detect_quadrant_symmetry(image, uv_guess_px, model, search_radius_px=DEFAULT
         cu, cv = half + 0.5 * (j + pj - off), half + 0.5 * (i + pi - off)
     gv, gu = np.gradient(win)
     stack = np.stack([win, gu, gv])
-    rho, mask = _disc_mask(radius_s)
+    rho, mask = _disc_mask(radius_s, shape)
     lo, hi = rho + 1, win.shape[0] - rho - 3
     for _ in range(ITER_MAX):
         if not (lo <= cu <= hi and lo <= cv <= hi):
@@ -788,7 +831,7 @@ def detect_quadrant_symmetry(image, uv_guess_px, model, search_radius_px=DEFAULT
     fu, fv = cu - half + iu, cv - half + iv
     if math.hypot(fu - u, fv - v) > search_radius_px or not (lo <= cu <= hi and lo <= cv <= hi):
         return None
-    q = _symmetry_quality(stack, cu, cv, radius_s)
+    q = _symmetry_quality(stack, cu, cv, radius_s, shape)
     return Detection(fu, fv, q)
 
 

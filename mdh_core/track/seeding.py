@@ -406,6 +406,10 @@ def _measure_seed(image, uv_px, fit, algorithm, topts):
         d_h = detect(image, uv_h, m_h, algorithm, SEED_REFINE_RADIUS_PX, aff_h)
         if d_h is None or math.hypot(d_h.u - u, d_h.v - v) > reach:
             continue
+        if d_h.affine is None and aff_h is not None:
+            # a detector that fits no affine (quadrant_symmetry: its window follows it) was measured
+            # through the hypothesis' shape: the track starts from that shape
+            d_h = replace(d_h, affine=np.asarray(aff_h, dtype=float))
         if best is None or d_h.quality > best[1].quality:
             best = (m_h, d_h)
     if best is not None and measured:
