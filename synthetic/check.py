@@ -3,8 +3,8 @@
 Each truth row is measured in its image by a subpixel detector of :mod:`mdh_core.track.detectors`
 started from the truth position (``correlation_advanced`` by default: least-squares matching of a
 rendered model template through an affine warp, started from the pattern's true local affine;
-``quadrant_symmetry`` is template-free but its window reaches past the white card on oblique
-targets near a silhouette), and the detected centre is compared with the exact projection. Rows whose target lies near an occluding silhouette are kept: the truth says the
+``quadrant_symmetry`` is template-free; given the true affine, its window on an oblique target is
+the disc seen through it, which keeps a nearby silhouette out), and the detected centre is compared with the exact projection. Rows whose target lies near an occluding silhouette are kept: the truth says the
 whole pattern (and a rim around it) is visible.
 """
 
