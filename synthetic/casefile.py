@@ -35,7 +35,7 @@ def _table(name, values):
 
 
 def case_toml(comments, fps, camera_ids, with_video, bodies, objects, tracking, tracking_targets, facts_comment,
-              facts, static_ids=(), video_suffix=""):
+              facts, static_ids=(), video_suffix="", first_frame_time_ms=0.0, time_offsets_ms=None, notes=None):
     """Text of a synthetic ``case.toml``.
 
     Parameters
@@ -60,20 +60,35 @@ def case_toml(comments, fps, camera_ids, with_video, bodies, objects, tracking, 
         Generator facts, e.g. ``{"synth": {...}}``; an empty table is left out.
     static_ids : sequence of str
         Camera ids written with ``orientation = "static"``.
-    video_suffix : str
+    video_suffix : str or dict camera id -> str
         Appended to ``video/<id>``: ``""`` for a frame folder, ``".cine"`` or ``".mraw"`` for a RAW file.
+    first_frame_time_ms : float
+        Time of case frame 0 (ms), e.g. relative to the trigger.
+    time_offsets_ms : dict camera id -> float, optional
+        ``time_offset_ms`` per camera (default: none written).
+    notes : dict key -> str, optional
+        A comment line above ``first_frame_time_ms`` (key ``"first_frame_time_ms"``) or above a
+        camera's ``time_offset_ms`` (key: the camera id), e.g. where the value came from.
 
     Returns
     -------
     str
         Ends with a newline.
     """
-    lines = list(comments) + [f"fps = {toml_value(float(fps))}", "first_frame_time_ms = 0.0", ""]
+    notes = notes or {}
+    offsets = time_offsets_ms or {}
+    note = lambda key: [f"# {notes[key]}"] if key in notes else []  # noqa: E731
+    lines = list(comments) + [f"fps = {toml_value(float(fps))}", *note("first_frame_time_ms"),
+                              f"first_frame_time_ms = {toml_value(float(first_frame_time_ms))}", ""]
     for cid in camera_ids:
         lines += [f"[cameras.{cid}]", f'calibration = "calib/{cid}.json"']
         if with_video:
-            lines.append(f'video = "video/{cid}{video_suffix}"')
-        lines += [f'orientation = "{"static" if cid in static_ids else "dynamic"}"', ""]
+            suffix = video_suffix.get(cid, "") if isinstance(video_suffix, dict) else video_suffix
+            lines.append(f'video = "video/{cid}{suffix}"')
+        lines.append(f'orientation = "{"static" if cid in static_ids else "dynamic"}"')
+        if cid in offsets:
+            lines += [*note(cid), f"time_offset_ms = {toml_value(float(offsets[cid]))}"]
+        lines.append("")
     lines += ["[car]", 'targets = "targets/car.csv"', ""]
     for b in bodies:
         lines += [f"[bodies.{b}]", f'targets = "targets/{b}.csv"', f'mesh = "meshes/{b}.ply"', 'method = "auto"', ""]

@@ -193,7 +193,7 @@ def _time64(trigger_time_utc):
 
 
 def write_cine(path, frames, *, width, height, n_frames, fps, bit_depth=12, first_image_no=0,
-               exposure_us=None, trigger_time_utc=None, serial=0, cine_name="mdh synthetic"):
+               exposure_us=None, trigger_time_utc=None, serial=0, cine_name="mdh synthetic", black_level_dn=0):
     """Write mono frames as a Phantom ``.cine`` file.
 
     Parameters
@@ -219,6 +219,8 @@ def write_cine(path, frames, *, width, height, n_frames, fps, bit_depth=12, firs
         Camera serial number (``Setup.Serial``).
     cine_name : str
         ``Setup.CineName`` (at most 255 latin-1 characters).
+    black_level_dn : int
+        ``Setup.BlackLevel``: the sensor's dark level in the data (DN), 0..full scale - 1.
 
     Returns
     -------
@@ -233,6 +235,9 @@ def write_cine(path, frames, *, width, height, n_frames, fps, bit_depth=12, firs
     path = Path(path)
     exposure_us = float(_US_PER_S / fps if exposure_us is None else exposure_us)
     _check(path, width, height, n_frames, fps, bit_depth, exposure_us)
+    if not (isinstance(black_level_dn, (int, np.integer)) and 0 <= black_level_dn < 2 ** bit_depth - 1):
+        raise MdhInputError(f"{path}: cannot write the RAW video: black level {black_level_dn!r} DN is not an "
+                            f"integer in [0, {2 ** bit_depth - 1})")
     frame_bytes = width * height * bit_depth // 8
     off_bih = CINEFILEHEADER_BYTES
     off_setup = off_bih + BITMAPINFOHEADER_BYTES
@@ -255,7 +260,7 @@ def write_cine(path, frames, *, width, height, n_frames, fps, bit_depth=12, firs
         "Length": CINE_SETUP_BLOCK_BYTES, "Serial": int(serial), "FrameRate": int(fps),
         "Shutter": int(round(exposure_us)), "PostTrigger": max(0, int(first_image_no) + int(n_frames)),
         "CameraVersion": CINE_CAMERA_VERSION, "FirmwareVersion": 0, "CFA": 0, "RealBPP": bit_depth,
-        "ShutterNs": int(round(exposure_us * _NS_PER_US)), "BlackLevel": 0, "WhiteLevel": 2 ** bit_depth - 1,
+        "ShutterNs": int(round(exposure_us * _NS_PER_US)), "BlackLevel": int(black_level_dn), "WhiteLevel": 2 ** bit_depth - 1,
         "CineName": name,
     }
     for key, (offset, code) in SETUP_FIELDS.items():

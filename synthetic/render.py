@@ -408,11 +408,14 @@ def render_world(world, video_dir, progress=None, frames=None, keep_render_dir=N
     ----------
     world : synthetic.scene.World
     video_dir : path-like
-        Receives ``<cam_id>/frame_<NNNNNN>.png`` (or ``.tiff``).
+        Receives ``<cam_id>/frame_<NNNNNN>.png`` (``.tiff`` with ``render.format = "tiff"``; PNG
+        for every other format, which :mod:`synthetic.rawcase` then packs into RAW files).
+        ``NNNNNN`` is the camera's video frame: scenario frame minus the camera's
+        ``video_start_frame`` (a camera that started later has no images of the earlier frames).
     progress : callable(iterable, total=, desc=) or None
         Wraps the (camera, frame) loop, e.g. a tqdm.
     frames : sequence of int, optional
-        Frames to render (default: all).
+        Scenario frames to render (default: all).
     keep_render_dir : path-like, optional
         Keep the raw linear 16-bit renders there (for debugging).
 
@@ -428,9 +431,10 @@ def render_world(world, video_dir, progress=None, frames=None, keep_render_dir=N
     setup_s = time.perf_counter() - t0
     video_dir = Path(video_dir)
     frames = list(world.frames if frames is None else frames)
-    ext = "png" if sc.render.format == "png" else "tiff"
+    ext_of = {c.id: "tiff" if sc.camera_format(c.id) == "tiff" else "png" for c in sc.cameras}
     rng = np.random.default_rng([sc.seed, RNG_RENDER])
-    jobs = [(cid, f) for cid in world.cameras for f in frames]
+    start = {c.id: c.video_start_frame for c in sc.cameras}
+    jobs = [(cid, f) for cid in world.cameras for f in frames if int(f) >= start[cid]]
     it = progress(jobs, total=len(jobs), desc="rendering") if progress is not None else jobs
     tmp = Path(keep_render_dir) if keep_render_dir else Path(tempfile.mkdtemp(prefix="mdh_render_"))
     tmp.mkdir(parents=True, exist_ok=True)
@@ -476,7 +480,8 @@ def render_world(world, video_dir, progress=None, frames=None, keep_render_dir=N
         img = sensor_image(lin, maps, sc.render.supersample, sc.render.bit_depth, sc.render.white_level,
                            sc.render.read_noise_dn, sc.render.photon_e_per_dn, rng, gain=gain,
                            black_level_dn=sc.render.black_level_dn)
-        out = video_dir / cid / f"frame_{int(f):06d}.{ext}"
+        ext = ext_of[cid]
+        out = video_dir / cid / f"frame_{int(f) - start[cid]:06d}.{ext}"
         tmp_out = out.with_name(f".{out.stem}.tmp.{ext}")
         if not cv2.imwrite(str(tmp_out), img):
             raise RuntimeError(f"cannot write {out}")

@@ -21,14 +21,18 @@ from synthetic.world import CAMERA_ELEVATION_DEG, SEED_OFFSET_MAX_PX
 
 __all__ = [
     "Scenario", "RenderSpec", "CameraSpec", "TargetSpec", "BodySpec", "ObjectSpec", "OccluderSpec",
-    "LightingSpec", "DummySpec", "AirbagSpec", "load_scenario", "parse_scenario", "SCENARIO_DIR", "BUILTIN_BODY_MESHES",
+    "LightingSpec", "DummySpec", "AirbagSpec", "load_scenario", "RAW_FORMATS", "FORMATS", "parse_scenario", "SCENARIO_DIR", "BUILTIN_BODY_MESHES",
     "BUILTIN_OBJECT_MESHES", "TRAJECTORIES", "LAYOUTS",
 ]
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 ENGINES = ("CYCLES", "BLENDER_WORKBENCH")
 BIT_DEPTHS = (8, 12, 16)
-FORMATS = ("png", "tiff")
+FORMATS = ("png", "tiff", "cine", "mraw")
+#: Formats written as one high-speed-camera RAW file per camera (:mod:`synthetic.rawfile`).
+RAW_FORMATS = ("cine", "mraw")
+#: Bit depths the RAW writers store (12: packed; 8: one byte per sample).
+RAW_BIT_DEPTHS = (8, 12)
 MOUNTS = ("offboard", "onboard")
 TRAJECTORIES = ("lunge", "static", "keyframes")
 LAYOUTS = ("head_side", "head_back", "grid", "line")
@@ -91,6 +95,8 @@ class CameraSpec:
     hot_spot: float = 0.0                   # peak extra gain of the lamps' hot spot
     hot_spot_offset: tuple = (0.0, 0.0)     # in image half-sizes from the centre
     hot_spot_radius: float = 0.5            # Gaussian sigma in image half-diagonals
+    video_start_frame: int = 0              # scenario frame shown by the video's frame 0 (started later)
+    format: str = ""                        # "" = render.format; else this camera's video format
 
 
 @dataclass(frozen=True)
@@ -208,6 +214,17 @@ class Scenario:
     seed_offset_max_px: float = SEED_OFFSET_MAX_PX
     dummy: DummySpec | None = None
     airbag: AirbagSpec | None = None
+    trigger_frame: int = 0                  # scenario frame of the trigger image (time 0 of the case)
+
+    def camera_format(self, cam_id):
+        """Video format of one camera: its own ``format``, else ``render.format``."""
+        c = next(c for c in self.cameras if c.id == cam_id)
+        return c.format or self.render.format
+
+    @property
+    def first_frame_time_ms(self):
+        """Time of scenario frame 0 relative to the trigger (ms): ``-trigger_frame * 1000 / fps``."""
+        return -self.trigger_frame * 1000.0 / self.fps
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -333,8 +350,11 @@ def _camera(where, cam_id, raw, index, defaults):
              "hot_spot": r.number("hot_spot", defaults.get("hot_spot", 0.0), lo=0.0, hi=4.0),
              "hot_spot_offset": r.vector("hot_spot_offset", defaults.get("hot_spot_offset", (0.0, 0.0)), 2),
              "hot_spot_radius": r.number("hot_spot_radius", defaults.get("hot_spot_radius", 0.5), positive=True)}
+    timing = {"video_start_frame": r.number("video_start_frame", defaults.get("video_start_frame", 0), lo=0,
+                                            integer=True),
+              "format": r.choice("format", defaults.get("format", ""), ("",) + FORMATS)}
     r.check_unknown()
-    return CameraSpec(cam_id, (w, h), K, dist, mount, T, index, **vib, **light)
+    return CameraSpec(cam_id, (w, h), K, dist, mount, T, index, **vib, **light, **timing)
 
 
 def _targets(where, raw, prefix, default_layout, default_n):
@@ -395,6 +415,33 @@ def _body(where, name, raw, base):
                     r.number("lunge_scale", 1.0, lo=0.0), targets, r.number("colour", 0.55, lo=0.0, hi=1.0))
     r.check_unknown()
     return spec
+
+
+def _check_video_timing(where, cameras, render, n_frames, fps):
+    """Every camera's ``video_start_frame`` leaves it >= 2 frames and one camera starts at 0;
+    RAW formats get a bit depth, frame rate and image size their headers can hold."""
+    for c in cameras:
+        if c.video_start_frame > 0 and c.video_start_frame > n_frames - 2:
+            raise MdhInputError(f"{where}: cameras.{c.id}.video_start_frame = {c.video_start_frame}: the camera "
+                                f"must record at least 2 of the {n_frames} frames")
+    if min(c.video_start_frame for c in cameras) != 0:
+        raise MdhInputError(f"{where}: cameras.*.video_start_frame: one camera must start at frame 0 "
+                            "(the case's frame 0 is the earliest camera's first frame)")
+    for c in cameras:
+        fmt = c.format or render.format
+        if fmt not in RAW_FORMATS:
+            continue
+        key = f"cameras.{c.id}.format" if c.format else "render.format"
+        if render.bit_depth not in RAW_BIT_DEPTHS:
+            raise MdhInputError(f"{where}: {key} = {fmt!r}: needs render.bit_depth 8 or 12 "
+                                f"(the RAW writers store no {render.bit_depth}-bit data)")
+        if not float(fps).is_integer():
+            raise MdhInputError(f"{where}: {key} = {fmt!r}: needs a whole number of frames/s (fps = {fps:g}): "
+                                "the CINE header stores an integer rate")
+        w, h = c.image_size
+        if render.bit_depth == 12 and (w * h) % 2:
+            raise MdhInputError(f"{where}: {key} = {fmt!r}: {w} x {h} px is an odd number of pixels, which "
+                                "12-bit packing cannot store")
 
 
 def parse_scenario(raw, where="scenario", base=None):
@@ -472,6 +519,8 @@ def parse_scenario(raw, where="scenario", base=None):
         cameras.append(_camera(where, cam_id, c, i, cam_defaults))
     if len({c.id for c in cameras}) != len(cameras):
         raise MdhInputError(f"{where}: camera ids must be unique")
+    _check_video_timing(where, cameras, render, n_frames, fps)
+    trigger_frame = r.number("trigger_frame", 0, lo=0, hi=n_frames - 1, integer=True)
 
     rc = _Reader(where, r.table_of("car"), "car.")
     car_motion = rc.number("motion_mm", 0.0, lo=0.0)
@@ -540,7 +589,7 @@ def parse_scenario(raw, where="scenario", base=None):
         render=render, lighting=lighting, cameras=tuple(cameras), layout=layout, car_motion_mm=car_motion,
         car_targets=car_targets, bodies=tuple(bodies), objects=tuple(objects), occluder=occluder,
         seed_offset_max_px=r.number("seed_offset_max_px", SEED_OFFSET_MAX_PX, lo=0.0),
-        dummy=dummy, airbag=airbag,
+        dummy=dummy, airbag=airbag, trigger_frame=trigger_frame,
     )
     r.used |= {"camera_defaults"}
     r.check_unknown()
@@ -554,21 +603,55 @@ def load_scenario(path):
     ----------
     path : path-like
         A file, or the name of a shipped scenario (``"default"`` -> ``synthetic/scenarios/default.toml``).
+        A file with ``base = "<name or file>"`` is laid over that scenario (its tables merged key
+        by key): a variant states only what differs.
 
     Returns
     -------
     Scenario
     """
+    p = _scenario_path(path)
+    raw = _read_with_base(p, ())
+    sc = parse_scenario(raw, str(p), p.parent)
+    return Scenario(**{**sc.__dict__, "path": p.resolve()})
+
+
+def _scenario_path(path, relative_to=None):
     p = Path(path)
+    if relative_to is not None and not p.is_absolute() and (relative_to / p).is_file():
+        p = relative_to / p
     if not p.is_file() and (SCENARIO_DIR / f"{p.name}.toml").is_file() and p.suffix == "":
         p = SCENARIO_DIR / f"{p.name}.toml"
     if not p.is_file():
         raise MdhInputError(f"{path}: scenario file not found")
+    return p
+
+
+def _read_with_base(p, seen):
+    """A scenario file's table; with ``base = "<name or file>"`` laid over that scenario's table
+    (tables merged key by key, other values replaced), so a variant states only what differs."""
     try:
         raw = tomllib.loads(p.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise MdhInputError(f"{p}: invalid TOML ({exc})") from None
     except UnicodeDecodeError:
         raise MdhInputError(f"{p}: not a UTF-8 text file") from None
-    sc = parse_scenario(raw, str(p), p.parent)
-    return Scenario(**{**sc.__dict__, "path": p.resolve()})
+    if "base" not in raw:
+        return raw
+    base = raw.pop("base")
+    if not isinstance(base, str) or not base:
+        raise MdhInputError(f"{p}: base = {base!r}: the name or file of another scenario is needed")
+    try:
+        bp = _scenario_path(base, p.parent)
+    except MdhInputError:
+        raise MdhInputError(f"{p}: base = {base!r}: scenario file not found") from None
+    if bp.resolve() in seen or bp.resolve() == p.resolve():
+        raise MdhInputError(f"{p}: base = {base!r}: scenarios based on each other in a loop")
+    return _merged(_read_with_base(bp, seen + (p.resolve(),)), raw)
+
+
+def _merged(base, over):
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out

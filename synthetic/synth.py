@@ -6,7 +6,8 @@ Layout written into ``CASE_DIR`` (paths relative to ``case.toml``)::
     scenario.toml                   copy of the scenario it was made from
     calib/<cam>.json                OpenCV calibration (no pose)
     calib/<cam>_with_pose.json      ... with the true frame-0 T_car_from_cam
-    video/<cam>/frame_NNNNNN.png    the rendered sequence (png or tiff; 8, 12-in-16 or 16 bit)
+    video/<cam>/frame_NNNNNN.png    the rendered sequence (png or tiff; 8, 12-in-16 or 16 bit), or
+    video/<cam>.cine, .mraw + .cihx   ... as a Phantom / Photron RAW file (format "cine" / "mraw")
     targets/car.csv                 car reference targets, car frame (CMM-like: + stated noise)
     targets/<body>.csv              body targets, body frame (CMM-like)
     meshes/<body>.ply, meshes/<object>.stl
@@ -27,14 +28,15 @@ from __future__ import annotations
 import json
 import shutil
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from mdh_core.errors import MdhInputError
-from mdh_core.io.tables import PointSet, atomic_write, write_points, write_tracks
+from mdh_core.io.tables import PointSet, Tracks, atomic_write, write_points, write_tracks
 
-from synthetic import casefile
+from synthetic import casefile, rawcase
 from synthetic.scenario import load_scenario
 from synthetic.scene import build_world, cmm_points, truth_affines, truth_tracks
 from synthetic.world import seeds_from_truth
@@ -42,7 +44,7 @@ from synthetic.world import seeds_from_truth
 __all__ = ["synth_command", "write_case", "blender_case_toml", "write_truth_distances"]
 
 
-def blender_case_toml(world, radius_px, with_video, ext, truth=None):
+def blender_case_toml(world, radius_px, with_video, ext, truth=None, timing=None):
     """Text of the ``case.toml`` of a rendered (or truth-only) scenario case.
 
     Parameters
@@ -53,10 +55,13 @@ def blender_case_toml(world, radius_px, with_video, ext, truth=None):
         ``target_radius_px``.
     with_video : bool
         Cameras get ``video = "video/<cam>"``.
-    ext : {"png", "tiff"}
+    ext : str
+        The image format named in the facts (``render.format``).
     truth : Tracks, optional
         The truth rows of ``radius_px``: every target then gets its own median radius (and the
         car targets their kind when it differs from the head's).
+    timing : (first_frame_time_ms, time_offsets_ms, notes), optional
+        From :func:`synthetic.rawcase.case_timing` (default: the scenario's, no RAW headers).
 
     Returns
     -------
@@ -84,9 +89,32 @@ def blender_case_toml(world, radius_px, with_video, ext, truth=None):
              "samples": sc.render.samples, "bit_depth": sc.render.bit_depth, "image_format": ext}
     comments = [f"# Synthetic case rendered by `mdh synth` from scenario {sc.name!r} (seed {sc.seed}).",
                 "# Frames: car x forward, y right, z down (mm). Truth in truth/."]
+    t0, offsets, notes = timing if timing is not None else rawcase.case_timing(sc)
     return casefile.case_toml(comments, sc.fps, list(world.cameras), with_video, [b.name for b in sc.bodies],
                               list(world.object_meshes), tracking, per_target,
-                              "# Scenario facts (ignored by the loader).", {"synth": facts})
+                              "# Scenario facts (ignored by the loader).", {"synth": facts},
+                              video_suffix=rawcase.video_suffixes(sc) if with_video else "",
+                              first_frame_time_ms=t0, time_offsets_ms=offsets, notes=notes)
+
+
+def video_frame_truth(world, truth, *per_row):
+    """Truth rows renumbered to each camera's video frames (``frame - video_start_frame``).
+
+    Rows of frames a camera did not record (before its ``video_start_frame``) are dropped;
+    ``per_row`` arrays (one value per truth row) are filtered alike. Sorted by frame, camera, target.
+
+    Returns
+    -------
+    (Tracks, *arrays)
+    """
+    start = {c.id: c.video_start_frame for c in world.scenario.cameras}
+    shift = np.array([start[c] for c in truth.camera], dtype=np.int64)
+    frame = truth.frame - shift
+    keep = frame >= 0
+    order = np.lexsort((truth.target[keep], truth.camera[keep], frame[keep]))
+    idx = np.flatnonzero(keep)[order]
+    out = Tracks(frame[idx], truth.camera[idx], truth.target[idx], truth.uv_px[idx], truth.quality[idx])
+    return (out, *(np.asarray(a)[idx] for a in per_row))
 
 
 def write_case(world, out_dir):
@@ -100,8 +128,9 @@ def write_case(world, out_dir):
         write_points(out / "truth" / f"targets_{owner}.csv", PointSet(ts.ids, ts.centres_mm))
     casefile.write_meshes(out, world.body_meshes, world.object_meshes)
     truth, radius_px, _ = truth_tracks(world)
-    write_tracks(out / "truth" / "tracks.csv", truth)
     aff = truth_affines(world, truth, radius_px)
+    truth, radius_px, aff = video_frame_truth(world, truth, radius_px, aff)
+    write_tracks(out / "truth" / "tracks.csv", truth)
     with atomic_write(out / "truth" / "radius_px.csv") as f:
         f.write("frame,camera,target,radius_px,a00,a01,a10,a11\n")
         for i in range(len(truth)):
@@ -109,7 +138,9 @@ def write_case(world, out_dir):
             f.write(f"{truth.frame[i]},{truth.camera[i]},{truth.target[i]},{radius_px[i]:.4f},"
                     f"{a[0]:.6f},{a[1]:.6f},{a[2]:.6f},{a[3]:.6f}\n")
     write_tracks(out / "seeds.csv", seeds_from_truth(truth, sc.seed_offset_max_px, sc.seed))
-    casefile.write_motion_truth(out, world.frames, world.time_ms, world.T_car_from_body, world.T_car_from_cam)
+    # truth times on the case's clock: time since the trigger (scenario trigger_frame)
+    casefile.write_motion_truth(out, world.frames, world.time_ms + sc.first_frame_time_ms, world.T_car_from_body,
+                                world.T_car_from_cam)
     write_truth_distances(world, out / "truth" / "distances.csv")
     if sc.path is not None:
         shutil.copyfile(sc.path, out / "scenario.toml")
@@ -134,11 +165,12 @@ def write_truth_distances(world, path):
     if not objects:
         return False
     bodies = {b: m for b, m in world.body_meshes.items() if b == "head" or len(world.body_meshes) == 1}
-    casefile.write_distance_truth(path, bodies, world.T_car_from_body, objects, world.frames, world.time_ms)
+    casefile.write_distance_truth(path, bodies, world.T_car_from_body, objects, world.frames,
+                                  world.time_ms + world.scenario.first_frame_time_ms)
     return True
 
 
-def synth_command(scenario_path, out_dir, progress=None, render=True, frames=None):
+def synth_command(scenario_path, out_dir, progress=None, render=True, frames=None, keep_frames=False):
     """The ``mdh synth SCENARIO --out CASE_DIR`` pipeline.
 
     Parameters
@@ -154,7 +186,10 @@ def synth_command(scenario_path, out_dir, progress=None, render=True, frames=Non
         False: write the case and truth without videos (no bpy needed; the case then has no
         ``video`` entries).
     frames : sequence of int, optional
-        Render only these frames (previews); the truth still covers every frame.
+        Render only these frames (previews); the truth still covers every frame. A preview
+        writes PNG frames whatever the format (a RAW file holds the whole sequence).
+    keep_frames : bool
+        With a RAW format, keep the rendered PNG frames beside the RAW files (tests, debugging).
 
     Returns
     -------
@@ -186,8 +221,19 @@ def synth_command(scenario_path, out_dir, progress=None, render=True, frames=Non
         if frames is None and video.exists():
             shutil.rmtree(video)
         info.update(render_world(world, video, progress=progress, frames=frames))
+    timing = None
+    if render and frames is None and any(sc.camera_format(c.id) in rawcase.RAW_FORMATS for c in sc.cameras):
+        videos = rawcase.write_raw_videos(sc, out / "video", keep_frames=keep_frames)
+        info["raw_videos"] = {c: str(p.relative_to(out)) for c, p in videos.items()}
+        timing = rawcase.case_timing(sc, videos)
+    elif render and frames is not None:
+        # a preview: frame folders (PNG for a RAW format)
+        png = lambda fmt: "png" if fmt in rawcase.RAW_FORMATS else fmt  # noqa: E731
+        sc_png = replace(sc, render=replace(sc.render, format=png(sc.render.format)),
+                         cameras=tuple(replace(c, format=png(c.format) if c.format else "") for c in sc.cameras))
+        world = replace(world, scenario=sc_png)
     info["total_s"] = time.perf_counter() - t0
     with atomic_write(out / "truth" / "render.json") as f:
         json.dump(info, f, indent=2)
-    ext = "png" if sc.render.format == "png" else "tiff"
-    return casefile.write_case_toml(out, blender_case_toml(world, radius_px, render, ext, truth_rows))
+    return casefile.write_case_toml(out, blender_case_toml(world, radius_px, render, sc.render.format, truth_rows,
+                                                           timing))

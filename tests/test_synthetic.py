@@ -8,6 +8,7 @@ vertices (known gap), cv2.undistortPointsIter (distortion maps), image moments (
 import math
 import sys
 import tomllib
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -73,11 +74,40 @@ def test_shipped_scenarios_parse(name):
     ({"bodies": {"head": {"trajectory": "keyframes", "keyframes": [[0, 0, 0, 0, 0, 0, 0]]}}}, "keyframes"),
     ({"bodies": {"head": {"targets": {"kind": "checker"}}}}, "kind"),
     ({"objects": {"sunroof": {}}}, "objects.sunroof.mesh"),
+    ({"render": {"format": "cine", "bit_depth": 16}}, "render.format.*bit_depth 8 or 12"),
+    ({"render": {"format": "avi"}}, "render.format"),
+    ({"fps": 999.5, "render": {"format": "mraw", "bit_depth": 12}}, "whole number"),
+    ({"cameras": {"c": {"format": "cine", "image_size": [161, 121]}}, "render": {"bit_depth": 12}},
+     "cameras.c.format.*odd number"),
+    ({"cameras": {"c": {"video_start_frame": 1}}}, "one camera must start at frame 0"),
+    ({"cameras": {"c": {}, "d": {"video_start_frame": 4}}}, "video_start_frame = 4"),
+    ({"trigger_frame": 5}, "trigger_frame"),
 ])
 def test_bad_scenarios_one_line(patch, match):
     with pytest.raises(MdhInputError, match=match) as ei:
         parse_scenario(_tiny_raw(**patch), "s.toml")
     assert "\n" not in str(ei.value)
+
+
+def test_a_variant_states_only_what_differs(tmp_path):
+    """``base = "crash_hard"``: crash_hard_raw is crash_hard but for its RAW formats and timing."""
+    a, b = load_scenario("crash_hard"), load_scenario("crash_hard_raw")
+    assert (b.render.format, b.trigger_frame) == ("cine", 4)
+    assert [(c.id, c.format, c.video_start_frame) for c in b.cameras] == [("cam_side", "", 0), ("cam_rear", "mraw", 2)]
+    assert b.camera_format("cam_side") == "cine" and b.camera_format("cam_rear") == "mraw"
+    for k in a.__dict__:
+        if k not in ("name", "description", "path", "trigger_frame", "render", "cameras"):
+            assert repr(getattr(a, k)) == repr(getattr(b, k)), k
+    assert a.render == replace(b.render, format="png")
+    for ca, cb in zip(a.cameras, b.cameras):
+        assert repr(replace(cb, format="", video_start_frame=0)) == repr(ca)
+    (tmp_path / "x.toml").write_text('base = "y.toml"\n')
+    (tmp_path / "y.toml").write_text('base = "x.toml"\n')
+    with pytest.raises(MdhInputError, match="loop"):
+        load_scenario(tmp_path / "x.toml")
+    (tmp_path / "z.toml").write_text('base = "nope"\n')
+    with pytest.raises(MdhInputError, match="base = 'nope': scenario file not found"):
+        load_scenario(tmp_path / "z.toml")
 
 
 def test_onboard_with_sled_motion_rejected():
@@ -280,11 +310,9 @@ def test_sensor_bit_depths():
 
 
 # ----------------------------------------------------------------------------- case writing
-def test_case_without_render_loads(tmp_path):
-    p = tmp_path / "s.toml"
+def _write_toml(raw, p):
+    """A scenario dict as TOML (tomllib cannot write; JSON arrays and strings are TOML too)."""
     import json
-    raw = _tiny_raw()
-    # TOML writer for this small dict: tomllib cannot write, JSON arrays/tables are close enough
     lines = []
     for k, v in raw.items():
         if not isinstance(v, dict):
@@ -300,6 +328,11 @@ def test_case_without_render_loads(tmp_path):
         if isinstance(v, dict):
             table(k, v)
     p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+def test_case_without_render_loads(tmp_path):
+    p = _write_toml(_tiny_raw(), tmp_path / "s.toml")
     case_path = synth_command(p, tmp_path / "case", render=False)
     case = load_case(case_path, need_meshes=True)
     assert set(case.cameras) == {"cam_a", "cam_b"} and "head" in case.bodies
@@ -311,6 +344,31 @@ def test_case_without_render_loads(tmp_path):
     assert len(poses["head"]) == 5
     dist = read_distances(tmp_path / "case" / "truth" / "distances.csv")
     assert set(dist.object) == {"steering_wheel", "dashboard"} and np.all(dist.distance_mm > 0)
+
+
+def test_trigger_and_late_camera_shift_the_truth(tmp_path):
+    """``trigger_frame = 1`` and cam_b's ``video_start_frame = 2``: the truth's times are since the
+    trigger, cam_b's truth rows are numbered in its own video frames, and the case says so
+    (``first_frame_time_ms``, ``time_offset_ms``). Reference: the same scenario without them."""
+    plain = synth_command(_write_toml(_tiny_raw(), tmp_path / "a.toml"), tmp_path / "a", render=False)
+    raw = _tiny_raw(trigger_frame=1, cameras={"cam_a": {}, "cam_b": {"video_start_frame": 2}})
+    shifted = synth_command(_write_toml(raw, tmp_path / "b.toml"), tmp_path / "b", render=False)
+    case = load_case(shifted)
+    assert case.first_frame_time_ms == -1.0
+    assert case.cameras["cam_a"].time_offset_ms == 0.0 and case.cameras["cam_b"].time_offset_ms == 2.0
+    assert case.cameras["cam_b"].frame_shift == 2
+    pa, pb = (read_poses(c.parent / "truth" / "poses.csv")["head"] for c in (plain, shifted))
+    np.testing.assert_allclose(pb.time_ms, pa.time_ms - 1.0)
+    np.testing.assert_array_equal(pb.T_car_from_body, pa.T_car_from_body)
+    ta, tb = (read_tracks(c.parent / "truth" / "tracks.csv") for c in (plain, shifted))
+    for cam, shift in (("cam_a", 0), ("cam_b", 2)):
+        a = {(f - shift, t): uv for f, c, t, uv in zip(ta.frame, ta.camera, ta.target, ta.uv_px)
+             if c == cam and f >= shift}
+        b = {(f, t): uv for f, c, t, uv in zip(tb.frame, tb.camera, tb.target, tb.uv_px) if c == cam}
+        assert a.keys() == b.keys() and len(b) > 0
+        assert all(np.array_equal(a[k], b[k]) for k in b)
+    seeds = read_tracks(shifted.parent / "seeds.csv")
+    assert seeds.frame[seeds.camera == "cam_b"].max() <= 2     # cam_b's video has frames 0..2
 
 
 def test_known_gap_is_exact(tmp_path):

@@ -141,6 +141,16 @@ def cmd_run(args):
     return EXIT_OK
 
 
+def _shipped_scenarios():
+    """Names of the scenarios shipped in synthetic/scenarios/ (for --help), read from the folder."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("synthetic")        # located, not imported (no numpy for --help)
+    roots = list(spec.submodule_search_locations or []) if spec is not None else []
+    names = sorted({p.stem for r in roots for p in (Path(r) / "scenarios").glob("*.toml")})
+    return ", ".join(names) if names else "(none: the synthetic package is not installed)"
+
+
 def cmd_synth(args):
     try:
         from synthetic import synth_command
@@ -283,7 +293,7 @@ def build_parser(verb=None):
     s.set_defaults(func=cmd_heatmap)
 
     s = sub.add_parser("synth", help="render a synthetic case with exact ground truth (headless Blender)")
-    s.add_argument("scenario", help="scenario TOML, or a shipped name: default, sled_6dof, onboard, known_gap, wand, panel")
+    s.add_argument("scenario", help=f"scenario TOML, or a shipped name: {_shipped_scenarios()}")
     s.add_argument("--out", required=True, help="case folder to write")
     s.add_argument("--no-render", action="store_true", help="write the case and truth without videos (no Blender needed)")
     s.add_argument("--frames", type=positive_int, default=None, help="render only the first N frames")
