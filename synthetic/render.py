@@ -101,9 +101,14 @@ def _mesh_object(bpy, name, vertices, faces, uvs=None, smooth=False):
     return obj
 
 
-def _shader(bpy, mat, colour_socket_from=None, value=None, ambient=0.0):
+def _shader(bpy, mat, colour_socket_from=None, value=None, ambient=0.0, specular=0.0, roughness=0.3):
     """Diffuse BSDF (lit by the key sun) + emission ``ambient * albedo`` (the lab's diffuse fill
-    light, noise-free: an emission term needs no light sampling; its sampling as a light is off)."""
+    light, noise-free: an emission term needs no light sampling; its sampling as a light is off).
+
+    ``specular > 0``: the lit part is ``(1 - specular) * diffuse + specular * glossy`` (white GGX
+    lobe of ``roughness``): the sheen of a laminated or printed target, the same on its black
+    and its white print, so a highlight lifts the black and lowers the pattern's contrast where
+    the card mirrors the key light towards the camera."""
     if mat.node_tree is None:  # Blender < 5.0 (5.0 deprecates use_nodes: always on)
         mat.use_nodes = True
     nt = mat.node_tree
@@ -114,13 +119,23 @@ def _shader(bpy, mat, colour_socket_from=None, value=None, ambient=0.0):
     if value is not None:
         bsdf.inputs["Color"].default_value = (value, value, value, 1.0)
     shader = bsdf.outputs["BSDF"]
+    if specular > 0:
+        gloss = nodes.new("ShaderNodeBsdfGlossy")
+        gloss.distribution = "GGX"
+        gloss.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+        gloss.inputs["Roughness"].default_value = roughness
+        mix = nodes.new("ShaderNodeMixShader")
+        mix.inputs["Factor"].default_value = specular
+        nt.links.new(bsdf.outputs["BSDF"], mix.inputs[1])
+        nt.links.new(gloss.outputs["BSDF"], mix.inputs[2])
+        shader = mix.outputs["Shader"]
     if ambient > 0:
         emit = nodes.new("ShaderNodeEmission")
         emit.inputs["Strength"].default_value = ambient
         if value is not None:
             emit.inputs["Color"].default_value = (value, value, value, 1.0)
         add = nodes.new("ShaderNodeAddShader")
-        nt.links.new(bsdf.outputs["BSDF"], add.inputs[0])
+        nt.links.new(shader, add.inputs[0])
         nt.links.new(emit.outputs["Emission"], add.inputs[1])
         shader = add.outputs["Shader"]
         if colour_socket_from is not None:
@@ -139,7 +154,7 @@ def _grey_material(bpy, name, value, ambient=0.0):
     return _shader(bpy, bpy.data.materials.new(name), value=value, ambient=ambient)
 
 
-def _target_material(bpy, name, kind, radius_fraction, ambient=0.0):
+def _target_material(bpy, name, kind, radius_fraction, ambient=0.0, specular=0.0, roughness=0.3):
     img = bpy.data.images.new(name, TEXTURE_SIZE, TEXTURE_SIZE, float_buffer=True)
     img.colorspace_settings.name = "Non-Color"
     img.pixels.foreach_set(pattern_texture(kind, TEXTURE_SIZE, radius_fraction).ravel())
@@ -155,7 +170,8 @@ def _target_material(bpy, name, kind, radius_fraction, ambient=0.0):
             cache["tex"] = tex
         return cache["tex"].outputs["Color"]
 
-    return _shader(bpy, bpy.data.materials.new(name), colour_socket_from=tex_colour, ambient=ambient)
+    return _shader(bpy, bpy.data.materials.new(name), colour_socket_from=tex_colour, ambient=ambient,
+                   specular=specular, roughness=roughness)
 
 
 def _cards_geometry(ts):
@@ -357,7 +373,8 @@ def _build(bpy, world):
     for owner, ts in world.targets.items():
         v, f, uv = _cards_geometry(ts)
         obj = _mesh_object(bpy, f"targets_{owner}", v, f, uvs=uv)
-        obj.data.materials.append(_target_material(bpy, f"pattern_{owner}", ts.kind, 1.0 / ts.card_factor, amb))
+        obj.data.materials.append(_target_material(bpy, f"pattern_{owner}", ts.kind, 1.0 / ts.card_factor, amb,
+                                                   lit.target_specular, lit.target_roughness))
         obj.visible_shadow = False      # thin cards on stand-offs: their shadows would bias neighbours
         if owner != "car":
             obj.parent = body_objs[owner]

@@ -75,6 +75,8 @@ class LightingSpec:
     flicker_hz: float = 100.0               # HMI ripple: twice the mains frequency
     flicker_depth: float = 0.0              # amplitude, fraction of the mean (0 = steady light)
     flicker_phase_deg: float = 0.0
+    target_specular: float = 0.0            # glossy share of the targets' reflection (0 = matte)
+    target_roughness: float = 0.3           # GGX roughness of that gloss
 
 
 @dataclass(frozen=True)
@@ -499,7 +501,9 @@ def parse_scenario(raw, where="scenario", base=None):
                             rl.number("fill_strength", d.fill_strength, lo=0.0), rl.number("ambient", d.ambient, lo=0.0),
                             rl.number("flicker_hz", d.flicker_hz, lo=0.0),
                             rl.number("flicker_depth", d.flicker_depth, lo=0.0, hi=0.5),
-                            rl.number("flicker_phase_deg", d.flicker_phase_deg))
+                            rl.number("flicker_phase_deg", d.flicker_phase_deg),
+                            rl.number("target_specular", d.target_specular, lo=0.0, hi=1.0),
+                            rl.number("target_roughness", d.target_roughness, lo=0.02, hi=1.0))
     rl.check_unknown()
 
     ry = _Reader(where, r.table_of("layout"), "layout.")

@@ -48,6 +48,8 @@ exposure_us = 250.0
 black_level_dn = 64.0
 photon_e_per_dn = 3.0
 read_noise_dn = 2.0
+[lighting]
+target_specular = 0.1
 [layout]
 angle_deg = 30.0
 distance_mm = 1300.0
