@@ -346,27 +346,28 @@ def test_case_without_render_loads(tmp_path):
     assert set(dist.object) == {"steering_wheel", "dashboard"} and np.all(dist.distance_mm > 0)
 
 
-def test_trigger_and_late_camera_shift_the_truth(tmp_path):
+def test_trigger_and_late_camera_shift_the_truth(tmp_path, tiny_world):
     """``trigger_frame = 1`` and cam_b's ``video_start_frame = 2``: the truth's times are since the
     trigger, cam_b's truth rows are numbered in its own video frames, and the case says so
-    (``first_frame_time_ms``, ``time_offset_ms``). Reference: the same scenario without them."""
-    plain = synth_command(_write_toml(_tiny_raw(), tmp_path / "a.toml"), tmp_path / "a", render=False)
+    (``first_frame_time_ms``, ``time_offset_ms``). Reference: the world of the same scenario
+    without them (``tiny_world``: the timing keys change no pose and no projection)."""
     raw = _tiny_raw(trigger_frame=1, cameras={"cam_a": {}, "cam_b": {"video_start_frame": 2}})
     shifted = synth_command(_write_toml(raw, tmp_path / "b.toml"), tmp_path / "b", render=False)
     case = load_case(shifted)
     assert case.first_frame_time_ms == -1.0
     assert case.cameras["cam_a"].time_offset_ms == 0.0 and case.cameras["cam_b"].time_offset_ms == 2.0
     assert case.cameras["cam_b"].frame_shift == 2
-    pa, pb = (read_poses(c.parent / "truth" / "poses.csv")["head"] for c in (plain, shifted))
-    np.testing.assert_allclose(pb.time_ms, pa.time_ms - 1.0)
-    np.testing.assert_array_equal(pb.T_car_from_body, pa.T_car_from_body)
-    ta, tb = (read_tracks(c.parent / "truth" / "tracks.csv") for c in (plain, shifted))
+    pb = read_poses(shifted.parent / "truth" / "poses.csv")["head"]
+    np.testing.assert_allclose(pb.time_ms, tiny_world.time_ms - 1.0)
+    np.testing.assert_allclose(pb.T_car_from_body, tiny_world.T_car_from_body["head"], atol=1e-9)
+    ta, _, _ = truth_tracks(tiny_world)
+    tb = read_tracks(shifted.parent / "truth" / "tracks.csv")
     for cam, shift in (("cam_a", 0), ("cam_b", 2)):
         a = {(f - shift, t): uv for f, c, t, uv in zip(ta.frame, ta.camera, ta.target, ta.uv_px)
              if c == cam and f >= shift}
         b = {(f, t): uv for f, c, t, uv in zip(tb.frame, tb.camera, tb.target, tb.uv_px) if c == cam}
         assert a.keys() == b.keys() and len(b) > 0
-        assert all(np.array_equal(a[k], b[k]) for k in b)
+        assert all(np.allclose(a[k], b[k], atol=1e-9) for k in b)     # CSV round trip
     seeds = read_tracks(shifted.parent / "seeds.csv")
     assert seeds.frame[seeds.camera == "cam_b"].max() <= 2     # cam_b's video has frames 0..2
 
