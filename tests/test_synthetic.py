@@ -110,6 +110,15 @@ def test_a_variant_states_only_what_differs(tmp_path):
         load_scenario(tmp_path / "z.toml")
 
 
+def test_synth_help_lists_the_shipped_scenarios(capsys):
+    from mdh_core.cli import main
+
+    assert main(["synth", "--help"]) == 0       # mdh's main returns the exit code
+    text = " ".join(capsys.readouterr().out.split())
+    for p in SCENARIO_DIR.glob("*.toml"):
+        assert p.stem in text
+
+
 def test_onboard_with_sled_motion_rejected():
     raw = _tiny_raw(cameras={"c": {"mount": "onboard"}}, car={"motion_mm": 100.0})
     with pytest.raises(MdhInputError, match="on-board"):
