@@ -600,7 +600,7 @@ def parse_scenario(raw, where="scenario", base=None):
     return sc
 
 
-def load_scenario(path):
+def load_scenario(path, video_format=None):
     """Read and validate a scenario TOML file.
 
     Parameters
@@ -609,6 +609,9 @@ def load_scenario(path):
         A file, or the name of a shipped scenario (``"default"`` -> ``synthetic/scenarios/default.toml``).
         A file with ``base = "<name or file>"`` is laid over that scenario (its tables merged key
         by key): a variant states only what differs.
+    video_format : {"png", "tiff", "cine", "mraw"}, optional
+        Write every camera in this format (overrides ``render.format`` and each camera's
+        ``format``; checked like them).
 
     Returns
     -------
@@ -616,6 +619,12 @@ def load_scenario(path):
     """
     p = _scenario_path(path)
     raw = _read_with_base(p, ())
+    if video_format is not None:
+        if video_format not in FORMATS:
+            raise MdhInputError(f"video format {video_format!r}: use one of {', '.join(FORMATS)}")
+        cams = raw.get("cameras") if isinstance(raw.get("cameras"), dict) else {}
+        raw = _merged(raw, {"render": {"format": video_format},
+                            "cameras": {c: {"format": ""} for c, v in cams.items() if isinstance(v, dict)}})
     sc = parse_scenario(raw, str(p), p.parent)
     return Scenario(**{**sc.__dict__, "path": p.resolve()})
 

@@ -170,7 +170,8 @@ def write_truth_distances(world, path):
     return True
 
 
-def synth_command(scenario_path, out_dir, progress=None, render=True, frames=None, keep_frames=False):
+def synth_command(scenario_path, out_dir, progress=None, render=True, frames=None, keep_frames=False,
+                  video_format=None):
     """The ``mdh synth SCENARIO --out CASE_DIR`` pipeline.
 
     Parameters
@@ -190,6 +191,8 @@ def synth_command(scenario_path, out_dir, progress=None, render=True, frames=Non
         writes PNG frames whatever the format (a RAW file holds the whole sequence).
     keep_frames : bool
         With a RAW format, keep the rendered PNG frames beside the RAW files (tests, debugging).
+    video_format : {"png", "tiff", "cine", "mraw"}, optional
+        Write every camera in this format, whatever the scenario says (``mdh synth --format``).
 
     Returns
     -------
@@ -201,7 +204,7 @@ def synth_command(scenario_path, out_dir, progress=None, render=True, frames=Non
     MdhInputError
         Bad scenario (one line naming the file and key), or bpy missing when rendering.
     """
-    sc = load_scenario(scenario_path)
+    sc = load_scenario(scenario_path, video_format=video_format)
     out = Path(out_dir)
     t0 = time.perf_counter()
     world = build_world(sc)

@@ -119,6 +119,19 @@ def test_synth_help_lists_the_shipped_scenarios(capsys):
         assert p.stem in text
 
 
+def test_video_format_override(tmp_path):
+    """``mdh synth --format``: every camera in one format, checked like the scenario's own keys."""
+    sc = load_scenario("crash_hard_raw", video_format="mraw")
+    assert {sc.camera_format(c.id) for c in sc.cameras} == {"mraw"}
+    assert sc.trigger_frame == 4 and sc.cameras[1].video_start_frame == 2
+    assert {load_scenario("crash_hard_raw", video_format="png").camera_format(c.id) for c in sc.cameras} == {"png"}
+    (tmp_path / "s16.toml").write_text('base = "default"\n[render]\nbit_depth = 16\n')
+    with pytest.raises(MdhInputError, match="render.format = 'cine': needs render.bit_depth 8 or 12"):
+        load_scenario(tmp_path / "s16.toml", video_format="cine")
+    with pytest.raises(MdhInputError, match="use one of"):
+        load_scenario("default", video_format="avi")
+
+
 def test_onboard_with_sled_motion_rejected():
     raw = _tiny_raw(cameras={"c": {"mount": "onboard"}}, car={"motion_mm": 100.0})
     with pytest.raises(MdhInputError, match="on-board"):

@@ -157,7 +157,7 @@ def cmd_synth(args):
     except ImportError as exc:
         raise MdhError(f"the synthetic-footage package is not installed ({exc})")
     case = synth_command(args.scenario, args.out, progress=frame_progress(), render=not args.no_render,
-                         frames=None if args.frames is None else range(args.frames))
+                         frames=None if args.frames is None else range(args.frames), video_format=args.format)
     print(f"wrote the case {case} (truth in {Path(case).parent / 'truth'})")
     return EXIT_OK
 
@@ -297,6 +297,9 @@ def build_parser(verb=None):
     s.add_argument("--out", required=True, help="case folder to write")
     s.add_argument("--no-render", action="store_true", help="write the case and truth without videos (no Blender needed)")
     s.add_argument("--frames", type=positive_int, default=None, help="render only the first N frames")
+    s.add_argument("--format", default=None, choices=("png", "tiff", "cine", "mraw"),
+                   help="write every camera in this format: frame folders (png, tiff) or a Phantom .cine / "
+                        "Photron .mraw + .cihx per camera (default: the scenario's render.format)")
     s.set_defaults(func=cmd_synth)
 
     s = sub.add_parser("validate", help="compare results with a synthetic case's truth/ -> validation.json")
