@@ -1,6 +1,7 @@
 """Write a camera's frames as high-speed camera RAW files: Phantom ``.cine`` and Photron ``.mraw`` + ``.cihx``.
 
-Synthetic cases (:mod:`synthetic.fastcase`, ``SynthSpec(video_format="cine" | "mraw")``) use these
+Synthetic cases (:mod:`synthetic.fastcase`, ``SynthSpec(video_format="cine" | "mraw")``, and the
+Blender path's ``[render] format = "cine" | "mraw"``, :mod:`synthetic.rawcase`) use these
 so that ``mdh track`` / ``mdh run`` read the formats the lab's cameras write, through mdh's own
 readers (:mod:`mdh_core.io.video`, :mod:`mdh_core.io.cine_header`, :mod:`mdh_core.io.cih_header`),
 and so that the header facts mdh uses (frame rate, trigger position, exposure, bit depth) come
