@@ -101,9 +101,14 @@ def _mesh_object(bpy, name, vertices, faces, uvs=None, smooth=False):
     return obj
 
 
-def _shader(bpy, mat, colour_socket_from=None, value=None, ambient=0.0):
+def _shader(bpy, mat, colour_socket_from=None, value=None, ambient=0.0, specular=0.0, roughness=0.3):
     """Diffuse BSDF (lit by the key sun) + emission ``ambient * albedo`` (the lab's diffuse fill
-    light, noise-free: an emission term needs no light sampling; its sampling as a light is off)."""
+    light, noise-free: an emission term needs no light sampling; its sampling as a light is off).
+
+    ``specular > 0``: the lit part is ``(1 - specular) * diffuse + specular * glossy`` (white GGX
+    lobe of ``roughness``): the sheen of a laminated or printed target, the same on its black
+    and its white print, so a highlight lifts the black and lowers the pattern's contrast where
+    the card mirrors the key light towards the camera."""
     if mat.node_tree is None:  # Blender < 5.0 (5.0 deprecates use_nodes: always on)
         mat.use_nodes = True
     nt = mat.node_tree
@@ -114,13 +119,23 @@ def _shader(bpy, mat, colour_socket_from=None, value=None, ambient=0.0):
     if value is not None:
         bsdf.inputs["Color"].default_value = (value, value, value, 1.0)
     shader = bsdf.outputs["BSDF"]
+    if specular > 0:
+        gloss = nodes.new("ShaderNodeBsdfGlossy")
+        gloss.distribution = "GGX"
+        gloss.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+        gloss.inputs["Roughness"].default_value = roughness
+        mix = nodes.new("ShaderNodeMixShader")
+        mix.inputs["Factor"].default_value = specular
+        nt.links.new(bsdf.outputs["BSDF"], mix.inputs[1])
+        nt.links.new(gloss.outputs["BSDF"], mix.inputs[2])
+        shader = mix.outputs["Shader"]
     if ambient > 0:
         emit = nodes.new("ShaderNodeEmission")
         emit.inputs["Strength"].default_value = ambient
         if value is not None:
             emit.inputs["Color"].default_value = (value, value, value, 1.0)
         add = nodes.new("ShaderNodeAddShader")
-        nt.links.new(bsdf.outputs["BSDF"], add.inputs[0])
+        nt.links.new(shader, add.inputs[0])
         nt.links.new(emit.outputs["Emission"], add.inputs[1])
         shader = add.outputs["Shader"]
         if colour_socket_from is not None:
@@ -139,7 +154,7 @@ def _grey_material(bpy, name, value, ambient=0.0):
     return _shader(bpy, bpy.data.materials.new(name), value=value, ambient=ambient)
 
 
-def _target_material(bpy, name, kind, radius_fraction, ambient=0.0):
+def _target_material(bpy, name, kind, radius_fraction, ambient=0.0, specular=0.0, roughness=0.3):
     img = bpy.data.images.new(name, TEXTURE_SIZE, TEXTURE_SIZE, float_buffer=True)
     img.colorspace_settings.name = "Non-Color"
     img.pixels.foreach_set(pattern_texture(kind, TEXTURE_SIZE, radius_fraction).ravel())
@@ -155,7 +170,8 @@ def _target_material(bpy, name, kind, radius_fraction, ambient=0.0):
             cache["tex"] = tex
         return cache["tex"].outputs["Color"]
 
-    return _shader(bpy, bpy.data.materials.new(name), colour_socket_from=tex_colour, ambient=ambient)
+    return _shader(bpy, bpy.data.materials.new(name), colour_socket_from=tex_colour, ambient=ambient,
+                   specular=specular, roughness=roughness)
 
 
 def _cards_geometry(ts):
@@ -357,7 +373,8 @@ def _build(bpy, world):
     for owner, ts in world.targets.items():
         v, f, uv = _cards_geometry(ts)
         obj = _mesh_object(bpy, f"targets_{owner}", v, f, uvs=uv)
-        obj.data.materials.append(_target_material(bpy, f"pattern_{owner}", ts.kind, 1.0 / ts.card_factor, amb))
+        obj.data.materials.append(_target_material(bpy, f"pattern_{owner}", ts.kind, 1.0 / ts.card_factor, amb,
+                                                   lit.target_specular, lit.target_roughness))
         obj.visible_shadow = False      # thin cards on stand-offs: their shadows would bias neighbours
         if owner != "car":
             obj.parent = body_objs[owner]
@@ -408,11 +425,14 @@ def render_world(world, video_dir, progress=None, frames=None, keep_render_dir=N
     ----------
     world : synthetic.scene.World
     video_dir : path-like
-        Receives ``<cam_id>/frame_<NNNNNN>.png`` (or ``.tiff``).
+        Receives ``<cam_id>/frame_<NNNNNN>.png`` (``.tiff`` with ``render.format = "tiff"``; PNG
+        for every other format, which :mod:`synthetic.rawcase` then packs into RAW files).
+        ``NNNNNN`` is the camera's video frame: scenario frame minus the camera's
+        ``video_start_frame`` (a camera that started later has no images of the earlier frames).
     progress : callable(iterable, total=, desc=) or None
         Wraps the (camera, frame) loop, e.g. a tqdm.
     frames : sequence of int, optional
-        Frames to render (default: all).
+        Scenario frames to render (default: all).
     keep_render_dir : path-like, optional
         Keep the raw linear 16-bit renders there (for debugging).
 
@@ -428,9 +448,10 @@ def render_world(world, video_dir, progress=None, frames=None, keep_render_dir=N
     setup_s = time.perf_counter() - t0
     video_dir = Path(video_dir)
     frames = list(world.frames if frames is None else frames)
-    ext = "png" if sc.render.format == "png" else "tiff"
+    ext_of = {c.id: "tiff" if sc.camera_format(c.id) == "tiff" else "png" for c in sc.cameras}
     rng = np.random.default_rng([sc.seed, RNG_RENDER])
-    jobs = [(cid, f) for cid in world.cameras for f in frames]
+    start = {c.id: c.video_start_frame for c in sc.cameras}
+    jobs = [(cid, f) for cid in world.cameras for f in frames if int(f) >= start[cid]]
     it = progress(jobs, total=len(jobs), desc="rendering") if progress is not None else jobs
     tmp = Path(keep_render_dir) if keep_render_dir else Path(tempfile.mkdtemp(prefix="mdh_render_"))
     tmp.mkdir(parents=True, exist_ok=True)
@@ -476,7 +497,8 @@ def render_world(world, video_dir, progress=None, frames=None, keep_render_dir=N
         img = sensor_image(lin, maps, sc.render.supersample, sc.render.bit_depth, sc.render.white_level,
                            sc.render.read_noise_dn, sc.render.photon_e_per_dn, rng, gain=gain,
                            black_level_dn=sc.render.black_level_dn)
-        out = video_dir / cid / f"frame_{int(f):06d}.{ext}"
+        ext = ext_of[cid]
+        out = video_dir / cid / f"frame_{int(f) - start[cid]:06d}.{ext}"
         tmp_out = out.with_name(f".{out.stem}.tmp.{ext}")
         if not cv2.imwrite(str(tmp_out), img):
             raise RuntimeError(f"cannot write {out}")
