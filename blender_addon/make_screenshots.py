@@ -1,6 +1,6 @@
 """Make docs/img/blender_overlay.png and docs/img/blender_panel.png, and time the engines.
 
-Usage: ``.venv/bin/python blender_addon/make_screenshots.py [--out docs/img] [--no-timing]``
+Usage: ``.venv/bin/python blender_addon/make_screenshots.py [--out docs/img] [--no-timing] [--panel-only]``
 
 * Overlay: the default synthetic case (``synthetic.fastcase.SynthSpec()``: 2 cameras,
   1024 x 1024 px, OpenCV distortion) with a synthetic "video" for ``cam_0`` drawn here with
@@ -121,6 +121,10 @@ class Recorder:
     def label(self, text=""):
         self.items.append(("label", text))
 
+    def header(self, text):
+        """A sub-panel's header (``bl_parent_id``): Blender draws it as a collapsible bar."""
+        self.items.append(("header", text))
+
 
 def draw_recording(rec, path, width=360):
     from PIL import Image, ImageDraw, ImageFont
@@ -140,7 +144,10 @@ def draw_recording(rec, path, width=360):
     def widget(x0, x1, item):
         kind = item[0]
         top, bot = y[0], y[0] + row_h - 4
-        if kind == "operator":
+        if kind == "header":
+            d.rectangle([x0 - 10, top - 2, x1 + 10, bot + 2], fill=(61, 61, 61))
+            d.text((x0 + 2, top + 3), "\u25be  " + item[1], font=bold, fill=(230, 230, 230))
+        elif kind == "operator":
             d.rounded_rectangle([x0, top, x1, bot], 4, fill=(84, 84, 84), outline=(30, 30, 30))
             tw = d.textlength(item[1], font=font)
             d.text(((x0 + x1 - tw) / 2, top + 3), item[1], font=font, fill=(230, 230, 230))
@@ -192,10 +199,28 @@ def draw_recording(rec, path, width=360):
     img.crop((0, 0, width, y[0] + 6)).save(path, optimize=True)
 
 
+def _draw_panel(scene, f_min, out):
+    """docs/img/blender_panel.png: the MDH panel and its Review movie sub-panel, as recorded."""
+    scene.frame_set(f_min)
+    scene.mdh.case_path, scene.mdh.results_dir = "//sled_042/case.toml", "//sled_042/results/"
+    scene.mdh.output_path = "//overlay.mp4"
+    sys.path.insert(0, str(ROOT / "blender_addon"))
+    from mdh_blender import panel, review_ops
+
+    rec = Recorder()
+    panel.draw_panel(rec, scene)
+    scene.mdh_review.output_path = "//review.mp4"
+    sub = rec.column()
+    sub.header(review_ops.MDH_PT_review.bl_label)  # the sub-panel under MDH (bl_parent_id)
+    review_ops.draw_review_panel(sub, scene)
+    draw_recording(rec, out / "blender_panel.png")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "docs" / "img"))
     ap.add_argument("--no-timing", action="store_true")
+    ap.add_argument("--panel-only", action="store_true", help="only blender_panel.png (the case is imported, not rendered)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -208,6 +233,15 @@ def main(argv=None):
         case, res, f_min = make_case(tmp)
         print(f"case + video + distances: {time.perf_counter() - t:.1f} s; minimum distance at frame {f_min}")
         t = time.perf_counter()
+        if args.panel_only:
+            from synthetic.overlay import _call, ensure_addon
+
+            bpy = ensure_addon()
+            bpy.ops.wm.read_homefile(use_empty=True)
+            _call(bpy.ops.mdh.import_case, case_path=str(Path(case).resolve()), results_dir=str(Path(res).resolve()))
+            _draw_panel(bpy.context.scene, f_min, out)
+            print(f"wrote {out / 'blender_panel.png'}")
+            return
         blender_addon_command(case, res, tmp / "shot", camera="cam_0", frames=(f_min, f_min), engine="CYCLES",
                               samples=8, opacity=0.7)
         print(f"blender_addon_command, 1 frame, Cycles 8 samples, 1024 x 1024: {time.perf_counter() - t:.1f} s")
@@ -225,16 +259,7 @@ def main(argv=None):
                   "distortion + video compositing, after a warm-up frame)")
         import bpy
 
-        scene = bpy.context.scene
-        scene.frame_set(f_min)
-        scene.mdh.case_path, scene.mdh.results_dir = "//sled_042/case.toml", "//sled_042/results/"
-        scene.mdh.output_path = "//overlay.mp4"
-        sys.path.insert(0, str(ROOT / "blender_addon"))
-        from mdh_blender import panel
-
-        rec = Recorder()
-        panel.draw_panel(rec, scene)
-        draw_recording(rec, out / "blender_panel.png")
+        _draw_panel(bpy.context.scene, f_min, out)
     print(f"wrote {out / 'blender_overlay.png'} and {out / 'blender_panel.png'}")
 
 

@@ -72,6 +72,43 @@ def test_graph_layout_and_colours():
     assert c.shape == (3, 4) and np.allclose(c[:, :3], srgb_to_linear(heat_rgb([5.0, 60.0, 500.0])), atol=1e-6)
 
 
+def _is_cut(p, eye, unit, depth, cone):
+    v = p - eye
+    t = v @ unit
+    return bool(t < depth and np.linalg.norm(v - t * unit) < cone * t)
+
+
+def test_cutaway_cuts_what_lies_between_the_camera_and_the_head_only():
+    """Reference: points placed by hand on and off the camera-to-head line (mm)."""
+    c, d = _centre_dir()
+    r = 100.0
+    shots = review_data.shot_list("review", np.arange(40), 30, c, d, r, 720 / 1280)
+    n = len(shots.case_frame)
+    head_c = c + np.outer(np.linspace(-50.0, 50.0, n), [1.0, 0.0, 0.0])
+    eye, unit, depth, cone = review_data.cutaway_keys(shots.T_car_from_cvcam, head_c, r)
+    for j in (0, n // 2, n - 1):
+        e = shots.T_car_from_cvcam[j][:3, 3]
+        dist = np.linalg.norm(head_c[j] - e)
+        assert np.allclose(eye[j], e) and np.allclose(unit[j], (head_c[j] - e) / dist)
+        assert depth[j] == pytest.approx(dist - review_data.CUT_HEAD_RADII * r, abs=1e-9)
+        side = np.cross(unit[j], [0.0, 0.0, 1.0])
+        side /= np.linalg.norm(side)
+        mid = 0.5 * (e + head_c[j])
+        assert _is_cut(mid, eye[j], unit[j], depth[j], cone[j])  # on the line, in front: cut
+        assert _is_cut(head_c[j] - 1.2 * r * unit[j] + 0.9 * r * side, eye[j], unit[j], depth[j], cone[j])
+        assert not _is_cut(head_c[j] + 0.2 * r * unit[j], eye[j], unit[j], depth[j], cone[j])  # behind the front
+        assert not _is_cut(head_c[j] - 1.2 * r * unit[j] + 1.6 * r * side, eye[j], unit[j], depth[j], cone[j])
+        assert not _is_cut(e - 10.0 * unit[j], eye[j], unit[j], depth[j], cone[j])  # behind the camera
+
+
+def test_shot_captions_name_the_view_and_the_speed():
+    assert review_data.shot_caption("camera", 1000.0, "cam_side") == "from cam_side's direction, 33x slower than real time"
+    assert review_data.shot_caption("hold", 1000.0, "cam_side").endswith(
+        f"{1000 * review_data.HOLD_REPEAT // review_data.REVIEW_FPS}x slower than real time")
+    assert review_data.shot_caption("camera", 30.0, "c") == "from c's direction, real time"
+    assert "time stopped" in review_data.shot_caption("orbit", 1000.0, "c")
+
+
 # ----------------------------------------------------------------------------- bpy
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):

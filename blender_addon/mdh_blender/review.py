@@ -24,21 +24,29 @@ from ._deps import MdhInputError, blender_camera, vertex_distance
 
 SCENE_NAME = "MDH review"
 HEAT_ATTRIBUTE = "mdh_heat"
-CAR_COLOUR = (0.72, 0.72, 0.73, 1.0)
-LINE_COLOUR = (0.02, 0.02, 0.02, 1.0)
-WORLD_COLOUR = (0.16, 0.17, 0.19, 1.0)
-#: The graph: depth in front of the camera (mm) and its rectangle as fractions of the image
-#: (left, bottom, width, height) from the bottom-left corner.
+LEGEND_ATTRIBUTE = "mdh_legend"
+#: The car part closest at the minimum (light, opaque) and the others (darker, so they stay context).
+CAR_NEAR_COLOUR = (0.62, 0.60, 0.56, 1.0)
+CAR_COLOUR = (0.20, 0.21, 0.23, 1.0)
+#: Opacity of a car part in front of the head (the cutaway, ``review_data.cut_depth_mm``).
+CUT_OPACITY = 0.12
+LINE_COLOUR = (0.0, 0.0, 0.0, 1.0)
+WORLD_COLOUR = (0.045, 0.049, 0.058, 1.0)
+TEXT_COLOUR = (0.92, 0.92, 0.93, 1.0)
+#: The HUD (graph, legend, title): depth in front of the camera (mm); the graph's rectangle as
+#: fractions of the image (left, bottom, width, height) from the bottom-left corner.
 HUD_DEPTH_MM = 100.0
-GRAPH_RECT = (0.03, 0.04, 0.46, 0.27)
+GRAPH_RECT = (0.025, 0.035, 0.40, 0.25)
+#: The colour bar: its rectangle as fractions of the image (left, bottom, width, height).
+LEGEND_RECT = (0.935, 0.30, 0.022, 0.46)
 #: Line radius and end-point sphere radius of the closest-point display (mm).
-REVIEW_LINE_RADIUS_MM = 0.8
-REVIEW_END_RADIUS_MM = 2.2
+REVIEW_LINE_RADIUS_MM = 2.2
+REVIEW_END_RADIUS_MM = 4.5
 
 #: Height of the distance text beside the closest-point line, as a fraction of the image width.
-LABEL_WIDTH_FRACTION = 0.026
-#: Irradiance of the key light at the head (W per scene unit^2, tuned by eye with AgX).
-LIGHT_IRRADIANCE = 4.0e-2
+LABEL_WIDTH_FRACTION = 0.030
+#: Irradiance of the key light at the head (W per scene unit^2, tuned by eye).
+LIGHT_IRRADIANCE = 2.2e-1
 
 _HEAT_CACHE = {}
 
@@ -66,6 +74,71 @@ def _principled(name, colour, roughness=0.5, attribute=None):
         at.layer_name = attribute
         nt.links.new(at.outputs["Color"], sh.inputs["Base Color"])
     nt.links.new(sh.outputs[0], out.inputs["Surface"])
+    return mat
+
+
+def _car_material(name, colour, roughness, frames, cut):
+    """A car part's material: principled, see-through (``CUT_OPACITY``) where it lies between
+    the camera and the head (``review_data.cutaway_keys``: the cone's values are Value nodes keyed
+    per output frame; Cycles and EEVEE, Workbench shows the parts opaque)."""
+    eye, unit, depth, cone = cut
+    mat = _principled(name, colour, roughness)
+    nt = mat.node_tree
+    out = nt.nodes["Material Output"]
+    sh = nt.nodes["Principled BSDF"]
+    node = nt.nodes.new
+
+    def value(key, values):
+        v = node("ShaderNodeValue")
+        v.name = key
+        v.outputs[0].default_value = float(values[0])
+        mdh_scene.set_keys(nt, f'nodes["{key}"].outputs[0].default_value', frames, values, "CONSTANT")
+        return v.outputs[0]
+
+    def vec(key, xyz):
+        cx = node("ShaderNodeCombineXYZ")
+        for i, axis in enumerate("XYZ"):
+            nt.links.new(value(f"{key}_{axis}", xyz[:, i]), cx.inputs[axis])
+        return cx.outputs[0]
+
+    def vmath(op, a, b=None):
+        m = node("ShaderNodeVectorMath")
+        m.operation = op
+        nt.links.new(a, m.inputs[0])
+        if b is not None:
+            nt.links.new(b, m.inputs[1])
+        return m
+
+    def math(op, a, b):
+        m = node("ShaderNodeMath")
+        m.operation = op
+        for i, x in enumerate((a, b)):
+            if isinstance(x, float):
+                m.inputs[i].default_value = x
+            else:
+                nt.links.new(x, m.inputs[i])
+        return m.outputs[0]
+
+    geo = node("ShaderNodeNewGeometry")
+    u = vec("mdh_cut_unit", unit)
+    v = vmath("SUBTRACT", geo.outputs["Position"], vec("mdh_cut_eye", eye)).outputs[0]
+    t = vmath("DOT_PRODUCT", v, u).outputs["Value"]
+    sc_ = vmath("SCALE", u)
+    nt.links.new(t, sc_.inputs["Scale"])
+    perp = vmath("LENGTH", vmath("SUBTRACT", v, sc_.outputs[0]).outputs[0]).outputs["Value"]
+    front = math("LESS_THAN", t, value("mdh_cut_depth", depth))
+    inside = math("LESS_THAN", perp, math("MULTIPLY", t, value("mdh_cut_cone", cone)))
+    cut_f = math("MULTIPLY", front, inside)
+    opacity = math("MULTIPLY_ADD", cut_f, CUT_OPACITY - 1.0)  # cut * (CUT_OPACITY - 1) + 1
+    opacity.node.inputs[2].default_value = 1.0
+    tr = node("ShaderNodeBsdfTransparent")
+    mix = node("ShaderNodeMixShader")
+    nt.links.new(opacity, mix.inputs["Fac"])
+    nt.links.new(tr.outputs[0], mix.inputs[1])
+    nt.links.new(sh.outputs[0], mix.inputs[2])
+    nt.links.new(mix.outputs[0], out.inputs["Surface"])
+    if hasattr(mat, "surface_render_method"):
+        mat.surface_render_method = "BLENDED"  # EEVEE: sort the see-through parts
     return mat
 
 
@@ -217,12 +290,8 @@ def build_review(case_path, results_dir, preset="review", camera=None, size_wh=(
 
     sc = _new_scene(size_wh)
     coll = sc.collection
-    # meshes: car parts (neutral), head with the heat attribute
-    car_mat = _principled("MDH review car", CAR_COLOUR, roughness=0.55)
-    for name, part in case.objects.items():
-        ob = mdh_scene.import_mesh(part.mesh, f"mdh_review_obj_{name}", coll)
-        ob.data.materials.clear()
-        ob.data.materials.append(car_mat)
+    # meshes: car parts (materials below, once the shots are known), head with the heat attribute
+    parts = {name: mdh_scene.import_mesh(part.mesh, f"mdh_review_obj_{name}", coll) for name, part in case.objects.items()}
     head = mdh_scene.import_mesh(case.bodies[body].mesh, f"mdh_review_{body}", coll)
     if len(head.data.vertices) != len(vd.vertices_mm):
         raise MdhInputError(f"{vd_path}: {len(vd.vertices_mm)} vertices, Blender imported {len(head.data.vertices)} "
@@ -251,7 +320,17 @@ def build_review(case_path, results_dir, preset="review", camera=None, size_wh=(
     shots = review_data.shot_list(preset, np.array(sorted(pose_of)), f_min, look_min, view_dir, head_r, aspect,
                                   centre_of_frame)
     n = len(shots.case_frame)
+    keys = np.arange(n)
     sc.frame_start, sc.frame_end = 0, n - 1
+    head_c = np.stack([pose_of[int(f)][:3, :3] @ head_centre + pose_of[int(f)][:3, 3] for f in shots.case_frame])
+    # car parts: the one closest at the minimum light, the others dark; see-through in front of the head
+    cut = review_data.cutaway_keys(shots.T_car_from_cvcam, head_c, head_r)
+    near_name = series.object[i_min]
+    near_mat = _car_material("MDH review near part", CAR_NEAR_COLOUR, 0.5, keys, cut)
+    car_mat = _car_material("MDH review car", CAR_COLOUR, 0.6, keys, cut)
+    for name, ob in parts.items():
+        ob.data.materials.clear()
+        ob.data.materials.append(near_mat if name == near_name else car_mat)
     # head pose per output frame (the case frame's pose, CONSTANT keys)
     _keys_pose(head, np.stack([pose_of[int(f)] for f in shots.case_frame]))
     # camera
@@ -263,9 +342,10 @@ def build_review(case_path, results_dir, preset="review", camera=None, size_wh=(
     sc.camera = cam
     _studio_lights(sc, coll, look_min, review_data.framing_distance_mm(head_r, aspect), view_dir)
     # closest-point line, end spheres, label (keys per output frame from distances.csv)
-    head_c = np.stack([pose_of[int(f)][:3, :3] @ head_centre + pose_of[int(f)][:3, 3] for f in shots.case_frame])
     _distance_display(sc, coll, series, shots, head_c)
     _graph(sc, coll, cam, case, series, shots, size_wh)
+    _legend(coll, cam, size_wh)
+    _title(sc, coll, cam, case, body, series, shots, cam_id, size_wh)
     sc["mdh_review"] = 1
     sc["mdh_review_vd"] = str(vd_path)
     sc["mdh_review_case_frames"] = [int(f) for f in shots.case_frame]
@@ -306,9 +386,10 @@ def _distance_display(sc, coll, series, shots, head_centres):
         obs.append(ob)
     for ob in obs:
         mdh_scene.set_keys(ob, "hide_render", frames, (~have).astype(float), "CONSTANT")
-    label = _text("mdh_review_label", coll, "", 1.0, _emission("MDH review label", (0.01, 0.01, 0.012, 1.0), 1.0))
+    label = _text("mdh_review_label", coll, "", 1.0, _emission("MDH review label", (0.0, 0.0, 0.0, 1.0), 1.0))
     label.data.extrude = 0.0
     label["mdh_dist_mm"] = [float(series.distance_mm[i]) if h else -1.0 for i, h in zip(r, have)]
+    label["mdh_obj"] = "\n".join(series.object[i] if h else "" for i, h in zip(r, have))
     label["mdh_at"] = [[float(x) for x in 0.5 * (a + b)] for a, b in zip(p0, p1)]
     c = bpy.data.objects["mdh_review_camera"]
     label.parent = c
@@ -316,8 +397,15 @@ def _distance_display(sc, coll, series, shots, head_centres):
     hw, hh = _hud_size((sc.render.resolution_x, sc.render.resolution_y))
     label["mdh_hud"] = [hw, hh]
     label.data.size = LABEL_WIDTH_FRACTION * 2 * hw
+    label.data.offset = 0.025 * label.data.size  # a heavier stroke: readable over the scene
     label.visible_shadow = False
-    # the camera's pose per output frame, for the label's projection (keys are read back in the handler)
+    # a white plate behind the text (unit square, scaled to the text in update_review)
+    plate = _link(coll, bpy.data.objects.new("mdh_review_label_plate", _quad_mesh("mdh_review_label_plate", 0.0, 0.0,
+                                                                                  1.0, 1.0, 0.0)))
+    plate.data.materials.append(_emission("MDH review plate", (0.97, 0.97, 0.96, 1.0)))
+    plate.parent = label
+    plate.matrix_parent_inverse.identity()
+    plate.visible_shadow = False
     label["mdh_cam_T"] = [float(v) for v in _camera_matrices(shots).reshape(-1)]
     label["mdh_head_c"] = [[float(x) for x in c] for c in head_centres]
 
@@ -372,7 +460,7 @@ def _graph(sc, coll, cam, case, series, shots, size_wh):
         t = _text("mdh_review_ttick", coll, f"{tick:g}", 0.085 * gh, ink, "CENTER")
         t.location = (ax0 + (tick - t_ms.min()) / max(np.ptp(t_ms), 1e-9) * aw, y0 + 0.03 * gh, z)
         hud.append((t, None))
-    title = _text("mdh_review_title", coll, "closest distance (mm) against time (ms)", 0.095 * gh, ink)
+    title = _text("mdh_review_title", coll, "closest distance (mm) / time (ms)", 0.095 * gh, ink)
     title.location = (ax0, y0 + gh - 0.14 * gh, z)
     hud.append((title, None))
     i_min = series.argmin()
@@ -381,9 +469,13 @@ def _graph(sc, coll, cam, case, series, shots, size_wh):
     dot.location = (pm[0], pm[1], z + 0.01)
     hud.append((dot, red))
     ml = _text("mdh_review_min_label", coll, f"min {series.distance_mm[i_min]:.1f} mm at {t_ms[i_min]:.1f} ms",
-               0.095 * gh, red)
-    ml.location = (min(pm[0] + 0.03 * gw, ax0 + aw - 0.5 * gw), pm[1] + 0.1 * gh, z)
+               0.095 * gh, red, "RIGHT")
+    ml.location = (x0 + gw - pad_r, y0 + gh - 0.14 * gh, z)
     hud.append((ml, None))
+    # the minimum: a thin red line down to the time axis
+    mline = _link(coll, bpy.data.objects.new("mdh_review_min_line", _quad_mesh("mdh_review_min_line", pm[0] - lw / 2, ay0,
+                                                                               pm[0] + lw / 2, pm[1], z - 0.005)))
+    hud.append((mline, red))
     # cursor: a thin bar keyed per output frame at the case frame's time
     cursor = _link(coll, bpy.data.objects.new("mdh_review_cursor", _quad_mesh("mdh_review_cursor", -lw, 0.0, lw, 1.0,
                                                                               z + 0.005)))
@@ -399,9 +491,6 @@ def _graph(sc, coll, cam, case, series, shots, size_wh):
                        "CONSTANT")
     mdh_scene.set_keys(cursor, "scale", keys, np.column_stack([np.ones(len(cx)), cy, np.ones(len(cx))]), "CONSTANT")
     mdh_scene.set_keys(knob, "location", keys, np.column_stack([cx, ay0 + cy, np.full(len(cx), z + 0.01)]), "CONSTANT")
-    now = _text("mdh_review_now", coll, "", 0.095 * gh, ink)
-    now["mdh_hud"] = [float(ax0), float(ay0), float(aw), float(ah), float(d_top), float(z)]
-    hud.append((now, None))
     for ob, mat in hud:
         ob.parent = cam
         ob.matrix_parent_inverse.identity()
@@ -410,6 +499,83 @@ def _graph(sc, coll, cam, case, series, shots, size_wh):
         ob.visible_shadow = False  # Cycles: the graph casts no shadow into the scene
         if hasattr(ob, "visible_diffuse"):
             ob.visible_diffuse = ob.visible_glossy = False
+
+
+def _to_hud(coll, cam, items):
+    """Parent ``(object, material or None)`` pairs to the camera; no shadows, no reflections."""
+    for ob, mat in items:
+        ob.parent = cam
+        ob.matrix_parent_inverse.identity()
+        if mat is not None:
+            ob.data.materials.append(mat)
+        ob.visible_shadow = False
+        if hasattr(ob, "visible_diffuse"):
+            ob.visible_diffuse = ob.visible_glossy = False
+
+
+def _legend(coll, cam, size_wh):
+    """The heat map's colour bar (mm) on the right of the image, with the scale's ticks."""
+    from ._deps import heatscale
+
+    hw, hh = _hud_size(size_wh)
+    L, B, Wf, Hf = LEGEND_RECT
+    x0, y0, w, h = -hw + 2 * hw * L, -hh + 2 * hh * B, 2 * hw * Wf, 2 * hh * Hf
+    z = -HUD_DEPTH_MM
+    top = 1.15 * heatscale.HEAT_TICKS_MM[-1]  # a little of the flat "far" colour above the last tick
+    d = np.linspace(0.0, top, 231)
+    ys = y0 + d / top * h
+    verts = [(x, y, z) for y in ys for x in (x0, x0 + w)]
+    faces = [(2 * i, 2 * i + 1, 2 * i + 3, 2 * i + 2) for i in range(len(d) - 1)]
+    me = bpy.data.meshes.new("mdh_review_legend")
+    me.from_pydata(verts, [], faces)
+    me.update()
+    attr = me.color_attributes.new(LEGEND_ATTRIBUTE, "FLOAT_COLOR", "POINT")
+    attr.data.foreach_set("color", np.repeat(review_data.heat_colours_linear(d), 2, axis=0).ravel())
+    mat = bpy.data.materials.get("MDH review legend") or bpy.data.materials.new("MDH review legend")
+    nt = mat.node_tree
+    nt.nodes.clear()
+    out, em, vc = (nt.nodes.new(t) for t in ("ShaderNodeOutputMaterial", "ShaderNodeEmission", "ShaderNodeVertexColor"))
+    vc.layer_name = LEGEND_ATTRIBUTE
+    nt.links.new(vc.outputs["Color"], em.inputs["Color"])
+    nt.links.new(em.outputs[0], out.inputs["Surface"])
+    if hasattr(mat.cycles, "emission_sampling"):
+        mat.cycles.emission_sampling = "NONE"
+    items = [(_link(coll, bpy.data.objects.new("mdh_review_legend", me)), mat)]
+    ink = _emission("MDH review text", TEXT_COLOUR)
+    size = 0.042 * hh
+    last = heatscale.HEAT_TICKS_MM[-1]
+    for tk in heatscale.HEAT_TICKS_MM:
+        y = y0 + tk / top * h
+        t = _text("mdh_review_legend_tick", coll, f"\u2265 {tk:g}" if tk == last else f"{tk:g}", size, ink, "RIGHT")
+        t.location = (x0 - 0.25 * w, y - 0.35 * size, z)
+        items.append((t, None))
+        items.append((_link(coll, bpy.data.objects.new("mdh_review_legend_mark", _quad_mesh(
+            "mdh_review_legend_mark", x0 - 0.15 * w, y - 0.004 * hh, x0, y + 0.004 * hh, z))), ink))
+    t = _text("mdh_review_legend_title", coll, "distance\nto car\n(mm)", size, ink, "CENTER")
+    t.location = (x0 + 0.5 * w, y0 + h + 3.4 * size, z)
+    items.append((t, None))
+    _to_hud(coll, cam, items)
+
+
+def _title(sc, coll, cam, case, body, series, shots, cam_id, size_wh):
+    """Top-left: the case and body, then per frame the time, the closest part and the shot."""
+    hw, hh = _hud_size(size_wh)
+    x, y = -hw + 0.025 * 2 * hw, hh - 0.07 * 2 * hh
+    z = -HUD_DEPTH_MM
+    ink = _emission("MDH review text", TEXT_COLOUR)
+    grey = _emission("MDH review caption", (0.62, 0.63, 0.66, 1.0))
+    red = _emission("MDH review min tag", (0.95, 0.25, 0.2, 1.0))
+    name = Path(case.path).parent.name
+    t1 = _text("mdh_review_head_title", coll, f"{name}: {body} to the car parts", 0.068 * hh, ink)
+    t1.location = (x, y, z)
+    t2 = _text("mdh_review_now", coll, "", 0.05 * hh, ink)
+    t2.location = (x, y - 0.1 * hh, z)
+    t3 = _text("mdh_review_caption", coll, "", 0.04 * hh, grey)
+    t3.location = (x, y - 0.18 * hh, z)
+    t4 = _text("mdh_review_min_tag", coll, "", 0.05 * hh, red)
+    t4.location = (x, y - 0.27 * hh, z)
+    t3["mdh_captions"] = "\n".join(review_data.shot_caption(sh, case.fps, cam_id) for sh in shots.shot)
+    _to_hud(coll, cam, [(t1, None), (t2, None), (t3, None), (t4, None)])
 
 
 # ----------------------------------------------------------------------------- per-frame update
@@ -463,19 +629,46 @@ def update_review(scene):
             u = np.array([x - cx, y - cy])
             u = u / np.linalg.norm(u) if np.linalg.norm(u) > 1e-9 else np.array([1.0, 0.0])
             gap = 0.05 * hw
-            label.data.align_x = "RIGHT" if u[0] < 0 else "LEFT"
-            lx, ly = x + gap * u[0], y + gap * u[1] - 0.4 * label.data.size
+            size = label.data.size
+            right = u[0] < 0
+            label.data.align_x = "RIGHT" if right else "LEFT"
+            lx, ly = x + gap * u[0], y + gap * u[1] - 0.4 * size
             label.location = (float(np.clip(lx, -0.95 * hw, 0.95 * hw)), float(np.clip(ly, -0.9 * hh, 0.9 * hh)),
                               -HUD_DEPTH_MM)
+            _fit_plate(label, right)
         else:
             label.data.body = ""
+            _fit_plate(label, False)
+    f_min = scene.get("mdh_min_frame")
+    t_ms = scene["mdh_first_frame_time_ms"] + f * 1000.0 / scene["mdh_fps"]
     now = bpy.data.objects.get("mdh_review_now")
     if now is not None:
-        t_ms = scene["mdh_first_frame_time_ms"] + f * 1000.0 / scene["mdh_fps"]
         d = float(label["mdh_dist_mm"][j]) if label is not None else -1.0
-        now.data.body = f"t = {t_ms:.1f} ms" + (f"   d = {d:.1f} mm" if d >= 0 else "")
-        ax0, ay0, aw, ah, _d_top, z = now["mdh_hud"]
-        now.location = (ax0 + 0.6 * aw, ay0 + ah + 0.1 * ah, z)
+        part = label["mdh_obj"].split("\n")[j] if label is not None else ""
+        now.data.body = f"t = {t_ms:.1f} ms   closest: {part.replace('_', ' ')} {d:.1f} mm" if d >= 0 else \
+            f"t = {t_ms:.1f} ms"
+    cap = bpy.data.objects.get("mdh_review_caption")
+    if cap is not None:
+        lines = cap["mdh_captions"].split("\n")
+        cap.data.body = lines[min(j, len(lines) - 1)]
+    tag = bpy.data.objects.get("mdh_review_min_tag")
+    if tag is not None:
+        tag.data.body = "minimum of the test" if f == f_min else ""
+
+
+def _fit_plate(label, right):
+    """Scale the label's white plate to its text (width estimated from the characters)."""
+    plate = next((c for c in label.children if c.name.startswith("mdh_review_label_plate")), None)
+    if plate is None:
+        return
+    size = label.data.size
+    n = len(label.data.body)
+    if n == 0:
+        plate.scale = (1e-6, 1e-6, 1.0)
+        return
+    w, pad = 0.58 * size * n, 0.25 * size
+    plate.scale = (w + 2 * pad, size + 1.1 * pad, 1.0)
+    plate.location = ((-w if right else 0.0) - pad, -0.32 * size - 0.5 * pad, -0.05)
 
 
 @persistent
@@ -501,7 +694,7 @@ def render_review(scene, out, engine="CYCLES", samples=16):
     if engine == "WORKBENCH":
         sh = scene.display.shading
         sh.light, sh.color_type = "STUDIO", "VERTEX"
-        sh.show_shadows = True
+        sh.show_shadows = False  # its hard shadow edges cut across the heat map
     r = scene.render
     r.film_transparent = False
     r.use_compositing = False

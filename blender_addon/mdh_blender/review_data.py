@@ -24,7 +24,11 @@ ORBIT_FRAMES, ORBIT_ELEVATION_DEG = 120, 15.0
 #: The one lens of the review camera (mm, 36 mm sensor width: 40 deg horizontal field of view).
 LENS_MM, SENSOR_MM = 50.0, 36.0
 #: Framing: the head's radius times this is half the image height (camera distance follows).
-FRAME_HEAD_RADII = 2.6
+FRAME_HEAD_RADII = 2.2
+#: Cutaway (:func:`cutaway_keys`): car parts between the camera and the head (nearer than its
+#: centre minus CUT_HEAD_RADII head radii, inside a cone of CUT_CONE_RADII head radii around it)
+#: are drawn see-through, so nothing hides the head.
+CUT_HEAD_RADII, CUT_CONE_RADII = 0.5, 1.25
 #: Up in the car frame (car z points down).
 UP_CAR = np.array([0.0, 0.0, -1.0])
 
@@ -139,6 +143,52 @@ def shot_list(preset, frames, f_min, centre_min_car, view_dir_car, head_radius_m
             v = np.cos(el) * (np.cos(a) * h + np.sin(a) * side) + np.sin(el) * up
             cf.append(int(f_min)); names.append("orbit"); poses.append(look_at(c_min + dist * v, c_min))
     return Shots(np.array(cf, dtype=np.int64), tuple(names), np.stack(poses))
+
+
+def cutaway_keys(T_car_from_cvcam, head_centre_car, head_radius_mm):
+    """Per output frame, the cone through which the car parts in front of the head are see-through.
+
+    A surface point ``p`` is see-through when it lies between the camera and the head and inside
+    the cone from the camera around the head's silhouette: with ``v = p - eye``, ``t = v . unit``,
+    ``t < depth_mm`` and ``|v - t unit| < cone * t``. So nothing hides the head, and parts beside
+    or behind it stay as they are.
+
+    Parameters
+    ----------
+    T_car_from_cvcam : (N, 4, 4)
+        Review camera poses (OpenCV convention).
+    head_centre_car : (N, 3)
+        The head's centre per output frame (mm, ``car``).
+    head_radius_mm : float
+
+    Returns
+    -------
+    eye : ndarray (N, 3)  camera centre (mm, ``car``)
+    unit : ndarray (N, 3)  unit vector from the camera to the head's centre
+    depth_mm : ndarray (N,)  distance along ``unit`` up to which parts are cut, never negative
+    cone : ndarray (N,)  radius of the cone per mm along ``unit``
+    """
+    T = np.asarray(T_car_from_cvcam, float)
+    c = np.asarray(head_centre_car, float)
+    eye = T[:, :3, 3].copy()
+    v = c - eye
+    dist = np.linalg.norm(v, axis=1)
+    unit = v / np.maximum(dist, 1e-9)[:, None]
+    r = float(head_radius_mm)
+    depth = np.maximum(dist - CUT_HEAD_RADII * r, 0.0)
+    cone = CUT_CONE_RADII * r / np.maximum(dist, 1e-9)
+    return eye, unit, depth, cone
+
+
+def shot_caption(shot, case_fps, camera):
+    """What an output frame of ``shot`` shows, for the frame's corner: view and playback speed."""
+    if shot == "orbit":
+        return "orbit at the minimum, time stopped"
+    repeat = HOLD_REPEAT if shot == "hold" else 1
+    slow = float(case_fps) * repeat / REVIEW_FPS
+    speed = f"{slow:.0f}x slower than real time" if slow >= 1.5 else "real time"
+    what = "slow motion into the minimum" if shot == "hold" else f"from {camera}'s direction"
+    return f"{what}, {speed}"
 
 
 def nice_ticks(lo, hi, n=4):
