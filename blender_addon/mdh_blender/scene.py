@@ -642,7 +642,8 @@ def configure_engine(scene, engine, samples):
     elif engine == "EEVEE":
         scene.eevee.taa_render_samples = int(samples)
     else:
-        scene.display.render_aa = "8" if samples >= 8 else "OFF"
+        # each AA sample is a full pass (seconds a frame on software OpenGL); FXAA is one cheap filter
+        scene.display.render_aa = "8" if samples >= 8 else "5" if samples >= 5 else "FXAA" if samples >= 2 else "OFF"
         scene.display.shading.light = "STUDIO"
         scene.display.shading.color_type = "MATERIAL"
 
