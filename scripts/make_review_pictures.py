@@ -8,9 +8,10 @@ Usage::
 For each preset the scene ``MDH review`` is built once (``mdh_blender.review.build_review``, as
 ``mdh blender RESULTS --preset P`` does) and one output frame at the minimum is rendered at
 1280 x 720: ``camera`` its frame of the minimum, ``hold`` the last frame of its still,
-``orbit`` the frame 22/120 of the turn (66 deg from the real camera's side), ``review`` its orbit
-part at 5/8 of the frames of the minimum. The PNG is written as a JPEG (quality 90). Prints the
-render time per frame (the scene's build excluded) and the load average.
+``orbit`` the frame 22/120 of the turn (66 deg from the real camera's side), ``review`` the
+frame 48/120 of its orbit (144 deg: the rear three-quarter view from the other side). The PNG is
+written as a JPEG (quality 90). Prints the render time per frame (the scene's build excluded)
+and the load average.
 RESULTS must hold the full ``head_vertex_distance.npz`` (``mdh heatmap RESULTS --case CASE``).
 """
 
@@ -35,7 +36,7 @@ def frame_at_minimum(preset, case_frames, shots, f_min):
     if preset == "orbit":
         return js[len(js) * 22 // 120]
     if preset == "review":
-        return js[len(js) * 5 // 8]
+        return js[len(js) * 48 // 120]
     return js[-1] if preset == "hold" else js[0]
 
 
