@@ -81,6 +81,26 @@ def test_values_bracket_the_brute_force_distance():
     assert np.all(got[fine] - ref[fine] <= SAMPLE_SPACING_MM / math.sqrt(3.0) + ROUND_MM)
 
 
+def test_body_side_coherence_keeps_the_bracket_and_is_used():
+    """A dense cloud far from the rim (most points take their cube's value plus the gap) and one
+    reaching into the fine tier: values bracket the brute force (trimesh) by :meth:`cover_of`."""
+    rng = np.random.default_rng(1)
+    obj = trimesh.creation.torus(80.0, 15.0, major_sections=32, minor_sections=10)
+    field = VertexDistanceField({"rim": obj})
+    far = rng.normal(0, 1, (600, 3)) * 12.0 + [0.0, 0.0, 260.0]
+    across = np.c_[np.full(300, 80.0), np.zeros(300), np.linspace(20.0, 240.0, 300)] + rng.normal(0, 0.5, (300, 3))
+    pts = np.concatenate([far, across])
+    got = field.query(pts, np.eye(4)).astype(float)
+    ref = _brute_vertex_distances(pts, obj)
+    assert np.all(got >= ref - ROUND_MM)
+    assert np.all(got <= ref + field.cover_of(got) + ROUND_MM)
+    assert field.cover_of(1000.0) == pytest.approx(0.5774 + 12 * math.sqrt(3) + 6 * math.sqrt(3), abs=1e-3)
+    # the coherence is used: without it the far values differ (each point asked itself)
+    field.coherence_cell_mm = 0.0
+    plain = field.query(pts, np.eye(4)).astype(float)
+    assert np.any(np.abs(got - plain) > 0.1) and np.all(plain[got < 150.0] == got[got < 150.0])
+
+
 @pytest.fixture(scope="module")
 def approach():
     """A small head sweeping past a rim, to contact and beyond (12 poses), with exact distances."""

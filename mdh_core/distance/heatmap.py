@@ -52,6 +52,12 @@ SAMPLE_SPACING_MM = 1.0
 #: above that and is flat from 100 mm on.
 TIER_CELLS_MM = (12.0, 3.0)
 TIER_BELOW_MM = (150.0, 60.0)
+#: Body-side coherence (:meth:`VertexDistanceField.query_points`): the query points are grouped in
+#: cubes of this size (mm); one point per cube is asked of the tiers, and a point whose lower
+#: bound from it is at least ``TIER_BELOW_MM[0]`` takes its value plus their distance (the distance
+#: is 1-Lipschitz) instead of its own query. Widens the bound of the values above 150 mm (blue, the
+#: flat end of the colour scale) by ``2 * cell * sqrt(3)`` (10.4 mm); 0 turns it off.
+COHERENCE_CELL_MM = 3.0
 #: Frames per k-d tree call (bounds the memory of one call to ~50 MB at 200k vertices).
 _FRAMES_PER_CALL = 8
 
@@ -115,8 +121,9 @@ class VertexDistanceField:
     ``cover_mm[k] = spacing/sqrt(3) + cell*sqrt(3)`` above the exact distance (the nearest fine
     sample is within ``spacing/sqrt(3)`` of the nearest surface point, its cube's representative
     within ``cell*sqrt(3)`` of it). Hence, for the defaults: a value below 60 mm is within 0.58 mm
-    of the exact distance, one in 60-150 mm within 5.8 mm, a larger one within 21.4 mm
-    (:meth:`cover_of`), and none is below it.
+    of the exact distance, one in 60-150 mm within 5.8 mm, a larger one within 21.4 mm, or
+    31.8 mm with the body-side coherence of :meth:`query_points` (:meth:`cover_of`), and none is
+    below it.
 
     Parameters
     ----------
@@ -153,16 +160,53 @@ class VertexDistanceField:
         #: ``cover_mm[k]``: bound (mm) on value - exact distance for values in tier band ``k``
         #: (``k = searchsorted(tier_mm, value, 'right')``): finest first.
         self.cover_mm = np.array([fine_cover] + covers[::-1], dtype=float)
+        self.coherence_cell_mm = float(COHERENCE_CELL_MM)
+        self.cover_mm[-1] += 2.0 * self.coherence_cell_mm * math.sqrt(3.0)
 
     def cover_of(self, value_mm):
         """Bound (mm) on (value - exact distance) for values from :meth:`query`."""
         return self.cover_mm[np.searchsorted(self.tier_mm, np.asarray(value_mm, float), side="right")]
 
     def query_points(self, pts_car_mm, workers=-1):
-        """Distances (mm, float64) of points in ``car`` to the nearest sample (tiers, coarse to fine)."""
+        """Distances (mm, float64) of points in ``car``: upper bounds, at most :meth:`cover_of` above
+        the exact distance to the car parts.
+
+        Body-side coherence first (why by hand: no library query uses the Lipschitz bound of a
+        distance field between query points): the points are grouped in ``coherence_cell_mm``
+        cubes, the first point ``r`` of each cube is asked of the tiers (value ``U_r``, exact
+        distance ``D(r) >= U_r - cover(U_r)``), and a point ``v`` with
+        ``L = U_r - cover(U_r) - |v - r| >= TIER_BELOW_MM[0]`` gets ``U_r + |v - r|``: never below
+        ``D(v)`` (``D(v) <= D(r) + |v - r|``) and at most ``cover(U_r) + 2 |v - r|`` above it. The
+        others are asked of the tiers themselves. A head far from every part (most of its
+        vertices, most of the time) is then asked at about one point per cube.
+        """
         q = np.asarray(pts_car_mm, dtype=np.float64).reshape(-1, 3)
+        cell = self.coherence_cell_mm
+        if cell <= 0 or len(q) < 2:
+            return self._query_tiers(q, workers)
+        ijk = np.floor(q / cell).astype(np.int64)
+        ijk -= ijk.min(axis=0)
+        n = ijk.max(axis=0) + 1
+        _, first, inv = np.unique((ijk[:, 0] * n[1] + ijk[:, 1]) * n[2] + ijk[:, 2], return_index=True,
+                                  return_inverse=True)
+        u_rep = self._query_tiers(q[first], workers)
+        tier_cover = self.cover_mm.copy()
+        tier_cover[-1] -= 2.0 * cell * math.sqrt(3.0)  # the tiers' own bound, without the coherence
+        low_rep = u_rep - tier_cover[np.searchsorted(self.tier_mm, u_rep, side="right")]
+        gap = np.linalg.norm(q - q[first][inv], axis=1)
+        far = low_rep[inv] - gap >= TIER_BELOW_MM[0]
+        out = np.empty(len(q))
+        out[far] = u_rep[inv[far]] + gap[far]
+        near = np.flatnonzero(~far)
+        out[near] = self._query_tiers(q[near], workers)
+        return out
+
+    def _query_tiers(self, q, workers):
+        """Distances (mm) of points (N, 3) to the nearest sample (tiers, coarse to fine)."""
+        if not len(q):
+            return np.empty(0)
         d, _ = self._trees[0].query(q, k=1, workers=workers)
-        covers = self.cover_mm[::-1]  # coarse first, as the trees
+        covers = self.cover_mm[::-1]  # coarse first, as the trees (the search limits use covers[1:])
         for k, below in enumerate(TIER_BELOW_MM):
             idx = np.flatnonzero(d < below)
             if not len(idx):
