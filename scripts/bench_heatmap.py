@@ -6,7 +6,8 @@ Usage: ``python scripts/bench_heatmap.py [--frames 20] [--baseline-vertices 1000
 The head (10242 vertices) is subdivided to 41k and 164k vertices; frames are spread over the
 whole test (far frames, where the head is on the wheel's axis, are the slow ones). Prints the
 seconds per frame, vertices per second, the projection to 200k vertices x 1000 frames, and the
-ratio to trimesh per vertex (trimesh is timed on a subset of vertices and frames).
+ratio to trimesh per vertex (trimesh is timed on a subset of vertices and frames), and the same
+queries without the body-side coherence (``coherence_cell_mm = 0``) for the speed-up.
 """
 
 import argparse
@@ -47,15 +48,20 @@ def main():
         v, f = trimesh.remesh.subdivide(v, f)
         meshes.append((v, f))
     per_vertex = {}
+    cell = field.coherence_cell_mm
     for v, f in meshes:
-        best = np.inf
-        for _ in range(2):
-            t0 = time.perf_counter()
-            field.query(v, T)
-            best = min(best, time.perf_counter() - t0)
-        per_vertex[len(v)] = best / (len(T) * len(v))
-        print(f"{len(v):7d} vertices: {best / len(T):.3f} s a frame, {len(v) * len(T) / best:,.0f} vertices/s; "
-              f"200k x 1000 frames: {per_vertex[len(v)] * 2e8 / 60:.1f} min")
+        best = {}
+        for c in (0.0, cell):  # without, then with the body-side coherence, in the same run
+            field.coherence_cell_mm = c
+            best[c] = np.inf
+            for _ in range(2):
+                t0 = time.perf_counter()
+                field.query(v, T)
+                best[c] = min(best[c], time.perf_counter() - t0)
+        per_vertex[len(v)] = best[cell] / (len(T) * len(v))
+        print(f"{len(v):7d} vertices: {best[cell] / len(T):.3f} s a frame, {len(v) * len(T) / best[cell]:,.0f} vertices/s; "
+              f"200k x 1000 frames: {per_vertex[len(v)] * 2e8 / 60:.1f} min; without the coherence "
+              f"{best[0.0] / len(T):.3f} s a frame ({best[0.0] / best[cell]:.2f}x)")
     # baseline: trimesh's exact closest point (rtree candidates) on a subset
     sub = meshes[0][0][:: max(1, len(meshes[0][0]) // args.baseline_vertices)]
     pq = trimesh.proximity.ProximityQuery(wheel)

@@ -87,7 +87,7 @@ def test_body_side_coherence_keeps_the_bracket_and_is_used():
     rng = np.random.default_rng(1)
     obj = trimesh.creation.torus(80.0, 15.0, major_sections=32, minor_sections=10)
     field = VertexDistanceField({"rim": obj})
-    far = rng.normal(0, 1, (600, 3)) * 12.0 + [0.0, 0.0, 260.0]
+    far = rng.normal(0, 1, (600, 3)) * 3.0 + [0.0, 0.0, 260.0]  # dense: many points per 3 mm cube
     across = np.c_[np.full(300, 80.0), np.zeros(300), np.linspace(20.0, 240.0, 300)] + rng.normal(0, 0.5, (300, 3))
     pts = np.concatenate([far, across])
     got = field.query(pts, np.eye(4)).astype(float)

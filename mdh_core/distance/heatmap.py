@@ -189,6 +189,8 @@ class VertexDistanceField:
         n = ijk.max(axis=0) + 1
         _, first, inv = np.unique((ijk[:, 0] * n[1] + ijk[:, 1]) * n[2] + ijk[:, 2], return_index=True,
                                   return_inverse=True)
+        if len(first) > 0.5 * len(q):  # points sparser than the cubes (a coarse mesh): no gain
+            return self._query_tiers(q, workers)
         u_rep = self._query_tiers(q[first], workers)
         tier_cover = self.cover_mm.copy()
         tier_cover[-1] -= 2.0 * cell * math.sqrt(3.0)  # the tiers' own bound, without the coherence

@@ -18,7 +18,8 @@ key                       shape, dtype                meaning
                                                       for values ``v`` with ``k = searchsorted(tier_mm,
                                                       v, 'right')`` (before the float16 rounding);
                                                       default: 0.58 mm below 60 mm, 5.8 mm to 150 mm,
-                                                      21.4 mm beyond
+                                                      31.8 mm beyond (21.4 without the body-side
+                                                      coherence, ``coherence_cell_mm = 0``)
 ``body``                  () str                      body name
 ``format``                () str                      ``"mdh-vertex-distance-1"``
 ``vertex_cell_mm``        () float64, optional        0 (or absent): every vertex measured. Else the
