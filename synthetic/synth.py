@@ -91,10 +91,20 @@ def blender_case_toml(world, radius_px, with_video, ext, truth=None, timing=None
                 "# Frames: car x forward, y right, z down (mm). Truth in truth/."]
     t0, offsets, notes = timing if timing is not None else rawcase.case_timing(sc)
     return casefile.case_toml(comments, sc.fps, list(world.cameras), with_video, [b.name for b in sc.bodies],
-                              list(world.object_meshes), tracking, per_target,
+                              measured_objects(sc), tracking, per_target,
                               "# Scenario facts (ignored by the loader).", {"synth": facts},
                               video_suffix=rawcase.video_suffixes(sc) if with_video else "",
                               first_frame_time_ms=t0, time_offsets_ms=offsets, notes=notes)
+
+
+def measured_objects(sc):
+    """Names of the scenario's objects that the case measures distances to (``distance = true``).
+
+    An object flagged ``distance = false`` (a seat in view only to hide what it hides) is rendered
+    and its mesh written, but the case does not list it: ``mdh run`` reports no minimum for it,
+    as the truth has none.
+    """
+    return [o.name for o in sc.objects if o.distance]
 
 
 def video_frame_truth(world, truth, *per_row):

@@ -368,6 +368,18 @@ def test_case_without_render_loads(tmp_path):
     assert set(dist.object) == {"steering_wheel", "dashboard"} and np.all(dist.distance_mm > 0)
 
 
+def test_object_without_distance_is_rendered_but_not_measured(tmp_path):
+    # A seat flagged distance = false hides what it hides, but the case must not report a minimum
+    # for it (the truth has none): its mesh is written, the case lists no [objects.seat].
+    raw = _tiny_raw(objects={"steering_wheel": {}, "seat": {"distance": False}})
+    case_path = synth_command(_write_toml(raw, tmp_path / "s.toml"), tmp_path / "case", render=False)
+    case = load_case(case_path, need_meshes=True)
+    assert set(case.objects) == {"steering_wheel"}
+    assert (tmp_path / "case" / "meshes" / "seat.stl").is_file()
+    dist = read_distances(tmp_path / "case" / "truth" / "distances.csv")
+    assert set(dist.object) == {"steering_wheel"}
+
+
 def test_trigger_and_late_camera_shift_the_truth(tmp_path, tiny_world):
     """``trigger_frame = 1`` and cam_b's ``video_start_frame = 2``: the truth's times are since the
     trigger, cam_b's truth rows are numbered in its own video frames, and the case says so
