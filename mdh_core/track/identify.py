@@ -45,7 +45,7 @@ from mdh_core.geometry.transforms import apply_transform, invert_transform, rota
 from mdh_core.io.tables import _read_rows, _floats, _strings
 from mdh_core.track.candidates import find_candidates
 from mdh_core.track.options import resolve_options
-from mdh_core.track.pose_search import search_pose
+from mdh_core.track.pose_search import AMBIGUITY_MARGIN, MIN_INLIERS, search_pose
 from mdh_core.track.seeding import seed_target
 
 #: Hints (clicks) of an owner's targets needed to orient it in a camera (PnP).
@@ -82,6 +82,25 @@ HINT_AGREEMENT_PX = 5.0
 #: differently gather 6-7 inliers; the candidates are within ~0.4 px of the targets.
 SEARCH_INLIER_PX = 3.0
 BODY_SEARCH_INLIER_PX = 1.5
+#: A body whose pose search finds no pose with ``pose_search.MIN_INLIERS`` (6) inliers is searched
+#: again needing this many (a head showing 6 targets to one camera, one of them no candidate:
+#: Blender onboard_hard H10, foreshortened and motion-blurred); such a pose is kept only when
+#: ``pose_search.MIN_INLIERS`` of the body's targets are then measured at its prediction.
+BODY_FEW_SEARCH_INLIERS = 5
+#: A measurement of quality below this whose reprojection residual exceeds both
+#: SUSPECT_MIN_RESIDUAL_PX and SUSPECT_RESIDUAL_RATIO times the RMS residual of the owner's other
+#: targets is dropped (and the pose solved again without it): a target partly hidden by a nearer
+#: card is measured with a lower quality and off its centre (Blender onboard_hard C10: quality 0.87,
+#: 0.63 px, the others' RMS 0.11 px). Correct seeds of the Blender scenarios: quality 0.85-0.999,
+#: residuals up to 0.35 px and at most 3.2 times the others' RMS.
+SUSPECT_QUALITY = 0.9
+#: An ambiguous few-inlier body search (:data:`BODY_FEW_SEARCH_INLIERS`) is decided by the targets
+#: measured at each contender's prediction that reproject within this, px (Blender onboard_hard:
+#: the true pose 6 of 6 within 0.04 px; a wrong one, H02 and H06 swapped, 6 measured of which 4 within
+#: 0.5 px, up to 0.85 px).
+ARBITRATION_RESIDUAL_PX = 0.5
+SUSPECT_MIN_RESIDUAL_PX = 0.4
+SUSPECT_RESIDUAL_RATIO = 4.0
 #: Nearest-to-car-axes convention for a symmetric body: the chosen labelling's ``R_car_from_body``
 #: must be this much nearer the identity than the next one, deg; else the cameras could choose
 #: differently (pose noise ~0.1-1 deg) and the body is refused (hints needed).
@@ -361,8 +380,10 @@ def _measure(image, tid, frame, uv_pred, algorithm, topts, radius_px, where, own
     return st
 
 
-def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, corner_half_window_px=None):
-    """Predict, measure and re-solve the targets of one owner in one camera (fills ``seeding``)."""
+def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, corner_half_window_px=None,
+                    min_measured=MIN_MEASURED):
+    """Predict, measure and re-solve the targets of one owner in one camera (fills ``seeding``); the
+    owner counts as identified with ``min_measured`` targets measured or more."""
     K, dist = cam.K, cam.dist
     w, h = cam.image_size
     image = seeding.image
@@ -414,7 +435,10 @@ def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, co
     # measured 1.1 px off at quality 0.84 after its first shape was rejected: Blender default C11).
     measured = {t: st for t, st in measured.items() if t not in again or math.hypot(
         st.seed.u - uv_pred[ids.index(t), 0], st.seed.v - uv_pred[ids.index(t), 1]) <= REMEASURED_MAX_RESIDUAL_PX}
-    oriented = len(measured) >= MIN_MEASURED
+    if len(measured) > MIN_MEASURED and corner_half_window_px is None:
+        T, measured = _drop_suspects(T, measured, ids, pts, K, dist)
+        uv_pred, z = _project(T, pts, K, dist)
+    oriented = len(measured) >= min_measured
     res = []
     for i, tid in enumerate(ids):
         if tid in measured and oriented:
@@ -433,8 +457,29 @@ def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, co
         seeding.rms_px[owner] = float(np.sqrt(np.mean(np.square(res))))
         seeding.pose_source[owner] = source
     else:
-        seeding.not_identified[owner] = (f"{len(measured)} {owner} targets identified, {MIN_MEASURED} needed")
+        seeding.not_identified[owner] = (f"{len(measured)} {owner} targets identified, {min_measured} needed")
     return len(measured)
+
+
+def _drop_suspects(T, measured, ids, pts, K, dist):
+    """Drop the measurements of low quality that reproject far off (see :data:`SUSPECT_QUALITY`) and
+    re-solve the pose without them: (T, measured)."""
+    sel = [ids.index(t) for t in measured]
+    uv = np.array([(st.seed.u, st.seed.v) for st in measured.values()], dtype=float)
+    res = np.hypot(*(uv - _project(T, pts[sel], K, dist)[0]).T)
+    drop = []
+    for k, (t, st) in enumerate(measured.items()):
+        others = np.delete(res, k)
+        rms = float(np.sqrt(np.mean(np.square(others))))
+        if (st.seed.quality < SUSPECT_QUALITY and res[k] > SUSPECT_MIN_RESIDUAL_PX
+                and res[k] > SUSPECT_RESIDUAL_RATIO * rms):
+            drop.append(t)
+    if not drop or len(measured) - len(drop) < MIN_MEASURED:
+        return T, measured
+    kept = {t: st for t, st in measured.items() if t not in drop}
+    sel = [ids.index(t) for t in kept]
+    T_new = pnp_pose(pts[sel], [(st.seed.u, st.seed.v) for st in kept.values()], K, dist, T)
+    return T_new, kept
 
 
 def _drop_duplicates(measured):
@@ -486,7 +531,7 @@ def identify_camera(case, cam_id, image, frame=0, hints=None, options=None, algo
     owners = [("car", case.car_targets)] + [(b.name, b.targets) for b in case.bodies.values()]
     for owner, points in owners:
         hinted = [t for t in points.ids if t in hints]
-        T0, source = None, None
+        T0, source, min_measured = None, None, MIN_MEASURED
         if len(hinted) >= MIN_HINTS:
             sel = [list(points.ids).index(t) for t in hinted]
             T0 = pnp_pose(np.asarray(points.xyz_mm)[sel], [hints[t] for t in hinted], cam.K, cam.dist)
@@ -494,7 +539,8 @@ def identify_camera(case, cam_id, image, frame=0, hints=None, options=None, algo
         elif owner == "car" and cam.T_car_from_cam is not None:
             T0, source = invert_transform(np.asarray(cam.T_car_from_cam, dtype=float)), "calibration"
         elif corner_half_window_px is None and (owner == "car" or seeding.oriented):
-            T0, why = _search_owner_pose(seeding, owner, points, cam, {t: hints[t] for t in hinted})
+            T0, why, min_measured = _search_owner_pose(seeding, owner, points, cam, {t: hints[t] for t in hinted},
+                                                       algorithm, opts)
             if T0 is None:
                 seeding.not_identified[owner] = why
                 continue
@@ -505,10 +551,85 @@ def identify_camera(case, cam_id, image, frame=0, hints=None, options=None, algo
                 why += " (and no T_car_from_cam in the calibration)"
             seeding.not_identified[owner] = why
             continue
-        _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, corner_half_window_px)
+        _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, corner_half_window_px,
+                        min_measured)
         if owner not in seeding.T_cam_from_owner:
             seeding.symmetry.pop(owner, None)
     return seeding
+
+
+#: Pose source of a body identified in this camera from its pose in another camera
+#: (:func:`identify_bodies_from_other_cameras`).
+OTHER_CAMERA_SOURCE = "other_camera"
+
+
+def identify_bodies_from_other_cameras(case, seedings, hints=None, algorithm=None, options=None):
+    """Identify a body in the cameras where it was not found, from its pose in another camera.
+
+    Run after every camera's :func:`identify_camera`: a body not identified in an oriented camera
+    (too few of its targets among that camera's candidates for the pose search: a head showing 5
+    targets to a side camera) but identified in another oriented camera is predicted with
+    ``T_cam_from_car @ inv(T_src_from_car) @ T_src_from_body`` (the body's car-frame pose from the
+    source camera: the one that identified most of its targets, then the lower pose RMS) and
+    measured, re-solved and checked exactly as from hints (:func:`_identify_owner`, pose source
+    :data:`OTHER_CAMERA_SOURCE`). The labelling of a symmetric body is the source camera's. Hints of
+    the body in that camera (1-3; 4 orient it anyway) must agree with the prediction within
+    :data:`HINT_AGREEMENT_PX`.
+
+    Parameters
+    ----------
+    case : Case
+    seedings : list of CameraSeeding
+        Modified in place.
+    hints : dict camera -> dict target -> (u, v) px, optional
+    algorithm : str, optional
+        Default: the case's tracking algorithm.
+    options : TrackOptions or dict, optional
+        Default: the case's ``[tracking]`` options.
+
+    Returns
+    -------
+    dict (camera, body) -> str
+        Per camera and body tried: ``""`` when identified, else why not.
+    """
+    opts = resolve_options(case.tracking.options if options is None else options)
+    algorithm = algorithm or case.tracking.algorithm
+    hints = hints or {}
+    cams = [s for s in seedings if s.oriented]
+    out = {}
+    for body in case.bodies.values():
+        owner, points = body.name, body.targets
+        ids = list(points.ids)
+        sources = [s for s in cams if owner in s.T_cam_from_owner]
+        if not sources:
+            continue
+        src = max(sources, key=lambda s: (sum(t.owner == owner for t in s.identified.values()),
+                                          -s.rms_px.get(owner, math.inf)))
+        T_car_from_body = invert_transform(src.T_cam_from_owner["car"]) @ src.T_cam_from_owner[owner]
+        for s in cams:
+            if owner in s.T_cam_from_owner:
+                continue
+            cam = case.cameras[s.camera].calibration
+            T0 = s.T_cam_from_owner["car"] @ T_car_from_body
+            hinted = {t: uv for t, uv in (hints.get(s.camera) or {}).items() if t in ids}
+            if hinted:
+                p = _project(T0, np.asarray(points.xyz_mm, dtype=float)[[ids.index(t) for t in hinted]],
+                             cam.K, cam.dist)[0]
+                worst = max(math.hypot(p[k, 0] - uv[0], p[k, 1] - uv[1]) for k, uv in enumerate(hinted.values()))
+                if worst > HINT_AGREEMENT_PX:
+                    out[(s.camera, owner)] = (f"{owner}'s pose from {src.camera} puts a hint {worst:.1f} px from "
+                                              f"its prediction")
+                    continue
+            why = s.not_identified.pop(owner, None)
+            _identify_owner(s, owner, points, T0, OTHER_CAMERA_SOURCE, cam, algorithm, opts)
+            if owner in s.T_cam_from_owner:
+                s.notes.setdefault(owner, f"pose from camera {src.camera}")
+                out[(s.camera, owner)] = ""
+            else:
+                s.not_identified[owner] = (f"{why}; " if why else "") + \
+                    f"from {src.camera}'s pose: {s.not_identified.get(owner, 'not found')}"
+                out[(s.camera, owner)] = s.not_identified[owner]
+    return out
 
 
 def choose_nearest_car_axes(T_cam_from_body_options, T_cam_from_car, front_normal_body=None, centroid_body_mm=None):
@@ -553,7 +674,7 @@ def choose_nearest_car_axes(T_cam_from_body_options, T_cam_from_car, front_norma
     return int(np.argmin(angles)), angles
 
 
-def search_owner_pose(uv_px, points, cam, owner, hints=None, T_cam_from_car=None):
+def search_owner_pose(uv_px, points, cam, owner, hints=None, T_cam_from_car=None, min_inliers=None, arbitrate=None):
     """An owner's pose by the hint-free search on candidates: (T_cam_from_owner, why, symmetry).
 
     Parameters
@@ -571,6 +692,15 @@ def search_owner_pose(uv_px, points, cam, owner, hints=None, T_cam_from_car=None
         labellings of a symmetric layout.
     T_cam_from_car : ndarray (4, 4), optional
         The car's pose in this camera (for a body: the nearest-to-car-axes convention).
+    min_inliers : int, optional
+        Inliers the search needs (default ``pose_search.MIN_INLIERS``; see
+        :data:`BODY_FEW_SEARCH_INLIERS`).
+    arbitrate : callable, optional
+        ``arbitrate(T_cam_from_owner) -> int``: the owner's targets measured at that pose's
+        prediction (within :data:`ARBITRATION_RESIDUAL_PX` of the pose re-solved on them). An
+        ambiguous search of a layout without self-symmetry is then decided by it: the pose of the
+        most, at least ``pose_search.MIN_INLIERS`` and ``pose_search.AMBIGUITY_MARGIN`` more than
+        any other contender's.
 
     Returns
     -------
@@ -586,7 +716,14 @@ def search_owner_pose(uv_px, points, cam, owner, hints=None, T_cam_from_car=None
     ids = list(points.ids)
     syms = rigid_symmetries(pts)
     res = search_pose(uv, pts, cam.K, cam.dist, cam.image_size,
-                      inlier_px=SEARCH_INLIER_PX if owner == "car" else BODY_SEARCH_INLIER_PX, symmetries=syms)
+                      inlier_px=SEARCH_INLIER_PX if owner == "car" else BODY_SEARCH_INLIER_PX, symmetries=syms,
+                      **({} if min_inliers is None else {"min_inliers": min_inliers}))
+    if res.T_cam_from_car is None and arbitrate is not None and not syms and len(res.contenders) > 1:
+        counts = [int(arbitrate(T)) for T, _ in res.contenders]
+        order = np.argsort(counts)[::-1]
+        if counts[order[0]] >= MIN_INLIERS and counts[order[0]] >= counts[order[1]] + AMBIGUITY_MARGIN:
+            T_a, a_a = res.contenders[int(order[0])]
+            res = replace(res, T_cam_from_car=T_a, assignment=a_a, n_inliers=len(a_a), why="")
     n_unmatched = len(uv) - len(res.assignment)
     pose = "T_car_from_cam" if owner == "car" else f"{MIN_HINTS} hints"
     if res.T_cam_from_car is None:
@@ -637,12 +774,14 @@ def search_owner_pose(uv_px, points, cam, owner, hints=None, T_cam_from_car=None
     return T, "", symmetry
 
 
-def _search_owner_pose(seeding, owner, points, cam, hints):
-    """An owner's pose by the hint-free search (:func:`search_owner_pose`): (T_cam_from_owner, "")
-    or (None, why); a symmetric layout's labelling is noted in ``seeding.symmetry``.
+def _search_owner_pose(seeding, owner, points, cam, hints, algorithm, opts):
+    """An owner's pose by the hint-free search (:func:`search_owner_pose`): (T_cam_from_owner, "",
+    measured targets needed) or (None, why, None); a symmetric layout's labelling is noted in
+    ``seeding.symmetry``.
 
     The candidates within :data:`DUPLICATE_PX` of a target already identified (the car's, for a
-    body) are left out.
+    body) are left out. A body is searched again with :data:`BODY_FEW_SEARCH_INLIERS` when the
+    first search finds no pose; that pose needs ``pose_search.MIN_INLIERS`` measured targets.
     """
     if not seeding.candidates:
         seeding.candidates = find_candidates(seeding.image)
@@ -650,8 +789,20 @@ def _search_owner_pose(seeding, owner, points, cam, hints):
     cands = [c for c in seeding.candidates
              if not len(taken) or np.min(np.hypot(taken[:, 0] - c.u, taken[:, 1] - c.v)) >= DUPLICATE_PX]
     uv = np.array([(c.u, c.v) for c in cands], dtype=float).reshape(-1, 2)
-    T, why, symmetry = search_owner_pose(uv, points, cam, owner, hints,
-                                         None if owner == "car" else seeding.T_cam_from_owner.get("car"))
+    T_car = None if owner == "car" else seeding.T_cam_from_owner.get("car")
+    T, why, symmetry = search_owner_pose(uv, points, cam, owner, hints, T_car)
+    min_measured = MIN_MEASURED
+    if T is None and owner != "car" and BODY_FEW_SEARCH_INLIERS < MIN_INLIERS <= len(points.ids):
+        def measured_at(T_try):
+            trial = CameraSeeding(seeding.camera, seeding.frame, seeding.image, identified=dict(seeding.identified))
+            _identify_owner(trial, owner, points, T_try, "search", cam, algorithm, opts, None, MIN_INLIERS)
+            if owner not in trial.T_cam_from_owner:
+                return 0
+            return sum(t.owner == owner and t.residual_px <= ARBITRATION_RESIDUAL_PX for t in trial.identified.values())
+
+        T2, _, sym2 = search_owner_pose(uv, points, cam, owner, hints, T_car, BODY_FEW_SEARCH_INLIERS, measured_at)
+        if T2 is not None:
+            T, why, symmetry, min_measured = T2, "", sym2, MIN_INLIERS
     if symmetry is not None:
         seeding.symmetry[owner] = symmetry
-    return T, why
+    return T, why, (min_measured if T is not None else None)

@@ -71,9 +71,9 @@ def _assign(R, t, tgt, ideal, K, tol_px, image_size=None):
     return a if image_size is None else (a, n_view)
 
 
-def _refine(a, R, t, tgt, xn, ideal, K, image_size):
+def _refine(a, R, t, tgt, xn, ideal, K, image_size, min_inliers=MIN_INLIERS):
     """(score, assignment tuple, R, t, n_inliers) after refining the pose on its inliers (twice,
-    reassigning within REFINED_INLIER_PX), or None when fewer than MIN_INLIERS remain.
+    reassigning within REFINED_INLIER_PX), or None when fewer than ``min_inliers`` remain.
 
     score = inliers - targets projected in the image without a candidate (a pose that fits a
     dense pattern of other targets by shrinking the car into it predicts targets where none is)."""
@@ -81,7 +81,7 @@ def _refine(a, R, t, tgt, xn, ideal, K, image_size):
     a = np.where(np.isin(a, np.unique(a[a >= 0])[np.unique(a[a >= 0], return_counts=True)[1] > 1]), -1, a)
     for _ in range(2):
         sel = np.nonzero(a >= 0)[0]
-        if len(sel) < MIN_INLIERS:
+        if len(sel) < min_inliers:
             return None
         rvec, _ = cv2.Rodrigues(R)
         rvec, tvec = cv2.solvePnPRefineLM(tgt[sel].reshape(-1, 1, 3).astype(np.float64),
@@ -90,7 +90,7 @@ def _refine(a, R, t, tgt, xn, ideal, K, image_size):
         R, t = cv2.Rodrigues(rvec)[0], tvec.ravel()
         a, n_view = _assign(R, t, tgt, ideal, K, REFINED_INLIER_PX, image_size)
     n = int((a >= 0).sum())
-    return (n - max(0, n_view - n), tuple(int(x) for x in a), R, t, n) if n >= MIN_INLIERS else None
+    return (n - max(0, n_view - n), tuple(int(x) for x in a), R, t, n) if n >= min_inliers else None
 
 
 def _symmetric_to(a, b, perms):
@@ -134,6 +134,10 @@ class PoseSearchResult:
         ``T_cam_from_car @ T_sym`` with the assignment relabelled (one per self-symmetry).
     n_symmetric_found : int
         Leading poses the search itself found that are such relabellings of the best.
+    contenders : list of (ndarray (4, 4), dict target -> candidate index)
+        When the result is ambiguous: the best pose and its rivals (the refined poses that assign
+        differently and score within AMBIGUITY_MARGIN), best first, for the caller to tell apart
+        by other evidence (``mdh seed`` measures each one's predicted targets).
     """
 
     T_cam_from_car: np.ndarray | None
@@ -144,6 +148,7 @@ class PoseSearchResult:
     why: str
     symmetric: list = field(default_factory=list)
     n_symmetric_found: int = 0
+    contenders: list = field(default_factory=list)
 
 
 def _farthest_points(xy, k):
@@ -233,7 +238,7 @@ def _undistort(uv_px, K, dist):
 
 
 def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX,
-                base_candidates=BASE_CANDIDATES, symmetries=()):
+                base_candidates=BASE_CANDIDATES, symmetries=(), min_inliers=MIN_INLIERS):
     """Best ``T_cam_from_car`` from candidates and car targets without any correspondence given.
 
     Parameters
@@ -253,6 +258,11 @@ def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX
     symmetries : sequence of Symmetry, optional
         The targets' rigid self-symmetries (``perm`` (M,), ``T_body_from_body`` (4, 4) mm): poses
         related by one are not rivals; the accepted result lists them in ``symmetric``.
+    min_inliers : int
+        Inliers a pose needs (default :data:`MIN_INLIERS`). Below that, poses with down to
+        ``min_inliers - AMBIGUITY_MARGIN + 1`` inliers are kept as possible rivals too (a rival that
+        assigns differently with one inlier fewer makes the result ambiguous); the caller must
+        confirm such a pose (``mdh seed`` measures the predicted targets and needs MIN_INLIERS).
 
     Returns
     -------
@@ -287,6 +297,8 @@ def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX
     area = [abs(a[0] * b[1] - a[1] * b[0]) for a, b in zip(d1, d2)]
     ctrip = np.array(ctrip, dtype=np.int64)[np.argsort(area)[::-1]]      # large triangles first
     K_ = K[:2, :2].diagonal()
+    min_inliers = int(min_inliers)
+    keep_min = min_inliers if min_inliers >= MIN_INLIERS else max(3, min_inliers - AMBIGUITY_MARGIN + 1)
     perms = [np.asarray(sym.perm, dtype=np.int64) for sym in symmetries]
     best = []                  # (n_inliers, assignment per target (-1 none), R, t, candidate triple index)
     n_h = 0
@@ -310,19 +322,19 @@ def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX
             iv = np.where(inside, vv, 0).astype(np.int64)
             a = np.where(inside, lab[iv, iu], -1)                          # (K, M) candidate per target
             n_in = (a >= 0).sum(axis=1)
-            for k in np.nonzero(n_in >= MIN_INLIERS)[0]:
+            for k in np.nonzero(n_in >= keep_min)[0]:
                 best.append((int(n_in[k]), tuple(int(x) for x in a[k]), R[k], t[k], int(hci[hyp[k]])))
         if best:
             best.sort(key=lambda b: -b[0])
             n1, a1 = best[0][0], best[0][1]
-            confirmed = {b[4] for b in best if b[0] >= max(MIN_INLIERS, n1 - AMBIGUITY_MARGIN)
+            confirmed = {b[4] for b in best if b[0] >= max(min_inliers, n1 - AMBIGUITY_MARGIN)
                          and (not _conflicts(a1, b[1]) or _symmetric_to(a1, b[1], perms))}
             rivals = [b for b in best if b[0] > n1 - AMBIGUITY_MARGIN and _conflicts(a1, b[1])
                       and not _symmetric_to(a1, b[1], perms)]
-            if len(confirmed) >= CONFIRMATIONS and not rivals:
+            if n1 >= min_inliers and len(confirmed) >= CONFIRMATIONS and not rivals:
                 break
     if not best:
-        return PoseSearchResult(None, {}, 0, 0, n_h, f"no pose with {MIN_INLIERS} inliers")
+        return PoseSearchResult(None, {}, 0, 0, n_h, f"no pose with {min_inliers} inliers")
     # refine the leading poses on their inliers and recount them tightly: a pose that fits by
     # chance within inlier_px (a dense grid of other targets) cannot fit them all within REFINED_INLIER_PX
     refined, seen = [], set()
@@ -330,13 +342,13 @@ def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX
         if a in seen:
             continue
         seen.add(a)
-        r = _refine(a, R, t, tgt, xn, ideal, K, image_size)
+        r = _refine(a, R, t, tgt, xn, ideal, K, image_size, keep_min)
         if r is not None:
             refined.append(r)
         if len(seen) >= REFINE_TOP:
             break
     if not refined:
-        return PoseSearchResult(None, {}, 0, 0, n_h, f"no pose with {MIN_INLIERS} inliers after refinement")
+        return PoseSearchResult(None, {}, 0, 0, n_h, f"no pose with {min_inliers} inliers after refinement")
     refined.sort(key=lambda b: (-b[0], -b[4]))
     s1, a1, R1, t1, n1 = refined[0]
     conflicting = [b for b in refined[1:] if _conflicts(a1, b[1])]
@@ -347,11 +359,20 @@ def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R1, t1
     why = ""
-    if len(assignment) < MIN_INLIERS:
-        why = f"best pose has {len(assignment)} inliers, {MIN_INLIERS} needed"
+    if len(assignment) < min_inliers:
+        why = f"best pose has {len(assignment)} inliers, {min_inliers} needed"
     elif s2 > s1 - AMBIGUITY_MARGIN:
         why = (f"ambiguous: two poses that label the targets differently fit {n1} and {n2} targets "
                f"({n1 - s1} and {n2 - s2} more predicted in view without a candidate)")
+    def pose(b):
+        T_b = np.eye(4)
+        T_b[:3, :3], T_b[:3, 3] = b[2], b[3]
+        return T_b, {i: x for i, x in enumerate(b[1]) if x >= 0}
+
+    contenders = []
+    if why.startswith("ambiguous"):
+        contenders = [pose(refined[0])] + [pose(b) for b in conflicting if not any(b is r for r in relabelled)
+                                           and b[0] > s1 - AMBIGUITY_MARGIN]
     symmetric = []
     if not why:
         a1_ = np.asarray(a1, dtype=np.int64)
@@ -360,4 +381,4 @@ def search_pose(cand_uv_px, targets_mm, K, dist, image_size, inlier_px=INLIER_PX
             symmetric.append((T @ np.asarray(sym.T_body_from_body, dtype=float),
                               {i: int(x) for i, x in enumerate(a_sym) if x >= 0}))
     return PoseSearchResult(T if not why else None, assignment, len(assignment), n2, n_h, why, symmetric,
-                            len(relabelled))
+                            len(relabelled), contenders)

@@ -21,7 +21,9 @@ beside the case file:
   "identified up to symmetry").
 
 Wands and bodies with too few targets for the pose search are identified after every camera by
-triangulating between the oriented cameras (:func:`mdh_core.track.line_search.identify_bodies_multiview`).
+triangulating between the oriented cameras (:func:`mdh_core.track.line_search.identify_bodies_multiview`);
+then a body still not identified in some oriented camera is predicted there from its pose in another
+camera (:func:`mdh_core.track.identify.identify_bodies_from_other_cameras`).
 
 A camera whose car targets cannot be identified stops the command after its picture and the
 report are written (the seeds file and the case are then left unchanged).
@@ -43,7 +45,7 @@ from mdh_core.io.case import load_case
 from mdh_core.io.tables import Tracks, atomic_write, write_tracks
 from mdh_core.io.toml_text import toml_key, toml_value
 from mdh_core.io.video import open_video
-from mdh_core.track.identify import read_hints, identify_camera
+from mdh_core.track.identify import identify_bodies_from_other_cameras, identify_camera, read_hints
 from mdh_core.track.line_search import identify_bodies_multiview, identify_lines
 from mdh_core.track.options import resolve_options
 
@@ -258,6 +260,7 @@ def seed_command(case_path, frame=0, hints_path=None, corner_half_window_px=None
             for owner, why in why_multiview.items():
                 if why and owner in s.not_identified:
                     s.not_identified[owner] += f"; multiview: {why}"
+        identify_bodies_from_other_cameras(case, results, hints, options=opts)   # a body found in another camera
     folder = case_path.parent
     pictures = []
     for s in results:
