@@ -18,9 +18,17 @@ Usage::
 
     .venv/bin/python scripts/study_seed_hintfree.py [--scenarios default,wand] [--workdir DIR] [--force]
 
-Prints a Markdown table (the one in docs/benchmarks.md) and writes ``seed_hintfree.json`` into the
-work folder. Rendering all six scenarios takes about 5-8 minutes on the 2-core machine; the runs a
-few minutes more.
+Prints a Markdown table (the one in docs/seeding.md, "without hints, Blender") and writes
+``seed_hintfree.json`` into the work folder. Rendering the six older scenarios takes about 5-8
+minutes on the 2-core machine, the three hard ones (crash_hard, onboard_hard, far_side: interior,
+airbag, motion blur, 12-bit noise) several times that; seeding and the two runs per scenario take
+2-8 minutes each on a loaded machine. A scenario folder that already holds ``case.toml`` and
+``truth/tracks.csv`` is reused (copy earlier renders in rather than render again).
+
+The generated ``seeds.csv`` seeds every target at its first truth row, so a target that comes into
+view later (a head target turning towards the camera) has a later seed row; ``mdh seed`` seeds one
+frame, and such a target is then tracked only if the tracker acquires it from the geometry
+(``mdh_core.track.acquire``). The minima comparison includes that difference.
 """
 
 from __future__ import annotations
