@@ -226,8 +226,9 @@ class CameraSeeding:
         RMS reprojection residual of the owner's identified targets, px.
     pose_source : dict owner -> str
         ``"hints"``, ``"calibration"``, ``"search"`` (hint-free pose search), ``"line"`` (one-camera
-        line search of a wand) or ``"multiview"`` (triangulated between cameras), see
-        :mod:`mdh_core.track.line_search`.
+        line search of a wand), ``"multiview"`` (triangulated between cameras), see
+        :mod:`mdh_core.track.line_search`, or ``"other_camera"`` (a body predicted from its pose in
+        another camera, :func:`identify_bodies_from_other_cameras`).
     notes : dict owner -> str
         Remarks on an owner's identification, e.g. "identified up to symmetry" (a wand with equal
         spacings, labelled by the convention of :mod:`mdh_core.track.line_search`).
