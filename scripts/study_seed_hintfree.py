@@ -12,11 +12,14 @@ under ``--workdir``), then:
    of its exact projection (the truth leaves out targets it considers hidden);
 4. ``mdh run`` runs on both cases (generated seeds and mdh's own) and the minimum distance of every
    (body, object) pair is compared (the issue asks for the same minima within
-   :data:`MINIMUM_TOLERANCE_MM`).
+   :data:`MINIMUM_TOLERANCE_MM`);
+5. with ``--decompose`` also on a third case, the generated seeds with mdh's own kinds and radii
+   (``<scenario>_mix``): own minus mix is what the seeds (which targets, from which frame) change,
+   mix minus generated what the radii change.
 
 Usage::
 
-    .venv/bin/python scripts/study_seed_hintfree.py [--scenarios default,wand] [--workdir DIR] [--force]
+    .venv/bin/python scripts/study_seed_hintfree.py [--scenarios default,wand] [--workdir DIR] [--force] [--decompose]
 
 Prints a Markdown table (the one in docs/seeding.md, "without hints, Blender") and writes
 ``seed_hintfree.json`` into the work folder. Rendering the six older scenarios takes about 5-8
@@ -110,6 +113,15 @@ def hint_free_copy(src):
     return case_path
 
 
+def mixed_copy(src, case_hf):
+    """Case folder ``src_mix``: the hint-free case (own kinds and radii) with the generated seeds."""
+    dst = src.parent / f"{src.name}_mix"
+    shutil.rmtree(dst, ignore_errors=True)
+    shutil.copytree(case_hf.parent, dst, ignore=shutil.ignore_patterns("run", "run_*", "seeds_*.png"))
+    shutil.copyfile(src / "seeds.csv", dst / "seeds.csv")
+    return dst / "case.toml"
+
+
 def score_seeds(case_dir, frame=0):
     """Compare ``case_dir/seeds.csv`` with the truth of ``frame``, per camera.
 
@@ -173,6 +185,8 @@ def main():
     ap.add_argument("--workdir", type=Path, default=DEFAULT_WORKDIR)
     ap.add_argument("--force", action="store_true", help="re-render the scenarios")
     ap.add_argument("--no-run", action="store_true", help="seed only, no mdh run comparison")
+    ap.add_argument("--decompose", action="store_true",
+                    help="also run the generated seeds with mdh's own radii (seeds vs radii effect)")
     args = ap.parse_args()
     from mdh_core.errors import MdhError
     from mdh_core.pipeline.run import run_case
@@ -196,13 +210,18 @@ def main():
         r = {"seed_s": seed_s, "cameras": score, "not_identified": notes}
         if not args.no_run and load_case(src / "case.toml").objects:    # calibration scenes: nothing to measure
             mins = {}
-            for label, case_path in (("generated", src / "case.toml"), ("own", case_hf)):
+            cases = [("generated", src / "case.toml"), ("own", case_hf)]
+            if args.decompose:
+                cases.append(("mix", mixed_copy(src, case_hf)))
+            for label, case_path in cases:
                 out = case_path.parent / "run"
                 run_case(case_path, out, pictures=False)
                 mins[label] = minima(out)
             r["minima_generated_mm"], r["minima_own_mm"] = mins["generated"], mins["own"]
             r["max_minimum_difference_mm"] = max(
                 (abs(mins["generated"][k] - mins["own"].get(k, np.inf)) for k in mins["generated"]), default=0.0)
+            if "mix" in mins:
+                r["minima_generated_seeds_own_radii_mm"] = mins["mix"]
         results[name] = r
         print(f"{name}: {json.dumps(r)}", flush=True)
     (args.workdir / "seed_hintfree.json").write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
@@ -224,6 +243,18 @@ def main():
     if tot_v:
         print(f"\nall: {tot_r} of {tot_v} visible targets seeded within {SEED_TOLERANCE_PX} px "
               f"({100.0 * tot_r / tot_v:.1f} %), {tot_w} wrong ids")
+    print("\n| scenario | minimum, own minus generated, mm | seeds: own minus mix | radii: mix minus generated |")
+    print("| --- | --- | --- | --- |")
+    for name, r in results.items():
+        g, o, m = r.get("minima_generated_mm"), r.get("minima_own_mm") or {}, r.get("minima_generated_seeds_own_radii_mm")
+        if not g:
+            continue
+        for k in g:
+            part = k.split("-", 1)[1]
+            d_own = f"{o[k] - g[k]:+.4f}" if k in o else "-"
+            d_seed = f"{o[k] - m[k]:+.4f}" if m and k in o and k in m else "-"
+            d_rad = f"{m[k] - g[k]:+.4f}" if m and k in m else "-"
+            print(f"| {name} {part} | {d_own} | {d_seed} | {d_rad} |")
 
 
 if __name__ == "__main__":
