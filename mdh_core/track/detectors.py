@@ -55,6 +55,7 @@ import cv2
 import numpy as np
 
 from mdh_core.errors import MdhInputError
+from mdh_core.io.regions import window_access
 from mdh_core.track.targets import KINDS, render_target
 
 ALGORITHMS = ("correlation", "centre_of_gravity", "quadrant_symmetry", "correlation_advanced")
@@ -869,7 +870,7 @@ def _lk_prepare(t: np.ndarray, kind: str) -> _LkTemplate:
 
 
 def detect_correlation_advanced(image, uv_guess_px, model, search_radius_px=DEFAULT_SEARCH_RADIUS_PX,
-                                prev_affine=None, blur_px=None):
+                                prev_affine=None, blur_px=None, before_cut=None):
     """Least-squares template matching with an affine warp and gain/bias.
 
     Fits ``I(c + A x) = gain * T(x) + bias`` over the template pixels ``x`` (offsets from
@@ -891,7 +892,10 @@ def detect_correlation_advanced(image, uv_guess_px, model, search_radius_px=DEFA
     Parameters, Returns
     -------------------
     As :func:`detect_correlation`; ``quality`` is the final normalised correlation of the
-    warped image with the template, ``affine`` the fitted ``A``. None near the border, if
+    warped image with the template, ``affine`` the fitted ``A``. ``before_cut(boxes)``, if
+    given, is called with the pixel box ``(u0, v0, u1, v1)`` (end excluded) of each window
+    before it is cut from ``image`` (the coarse search's, then the fit's): all the pixels read
+    (a frame decoded on demand, :class:`mdh_core.io.regions.LazyFrame`). None near the border, if
     the fit diverges (gain <= 0, ``A`` changes by more than a factor 2, the centre leaves
     the search radius) or the coarse search peak lies on the edge of the search area.
     """
@@ -906,6 +910,10 @@ def detect_correlation_advanced(image, uv_guess_px, model, search_radius_px=DEFA
     inside = _template_inside_px(model, a0)
     if search_radius_px >= COARSE_SEARCH_MIN_RADIUS_PX:
         warped = warp_template(tmpl, a0)
+        if before_cut is not None:      # the window of _ncc_search
+            reach = warped.shape[0] // 2 + max(1, math.ceil(search_radius_px)) + 1
+            iu, iv = int(round(u)), int(round(v))
+            before_cut(((iu - reach, iv - reach, iu + reach + 1, iv + reach + 1),))
         valid = blurred_valid_mask(tmpl)
         if valid is None:
             found = _ncc_search(img, u, v, warped, search_radius_px, inside_px=inside)
@@ -921,6 +929,8 @@ def detect_correlation_advanced(image, uv_guess_px, model, search_radius_px=DEFA
         if found is None:
             return None
         cu, cv = found[0], found[1]
+    if before_cut is not None:
+        before_cut((_lk_box(cu, cv, a0, prep),))
     st = _lk_start(img, u, v, cu, cv, a0, prep, inside, search_radius_px)
     if st is None:
         return None
@@ -1001,12 +1011,25 @@ class _LkState:
         return Detection(fu, fv, q, affine=np.array([[m00, m01], [m10, m11]]))
 
 
+def _lk_half(prep, s0_max) -> int:
+    """Half size of the window of a fit (:func:`_lk_start`), px."""
+    return math.ceil(prep.extent * math.sqrt(2.0) * s0_max + 4.0)
+
+
+def _lk_box(cu, cv, a0, prep) -> tuple:
+    """Pixel box ``(u0, v0, u1, v1)`` (end excluded) of the window :func:`_lk_start` cuts."""
+    (a, b), (c, d) = a0.tolist()
+    half = _lk_half(prep, _singular_values(a, b, c, d)[0])
+    iu, iv = int(round(cu)), int(round(cv))
+    return iu - half, iv - half, iu + half + 1, iv + half + 1
+
+
 def _lk_start(img, u, v, cu, cv, a0, prep, inside, search_radius_px) -> _LkState | None:
     """The fit of :func:`detect_correlation_advanced` started at centre (cu, cv) and 2x2 ``a0``,
     with its window cut from ``img`` (None when the window leaves the image)."""
     m00, m01, m10, m11 = a0.ravel().tolist()
     s0_max, s0_min = _singular_values(m00, m01, m10, m11)
-    half = math.ceil(prep.extent * math.sqrt(2.0) * s0_max + 4.0)
+    half = _lk_half(prep, s0_max)
     iu, iv = int(round(cu)), int(round(cv))
     win = _cut(img, iu, iv, half, inside)
     if win is None:
@@ -1024,7 +1047,7 @@ def _lk_start(img, u, v, cu, cv, a0, prep, inside, search_radius_px) -> _LkState
 
 
 def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius_px, prev_affines,
-                                     blurs_px=None) -> list:
+                                     blurs_px=None, before_cut=None) -> list:
     """:func:`detect_correlation_advanced` of several targets of one frame, their Gauss-Newton
     iterations run together.
 
@@ -1047,6 +1070,11 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
         As :func:`detect_correlation_advanced`, for every target.
     prev_affines : sequence of (ndarray (2, 2) or None)
     blurs_px : sequence of ((float, float) or None), optional
+    before_cut : callable, optional
+        ``before_cut(boxes)`` is called once, before any window is cut from ``image``, with the
+        pixel boxes ``(u0, v0, u1, v1)`` (end excluded) of all the windows: all the pixels
+        the fits read (a frame decoded on demand: :class:`mdh_core.io.regions.LazyFrame`).
+        With a coarse search radius (one call per target) the box is the whole image.
 
     Returns
     -------
@@ -1061,10 +1089,12 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
                             f"{len(prev_affines)} affines" + ("" if blurs_px is None else f", {len(blurs_px)} blurs"))
     blurs_px = [None] * n_targets if blurs_px is None else blurs_px
     if search_radius_px >= COARSE_SEARCH_MIN_RADIUS_PX:
+        if before_cut is not None:
+            before_cut(((0, 0, img.shape[1], img.shape[0]),))
         return [detect_correlation_advanced(img, uv, m, search_radius_px, a, b)
                 for uv, m, a, b in zip(uv_guesses_px, models, prev_affines, blurs_px)]
     out = [None] * n_targets
-    running = []                    # (index, state)
+    todo = []                       # (index, u, v, a0, prep, inside) of the fits to start
     for k in range(n_targets):
         u, v = _check_uv(uv_guesses_px[k])
         a0 = _check_affine(prev_affines[k])
@@ -1072,7 +1102,12 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
         prep = _lk_prepare(blurred_template(model, a0, blurs_px[k]), model.kind)
         if prep.xs.size < LK_MIN_PIXELS:
             continue
-        st = _lk_start(img, u, v, u, v, a0, prep, _template_inside_px(model, a0), search_radius_px)
+        todo.append((k, u, v, a0, prep, _template_inside_px(model, a0)))
+    if before_cut is not None and todo:
+        before_cut([_lk_box(u, v, a0, prep) for _, u, v, a0, prep, _ in todo])
+    running = []                    # (index, state)
+    for k, u, v, a0, prep, inside in todo:
+        st = _lk_start(img, u, v, u, v, a0, prep, inside, search_radius_px)
         if st is not None:
             running.append((k, st))
     batch = None
@@ -1179,6 +1214,12 @@ def detect(image, uv_guess_px, model, algorithm, search_radius_px=DEFAULT_SEARCH
         raise MdhInputError(f"target model must be a TargetModel, got {type(model).__name__}")
     if not (math.isfinite(search_radius_px) and search_radius_px > 0):
         raise MdhInputError(f"search radius must be positive, got {search_radius_px!r}")
+    if fn is detect_correlation_advanced:
+        # a frame decoded on demand (RAW video, mdh_core.io.regions): decoded in its windows only;
+        # the other detectors read it through np.asarray, which decodes it whole
+        image, before_cut = window_access(image)
+        return fn(image, uv_guess_px, model, search_radius_px=search_radius_px, prev_affine=prev_affine,
+                  blur_px=blur_px, before_cut=before_cut)
     if blur_px is not None and algorithm in BLUR_ALGORITHMS:
         return fn(image, uv_guess_px, model, search_radius_px=search_radius_px, prev_affine=prev_affine,
                   blur_px=blur_px)

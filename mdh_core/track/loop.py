@@ -75,7 +75,8 @@ from mdh_core.track.options import resolve_options
 from mdh_core.track import predict
 from mdh_core.track.predict import (neighbour_anchor, neighbour_prediction, no_velocity, passes_neighbour_gate,
                                     predict_position, rotate_affine)
-from mdh_core.track.prefetch import prefetch_frames
+from mdh_core.io.regions import window_access
+from mdh_core.track.prefetch import prefetch_track_frames
 from mdh_core.track.seeding import seed_target, seed_targets
 from mdh_core.track.wide import (MIN_CONTRAST_RATIO, WIDE_GROWTH_PX_PER_FRAME, WIDE_MAX_RADIUS_PX,
                                 WIDE_SEARCH_RADIUS_PX, intensity_spread, wide_search)
@@ -587,7 +588,10 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             blurs.append(keys[-1][1][2])
         if len(keys) < 2:
             return
-        dets = detect_correlation_advanced_many(img, guesses, mods, FAST_SEARCH_RADIUS_PX, affs, blurs)
+        # a RAW frame is unpacked only in these windows (mdh_core.io.regions); anything else
+        # the loop does with the frame decodes it whole
+        image, before_cut = window_access(img)
+        dets = detect_correlation_advanced_many(image, guesses, mods, FAST_SEARCH_RADIUS_PX, affs, blurs, before_cut)
         for (k, key), a, det in zip(keys, affs, dets):
             batched[k] = (key, a, det)
 
@@ -682,7 +686,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         return True
 
     frames = range(start, n_frames)
-    it = prefetch_frames(reader, frames)
+    it = prefetch_track_frames(reader, frames)
     if progress is not None:
         it = progress(it, total=len(frames), desc=f"track {camera_id}".strip())
     for i, img in it:

@@ -83,3 +83,26 @@ def prefetch_frames(reader, frames):
         The frame number and its grey image, shape (h, w).
     """
     return prefetch_map(reader.read_gray, frames, PREFETCH_FRAMES, name="mdh-frame-reader")
+
+
+def prefetch_track_frames(reader, frames):
+    """As :func:`prefetch_frames`, but 12-bit packed RAW frames come as
+    :class:`mdh_core.io.regions.LazyFrame`: read in the background thread, unpacked where the
+    tracker looks (:func:`mdh_core.io.regions.region_reader`; other videos: whole grey images).
+
+    Parameters
+    ----------
+    reader : VideoReader
+    frames : iterable of int
+
+    Yields
+    ------
+    (int, ndarray or LazyFrame)
+        The frame number and its grey image, shape (h, w).
+    """
+    from mdh_core.io.regions import region_reader
+
+    read = region_reader(reader)
+    if read is None:
+        return prefetch_frames(reader, frames)
+    return prefetch_map(read, frames, PREFETCH_FRAMES, name="mdh-frame-reader")
