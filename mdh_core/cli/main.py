@@ -106,12 +106,15 @@ def cmd_track(args):
     t_start = time.perf_counter()
     check_out_path(args.out)
     case = load_case(args.case, need_videos=True)
-    with output_folder(args.out) as folder:
+    from mdh_core.track.workers import prestarted_workers
+
+    with output_folder(args.out) as folder, prestarted_workers(case) as pool:   # they start during the seeding
         seeded = seed_case(case, algorithm=args.algorithm)
         t_track = time.perf_counter()
         lost_ranges = []
         shutter_used = []
-        tracks = track_seeded_case(seeded, progress=frame_progress(), report=lost_ranges, shutter_report=shutter_used)
+        tracks = track_seeded_case(seeded, progress=frame_progress(), report=lost_ranges, shutter_report=shutter_used,
+                                   pool=pool)
         dt = time.perf_counter() - t_track
         out = folder / "tracks.csv"
         write_tracks(out, tracks)

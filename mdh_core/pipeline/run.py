@@ -107,13 +107,16 @@ def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, i
     else:
         from mdh_core.pipeline.summary import format_tracking
         from mdh_core.track.stage import seed_case, track_seeded_case, write_tracking_report
+        from mdh_core.track.workers import prestarted_workers
 
         log("1/4 tracking targets")
-        seeded = seed_case(case)
-        t_track = time.perf_counter()
-        lost_ranges, shutter_used = [], []
-        tracks = track_seeded_case(seeded, progress=progress, report=lost_ranges, shutter_report=shutter_used)
-        track_s = time.perf_counter() - t_track
+        with prestarted_workers(case) as pool:     # the workers start while the seeding runs
+            seeded = seed_case(case)
+            t_track = time.perf_counter()
+            lost_ranges, shutter_used = [], []
+            tracks = track_seeded_case(seeded, progress=progress, report=lost_ranges, shutter_report=shutter_used,
+                                       pool=pool)
+            track_s = time.perf_counter() - t_track
         write_tracks(out / "tracks.csv", tracks)
         write_tracking_report(out / "tracking_report.json", lost_ranges, shutter_used)
         log(format_tracking(seeded, len(tracks), track_s, time.perf_counter() - t0))

@@ -22,7 +22,7 @@ from mdh_core.track.detectors import ALGORITHMS
 from mdh_core.track.loop import concat_tracks
 from mdh_core.track.options import TrackOptions, resolve_options
 from mdh_core.track.reseed import camera_seed_generations, seed_generations
-from mdh_core.track.workers import run_jobs
+from mdh_core.track.workers import prestarted_workers, run_jobs
 
 
 @dataclass(frozen=True)
@@ -120,7 +120,7 @@ def seed_case(case, algorithm=None) -> SeededCase:
     return SeededCase(algorithm, opts, tuple(jobs), seeds, geometry)
 
 
-def track_seeded_case(seeded_case, progress=None, report=None, shutter_report=None) -> Tracks:
+def track_seeded_case(seeded_case, progress=None, report=None, shutter_report=None, pool=None) -> Tracks:
     """Track the seeded targets of a case (step 2 of :func:`track_case`).
 
     Parameters
@@ -135,6 +135,9 @@ def track_seeded_case(seeded_case, progress=None, report=None, shutter_report=No
     shutter_report : list, optional
         Receives the shutter fraction used per camera and group of targets (the option, or its
         estimate with ``shutter_fraction = "auto"``; :func:`mdh_core.track.loop.track_seeded`).
+    pool : WorkerPool, optional
+        Worker processes started before the seeding
+        (:func:`mdh_core.track.workers.prestarted_workers`), used if the jobs run in workers.
 
     Returns
     -------
@@ -142,7 +145,8 @@ def track_seeded_case(seeded_case, progress=None, report=None, shutter_report=No
         As :func:`track_case`.
     """
     return concat_tracks(run_jobs(list(seeded_case.jobs), seeded_case.algorithm, seeded_case.options, progress,
-                                  report=report, geometry=seeded_case.geometry, shutter_report=shutter_report))
+                                  report=report, geometry=seeded_case.geometry, shutter_report=shutter_report,
+                                  pool=pool))
 
 
 def tracking_report(ranges, shutter=None) -> dict:
@@ -236,4 +240,5 @@ def track_case(case, algorithm=None, progress=None) -> Tracks:
     MdhInputError
         As :func:`seed_case`.
     """
-    return track_seeded_case(seed_case(case, algorithm), progress)
+    with prestarted_workers(case) as pool:     # their start overlaps the seeding
+        return track_seeded_case(seed_case(case, algorithm), progress, pool=pool)

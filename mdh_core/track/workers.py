@@ -8,6 +8,7 @@ the rows equal a single process's). Never more processes than the usable cores
 
 from __future__ import annotations
 
+import contextlib
 import queue
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import replace
@@ -47,6 +48,90 @@ def _queue_progress(it, total=None, desc=None):
             n = 0
     if n:
         _PROGRESS_QUEUE.put(n)
+
+
+def _warm():
+    """Nothing: a task that makes a worker process start (and import mdh) now."""
+    return None
+
+
+class WorkerPool:
+    """Tracking worker processes (spawned) and their progress queue.
+
+    Started by :func:`prestarted_workers` before the seeding, so that the workers' start (1-2 s
+    of imports each) overlaps it; :func:`run_jobs` starts its own otherwise.
+
+    Parameters
+    ----------
+    n_workers : int
+        Processes, at least 1.
+    warm : bool
+        Start every process now (one empty task each), not at the first job.
+    """
+
+    def __init__(self, n_workers, warm=False):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")     # fork is unsafe with OpenCV's and tqdm's threads
+        self.n_workers = int(n_workers)
+        self.queue = ctx.Queue()
+        self.executor = ProcessPoolExecutor(max_workers=self.n_workers, mp_context=ctx, initializer=_worker_init,
+                                            initargs=(self.queue,))
+        if warm:
+            for _ in range(self.n_workers):
+                self.executor.submit(_warm)
+
+    def close(self):
+        """Wait for the running jobs and end the processes."""
+        self.executor.shutdown(wait=True, cancel_futures=True)
+
+
+def expected_work(case):
+    """(usable worker processes, measurements expected) of tracking ``case``: seeds per camera
+    times its frames, before seeding (an upper bound: seeds that fail are not tracked).
+
+    Returns
+    -------
+    (int, int)
+        (0, 0) when the case's tracking inputs are not readable (:func:`mdh_core.track.stage.seed_case`
+        reports why).
+    """
+    from mdh_core.cpus import usable_cpus
+    from mdh_core.errors import MdhInputError
+    from mdh_core.io.tables import read_tracks
+    from mdh_core.io.video import open_video
+
+    try:
+        opts = resolve_options(case.tracking.options, f"{case.path}: [tracking]")
+        seeds = read_tracks(case.tracking.seeds, cameras=list(case.cameras), targets=case.all_target_ids())
+        work = 0
+        for cam_id, spec in case.cameras.items():
+            n_targets = len(set(seeds.target[seeds.camera == cam_id]))
+            if n_targets and spec.video is not None:
+                with open_video(spec.video) as r:
+                    work += n_targets * len(r)
+    except (MdhInputError, OSError, TypeError, ValueError):
+        return 0, 0
+    return min(opts.workers, usable_cpus()), work
+
+
+@contextlib.contextmanager
+def prestarted_workers(case):
+    """The tracking workers of ``case``, started now when :func:`run_jobs` will want them.
+
+    Yields
+    ------
+    WorkerPool or None
+        Pass it to :func:`run_jobs` (``pool=``; :func:`mdh_core.track.stage.track_seeded_case`);
+        None when the tracking will run in this process (one core, a small job). Closed on exit.
+    """
+    n, work = expected_work(case)
+    pool = WorkerPool(n, warm=True) if n > 1 and work >= PARALLEL_MIN_MEASUREMENTS else None
+    try:
+        yield pool
+    finally:
+        if pool is not None:
+            pool.close()
 
 
 def _run_job(open_reader, seeded, algorithm, options, camera_id, geometry=None):
@@ -126,7 +211,7 @@ def group_geometry(geometry, groups):
     return out
 
 
-def run_jobs(jobs, algorithm, options, progress=None, report=None, geometry=None, shutter_report=None):
+def run_jobs(jobs, algorithm, options, progress=None, report=None, geometry=None, shutter_report=None, pool=None):
     """Track several (camera, video, seeded targets) jobs, in worker processes if worth it.
 
     Parameters
@@ -145,6 +230,9 @@ def run_jobs(jobs, algorithm, options, progress=None, report=None, geometry=None
     shutter_report : list, optional
         Receives the shutter fraction each group of targets was tracked with (one dict per job
         group, see :func:`mdh_core.track.loop.track_seeded`).
+    pool : WorkerPool, optional
+        Worker processes already started (:func:`prestarted_workers`), used when the jobs are
+        run in workers (else started here); not closed here.
 
     Returns
     -------
@@ -176,12 +264,11 @@ def run_jobs(jobs, algorithm, options, progress=None, report=None, geometry=None
             finally:
                 reader.close()
         return out
-    import multiprocessing as mp
-
-    ctx = mp.get_context("spawn")     # fork is unsafe with OpenCV's and tqdm's threads
-    q = ctx.Queue()
-    with ProcessPoolExecutor(max_workers=min(opts.workers, len(tasks)), mp_context=ctx,
-                             initializer=_worker_init, initargs=(q,)) as ex:
+    own = pool is None
+    if own:
+        pool = WorkerPool(min(opts.workers, len(tasks)))
+    try:
+        ex, q = pool.executor, pool.queue
         futures = [ex.submit(_run_job, opener, g, algorithm, opts, cam, geo) for opener, g, cam, geo in tasks]
 
         def ticks():
@@ -209,3 +296,6 @@ def run_jobs(jobs, algorithm, options, progress=None, report=None, geometry=None
             for _, _, part in results:
                 shutter_report.extend(part)
         return [tracks for tracks, _, _ in results]
+    finally:
+        if own:
+            pool.close()
