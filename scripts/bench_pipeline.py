@@ -56,6 +56,9 @@ CV_TEMPLATE_HALF_PX = 12
 CV_SEARCH_PX = 6
 CV_SUBPIX_HALF_PX = 4
 CV_SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 1e-3)
+#: OpenCV baseline on frames decoded in regions: the cornerSubPix patch is the search window
+#: grown by this, px (its window half size plus 4 px of movement).
+CV_SUBPIX_PATCH_PX = CV_SUBPIX_HALF_PX + 4
 #: Interval of the RSS samples of the mdh run process tree (s).
 RSS_SAMPLE_S = 0.2
 
@@ -166,27 +169,39 @@ def decode_png(video, cache, n_png):
     return (time.perf_counter() - t0) / n_png
 
 
-def opencv_tracking(case, seeds, truth):
-    """matchTemplate + cornerSubPix loop over the seeded targets: (measurements/s, RMS px vs truth, n)."""
+def opencv_tracking(case, seeds, truth, regions=False):
+    """matchTemplate + cornerSubPix loop over the seeded targets: (measurements/s, RMS px vs truth, n,
+    wall s, CPU s).
+
+    ``regions=False``: every frame decoded whole (``read_gray``) and converted to float32, as a
+    plain OpenCV loop would. ``regions=True``: the frames as mdh's tracker gets them on RAW video
+    (:class:`mdh_core.io.regions.LazyFrame`, one ``pread`` a frame), only the search window and
+    the ``cornerSubPix`` patch of each target unpacked and converted (the patch is the search
+    window grown by :data:`CV_SUBPIX_PATCH_PX`)."""
+    from mdh_core.io.regions import region_reader
+
     truth_uv = {(int(f), c, t): uv for f, c, t, uv in zip(truth.frame, truth.camera, truth.target, truth.uv_px)}
     half, srch = CV_TEMPLATE_HALF_PX, CV_SEARCH_PX
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     n, err = 0, []
     for cam, spec in case.cameras.items():
         m = seeds.camera == cam
         with open_video(spec.video) as r:
             w, h = r.image_size
+            read = region_reader(r) if regions else None
+            if regions and read is None:
+                sys.exit(f"{spec.video}: no region decoding for this video")
             pos = {}
             tmpl = {}
             first = {}
             for f, t, uv in zip(seeds.frame[m], seeds.target[m], seeds.uv_px[m]):
                 first.setdefault(int(f), []).append((str(t), np.asarray(uv, float)))
             for k in range(len(r)):
-                img = r.read_gray(k).astype(np.float32)
+                img = read(k) if regions else r.read_gray(k).astype(np.float32)
                 for t, uv in first.get(k, ()):
                     u, v = int(round(uv[0])), int(round(uv[1]))
                     if half <= u < w - half and half <= v < h - half:
-                        tmpl[t] = img[v - half:v + half + 1, u - half:u + half + 1].copy()
+                        tmpl[t] = np.array(img[v - half:v + half + 1, u - half:u + half + 1], np.float32)
                         pos[t] = uv
                 for t in list(pos):
                     u, v = int(round(pos[t][0])), int(round(pos[t][1]))
@@ -194,20 +209,59 @@ def opencv_tracking(case, seeds, truth):
                     if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
                         del pos[t]
                         continue
-                    res = cv2.matchTemplate(img[y0:y1, x0:x1], tmpl[t], cv2.TM_CCOEFF_NORMED)
+                    if regions:
+                        g = CV_SUBPIX_PATCH_PX
+                        px0, py0 = max(0, x0 - g), max(0, y0 - g)
+                        patch = img[py0:min(h, y1 + g), px0:min(w, x1 + g)].astype(np.float32)
+                        win = patch[y0 - py0:y1 - py0, x0 - px0:x1 - px0]
+                    else:
+                        patch, px0, py0 = img, 0, 0
+                        win = img[y0:y1, x0:x1]
+                    res = cv2.matchTemplate(win, tmpl[t], cv2.TM_CCOEFF_NORMED)
                     _, score, _, best = cv2.minMaxLoc(res)
                     if score < 0.5:
                         continue
-                    c = np.array([[[x0 + best[0] + half, y0 + best[1] + half]]], np.float32)
-                    c = cv2.cornerSubPix(img, c, (CV_SUBPIX_HALF_PX, CV_SUBPIX_HALF_PX), (-1, -1),
+                    c = np.array([[[x0 - px0 + best[0] + half, y0 - py0 + best[1] + half]]], np.float32)
+                    c = cv2.cornerSubPix(patch, c, (CV_SUBPIX_HALF_PX, CV_SUBPIX_HALF_PX), (-1, -1),
                                          CV_SUBPIX_CRITERIA)
-                    pos[t] = c[0, 0].astype(float)
+                    pos[t] = c[0, 0].astype(float) + (px0, py0)
                     n += 1
                     want = truth_uv.get((k, cam, t))
                     if want is not None:
                         err.append(np.linalg.norm(pos[t] - want))
-    dt = time.perf_counter() - t0
-    return n / dt, float(np.sqrt(np.mean(np.square(err)))) if err else float("nan"), n, dt
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return n / dt, float(np.sqrt(np.mean(np.square(err)))) if err else float("nan"), n, dt, cpu
+
+
+def mdh_track(case_path, out_dir, env):
+    """``mdh track`` in a child process: (rows, seconds seeding + tracking as it prints them, CPU s
+    of the process tree from ``wait4``)."""
+    import re
+
+    proc = subprocess.Popen([sys.executable, "-m", "mdh_core", "track", str(case_path), "--out", str(out_dir)],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = proc.stdout.read()
+    _, status, usage = os.wait4(proc.pid, 0)
+    if os.waitstatus_to_exitcode(status) != 0:
+        sys.exit(f"mdh track failed:\n{out}")
+    m = re.search(r"(\d+) rows in ([\d.]+) s .*; ([\d.]+) s in all\)", out)
+    if m is None:
+        sys.exit(f"mdh track: no timing line in its output:\n{out}")
+    return int(m.group(1)), float(m.group(3)), usage.ru_utime + usage.ru_stime
+
+
+def tracking_comparison(case_path, case, truth, out_dir, env, repeats):
+    """``mdh track`` and the two OpenCV loops, alternated ``repeats`` times (so that they share the
+    machine's load): per method the list of (measurements/s, CPU s, RMS px, measurements)."""
+    seeds = read_tracks(case.tracking.seeds)
+    runs = {"mdh": [], "cv": [], "cv_regions": []}
+    for _ in range(repeats):
+        n, s, cpu = mdh_track(case_path, out_dir, env)
+        runs["mdh"].append((n / s, cpu, rms_vs_truth(read_tracks(Path(out_dir) / "tracks.csv"), truth), n))
+        for key, regions in (("cv", False), ("cv_regions", True)):
+            rate, rms, n_cv, _, cpu_cv = opencv_tracking(case, seeds, truth, regions)
+            runs[key].append((rate, cpu_cv, rms, n_cv))
+    return runs
 
 
 def opencv_pictures(case, out_path):
@@ -248,6 +302,10 @@ def main():
     ap.add_argument("--png-frames", type=int, default=100, help="frames decoded as PNG for the imread baseline")
     ap.add_argument("--skip-baselines", action="store_true", help="only mdh run")
     ap.add_argument("--validate", action="store_true", help="also mdh validate the run (accuracy)")
+    ap.add_argument("--track-only", action="store_true",
+                    help="only the tracking comparison (mdh track against the OpenCV loops), no mdh run")
+    ap.add_argument("--track-repeats", type=int, default=2,
+                    help="mdh track and the OpenCV loops, alternated this many times (default 2)")
     args = ap.parse_args()
 
     cache = args.cache
@@ -256,6 +314,20 @@ def main():
     case_path = ensure_case(case_spec(args.frames, args.format), cache / f"case_{args.frames}_{args.format}")
     gen_s = time.perf_counter() - t0
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "blender_addon")]))
+    if args.track_only:
+        case = load_case(case_path, need_videos=True)
+        truth = read_tracks(case_path.parent / "truth" / "tracks.csv")
+        print(f"load before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} (1, 5, 15 min), {os.cpu_count()} cores")
+        runs = tracking_comparison(case_path, case, truth, cache / f"track_{args.frames}_{args.format}", env,
+                                   args.track_repeats)
+        print(f"load after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+        for k, v in runs.items():
+            print(f"{k:11s} " + "; ".join(f"{r[0]:.0f}/s, {r[3] / r[1]:.0f} per CPU s, RMS {r[2]:.4f} px, n {r[3]}"
+                                          for r in v))
+        b = {k: max(v) for k, v in runs.items()}
+        print(f"best: mdh / OpenCV whole frames {b['mdh'][0] / b['cv'][0]:.2f}x; mdh / OpenCV region decoding "
+              f"{b['mdh'][0] / b['cv_regions'][0]:.2f}x")
+        return
     out_dir = cache / f"run_{args.frames}_{args.format}"
     summary, wall, rss_mb, rss_one_mb, cpu_s, log = run_mdh(case_path, out_dir, env)
     tim = summary["timings_s"]
@@ -276,15 +348,31 @@ def main():
         dec = decode_mdh(videos)
         dec_mm = decode_memmap(videos)
         dec_png = decode_png(videos[0], cache, min(args.png_frames, args.frames))
-        cv_rate, cv_rms, cv_n, cv_s = opencv_tracking(case, read_tracks(case.tracking.seeds), truth)
         cv_pic = opencv_pictures(case, cache / "opencv_overlay.mp4")
+        runs = tracking_comparison(case_path, case, truth, cache / f"track_{args.frames}_{args.format}", env,
+                                   args.track_repeats)
+        best = {k: max(v) for k, v in runs.items()}          # by measurements/s
+        cpu_best = {k: max(r[3] / r[1] for r in v) for k, v in runs.items()}     # measurements per CPU s
         rows.append(("decode (all frames, one thread)", f"{dec * n_frames_total:.1f} s ({dec * 1e3:.2f} ms/frame)",
                      f"numpy memmap unpack {dec_mm * 1e3:.2f} ms/frame; cv2.imread 16-bit PNG {dec_png * 1e3:.2f} "
                      f"ms/frame", f"{dec_mm / dec:.2f}x / {dec_png / dec:.2f}x"))
-        rows.append(("track (seeding + decoding + measuring)",
+        rows.append(("track in `mdh run` (seeding + decoding + measuring)",
                      f"{tim['track_s']:.1f} s, {rate:.0f} measurements/s, RMS {rms_vs_truth(tracks, truth):.4f} px",
-                     f"OpenCV matchTemplate + cornerSubPix: {cv_s:.1f} s, {cv_rate:.0f} measurements/s, RMS "
-                     f"{cv_rms:.4f} px ({cv_n} measurements)", f"{rate / cv_rate:.2f}x"))
+                     "(measured apart from the baselines: see the next rows)", ""))
+        rows.append((f"track, `mdh track` alternated with the loops (best of {args.track_repeats}; seeding + "
+                     "decoding + measuring, 2 processes)",
+                     f"{best['mdh'][0]:.0f} measurements/s ({', '.join(f'{r[0]:.0f}' for r in runs['mdh'])}), "
+                     f"RMS {best['mdh'][2]:.4f} px; {cpu_best['mdh']:.0f} per CPU s",
+                     f"OpenCV matchTemplate + cornerSubPix, one process, whole frames decoded: {best['cv'][0]:.0f} "
+                     f"measurements/s ({', '.join(f'{r[0]:.0f}' for r in runs['cv'])}), RMS {best['cv'][2]:.4f} px "
+                     f"({best['cv'][3]} measurements); {cpu_best['cv']:.0f} per CPU s",
+                     f"{best['mdh'][0] / best['cv'][0]:.2f}x (per CPU s {cpu_best['mdh'] / cpu_best['cv']:.2f}x)"))
+        cvr = ", ".join(f"{r[0]:.0f}" for r in runs["cv_regions"])
+        rows.append(("", "", f"the same loop decoding only its windows (mdh's region decoding): "
+                     f"{best['cv_regions'][0]:.0f} measurements/s ({cvr}), "
+                     f"RMS {best['cv_regions'][2]:.4f} px; {cpu_best['cv_regions']:.0f} per CPU s",
+                     f"{best['mdh'][0] / best['cv_regions'][0]:.2f}x (per CPU s "
+                     f"{cpu_best['mdh'] / cpu_best['cv_regions']:.2f}x)"))
     else:
         rows.append(("track", f"{tim['track_s']:.1f} s, {rate:.0f} measurements/s", "", ""))
     rows.append(("solve", f"{tim['solve_s']:.1f} s", "", ""))
@@ -306,6 +394,10 @@ def main():
     goals = [("wall", wall <= GOAL_WALL_S, f"{wall:.1f} s <= {GOAL_WALL_S:g} s"),
              ("memory", rss_mb <= GOAL_RSS_MB, f"{rss_mb:.0f} MB <= {GOAL_RSS_MB:g} MB"),
              ("tracking rate", rate >= GOAL_RATE, f"{rate:.0f}/s >= {GOAL_RATE:g}/s"),
+             ] + ([] if args.skip_baselines else [
+                 ("faster than the OpenCV loop", best["mdh"][0] > best["cv"][0],
+                  f"{best['mdh'][0] / best['cv'][0]:.2f}x; {best['mdh'][0] / best['cv_regions'][0]:.2f}x the loop "
+                  "with region decoding")]) + [
              ("pictures", tim["pictures_s"] <= GOAL_PICTURES_S, f"{tim['pictures_s']:.1f} s <= {GOAL_PICTURES_S:g} s")]
     print("goals (issue 21, for 1000 frames): " + "; ".join(f"{n} {'met' if ok else 'NOT met'} ({t})"
                                                             for n, ok, t in goals))

@@ -27,6 +27,7 @@ from mdh_core.io.video import _CINE_BI_PACKED_12L, CineReader, MrawReader, _chec
 #: Side of the square tiles a frame is unpacked in, px (even: a tile row starts on a whole
 #: 2-pixel, 3-byte group). A tracker window of ~40 px touches 3-4 tiles along each axis.
 TILE_PX = 16
+_TILE_ROWS = np.arange(TILE_PX)
 #: Set (to any value but "" or "0") to decode every frame whole, as before (a comparison run).
 ENV_FULL_DECODE = "MDH_TRACK_FULL_DECODE"
 #: Value of the pixels of a :class:`LazyFrame` not decoded yet: None leaves them undefined
@@ -69,7 +70,8 @@ class LazyFrame:
         fill = UNDECODED_VALUE if fill is None else fill
         self._img = np.empty(self.shape, np.uint16) if fill is None else np.full(self.shape, fill, np.uint16)
         self._tiles_per_row = -(-int(width) // TILE_PX)
-        self._done_set = set()         # decoded tiles, row * tiles per row + column
+        # decoded tiles, by row * tiles per row + column
+        self._done = np.zeros(-(-int(height) // TILE_PX) * self._tiles_per_row, bool)
         self._all = False
         self.decoded_px = 0            # pixels decoded so far (statistics)
 
@@ -95,25 +97,30 @@ class LazyFrame:
         gathered (one fancy index of their byte rows), unpacked together and scattered into
         the frame: ~10 numpy calls a frame, whatever the number of boxes.
         """
-        if self._all:
+        if self._all or not len(boxes):
             return
         h, w = self.shape
         t = TILE_PX
         ntx = self._tiles_per_row
-        done = self._done_set
-        new = []
-        for u0, v0, u1, v1 in boxes:
-            u0, v0, u1, v1 = max(0, int(u0)), max(0, int(v0)), min(w, int(u1)), min(h, int(v1))
-            if u0 >= u1 or v0 >= v1:
-                continue
-            for ty in range(v0 // t, (v1 - 1) // t + 1):
-                row = ty * ntx
-                for tx in range(u0 // t, (u1 - 1) // t + 1):
-                    if row + tx not in done:
-                        done.add(row + tx)
-                        new.append(row + tx)
-        if not new:
+        # the tiles of every box, vectorised (a Python loop over ~200 tiles cost ~0.5 ms a frame)
+        b = np.array(boxes, np.intp).reshape(-1, 4)
+        np.clip(b, 0, (w, h, w, h), out=b)
+        b = b[(b[:, 0] < b[:, 2]) & (b[:, 1] < b[:, 3])]
+        if not len(b):
             return
+        t0 = b[:, :2] // t                                   # first tile column, row
+        t1 = (b[:, 2:] - 1) // t                             # last
+        span = int((t1 - t0).max()) + 1
+        d = np.arange(span)
+        cols = t0[:, 0, None] + d                            # (n, span)
+        rows = t0[:, 1, None] + d
+        ok = (cols <= t1[:, 0, None])[:, None, :] & (rows <= t1[:, 1, None])[:, :, None]
+        ids = (rows[:, :, None] * ntx + cols[:, None, :])[ok]
+        ids = np.unique(ids[~self._done[ids]])
+        if not len(ids):
+            return
+        self._done[ids] = True
+        new = ids.tolist()
         if h % t or w % t:             # edge tiles are partial: one box per tile
             for n in new:
                 ty, tx = divmod(n, ntx)
@@ -122,9 +129,8 @@ class LazyFrame:
                 self._img[y0:y1, x0:x1] = unpack_12bit(seg).reshape(y1 - y0, x1 - x0)
                 self.decoded_px += (y1 - y0) * (x1 - x0)
         else:
-            tiles = np.array(new, np.intp)
-            ty, tx = np.divmod(tiles, ntx)
-            rows = (ty * t)[:, None] + np.arange(t)            # (n, t) image rows of each tile
+            ty, tx = np.divmod(ids, ntx)
+            rows = (ty * t)[:, None] + _TILE_ROWS               # (n, t) image rows of each tile
             # a tile's row is one (3 t / 2)-byte element of the packed row, one 2 t-byte one of the image
             packed = self._rows.view(f"V{3 * t // 2}")[rows, tx[:, None]]
             vals = unpack_12bit(packed.view(np.uint8))

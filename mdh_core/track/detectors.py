@@ -1016,10 +1016,13 @@ def _lk_half(prep, s0_max) -> int:
     return math.ceil(prep.extent * math.sqrt(2.0) * s0_max + 4.0)
 
 
-def _lk_box(cu, cv, a0, prep) -> tuple:
-    """Pixel box ``(u0, v0, u1, v1)`` (end excluded) of the window :func:`_lk_start` cuts."""
-    (a, b), (c, d) = a0.tolist()
-    half = _lk_half(prep, _singular_values(a, b, c, d)[0])
+def _lk_box(cu, cv, a0, prep, s0_max=None) -> tuple:
+    """Pixel box ``(u0, v0, u1, v1)`` (end excluded) of the window :func:`_lk_start` cuts
+    (``s0_max``: the largest singular value of ``a0``, if known)."""
+    if s0_max is None:
+        (a, b), (c, d) = a0.tolist()
+        s0_max = _singular_values(a, b, c, d)[0]
+    half = _lk_half(prep, s0_max)
     iu, iv = int(round(cu)), int(round(cv))
     return iu - half, iv - half, iu + half + 1, iv + half + 1
 
@@ -1102,11 +1105,15 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
         prep = _lk_prepare(blurred_template(model, a0, blurs_px[k]), model.kind)
         if prep.xs.size < LK_MIN_PIXELS:
             continue
-        todo.append((k, u, v, a0, prep, _template_inside_px(model, a0)))
+        (a, b), (c, d) = a0.tolist()
+        s0_max = _singular_values(a, b, c, d)[0]
+        # = _template_inside_px(model, a0), its scale computed once here
+        inside = template_size_px(model.radius_px * s0_max) // 2 + BORDER_TEMPLATE_MARGIN_PX
+        todo.append((k, u, v, a0, prep, inside, s0_max))
     if before_cut is not None and todo:
-        before_cut([_lk_box(u, v, a0, prep) for _, u, v, a0, prep, _ in todo])
+        before_cut([_lk_box(u, v, a0, prep, s0_max) for _, u, v, a0, prep, _, s0_max in todo])
     running = []                    # (index, state)
-    for k, u, v, a0, prep, inside in todo:
+    for k, u, v, a0, prep, inside, _ in todo:
         st = _lk_start(img, u, v, u, v, a0, prep, inside, search_radius_px)
         if st is not None:
             running.append((k, st))
