@@ -28,6 +28,11 @@ from mdh_core.io.video import _CINE_BI_PACKED_12L, CineReader, MrawReader, _chec
 #: 2-pixel, 3-byte group). A tracker window of ~40 px touches 3-4 tiles along each axis.
 TILE_PX = 16
 _TILE_ROWS = np.arange(TILE_PX)
+#: The tracker's windows of a frame are decoded ahead, in the reader thread, for the frames it
+#: reads next (up to :data:`mdh_core.track.prefetch.PREFETCH_FRAMES` ahead), grown by this
+#: margin, px: a target moving up to ~3 px a frame stays inside; a window that is not (fast
+#: motion) is decoded by the tracker itself, as without hints.
+HINT_MARGIN_PX = 8
 #: Set (to any value but "" or "0") to decode every frame whole, as before (a comparison run).
 ENV_FULL_DECODE = "MDH_TRACK_FULL_DECODE"
 #: Value of the pixels of a :class:`LazyFrame` not decoded yet: None leaves them undefined
@@ -74,6 +79,8 @@ class LazyFrame:
         self._done = np.zeros(-(-int(height) // TILE_PX) * self._tiles_per_row, bool)
         self._all = False
         self.decoded_px = 0            # pixels decoded so far (statistics)
+        self._ahead = ()               # boxes decoded ahead (RegionHints), all tiles done
+        self.hints = None              # RegionHints that this frame's tracker windows update
 
     @property
     def partial(self) -> np.ndarray:
@@ -99,6 +106,18 @@ class LazyFrame:
         """
         if self._all or not len(boxes):
             return
+        ahead = self._ahead
+        if ahead:
+            # decoded ahead around the last frames' windows: usually every box is inside one
+            n = len(ahead)
+            for j, (u0, v0, u1, v1) in enumerate(boxes):
+                a = ahead[j % n]
+                if a[0] <= u0 and a[1] <= v0 and u1 <= a[2] and v1 <= a[3]:
+                    continue
+                if not any(a[0] <= u0 and a[1] <= v0 and u1 <= a[2] and v1 <= a[3] for a in ahead):
+                    break
+            else:
+                return
         h, w = self.shape
         t = TILE_PX
         ntx = self._tiles_per_row
@@ -136,6 +155,21 @@ class LazyFrame:
             vals = unpack_12bit(packed.view(np.uint8))
             self._img.view(f"V{2 * t}")[rows, tx[:, None]] = vals.view(f"V{2 * t}").reshape(len(new), t)
             self.decoded_px += len(new) * t * t
+
+    def ensure_boxes_and_hint(self, boxes) -> None:
+        """:meth:`ensure_boxes`, and hand the boxes to the reader thread as the ones to decode
+        ahead in the next frames (:class:`RegionHints`), when this frame has hints."""
+        self.ensure_boxes(boxes)
+        if self.hints is not None:
+            self.hints.set(boxes)
+
+    def decode_ahead(self, hints) -> None:
+        """Decode the boxes of ``hints`` now (the reader thread, before the frame is used)."""
+        self.hints = hints
+        boxes = hints.boxes
+        if boxes:
+            self.ensure_boxes(boxes)
+            self._ahead = boxes
 
     def full(self) -> np.ndarray:
         """The whole frame, decoded, shape (h, w) uint16 (the array itself, not a copy)."""
@@ -180,7 +214,27 @@ def _slice_box(key, shape):
     return u0, v0, u1, v1
 
 
-def region_reader(reader):
+class RegionHints:
+    """The tracker's last windows, grown by :data:`HINT_MARGIN_PX`, for the reader thread.
+
+    Set by the consumer (:meth:`LazyFrame.ensure_boxes_and_hint`), read by the reader thread
+    (:meth:`LazyFrame.decode_ahead`); one reference swapped, no lock needed.
+
+    Attributes
+    ----------
+    boxes : tuple of (int, int, int, int)
+        Pixel boxes ``(u0, v0, u1, v1)``, end excluded.
+    """
+
+    def __init__(self):
+        self.boxes = ()
+
+    def set(self, boxes) -> None:
+        m = HINT_MARGIN_PX
+        self.boxes = tuple((int(u0) - m, int(v0) - m, int(u1) + m, int(v1) + m) for u0, v0, u1, v1 in boxes)
+
+
+def region_reader(reader, hints=None):
     """``read(frame) -> LazyFrame`` for a reader of 12-bit packed grey frames, else None.
 
     Parameters
@@ -191,6 +245,10 @@ def region_reader(reader):
         width; other readers (image folders, 8/16-bit, packed 10-bit, colour, video files) and
         the environment variable :data:`ENV_FULL_DECODE` give None (decode whole frames with
         ``read_gray``).
+
+    hints : RegionHints, optional
+        Boxes to decode as soon as a frame is read (in the reader's thread); the frames update
+        them from the tracker's windows.
 
     Returns
     -------
@@ -210,7 +268,10 @@ def region_reader(reader):
         def read(frame):
             k = _frame_index(reader, frame)
             _check_open(reader, k)
-            return LazyFrame(reader._image_bytes(k), w, h)
+            f = LazyFrame(reader._image_bytes(k), w, h)
+            if hints is not None:
+                f.decode_ahead(hints)
+            return f
         return read
     if isinstance(reader, MrawReader):
         if reader._bits != 12 or reader._raw_colour:
@@ -223,17 +284,22 @@ def region_reader(reader):
             stop = start + reader._frame_bytes
             if stop > reader._data.size:
                 reader.read(k)        # its truncation error
-            return LazyFrame(reader._data.read(start, stop), w, h)
+            f = LazyFrame(reader._data.read(start, stop), w, h)
+            if hints is not None:
+                f.decode_ahead(hints)
+            return f
         return read
     return None
 
 
-def window_access(image):
+def window_access(image, hint=False):
     """``(array, before_cut)`` for a detector call that names its windows.
 
     Parameters
     ----------
     image : ndarray or LazyFrame
+    hint : bool
+        The windows are those to decode ahead in the next frames (the tracker's batched fits).
 
     Returns
     -------
@@ -242,5 +308,5 @@ def window_access(image):
         for an array, itself and None.
     """
     if isinstance(image, LazyFrame):
-        return image.partial, image.ensure_boxes
+        return image.partial, image.ensure_boxes_and_hint if hint else image.ensure_boxes
     return image, None

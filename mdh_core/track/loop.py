@@ -590,7 +590,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             return
         # a RAW frame is unpacked only in these windows (mdh_core.io.regions); anything else
         # the loop does with the frame decodes it whole
-        image, before_cut = window_access(img)
+        image, before_cut = window_access(img, hint=True)
         dets = detect_correlation_advanced_many(image, guesses, mods, FAST_SEARCH_RADIUS_PX, affs, blurs, before_cut)
         for (k, key), a, det in zip(keys, affs, dets):
             batched[k] = (key, a, det)

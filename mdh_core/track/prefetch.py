@@ -88,7 +88,9 @@ def prefetch_frames(reader, frames):
 def prefetch_track_frames(reader, frames):
     """As :func:`prefetch_frames`, but 12-bit packed RAW frames come as
     :class:`mdh_core.io.regions.LazyFrame`: read in the background thread, unpacked where the
-    tracker looks (:func:`mdh_core.io.regions.region_reader`; other videos: whole grey images).
+    tracker looks (:func:`mdh_core.io.regions.region_reader`; other videos: whole grey images);
+    the background thread decodes each frame around the tracker's last windows ahead of its use
+    (:class:`mdh_core.io.regions.RegionHints`).
 
     Parameters
     ----------
@@ -100,9 +102,9 @@ def prefetch_track_frames(reader, frames):
     (int, ndarray or LazyFrame)
         The frame number and its grey image, shape (h, w).
     """
-    from mdh_core.io.regions import region_reader
+    from mdh_core.io.regions import RegionHints, region_reader
 
-    read = region_reader(reader)
+    read = region_reader(reader, RegionHints())
     if read is None:
         return prefetch_frames(reader, frames)
     return prefetch_map(read, frames, PREFETCH_FRAMES, name="mdh-frame-reader")
