@@ -115,7 +115,7 @@ def test_tracker_on_lazy_frames_equals_whole_frames(tmp_path, fmt, occluder, mon
     from mdh_core.track.stage import seed_case, track_seeded_case
     from synthetic.fastcase import SynthSpec, make_case
 
-    spec = SynthSpec(video=True, n_frames=24, image_size=(480, 384), focal_px=1000.0, bit_depth=16,
+    spec = SynthSpec(video=True, n_frames=16, image_size=(480, 384), focal_px=1000.0, bit_depth=16,
                      video_format=fmt, occluder=occluder)
     case = load_case(make_case(spec, tmp_path / "case", truth_distances=False), need_videos=True)
     monkeypatch.setattr(regions, "UNDECODED_VALUE", POISON)

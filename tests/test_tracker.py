@@ -419,11 +419,41 @@ def test_parallel_jobs_equal_serial(sequence, tmp_path, monkeypatch):
     par = concat_tracks(parts)
     key = lambda tr: sorted((int(f), t, round(u, 9), round(v, 9)) for f, t, (u, v) in zip(tr.frame, tr.target, tr.uv_px))
     assert key(par) == key(serial) and len(serial) > 0
+    # workers started ahead (mdh run starts them before the seeding): the same rows
+    pool = workers.WorkerPool(2, warm=True)
+    try:
+        pooled = run_jobs([("cam_0", partial(open_video, folder), len(reader), seeded)], "correlation_advanced",
+                          opts, pool=pool)
+    finally:
+        pool.close()
+    assert len(pooled) == 2 and key(concat_tracks(pooled)) == key(serial)
     # MDH_MAX_WORKERS (mdh batch --task-cpus) caps the case's workers: one process, one part
     monkeypatch.setenv("MDH_MAX_WORKERS", "1")
     capped = run_jobs([("cam_0", partial(open_video, folder), len(reader), seeded)],
                               "correlation_advanced", opts)
     assert len(capped) == 1 and key(capped[0]) == key(serial)
+
+
+def test_expected_work_before_seeding(case_8bit):
+    """The work that decides whether workers are started ahead: seeded targets x frames per camera."""
+    case = load_case(case_8bit, need_videos=True)
+    seeds = read_tracks(case.tracking.seeds)
+    n_frames = {c: len(open_video_of(case, c)) for c in case.cameras}
+    want = sum(len(set(seeds.target[seeds.camera == c])) * n for c, n in n_frames.items())
+    n, work = workers.expected_work(case)
+    assert work == want > 0 and n >= 1
+    with workers.prestarted_workers(case) as pool:       # far below PARALLEL_MIN_MEASUREMENTS
+        assert pool is None
+    from dataclasses import replace
+
+    bad = replace(case, tracking=replace(case.tracking, seeds=case_8bit.parent / "missing.csv"))
+    assert workers.expected_work(bad) == (0, 0)           # seed_case reports the problem
+
+
+def open_video_of(case, cam):
+    from mdh_core.io.video import open_video
+
+    return open_video(case.cameras[cam].video)
 
 
 # ----------------------------------------------------------------------------- errors
