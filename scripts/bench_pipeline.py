@@ -176,8 +176,9 @@ def opencv_tracking(case, seeds, truth, regions=False):
     ``regions=False``: every frame decoded whole (``read_gray``) and converted to float32, as a
     plain OpenCV loop would. ``regions=True``: the frames as mdh's tracker gets them on RAW video
     (:class:`mdh_core.io.regions.LazyFrame`, one ``pread`` a frame), only the search window and
-    the ``cornerSubPix`` patch of each target unpacked and converted (the patch is the search
-    window grown by :data:`CV_SUBPIX_PATCH_PX`)."""
+    the ``cornerSubPix`` patch of each target unpacked (all of a frame's in one
+    ``ensure_boxes``, as mdh's batched fits) and converted (the patch is the search window grown
+    by :data:`CV_SUBPIX_PATCH_PX`)."""
     from mdh_core.io.regions import region_reader
 
     truth_uv = {(int(f), c, t): uv for f, c, t, uv in zip(truth.frame, truth.camera, truth.target, truth.uv_px)}
@@ -203,6 +204,15 @@ def opencv_tracking(case, seeds, truth, regions=False):
                     if half <= u < w - half and half <= v < h - half:
                         tmpl[t] = np.array(img[v - half:v + half + 1, u - half:u + half + 1], np.float32)
                         pos[t] = uv
+                if regions:
+                    # every window of the frame (search window + cornerSubPix patch) in one
+                    # ensure_boxes, as mdh's batched fits do (the seeds' templates
+                    # above: LazyFrame slicing decodes them)
+                    reach = half + srch + CV_SUBPIX_PATCH_PX
+                    boxes = [(int(round(p[0])) - reach, int(round(p[1])) - reach, int(round(p[0])) + reach + 1,
+                              int(round(p[1])) + reach + 1) for p in pos.values()]
+                    img.ensure_boxes(boxes)
+                    frame = img.partial
                 for t in list(pos):
                     u, v = int(round(pos[t][0])), int(round(pos[t][1]))
                     x0, y0, x1, y1 = u - half - srch, v - half - srch, u + half + srch + 1, v + half + srch + 1
@@ -212,7 +222,7 @@ def opencv_tracking(case, seeds, truth, regions=False):
                     if regions:
                         g = CV_SUBPIX_PATCH_PX
                         px0, py0 = max(0, x0 - g), max(0, y0 - g)
-                        patch = img[py0:min(h, y1 + g), px0:min(w, x1 + g)].astype(np.float32)
+                        patch = frame[py0:min(h, y1 + g), px0:min(w, x1 + g)].astype(np.float32)
                         win = patch[y0 - py0:y1 - py0, x0 - px0:x1 - px0]
                     else:
                         patch, px0, py0 = img, 0, 0
