@@ -1,16 +1,22 @@
 """Frames decoded region by region: the tracker unpacks only the pixels around its targets.
 
 Unpacking a 1024 x 1024 12-bit packed RAW frame (Phantom P12L, Photron 12-bit MRAW) costs
-2.5-7 ms (:func:`mdh_core.io.video.unpack_12bit`: six passes over the frame); a steadily
-tracked target needs a window of ~40 x 40 px, so 16 targets need ~3 % of the frame. A
+~1-2.5 ms on the 2-core test machine (:func:`mdh_core.io.video.unpack_12bit`); a steadily
+tracked target needs a window of ~40 x 40 px, so 16 targets need a few % of the frame. A
 :class:`LazyFrame` holds a frame's packed bytes (one ``os.pread``) and unpacks them tile by tile
-(:data:`TILE_PX`) when asked for a region (:meth:`LazyFrame.ensure`, ``frame[v0:v1, u0:u1]``).
-Anything else that looks at the pixels (``np.asarray(frame)``, any other attribute or index)
-gets the whole frame decoded first, so every consumer sees exactly the pixels the reader's
-``read_gray`` gives; only the callers that name their region (the tracker's batched fits,
-:func:`mdh_core.track.detectors.detect_correlation_advanced_many` with ``before_cut``) skip the
-rest of the frame. Values are bit for bit those of ``read_gray``: the same unpacking of the
-same bytes (tests/test_regions.py).
+(:data:`TILE_PX`) when asked for regions (:meth:`LazyFrame.ensure_boxes`,
+``frame[v0:v1, u0:u1]``). Anything else that looks at the pixels (``np.asarray(frame)``, any
+other attribute or index) gets the whole frame decoded first, so every consumer sees exactly
+the pixels the reader's ``read_gray`` gives; only the callers that name their windows (the
+tracker's ``correlation_advanced`` fits: ``before_cut`` of
+:func:`mdh_core.track.detectors.detect_correlation_advanced_many` and
+:func:`~mdh_core.track.detectors.detect_correlation_advanced`) skip the rest of the frame. The
+reader thread unpacks each frame around the tracker's last windows before handing it over
+(:class:`RegionHints`). Values are bit for bit those of ``read_gray``: the same unpacking of the
+same bytes (tests/test_regions.py). Measured on the 1000-frame full-size case
+(docs/benchmarks.md, issue 21): 2-3 % less CPU for mdh's tracker, whose measuring costs
+~2.5 ms a frame against ~0.9 ms of whole-frame decoding; ~25 % less for a plain OpenCV
+``matchTemplate`` loop.
 
 Why by hand: no library decodes part of a packed RAW frame (pyMRAW and pycine unpack whole
 files or frames).
