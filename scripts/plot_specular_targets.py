@@ -37,7 +37,8 @@ def _crop(case_dir, cam, frame, uv):
 def main(argv):
     matte, gloss, out, label = argv[:4]
     rows_spec = argv[4:]
-    truth = list(csv.DictReader(open(Path(gloss) / "truth" / "tracks.csv")))
+    with open(Path(gloss) / "truth" / "tracks.csv", newline="") as fh:
+        truth = list(csv.DictReader(fh))
     rows = []
     for spec in rows_spec:
         cam, frame, targets = spec.split(":")
