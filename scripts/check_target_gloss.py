@@ -31,6 +31,33 @@ def ggx_d(cos_h, alpha):
     return a2 / (np.pi * (cos_h ** 2 * (a2 - 1.0) + 1.0) ** 2)
 
 
+def card_lift(n, V, L, specular, roughness, ambient):
+    """Highlight radiance over the card's white radiance.
+
+    Parameters
+    ----------
+    n, V : ndarray, shape (..., 3)
+        Card normal and unit direction card -> camera (car frame).
+    L : ndarray, shape (3,)
+        Unit direction towards the key light (car frame).
+    specular, roughness, ambient : float
+        ``target_specular``, ``target_roughness``, the scenario's ambient share.
+
+    Returns
+    -------
+    ndarray, shape (...)
+        0 where the card faces away from the camera or the light.
+    """
+    cos_o, cos_i = (n * V).sum(-1), (n * L).sum(-1)
+    H = V + L
+    H = H / np.linalg.norm(H, axis=-1, keepdims=True)
+    cos_h = (n * H).sum(-1)
+    seen = (cos_o > 0.05) & (cos_i > 0)
+    glossy = specular * np.pi * (1 - ambient) * ggx_d(cos_h, roughness ** 2) / (4 * np.clip(cos_o, 0.05, 1))
+    white = (1 - specular) * (1 - ambient) * np.clip(cos_i, 0, 1) + ambient
+    return np.where(seen, glossy / white, 0.0)
+
+
 def longest_run(mask):
     best = cur = 0
     for x in mask:
@@ -56,15 +83,8 @@ def main(argv):
             n = np.einsum("fij,nj->fni", T[:, :3, :3], ts.normals)
             V = T_car_from_cam[:, None, :3, 3] - c_mm
             V /= np.linalg.norm(V, axis=-1, keepdims=True)
-            cos_o, cos_i = (n * V).sum(-1), (n * L).sum(-1)
-            H = V + L
-            H /= np.linalg.norm(H, axis=-1, keepdims=True)
-            cos_h = (n * H).sum(-1)
-            seen = (cos_o > 0.05) & (cos_i > 0)
             for s, r in pairs:
-                glossy = s * np.pi * (1 - amb) * ggx_d(cos_h, r * r) / (4 * np.clip(cos_o, 0.05, 1))
-                white = (1 - s) * (1 - amb) * np.clip(cos_i, 0, 1) + amb
-                lift = np.where(seen, glossy / white, 0.0)
+                lift = card_lift(n, V, L, s, r, amb)
                 runs = np.array([longest_run(lift[:, k] > 0.5) for k in range(lift.shape[1])])
                 k = int(np.argmax(lift.max(0)))
                 print(f"{cid} {owner} specular {s} roughness {r}: max lift {lift.max():.2f}, "
