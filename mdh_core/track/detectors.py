@@ -854,6 +854,7 @@ class _LkTemplate:
     g_t_list: list            # g_t, g_sum as Python floats (the per-iteration 2x2 algebra)
     g_sum_list: list
     extent: float             # largest |offset| used, px
+    rows: np.ndarray          # (10, N) xs, ys and proj stacked (the batched fits' per-sample data)
 
 
 _LK_CACHE: "OrderedDict[tuple, _LkTemplate]" = OrderedDict()
@@ -901,8 +902,9 @@ def _lk_prepare(t: np.ndarray, kind: str) -> _LkTemplate:
     t_mean = float(vals.mean()) if vals.size else 0.0     # empty: no "mean of empty slice" warning
     tc = vals - t_mean
     g = expand @ np.linalg.solve(hess, sd.T)                             # (6, N)
+    proj = np.vstack([g, tc[None, :], np.ones((1, x.size))])
     prep = _LkTemplate(template=t, xs=x, ys=y, t=vals, t_c=tc, t_mean=t_mean, t_ss=float(tc @ tc),
-                       g=g, proj=np.vstack([g, tc[None, :], np.ones((1, x.size))]), xy=np.vstack([x, y]),
+                       g=g, proj=proj, xy=np.vstack([x, y]), rows=np.vstack([x, y, proj]),
                        g_t=g @ vals, g_sum=g.sum(axis=1), g_t_list=(g @ vals).tolist(),
                        g_sum_list=g.sum(axis=1).tolist(),
                        extent=float(np.max(np.abs(np.concatenate([x, y])))) if x.size else 0.0)
@@ -996,7 +998,7 @@ class _LkState:
     """One inverse-compositional fit in progress (:func:`detect_correlation_advanced`): the warp
     (2x2 ``m``, centre ``pu, pv`` in window px) and its window. Plain Python floats: numpy's
     per-call overhead dominates the 2x2 algebra at this size."""
-    __slots__ = ("flat", "g_sum", "g_t", "half", "iu", "iv", "m00", "m01", "m10", "m11", "prep", "pu", "pv",
+    __slots__ = ("base", "flat", "g_sum", "g_t", "half", "iu", "iv", "m00", "m01", "m10", "m11", "prep", "pu", "pv",
                  "radius", "s0_max", "s0_min", "u", "v", "width")
 
     def inside(self) -> bool:
@@ -1073,19 +1075,27 @@ def _lk_box(cu, cv, a0, prep, s0_max=None) -> tuple:
 def _lk_start(img, u, v, cu, cv, a0, prep, inside, search_radius_px) -> _LkState | None:
     """The fit of :func:`detect_correlation_advanced` started at centre (cu, cv) and 2x2 ``a0``,
     with its window cut from ``img`` (None when the window leaves the image)."""
-    m00, m01, m10, m11 = a0.ravel().tolist()
-    s0_max, s0_min = _singular_values(m00, m01, m10, m11)
-    half = _lk_half(prep, s0_max)
-    iu, iv = int(round(cu)), int(round(cv))
-    win = _cut(img, iu, iv, half, inside)
+    st = _lk_state(u, v, cu, cv, a0, prep, search_radius_px)
+    win = _cut(img, st.iu, st.iv, st.half, inside)
     if win is None:
         return None
+    st.flat = win.astype(np.float64).ravel()     # float64: no mixed-type arithmetic later
+    st.width = win.shape[1]
+    return st
+
+
+def _lk_state(u, v, cu, cv, a0, prep, search_radius_px, s0=None) -> _LkState:
+    """The fit of :func:`_lk_start` without its window (``flat``, ``width`` unset); ``s0``: the
+    singular values of ``a0`` if known."""
+    m00, m01, m10, m11 = a0.ravel().tolist()
+    s0_max, s0_min = _singular_values(m00, m01, m10, m11) if s0 is None else s0
+    half = _lk_half(prep, s0_max)
+    iu, iv = int(round(cu)), int(round(cv))
     st = _LkState()
     st.m00, st.m01, st.m10, st.m11 = m00, m01, m10, m11
     # Window coordinates of the centre; sample positions must stay in [0, 2 half - 1).
     st.pu, st.pv = cu - iu + half, cv - iv + half
-    st.flat = win.astype(np.float64).ravel()     # float64: no mixed-type arithmetic later
-    st.width, st.half, st.iu, st.iv = win.shape[1], half, iu, iv
+    st.half, st.iu, st.iv = half, iu, iv
     st.prep, st.s0_max, st.s0_min = prep, s0_max, s0_min
     st.u, st.v, st.radius = u, v, search_radius_px
     st.g_sum, st.g_t = prep.g_sum_list, prep.g_t_list
@@ -1149,26 +1159,82 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
         if prep.xs.size < LK_MIN_PIXELS:
             continue
         (a, b), (c, d) = a0.tolist()
-        s0_max = _singular_values(a, b, c, d)[0]
+        s0 = _singular_values(a, b, c, d)
         # = _template_inside_px(model, a0), its scale computed once here
-        inside = template_size_px(model.radius_px * s0_max) // 2 + BORDER_TEMPLATE_MARGIN_PX
-        todo.append((k, u, v, a0, prep, inside, s0_max))
+        inside = template_size_px(model.radius_px * s0[0]) // 2 + BORDER_TEMPLATE_MARGIN_PX
+        todo.append((k, u, v, a0, prep, inside, s0))
     if before_cut is not None and todo:
-        before_cut([_lk_box(u, v, a0, prep, s0_max) for _, u, v, a0, prep, _, s0_max in todo])
-    running = []                    # (index, state)
-    for k, u, v, a0, prep, inside, _ in todo:
-        st = _lk_start(img, u, v, u, v, a0, prep, inside, search_radius_px)
-        if st is not None:
-            running.append((k, st))
-    batch = None
+        before_cut([_lk_box(u, v, a0, prep, s0[0]) for _, u, v, a0, prep, _, s0 in todo])
+    # The samples are gathered straight from the frame (no window copied out of it) where the
+    # fit's window lies inside the image and the frame's values are exact in float32 (what a
+    # cut window holds): the same float64 values, so the same fits bit for bit. Windows over
+    # the border (edge pixels repeated) and other frames are cut, as one call does.
+    h_img, w_img = img.shape
+    direct = img.dtype in _DIRECT_DTYPES and img.flags.c_contiguous
+    on_frame, cut = [], []          # (index, state)
+    for k, u, v, a0, prep, inside, s0 in todo:
+        st = _lk_state(u, v, u, v, a0, prep, search_radius_px, s0)
+        half, iu, iv = st.half, st.iu, st.iv
+        if direct and iu >= half and iv >= half and iu + half < w_img and iv + half < h_img:
+            st.base, st.width = (iv - half) * w_img + iu - half, w_img
+            on_frame.append((k, st))
+            continue
+        win = _cut(img, iu, iv, half, inside)
+        if win is not None:
+            st.flat, st.width = win.astype(np.float64).ravel(), win.shape[1]
+            cut.append((k, st))
+    if on_frame:
+        _lk_iterate(img.reshape(-1), on_frame, out, w_img)
+    if cut:
+        sizes = np.array([st.flat.size for _, st in cut], np.intp)
+        for (_, st), b in zip(cut, (np.cumsum(sizes) - sizes).tolist()):
+            st.base = b
+        _lk_iterate(np.concatenate([st.flat for _, st in cut]), cut, out)
+    return out
+
+
+#: Frame dtypes whose values float32 holds exactly (the batched fits sample them in place).
+_DIRECT_DTYPES = tuple(np.dtype(t) for t in (np.uint8, np.int8, np.uint16, np.int16, np.float16, np.float32))
+
+
+def _lk_iterate(src, running, out, width=None) -> None:
+    """The Gauss-Newton iterations of the fits ``running`` ((index, state) pairs) of
+    :func:`detect_correlation_advanced_many`, run together; ``out[index]`` receives each result.
+
+    ``src`` (1-D) holds every fit's window: the window of ``st`` starts at ``src[st.base]``, rows
+    ``st.width`` apart (``width``: the same for all, the frame's). The per-sample data of all
+    fits (template offsets, projections, window offsets) is stacked once; when fits finish,
+    the rest is selected from it (one boolean mask) rather than rebuilt from the templates.
+    """
+    states = [st for _, st in running]
+    counts_all = np.array([st.prep.xs.size for st in states], np.intp)
+    rows_all = np.concatenate([st.prep.rows for st in states], axis=1)         # (10, N): xs, ys, proj
+    off_all = np.repeat(np.array([st.base for st in states], np.intp), counts_all)
+    w_all = width if width is not None else np.repeat(np.array([st.width for st in states], np.intp), counts_all)
+    quad = None if width is None else np.array([[0], [width], [1], [width + 1]], np.intp)
+    as_float = src.dtype != np.float64
+    running = [(k, st, j) for j, (k, st) in enumerate(running)]
+    n_batch = -1
     for it in range(LK_MAX_ITER):
-        running = [(k, st) for k, st in running if st.inside()]    # else None, as one call
+        running = [r for r in running if r[1].inside()]    # else None, as one call
         if not running:
-            return out
-        if batch is None or batch[0] != len(running):
-            batch = (len(running),) + _lk_batch([st for _, st in running])
-        _, xs, ys, proj, flat, idx4, wrep, starts, counts = batch
-        par = np.array([[st.m00, st.m10, st.m01, st.m11, st.pu, st.pv] for _, st in running]).T
+            return
+        if len(running) != n_batch:
+            n_batch = len(running)
+            if n_batch == len(states):
+                rows, off, wrep, counts = rows_all, off_all, w_all, counts_all
+            else:
+                keep = np.zeros(len(states), bool)
+                keep[[r[2] for r in running]] = True
+                sel = np.repeat(keep, counts_all)
+                rows, off, counts = rows_all[:, sel], off_all[sel], counts_all[keep]
+                wrep = w_all if width is not None else w_all[sel]
+            xs, ys, proj = rows[0], rows[1], rows[2:]
+            starts = np.zeros(n_batch, np.intp)
+            np.cumsum(counts[:-1], out=starts[1:])
+            idx4 = off + quad if width is not None else np.stack([off, off + wrep, off + 1, off + wrep + 1])
+            starts_l, counts_l = starts.tolist(), counts.tolist()
+        par = np.array([[st.m00, st.m10, st.m01, st.m11, st.pu, st.pv] for _, st, _ in running]).T
         rep = np.repeat(par, counts, axis=1)                       # (6, N): per sample its fit's warp
         pos = rep[0:2] * xs
         pos += rep[2:4] * ys
@@ -1177,46 +1243,27 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
         frac = pos - i0
         base = i0[1] * wrep
         base += i0[0]
-        p = flat.take(base + idx4)                                 # (4, N): p00, p10, p01, p11
+        p = src.take(base + idx4)                                  # (4, N): p00, p10, p01, p11
+        if as_float:
+            p = p.astype(np.float64)
         left = p[:2]
-        rows = left + frac[0] * (p[2:] - left)
-        top = rows[0]
-        iw = top + frac[1] * (rows[1] - top)
+        rows_uv = left + frac[0] * (p[2:] - left)
+        top = rows_uv[0]
+        iw = top + frac[1] * (rows_uv[1] - top)
         sums = np.add.reduceat(proj * iw, starts, axis=1).T.tolist()    # (n_running, 8)
         still = []
         last = it == LK_MAX_ITER - 1    # then as one call: finished from the last samples
-        for j, (k, st) in enumerate(running):
+        for j, r in enumerate(running):
+            st = r[1]
             done = st.update(sums[j])
             if done is None:
                 continue
             if done or last:
-                out[k] = st.finish(iw[starts[j]:starts[j] + counts[j]])
+                s0 = starts_l[j]
+                out[r[0]] = st.finish(iw[s0:s0 + counts_l[j]])
             else:
-                still.append((k, st))
+                still.append(r)
         running = still
-    return out
-
-
-def _lk_batch(states):
-    """Concatenated per-sample data of the fits ``states`` (:func:`detect_correlation_advanced_many`):
-    template offsets xs, ys (N,), projections (8, N), the windows raveled one after the other,
-    the flat offsets (4, N) of each sample's 2x2 neighbourhood in its window (plus the window's
-    start), each sample's window width (N,), and each fit's first sample and count."""
-    counts = np.array([st.prep.xs.size for st in states], np.intp)
-    starts = np.zeros(len(states), np.intp)
-    np.cumsum(counts[:-1], out=starts[1:])
-    sizes = np.array([st.flat.size for st in states], np.intp)
-    win0 = np.zeros(len(states), np.intp)
-    np.cumsum(sizes[:-1], out=win0[1:])
-    widths = np.array([st.width for st in states], np.intp)
-    wrep = np.repeat(widths, counts)
-    w0rep = np.repeat(win0, counts)
-    idx4 = np.stack([w0rep, w0rep + wrep, w0rep + 1, w0rep + wrep + 1])
-    xs = np.concatenate([st.prep.xs for st in states])
-    ys = np.concatenate([st.prep.ys for st in states])
-    proj = np.concatenate([st.prep.proj for st in states], axis=1)
-    flat = np.concatenate([st.flat for st in states])
-    return xs, ys, proj, flat, idx4, wrep, starts, counts
 
 
 _DISPATCH = {
