@@ -434,6 +434,57 @@ def test_correlation_advanced_many_equals_one_call_per_target(monkeypatch, max_i
         assert max(err) < 0.05, err
 
 
+@pytest.mark.parametrize("max_iter", [20, 3])
+def test_correlation_advanced_many_in_place_equals_cut_windows(monkeypatch, max_iter):
+    """The batched fits sample a uint16 / uint8 frame in place (no window cut from it); reference:
+    the same call on the frame as float64 (not exact in float32, so every window is cut and
+    converted, the way one call per target reads it). Bit for bit the same detections, failures
+    and affines, with targets inside, one whose window is padded over the border (edge pixels
+    repeated, cut on both paths), one out of reach (None), fits that end at different iterations
+    (max_iter=3) and a non-contiguous view of the frame."""
+    from mdh_core.track import detectors as D
+
+    monkeypatch.setattr(D, "LK_MAX_ITER", max_iter)
+    paths = []                  # (sample source dtype, fits) of each batch
+
+    def spy(src, running, out, width=None, _run=D._lk_iterate):
+        paths.append((src.dtype, len(running)))
+        return _run(src, running, out, width)
+    monkeypatch.setattr(D, "_lk_iterate", spy)
+    rng = np.random.default_rng(5)
+    size = (300, 120)
+    img = np.full((size[1], size[0]), WHITE, np.float64)
+    truths, models, affines = [], [], []
+    for n, (kind, r, c) in enumerate([("quadrant", 8.0, (60.3, 60.6)), ("dot", 9.0, (150.7, 58.2)),
+                                      ("quadrant", 6.0, (240.1, 61.9)), ("quadrant", 8.0, (16.4, 30.2))]):
+        aff = tilt_affine(30.0, 50.0 * n) if n % 2 else None
+        img = np.minimum(img, render_target(kind, size, c, r, affine=aff, blur_sigma_px=0.7, black=BLACK,
+                                            white=WHITE, dtype=np.float64))
+        truths.append(c)
+        models.append(TargetModel(kind, r))
+        affines.append(view_matrix(0.0, aff))
+    frame16 = np.clip(np.round(img + rng.normal(0.0, 20.0, img.shape)), 0, 4095).astype(np.uint16)
+    guesses = [(c[0] + 0.4, c[1] - 0.3) for c in truths] + [(3.0, 60.0)]
+    models.append(TargetModel("quadrant", 8.0))
+    affines.append(None)
+    for frame in (frame16, (frame16 >> 4).astype(np.uint8)):
+        paths.clear()
+        got = D.detect_correlation_advanced_many(frame, guesses, models, 0.9, affines)
+        # three fits sampled in place, the one over the border from its cut window
+        assert paths == [(frame.dtype, 3), (np.float64, 1)], paths
+        want = D.detect_correlation_advanced_many(frame.astype(np.float64), guesses, models, 0.9, affines)
+        view = np.zeros((frame.shape[0], frame.shape[1] + 7), frame.dtype)
+        view[:, 3:-4] = frame
+        strided = D.detect_correlation_advanced_many(view[:, 3:-4], guesses, models, 0.9, affines)
+        assert [d is None for d in want] == [False] * 4 + [True]
+        for a, b, c in zip(got[:4], want[:4], strided[:4]):
+            assert (a.u, a.v, a.quality) == (b.u, b.v, b.quality) == (c.u, c.v, c.quality)
+            assert np.array_equal(a.affine, b.affine) and np.array_equal(a.affine, c.affine)
+        assert got[4] is None and strided[4] is None
+        if max_iter == 20:      # and the fits find the targets (the uint8 frame: coarser values)
+            assert max(math.hypot(d.u - t[0], d.v - t[1]) for d, t in zip(got, truths)) < 0.05
+
+
 @pytest.mark.parametrize("tilt_deg", [40.0, 60.0])
 def test_quadrant_symmetry_elliptic_window_beside_a_dark_edge(tilt_deg):
     """A tilted head target beside the head's silhouette (a dark half-plane 1.5 px past its narrow
