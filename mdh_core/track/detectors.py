@@ -1022,21 +1022,27 @@ class _LkState:
         # the 6 entries in Python floats (the same IEEE operations as numpy's, without its overhead).
         inv_gain = 1.0 / gain
         g_sum, g_t = self.g_sum, self.g_t
-        d = [(r[j] - bias * g_sum[j]) * inv_gain - g_t[j] for j in range(6)]   # d00 d01 d10 d11 du dv
+        # d00 d01 d10 d11 du dv, written out (a comprehension's call cost more than its arithmetic)
+        d0 = (r[0] - bias * g_sum[0]) * inv_gain - g_t[0]
+        d1 = (r[1] - bias * g_sum[1]) * inv_gain - g_t[1]
+        d2 = (r[2] - bias * g_sum[2]) * inv_gain - g_t[2]
+        d3 = (r[3] - bias * g_sum[3]) * inv_gain - g_t[3]
+        d4 = (r[4] - bias * g_sum[4]) * inv_gain - g_t[4]
+        d5 = (r[5] - bias * g_sum[5]) * inv_gain - g_t[5]
         # W(x; p) <- W(x; p) o W(x; d)^-1 : A <- A inc^-1, c <- c - A inc^-1 (du, dv)
-        i00, i01, i10, i11 = 1.0 + d[0], d[1], d[2], 1.0 + d[3]
-        det = i00 * i11 - i01 * i10
-        j00, j01, j10, j11 = i11 / det, -i01 / det, -i10 / det, i00 / det
+        i00, i11 = 1.0 + d0, 1.0 + d3
+        det = i00 * i11 - d1 * d2
+        j00, j01, j10, j11 = i11 / det, -d1 / det, -d2 / det, i00 / det
         m00, m01, m10, m11 = self.m00, self.m01, self.m10, self.m11
         m00, m01, m10, m11 = (m00 * j00 + m01 * j10, m00 * j01 + m01 * j11,
                               m10 * j00 + m11 * j10, m10 * j01 + m11 * j11)
         self.m00, self.m01, self.m10, self.m11 = m00, m01, m10, m11
-        shift_u = m00 * d[4] + m01 * d[5]
-        shift_v = m10 * d[4] + m11 * d[5]
+        shift_u = m00 * d4 + m01 * d5
+        shift_v = m10 * d4 + m11 * d5
         self.pu -= shift_u
         self.pv -= shift_v
         return (abs(shift_u) < LK_STEP_TOL_PX and abs(shift_v) < LK_STEP_TOL_PX
-                and max(abs(d[0]), abs(d[1]), abs(d[2]), abs(d[3])) < LK_STEP_TOL_AFFINE)
+                and max(abs(d0), abs(d1), abs(d2), abs(d3)) < LK_STEP_TOL_AFFINE)
 
     def finish(self, iw) -> Detection | None:
         """The detection from the fitted warp and the last samples ``iw`` (None if it diverged:
@@ -1075,7 +1081,7 @@ def _lk_box(cu, cv, a0, prep, s0_max=None) -> tuple:
 def _lk_start(img, u, v, cu, cv, a0, prep, inside, search_radius_px) -> _LkState | None:
     """The fit of :func:`detect_correlation_advanced` started at centre (cu, cv) and 2x2 ``a0``,
     with its window cut from ``img`` (None when the window leaves the image)."""
-    st = _lk_state(u, v, cu, cv, a0, prep, search_radius_px)
+    st = _lk_state(u, v, cu, cv, a0.ravel().tolist(), prep, search_radius_px)
     win = _cut(img, st.iu, st.iv, st.half, inside)
     if win is None:
         return None
@@ -1084,10 +1090,10 @@ def _lk_start(img, u, v, cu, cv, a0, prep, inside, search_radius_px) -> _LkState
     return st
 
 
-def _lk_state(u, v, cu, cv, a0, prep, search_radius_px, s0=None) -> _LkState:
-    """The fit of :func:`_lk_start` without its window (``flat``, ``width`` unset); ``s0``: the
-    singular values of ``a0`` if known."""
-    m00, m01, m10, m11 = a0.ravel().tolist()
+def _lk_state(u, v, cu, cv, m, prep, search_radius_px, s0=None) -> _LkState:
+    """The fit of :func:`_lk_start` without its window (``flat``, ``width`` unset), its 2x2 started
+    at ``m`` (4 floats, row-major); ``s0``: the singular values of ``m`` if known."""
+    m00, m01, m10, m11 = m
     s0_max, s0_min = _singular_values(m00, m01, m10, m11) if s0 is None else s0
     half = _lk_half(prep, s0_max)
     iu, iv = int(round(cu)), int(round(cv))
@@ -1150,7 +1156,7 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
         return [detect_correlation_advanced(img, uv, m, search_radius_px, a, b)
                 for uv, m, a, b in zip(uv_guesses_px, models, prev_affines, blurs_px)]
     out = [None] * n_targets
-    todo = []                       # (index, u, v, a0, prep, inside) of the fits to start
+    todo = []                       # (index, state, inside) of the fits to start
     for k in range(n_targets):
         u, v = _check_uv(uv_guesses_px[k])
         a0 = _check_affine(prev_affines[k])
@@ -1158,13 +1164,14 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
         prep = _lk_prepare(blurred_template(model, a0, blurs_px[k]), model.kind)
         if prep.xs.size < LK_MIN_PIXELS:
             continue
-        (a, b), (c, d) = a0.tolist()
-        s0 = _singular_values(a, b, c, d)
+        m = a0.ravel().tolist()
+        s0 = _singular_values(*m)
         # = _template_inside_px(model, a0), its scale computed once here
         inside = template_size_px(model.radius_px * s0[0]) // 2 + BORDER_TEMPLATE_MARGIN_PX
-        todo.append((k, u, v, a0, prep, inside, s0))
-    if before_cut is not None and todo:
-        before_cut([_lk_box(u, v, a0, prep, s0[0]) for _, u, v, a0, prep, _, s0 in todo])
+        todo.append((k, _lk_state(u, v, u, v, m, prep, search_radius_px, s0), inside))
+    if before_cut is not None and todo:     # the windows' boxes (= _lk_box)
+        before_cut([(st.iu - st.half, st.iv - st.half, st.iu + st.half + 1, st.iv + st.half + 1)
+                    for _, st, _ in todo])
     # The samples are gathered straight from the frame (no window copied out of it) where the
     # fit's window lies inside the image and the frame's values are exact in float32 (what a
     # cut window holds): the same float64 values, so the same fits bit for bit. Windows over
@@ -1172,8 +1179,7 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
     h_img, w_img = img.shape
     direct = img.dtype in _DIRECT_DTYPES and img.flags.c_contiguous
     on_frame, cut = [], []          # (index, state)
-    for k, u, v, a0, prep, inside, s0 in todo:
-        st = _lk_state(u, v, u, v, a0, prep, search_radius_px, s0)
+    for k, st, inside in todo:
         half, iu, iv = st.half, st.iu, st.iv
         if direct and iu >= half and iv >= half and iu + half < w_img and iv + half < h_img:
             st.base, st.width = (iv - half) * w_img + iu - half, w_img
@@ -1215,8 +1221,8 @@ def _lk_iterate(src, running, out, width=None) -> None:
     as_float = src.dtype != np.float64
     running = [(k, st, j) for j, (k, st) in enumerate(running)]
     n_batch = -1
+    running = [r for r in running if r[1].inside()]        # else None, as one call
     for it in range(LK_MAX_ITER):
-        running = [r for r in running if r[1].inside()]    # else None, as one call
         if not running:
             return
         if len(running) != n_batch:
@@ -1261,7 +1267,7 @@ def _lk_iterate(src, running, out, width=None) -> None:
             if done or last:
                 s0 = starts_l[j]
                 out[r[0]] = st.finish(iw[s0:s0 + counts_l[j]])
-            else:
+            elif st.inside():           # else None, as one call (its next iteration's check)
                 still.append(r)
         running = still
 
