@@ -60,6 +60,39 @@ def test_lazy_frame_equals_read_gray_in_every_box(tmp_path, kind, size):
             np.testing.assert_array_equal(f.partial, want)
 
 
+@pytest.mark.parametrize("size", [(160, 224), (150, 170)])     # tiles whole; edge tiles partial
+def test_few_boxes_decode_the_tiles_of_the_vectorised_lookup(tmp_path, size, monkeypatch):
+    """ensure_boxes with one or two boxes (a lost target's windows) finds their tiles in Python;
+    reference: the vectorised lookup of many boxes (SMALL_BOXES = 0). The same tiles decoded,
+    the same pixels (read_gray's), for boxes inside, across and outside the image and empty ones,
+    one after the other on the same frame (tiles decoded already are skipped)."""
+    import mdh_core.io.regions as R
+
+    h, w = size
+    frames = _frames(h, w, n=1)
+    path = _write("cine", tmp_path / "v.cine", frames)
+    rng = np.random.default_rng(4)
+    with open_video(path) as r:
+        packed = region_reader(r)(0)._packed
+        want = r.read_gray(0)
+    small, vector = LazyFrame(packed, w, h, fill=POISON), LazyFrame(packed, w, h, fill=POISON)
+    for _ in range(20):
+        boxes = []
+        for _ in range(int(rng.integers(1, 3))):
+            u, v = int(rng.integers(-30, w + 10)), int(rng.integers(-30, h + 10))
+            boxes.append((u, v, u + int(rng.integers(-2, 40)), v + int(rng.integers(-2, 40))))
+        small.ensure_boxes(boxes)
+        monkeypatch.setattr(R, "SMALL_BOXES", 0)
+        vector.ensure_boxes(boxes)
+        monkeypatch.setattr(R, "SMALL_BOXES", 2)
+        np.testing.assert_array_equal(small._done, vector._done)
+        np.testing.assert_array_equal(small.partial, vector.partial)
+        assert small.decoded_px == vector.decoded_px
+    decoded = small.partial != POISON
+    assert 0 < np.count_nonzero(decoded) < h * w
+    np.testing.assert_array_equal(small.partial[decoded], want[decoded])
+
+
 def test_region_reader_only_for_12bit_packed_grey(tmp_path, monkeypatch):
     frames8 = [f.astype(np.uint8) for f in _frames(8, 16)]
     with open_video(_write("cine", tmp_path / "a.cine", frames8, bits=8)) as r:

@@ -39,6 +39,9 @@ _TILE_ROWS = np.arange(TILE_PX)
 #: margin, px: a target moving up to ~3 px a frame stays inside; a window that is not (fast
 #: motion) is decoded by the tracker itself, as without hints.
 HINT_MARGIN_PX = 8
+#: :meth:`LazyFrame.ensure_boxes` with at most this many boxes finds their tiles in Python (a
+#: lost target's window: faster than the vectorised lookup of a frame's many windows).
+SMALL_BOXES = 2
 #: Set (to any value but "" or "0") to decode every frame whole, as before (a comparison run).
 ENV_FULL_DECODE = "MDH_TRACK_FULL_DECODE"
 #: Value of the pixels of a :class:`LazyFrame` not decoded yet: None leaves them undefined
@@ -127,23 +130,40 @@ class LazyFrame:
         h, w = self.shape
         t = TILE_PX
         ntx = self._tiles_per_row
-        # the tiles of every box, vectorised (a Python loop over ~200 tiles cost ~0.5 ms a frame)
-        b = np.array(boxes, np.intp).reshape(-1, 4)
-        np.clip(b, 0, (w, h, w, h), out=b)
-        b = b[(b[:, 0] < b[:, 2]) & (b[:, 1] < b[:, 3])]
-        if not len(b):
-            return
-        t0 = b[:, :2] // t                                   # first tile column, row
-        t1 = (b[:, 2:] - 1) // t                             # last
-        span = int((t1 - t0).max()) + 1
-        d = np.arange(span)
-        cols = t0[:, 0, None] + d                            # (n, span)
-        rows = t0[:, 1, None] + d
-        ok = (cols <= t1[:, 0, None])[:, None, :] & (rows <= t1[:, 1, None])[:, :, None]
-        ids = (rows[:, :, None] * ntx + cols[:, None, :])[ok]
-        ids = np.unique(ids[~self._done[ids]])
-        if not len(ids):
-            return
+        if len(boxes) <= SMALL_BOXES:
+            # a lost target's window or two: its ~25 tiles looked up one by one (the vectorised
+            # lookup below cost ~130 us a call in numpy overheads, mostly for tiles decoded already)
+            done = self._done
+            new = []
+            for u0, v0, u1, v1 in boxes:
+                u0, v0, u1, v1 = min(max(int(u0), 0), w), min(max(int(v0), 0), h), min(max(int(u1), 0), w), \
+                    min(max(int(v1), 0), h)
+                if u0 >= u1 or v0 >= v1:
+                    continue
+                for ty in range(v0 // t, (v1 - 1) // t + 1):
+                    row = ty * ntx
+                    new.extend(n for n in range(row + u0 // t, row + (u1 - 1) // t + 1) if not done[n])
+            if not new:
+                return
+            ids = np.unique(np.array(new, np.intp))
+        else:
+            # the tiles of every box, vectorised (a Python loop over ~200 tiles cost ~0.5 ms a frame)
+            b = np.array(boxes, np.intp).reshape(-1, 4)
+            np.clip(b, 0, (w, h, w, h), out=b)
+            b = b[(b[:, 0] < b[:, 2]) & (b[:, 1] < b[:, 3])]
+            if not len(b):
+                return
+            t0 = b[:, :2] // t                                   # first tile column, row
+            t1 = (b[:, 2:] - 1) // t                             # last
+            span = int((t1 - t0).max()) + 1
+            d = np.arange(span)
+            cols = t0[:, 0, None] + d                            # (n, span)
+            rows = t0[:, 1, None] + d
+            ok = (cols <= t1[:, 0, None])[:, None, :] & (rows <= t1[:, 1, None])[:, :, None]
+            ids = (rows[:, :, None] * ntx + cols[:, None, :])[ok]
+            ids = np.unique(ids[~self._done[ids]])
+            if not len(ids):
+                return
         self._done[ids] = True
         new = ids.tolist()
         if h % t or w % t:             # edge tiles are partial: one box per tile
