@@ -858,6 +858,7 @@ class _LkTemplate:
 
 
 _LK_CACHE: "OrderedDict[tuple, _LkTemplate]" = OrderedDict()
+_ADD_REDUCE = np.add.reduce
 
 
 def _lk_prepare(t: np.ndarray, kind: str) -> _LkTemplate:
@@ -1056,7 +1057,7 @@ class _LkState:
         if s_max > LK_MAX_AFFINE_CHANGE * self.s0_max or s_min < self.s0_min / LK_MAX_AFFINE_CHANGE:
             return None
         prep = self.prep
-        iwc = iw - float(iw.sum()) / prep.xs.size
+        iwc = iw - float(_ADD_REDUCE(iw)) / prep.xs.size      # = iw.sum(), without its wrapper
         den = math.sqrt(float(iwc @ iwc) * prep.t_ss)
         q = min(1.0, max(0.0, float(iwc @ prep.t_c) / den)) if den > 0 else 0.0
         return Detection(fu, fv, q, affine=np.array([[m00, m01], [m10, m11]]))
