@@ -32,7 +32,9 @@ Algorithms (names in :data:`ALGORITHMS`):
   :func:`detect_correlation_advanced_many` runs the fits of several targets of one frame
   together (the tracker's steady targets, no coarse search): the same results to ~1e-12 px,
   about half the CPU time, as the cost of an iteration at a few hundred template pixels is
-  numpy's per-call overhead.
+  numpy's per-call overhead. Its samples are gathered straight from the frame (no window cut
+  out of it and converted) where a fit's window lies inside the image: the same float64
+  values, so the same fits bit for bit.
 
 Motion blur (``blur_px`` of :func:`detect`, correlation and correlation_advanced): a target
 moving during the exposure is smeared along its image displacement ``b`` (velocity times shutter
