@@ -32,7 +32,9 @@ Algorithms (names in :data:`ALGORITHMS`):
   :func:`detect_correlation_advanced_many` runs the fits of several targets of one frame
   together (the tracker's steady targets, no coarse search): the same results to ~1e-12 px,
   about half the CPU time, as the cost of an iteration at a few hundred template pixels is
-  numpy's per-call overhead.
+  numpy's per-call overhead. Its samples are gathered straight from the frame (no window cut
+  out of it and converted) where a fit's window lies inside the image: the same float64
+  values, so the same fits bit for bit.
 
 Motion blur (``blur_px`` of :func:`detect`, correlation and correlation_advanced): a target
 moving during the exposure is smeared along its image displacement ``b`` (velocity times shutter
@@ -854,9 +856,11 @@ class _LkTemplate:
     g_t_list: list            # g_t, g_sum as Python floats (the per-iteration 2x2 algebra)
     g_sum_list: list
     extent: float             # largest |offset| used, px
+    rows: np.ndarray          # (10, N) xs, ys and proj stacked (the batched fits' per-sample data)
 
 
 _LK_CACHE: "OrderedDict[tuple, _LkTemplate]" = OrderedDict()
+_ADD_REDUCE = np.add.reduce
 
 
 def _lk_prepare(t: np.ndarray, kind: str) -> _LkTemplate:
@@ -901,8 +905,9 @@ def _lk_prepare(t: np.ndarray, kind: str) -> _LkTemplate:
     t_mean = float(vals.mean()) if vals.size else 0.0     # empty: no "mean of empty slice" warning
     tc = vals - t_mean
     g = expand @ np.linalg.solve(hess, sd.T)                             # (6, N)
+    proj = np.vstack([g, tc[None, :], np.ones((1, x.size))])
     prep = _LkTemplate(template=t, xs=x, ys=y, t=vals, t_c=tc, t_mean=t_mean, t_ss=float(tc @ tc),
-                       g=g, proj=np.vstack([g, tc[None, :], np.ones((1, x.size))]), xy=np.vstack([x, y]),
+                       g=g, proj=proj, xy=np.vstack([x, y]), rows=np.vstack([x, y, proj]),
                        g_t=g @ vals, g_sum=g.sum(axis=1), g_t_list=(g @ vals).tolist(),
                        g_sum_list=g.sum(axis=1).tolist(),
                        extent=float(np.max(np.abs(np.concatenate([x, y])))) if x.size else 0.0)
@@ -996,7 +1001,7 @@ class _LkState:
     """One inverse-compositional fit in progress (:func:`detect_correlation_advanced`): the warp
     (2x2 ``m``, centre ``pu, pv`` in window px) and its window. Plain Python floats: numpy's
     per-call overhead dominates the 2x2 algebra at this size."""
-    __slots__ = ("flat", "g_sum", "g_t", "half", "iu", "iv", "m00", "m01", "m10", "m11", "prep", "pu", "pv",
+    __slots__ = ("base", "flat", "g_sum", "g_t", "half", "iu", "iv", "m00", "m01", "m10", "m11", "prep", "pu", "pv",
                  "radius", "s0_max", "s0_min", "u", "v", "width")
 
     def inside(self) -> bool:
@@ -1020,21 +1025,27 @@ class _LkState:
         # the 6 entries in Python floats (the same IEEE operations as numpy's, without its overhead).
         inv_gain = 1.0 / gain
         g_sum, g_t = self.g_sum, self.g_t
-        d = [(r[j] - bias * g_sum[j]) * inv_gain - g_t[j] for j in range(6)]   # d00 d01 d10 d11 du dv
+        # d00 d01 d10 d11 du dv, written out (a comprehension's call cost more than its arithmetic)
+        d0 = (r[0] - bias * g_sum[0]) * inv_gain - g_t[0]
+        d1 = (r[1] - bias * g_sum[1]) * inv_gain - g_t[1]
+        d2 = (r[2] - bias * g_sum[2]) * inv_gain - g_t[2]
+        d3 = (r[3] - bias * g_sum[3]) * inv_gain - g_t[3]
+        d4 = (r[4] - bias * g_sum[4]) * inv_gain - g_t[4]
+        d5 = (r[5] - bias * g_sum[5]) * inv_gain - g_t[5]
         # W(x; p) <- W(x; p) o W(x; d)^-1 : A <- A inc^-1, c <- c - A inc^-1 (du, dv)
-        i00, i01, i10, i11 = 1.0 + d[0], d[1], d[2], 1.0 + d[3]
-        det = i00 * i11 - i01 * i10
-        j00, j01, j10, j11 = i11 / det, -i01 / det, -i10 / det, i00 / det
+        i00, i11 = 1.0 + d0, 1.0 + d3
+        det = i00 * i11 - d1 * d2
+        j00, j01, j10, j11 = i11 / det, -d1 / det, -d2 / det, i00 / det
         m00, m01, m10, m11 = self.m00, self.m01, self.m10, self.m11
         m00, m01, m10, m11 = (m00 * j00 + m01 * j10, m00 * j01 + m01 * j11,
                               m10 * j00 + m11 * j10, m10 * j01 + m11 * j11)
         self.m00, self.m01, self.m10, self.m11 = m00, m01, m10, m11
-        shift_u = m00 * d[4] + m01 * d[5]
-        shift_v = m10 * d[4] + m11 * d[5]
+        shift_u = m00 * d4 + m01 * d5
+        shift_v = m10 * d4 + m11 * d5
         self.pu -= shift_u
         self.pv -= shift_v
         return (abs(shift_u) < LK_STEP_TOL_PX and abs(shift_v) < LK_STEP_TOL_PX
-                and max(abs(d[0]), abs(d[1]), abs(d[2]), abs(d[3])) < LK_STEP_TOL_AFFINE)
+                and max(abs(d0), abs(d1), abs(d2), abs(d3)) < LK_STEP_TOL_AFFINE)
 
     def finish(self, iw) -> Detection | None:
         """The detection from the fitted warp and the last samples ``iw`` (None if it diverged:
@@ -1048,7 +1059,7 @@ class _LkState:
         if s_max > LK_MAX_AFFINE_CHANGE * self.s0_max or s_min < self.s0_min / LK_MAX_AFFINE_CHANGE:
             return None
         prep = self.prep
-        iwc = iw - float(iw.sum()) / prep.xs.size
+        iwc = iw - float(_ADD_REDUCE(iw)) / prep.xs.size      # = iw.sum(), without its wrapper
         den = math.sqrt(float(iwc @ iwc) * prep.t_ss)
         q = min(1.0, max(0.0, float(iwc @ prep.t_c) / den)) if den > 0 else 0.0
         return Detection(fu, fv, q, affine=np.array([[m00, m01], [m10, m11]]))
@@ -1073,19 +1084,27 @@ def _lk_box(cu, cv, a0, prep, s0_max=None) -> tuple:
 def _lk_start(img, u, v, cu, cv, a0, prep, inside, search_radius_px) -> _LkState | None:
     """The fit of :func:`detect_correlation_advanced` started at centre (cu, cv) and 2x2 ``a0``,
     with its window cut from ``img`` (None when the window leaves the image)."""
-    m00, m01, m10, m11 = a0.ravel().tolist()
-    s0_max, s0_min = _singular_values(m00, m01, m10, m11)
-    half = _lk_half(prep, s0_max)
-    iu, iv = int(round(cu)), int(round(cv))
-    win = _cut(img, iu, iv, half, inside)
+    st = _lk_state(u, v, cu, cv, a0.ravel().tolist(), prep, search_radius_px)
+    win = _cut(img, st.iu, st.iv, st.half, inside)
     if win is None:
         return None
+    st.flat = win.astype(np.float64).ravel()     # float64: no mixed-type arithmetic later
+    st.width = win.shape[1]
+    return st
+
+
+def _lk_state(u, v, cu, cv, m, prep, search_radius_px, s0=None) -> _LkState:
+    """The fit of :func:`_lk_start` without its window (``flat``, ``width`` unset), its 2x2 started
+    at ``m`` (4 floats, row-major); ``s0``: the singular values of ``m`` if known."""
+    m00, m01, m10, m11 = m
+    s0_max, s0_min = _singular_values(m00, m01, m10, m11) if s0 is None else s0
+    half = _lk_half(prep, s0_max)
+    iu, iv = int(round(cu)), int(round(cv))
     st = _LkState()
     st.m00, st.m01, st.m10, st.m11 = m00, m01, m10, m11
     # Window coordinates of the centre; sample positions must stay in [0, 2 half - 1).
     st.pu, st.pv = cu - iu + half, cv - iv + half
-    st.flat = win.astype(np.float64).ravel()     # float64: no mixed-type arithmetic later
-    st.width, st.half, st.iu, st.iv = win.shape[1], half, iu, iv
+    st.half, st.iu, st.iv = half, iu, iv
     st.prep, st.s0_max, st.s0_min = prep, s0_max, s0_min
     st.u, st.v, st.radius = u, v, search_radius_px
     st.g_sum, st.g_t = prep.g_sum_list, prep.g_t_list
@@ -1140,7 +1159,7 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
         return [detect_correlation_advanced(img, uv, m, search_radius_px, a, b)
                 for uv, m, a, b in zip(uv_guesses_px, models, prev_affines, blurs_px)]
     out = [None] * n_targets
-    todo = []                       # (index, u, v, a0, prep, inside) of the fits to start
+    todo = []                       # (index, state, inside) of the fits to start
     for k in range(n_targets):
         u, v = _check_uv(uv_guesses_px[k])
         a0 = _check_affine(prev_affines[k])
@@ -1148,27 +1167,83 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
         prep = _lk_prepare(blurred_template(model, a0, blurs_px[k]), model.kind)
         if prep.xs.size < LK_MIN_PIXELS:
             continue
-        (a, b), (c, d) = a0.tolist()
-        s0_max = _singular_values(a, b, c, d)[0]
+        m = a0.ravel().tolist()
+        s0 = _singular_values(*m)
         # = _template_inside_px(model, a0), its scale computed once here
-        inside = template_size_px(model.radius_px * s0_max) // 2 + BORDER_TEMPLATE_MARGIN_PX
-        todo.append((k, u, v, a0, prep, inside, s0_max))
-    if before_cut is not None and todo:
-        before_cut([_lk_box(u, v, a0, prep, s0_max) for _, u, v, a0, prep, _, s0_max in todo])
-    running = []                    # (index, state)
-    for k, u, v, a0, prep, inside, _ in todo:
-        st = _lk_start(img, u, v, u, v, a0, prep, inside, search_radius_px)
-        if st is not None:
-            running.append((k, st))
-    batch = None
+        inside = template_size_px(model.radius_px * s0[0]) // 2 + BORDER_TEMPLATE_MARGIN_PX
+        todo.append((k, _lk_state(u, v, u, v, m, prep, search_radius_px, s0), inside))
+    if before_cut is not None and todo:     # the windows' boxes (= _lk_box)
+        before_cut([(st.iu - st.half, st.iv - st.half, st.iu + st.half + 1, st.iv + st.half + 1)
+                    for _, st, _ in todo])
+    # The samples are gathered straight from the frame (no window copied out of it) where the
+    # fit's window lies inside the image and the frame's values are exact in float32 (what a
+    # cut window holds): the same float64 values, so the same fits bit for bit. Windows over
+    # the border (edge pixels repeated) and other frames are cut, as one call does.
+    h_img, w_img = img.shape
+    direct = img.dtype in _DIRECT_DTYPES and img.flags.c_contiguous
+    on_frame, cut = [], []          # (index, state)
+    for k, st, inside in todo:
+        half, iu, iv = st.half, st.iu, st.iv
+        if direct and iu >= half and iv >= half and iu + half < w_img and iv + half < h_img:
+            st.base, st.width = (iv - half) * w_img + iu - half, w_img
+            on_frame.append((k, st))
+            continue
+        win = _cut(img, iu, iv, half, inside)
+        if win is not None:
+            st.flat, st.width = win.astype(np.float64).ravel(), win.shape[1]
+            cut.append((k, st))
+    if on_frame:
+        _lk_iterate(img.reshape(-1), on_frame, out, w_img)
+    if cut:
+        sizes = np.array([st.flat.size for _, st in cut], np.intp)
+        for (_, st), b in zip(cut, (np.cumsum(sizes) - sizes).tolist()):
+            st.base = b
+        _lk_iterate(np.concatenate([st.flat for _, st in cut]), cut, out)
+    return out
+
+
+#: Frame dtypes whose values float32 holds exactly (the batched fits sample them in place).
+_DIRECT_DTYPES = tuple(np.dtype(t) for t in (np.uint8, np.int8, np.uint16, np.int16, np.float16, np.float32))
+
+
+def _lk_iterate(src, running, out, width=None) -> None:
+    """The Gauss-Newton iterations of the fits ``running`` ((index, state) pairs) of
+    :func:`detect_correlation_advanced_many`, run together; ``out[index]`` receives each result.
+
+    ``src`` (1-D) holds every fit's window: the window of ``st`` starts at ``src[st.base]``, rows
+    ``st.width`` apart (``width``: the same for all, the frame's). The per-sample data of all
+    fits (template offsets, projections, window offsets) is stacked once; when fits finish,
+    the rest is selected from it (one boolean mask) rather than rebuilt from the templates.
+    """
+    states = [st for _, st in running]
+    counts_all = np.array([st.prep.xs.size for st in states], np.intp)
+    rows_all = np.concatenate([st.prep.rows for st in states], axis=1)         # (10, N): xs, ys, proj
+    off_all = np.repeat(np.array([st.base for st in states], np.intp), counts_all)
+    w_all = width if width is not None else np.repeat(np.array([st.width for st in states], np.intp), counts_all)
+    quad = None if width is None else np.array([[0], [width], [1], [width + 1]], np.intp)
+    as_float = src.dtype != np.float64
+    running = [(k, st, j) for j, (k, st) in enumerate(running)]
+    n_batch = -1
+    running = [r for r in running if r[1].inside()]        # else None, as one call
     for it in range(LK_MAX_ITER):
-        running = [(k, st) for k, st in running if st.inside()]    # else None, as one call
         if not running:
-            return out
-        if batch is None or batch[0] != len(running):
-            batch = (len(running),) + _lk_batch([st for _, st in running])
-        _, xs, ys, proj, flat, idx4, wrep, starts, counts = batch
-        par = np.array([[st.m00, st.m10, st.m01, st.m11, st.pu, st.pv] for _, st in running]).T
+            return
+        if len(running) != n_batch:
+            n_batch = len(running)
+            if n_batch == len(states):
+                rows, off, wrep, counts = rows_all, off_all, w_all, counts_all
+            else:
+                keep = np.zeros(len(states), bool)
+                keep[[r[2] for r in running]] = True
+                sel = np.repeat(keep, counts_all)
+                rows, off, counts = rows_all[:, sel], off_all[sel], counts_all[keep]
+                wrep = w_all if width is not None else w_all[sel]
+            xs, ys, proj = rows[0], rows[1], rows[2:]
+            starts = np.zeros(n_batch, np.intp)
+            np.cumsum(counts[:-1], out=starts[1:])
+            idx4 = off + quad if width is not None else np.stack([off, off + wrep, off + 1, off + wrep + 1])
+            starts_l, counts_l = starts.tolist(), counts.tolist()
+        par = np.array([[st.m00, st.m10, st.m01, st.m11, st.pu, st.pv] for _, st, _ in running]).T
         rep = np.repeat(par, counts, axis=1)                       # (6, N): per sample its fit's warp
         pos = rep[0:2] * xs
         pos += rep[2:4] * ys
@@ -1177,46 +1252,27 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
         frac = pos - i0
         base = i0[1] * wrep
         base += i0[0]
-        p = flat.take(base + idx4)                                 # (4, N): p00, p10, p01, p11
+        p = src.take(base + idx4)                                  # (4, N): p00, p10, p01, p11
+        if as_float:
+            p = p.astype(np.float64)
         left = p[:2]
-        rows = left + frac[0] * (p[2:] - left)
-        top = rows[0]
-        iw = top + frac[1] * (rows[1] - top)
+        rows_uv = left + frac[0] * (p[2:] - left)
+        top = rows_uv[0]
+        iw = top + frac[1] * (rows_uv[1] - top)
         sums = np.add.reduceat(proj * iw, starts, axis=1).T.tolist()    # (n_running, 8)
         still = []
         last = it == LK_MAX_ITER - 1    # then as one call: finished from the last samples
-        for j, (k, st) in enumerate(running):
+        for j, r in enumerate(running):
+            st = r[1]
             done = st.update(sums[j])
             if done is None:
                 continue
             if done or last:
-                out[k] = st.finish(iw[starts[j]:starts[j] + counts[j]])
-            else:
-                still.append((k, st))
+                s0 = starts_l[j]
+                out[r[0]] = st.finish(iw[s0:s0 + counts_l[j]])
+            elif st.inside():           # else None, as one call (its next iteration's check)
+                still.append(r)
         running = still
-    return out
-
-
-def _lk_batch(states):
-    """Concatenated per-sample data of the fits ``states`` (:func:`detect_correlation_advanced_many`):
-    template offsets xs, ys (N,), projections (8, N), the windows raveled one after the other,
-    the flat offsets (4, N) of each sample's 2x2 neighbourhood in its window (plus the window's
-    start), each sample's window width (N,), and each fit's first sample and count."""
-    counts = np.array([st.prep.xs.size for st in states], np.intp)
-    starts = np.zeros(len(states), np.intp)
-    np.cumsum(counts[:-1], out=starts[1:])
-    sizes = np.array([st.flat.size for st in states], np.intp)
-    win0 = np.zeros(len(states), np.intp)
-    np.cumsum(sizes[:-1], out=win0[1:])
-    widths = np.array([st.width for st in states], np.intp)
-    wrep = np.repeat(widths, counts)
-    w0rep = np.repeat(win0, counts)
-    idx4 = np.stack([w0rep, w0rep + wrep, w0rep + 1, w0rep + wrep + 1])
-    xs = np.concatenate([st.prep.xs for st in states])
-    ys = np.concatenate([st.prep.ys for st in states])
-    proj = np.concatenate([st.prep.proj for st in states], axis=1)
-    flat = np.concatenate([st.flat for st in states])
-    return xs, ys, proj, flat, idx4, wrep, starts, counts
 
 
 _DISPATCH = {
