@@ -23,9 +23,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from mdh_core.track.detectors import TargetModel, detect
-from mdh_core.track.shape import measure_target_shape
-
 #: A pose needs at least this many tracked targets of the owner in the frame.
 PNP_MIN_TARGETS = 4
 #: A pose whose RMS reprojection error on its own targets exceeds this is not used, px
@@ -36,17 +33,23 @@ ACQUIRE_SEARCH_RADIUS_PX = 4.0
 #: ... and a target is acquired only within this distance of its prediction, px (the PnP
 #: prediction from the car's tracked targets is good to ~0.1 px on the synthetic cases).
 ACQUIRE_MAX_OFFSET_PX = 3.0
-#: A target never tracked in the camera is seeded at its prediction only with at least this
-#: quality (dimensionless; above ``min_quality``): an unobstructed rendered or Blender target
-#: seeds at 0.97-0.998 (:data:`mdh_core.track.seeding.SEED_ACCEPT_QUALITY`); one half hidden
-#: behind a nearer target seeded at 0.81 on the synthetic crash and drifted by 9 px.
+#: A target never tracked in the camera (or lost for longer than ``coast_frames``, its reference
+#: quality gone) is acquired at its prediction with at least this quality (dimensionless; above
+#: ``min_quality``) anywhere within ACQUIRE_MAX_OFFSET_PX: an unobstructed rendered or Blender
+#: car target seeds at 0.97-0.998 (:data:`mdh_core.track.seeding.SEED_ACCEPT_QUALITY`); one half
+#: hidden behind a nearer target seeded at 0.81 on the synthetic crash and drifted by 9 px ...
 ACQUIRE_MIN_QUALITY = 0.95
-#: Seeding costs ~0.1 s (shape hypotheses); a target never tracked in the camera is seeded
-#: only when the untilted model of its measured shape
-#: (:func:`mdh_core.track.shape.measure_target_shape`) reaches this quality at its prediction
-#: (~2 ms): on the synthetic crash cases hidden targets reached at most 0.925 (half behind a
-#: nearer target) or nothing, whole ones 0.98-0.999.
-ACQUIRE_PRECHECK_QUALITY = 0.93
+#: ... or with at least this quality when it lies within ACQUIRE_CONSISTENT_OFFSET_PX of the
+#: prediction (the quality ``mdh seed`` identifies a target at,
+#: :data:`mdh_core.track.identify.CONFIDENT_QUALITY`). Blender head targets turning into view
+#: first measure 0.84-0.93 (crash_hard cam_side H04 frame 18: 0.86, 0.15 px from the prediction,
+#: 0.16 px from the truth; onboard_hard H08 frame 18: 0.93, 0.09 px; far_side cam_side H09: 0.88,
+#: 0.21 px), ...
+ACQUIRE_CONSISTENT_MIN_QUALITY = 0.8
+#: ... px: a head pose from 4-6 of its targets in one camera predicts the others to 0.02-0.16 px
+#: there; C10 of onboard_hard, partly under C11's card, measures 0.82-0.92 px off its prediction
+#: at quality 0.89-0.91 (not acquired).
+ACQUIRE_CONSISTENT_OFFSET_PX = 0.5
 #: A prediction within this many of the target's radii of a target measured in the frame is
 #: not tried: the nearer target covers it (a card is twice its pattern's radius).
 ACQUIRE_CLEARANCE_RADII = 2.0
@@ -174,29 +177,31 @@ def solve_pose(xyz_mm, uv_px, K, dist, guess=None):
     return None
 
 
-def worth_seeding(image, uv_px, algorithm, topts):
-    """Whether a target never tracked in the camera is worth seeding at its prediction.
+def acquisition_accepted(quality, offset_px, min_quality):
+    """Whether a measurement at a target's pose prediction is enough to start tracking it.
+
+    For a target never tracked in the camera, or lost for longer than ``coast_frames`` (its
+    reference quality is gone): the evidence a first acquisition needs.
 
     Parameters
     ----------
-    image : ndarray, shape (h, w)
-    uv_px : (float, float)
-        The predicted centre, px.
-    algorithm : str
-        The tracker's detector.
-    topts : TargetOptions
-        The target's options (its kind, polarity and radius when given).
+    quality : float
+        The measurement's quality (dimensionless, [0, 1]).
+    offset_px : float
+        Its distance from the prediction (:func:`project_points` of the owner's pose), px.
+    min_quality : float
+        The target's ``min_quality`` option.
 
     Returns
     -------
     bool
-        True when the untilted model of the shape measured there reaches
-        :data:`ACQUIRE_PRECHECK_QUALITY` within :data:`ACQUIRE_SEARCH_RADIUS_PX`.
+        True when the quality reaches :data:`ACQUIRE_MIN_QUALITY` within
+        :data:`ACQUIRE_MAX_OFFSET_PX`, or :data:`ACQUIRE_CONSISTENT_MIN_QUALITY` within
+        :data:`ACQUIRE_CONSISTENT_OFFSET_PX` (the pose confirms what the lower quality alone
+        does not); never below ``min_quality``.
     """
-    fit = measure_target_shape(image, uv_px, topts.target_kind, topts.polarity, topts.target_radius_px,
-                               topts.seed_search_radius_px)
-    if not np.isfinite(fit.score):
+    if not (np.isfinite(quality) and np.isfinite(offset_px)) or quality < min_quality:
         return False
-    model = TargetModel(fit.kind, fit.radius_px, polarity=fit.polarity, angle_deg=fit.angle_deg)
-    det = detect(image, uv_px, model, algorithm, ACQUIRE_SEARCH_RADIUS_PX)
-    return det is not None and det.quality >= ACQUIRE_PRECHECK_QUALITY
+    if offset_px <= ACQUIRE_CONSISTENT_OFFSET_PX and quality >= ACQUIRE_CONSISTENT_MIN_QUALITY:
+        return True
+    return offset_px <= ACQUIRE_MAX_OFFSET_PX and quality >= ACQUIRE_MIN_QUALITY

@@ -73,8 +73,8 @@ from mdh_core.track.detectors import (
 from mdh_core.track.group_search import GROUP_MIN_TARGETS, group_shift
 from mdh_core.track.options import resolve_options
 from mdh_core.track import predict
-from mdh_core.track.predict import (neighbour_anchor, neighbour_prediction, no_velocity, passes_neighbour_gate,
-                                    predict_position, rotate_affine)
+from mdh_core.track.predict import (neighbour_anchor, neighbour_gate_judges, neighbour_prediction, no_velocity,
+                                    passes_neighbour_gate, predict_position, rotate_affine)
 from mdh_core.track.prefetch import prefetch_frames
 from mdh_core.track.seeding import seed_target, seed_targets
 from mdh_core.track.wide import (MIN_CONTRAST_RATIO, WIDE_GROWTH_PX_PER_FRAME, WIDE_MAX_RADIUS_PX,
@@ -484,17 +484,21 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                     if n_tried >= acq.ACQUIRE_EVERY_FRAME_TRIES and i - last < acq.ACQUIRE_RETRY_FRAMES:
                         continue
                     tries[t] = (n_tried + 1, i)
-                    if not acq.worth_seeding(img, (pu, pv), algorithm, topts):
-                        continue
                     try:
                         sd = seed_target(img, t, i, (pu, pv), algorithm, topts, owner=owner, explain=False)
                     except MdhInputError:
                         continue
-                    det, q_min = sd.seed, max(topts.min_quality, acq.ACQUIRE_MIN_QUALITY)
+                    det = sd.seed
                 else:
                     det = detect(img, (pu, pv), models[k], algorithm, acq.ACQUIRE_SEARCH_RADIUS_PX, affines[k])
-                    q_min = quality_floor(k, True, None)
-                if det is None or det.quality < q_min or math.hypot(det.u - pu, det.v - pv) > acq.ACQUIRE_MAX_OFFSET_PX:
+                if det is None:
+                    continue
+                offset = math.hypot(det.u - pu, det.v - pv)
+                if k is None or lost[k] > coast:
+                    # never tracked here, or its reference quality is gone: a first acquisition's evidence
+                    if not acq.acquisition_accepted(det.quality, offset, topts.min_quality):
+                        continue
+                elif det.quality < quality_floor(k, True, None) or offset > acq.ACQUIRE_MAX_OFFSET_PX:
                     continue
                 sep = MIN_SEPARATION_RADII * (models[k].radius_px if k is not None else sd.model.radius_px)
                 if not all(math.hypot(det.u - mu, det.v - mv) >= sep for mu, mv in measured):
@@ -672,6 +676,9 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                 ok = math.hypot(det.u - pu, det.v - pv) <= radius
             if ok and use_neighbours and (wide or is_lost or retrying or no_velocity(hist)):
                 ok = passes_neighbour_gate(neighbours_of(k), hists, i, hist[-1][1:], (det.u, det.v))
+            if ok and is_lost and lost[k] > coast and owner_count.get(owners[k], 0) > 1:
+                ok = reacquisition_checked(neighbours_of(k), hists, i, det.quality,
+                                           geometry is not None and owners[k] in geometry.owners)
         if not ok:
             if use_neighbours and not is_lost and not retrying and not no_velocity(hist):
                 retry_ok[0] = True   # retried after the other steadily tracked targets
@@ -721,6 +728,41 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     for k in active:
         close_gap(k, n_frames - 1)
     return _tracks(rows_f, rows_t, rows_u, rows_v, rows_q, camera_id)
+
+
+def reacquisition_checked(anchor, hists, frame, quality, has_pose):
+    """Whether a lost target's measurement has the evidence to take it back after ``coast_frames``.
+
+    A target lost for longer than ``coast_frames`` has no reference quality left (only
+    ``min_quality`` applies). Where fewer than ``NEIGHBOUR_GATE_MIN`` targets of its owner are
+    measured to check it (:func:`mdh_core.track.predict.neighbour_gate_judges`), its prediction
+    is one neighbour's shift (blind to the body's rotation) or its own coasting: on the Blender
+    far_side scene cam_rear H02 (hidden) was so taken back 29 frames on, 50 px from its last
+    position, at quality 0.61, and moved the solved head 57 mm. Such a target is taken back only
+    by the acquisition from its owner's pose (:mod:`mdh_core.track.acquire`) where the camera
+    has one; without one (no geometry) it needs the quality of a first acquisition that no
+    pose confirms, :data:`mdh_core.track.acquire.ACQUIRE_MIN_QUALITY`.
+
+    Parameters
+    ----------
+    anchor : tuple
+        The target's neighbour anchor (:func:`mdh_core.track.predict.neighbour_anchor`).
+    hists : list of list of (int, float, float)
+        Every target's last measurements ``(frame, u_px, v_px)``.
+    frame : int
+        The current frame.
+    quality : float
+        The measurement's quality.
+    has_pose : bool
+        The camera has the owner's target coordinates (acquisition from the geometry).
+
+    Returns
+    -------
+    bool
+    """
+    if neighbour_gate_judges(anchor, hists, frame):
+        return True                    # the neighbour gate has checked it
+    return not has_pose and quality >= acq.ACQUIRE_MIN_QUALITY
 
 
 def loss_reason(kind, value=None, limit=None, n_frames=1, lost_after=None, declared=True):

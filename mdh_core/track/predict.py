@@ -253,6 +253,28 @@ def rotate_affine(a, affine):
     return s @ affine
 
 
+def neighbour_gate_judges(anchor, hists, frame):
+    """Whether enough neighbours are measured for :func:`passes_neighbour_gate` to judge.
+
+    Parameters
+    ----------
+    anchor : tuple
+        ``(anchor frame, neighbours, ...)`` from :func:`neighbour_anchor`.
+    hists : list of list of (int, float, float)
+        Every target's last measurements ``(frame, u_px, v_px)``.
+    frame : int
+        The current frame.
+
+    Returns
+    -------
+    bool
+        True when at least :data:`NEIGHBOUR_GATE_MIN` neighbours are measured in ``frame`` and
+        in the anchor frame (else the gate passes every measurement).
+    """
+    fit = _neighbour_fit(anchor, hists, frame)
+    return fit is not None and fit[2] >= NEIGHBOUR_GATE_MIN
+
+
 def passes_neighbour_gate(anchor, hists, frame, uv_last_px, uv_px):
     """Whether a measurement agrees with the position the target's neighbours predict.
 
