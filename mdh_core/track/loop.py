@@ -22,7 +22,9 @@ frame's starting guess.
    ``coast_frames`` frames, then holds)
    and the search radius widens to ``lost_search_radius_px``. The target is re-acquired when a
    measurement within that radius of the prediction has the quality again and is not on top of
-   another target measured in the same frame.
+   another target measured in the same frame. After ``coast_frames`` (no reference quality left)
+   a target whose owner has too few targets measured to check it (the neighbour gate) is taken
+   back only from its owner's pose (6., :func:`reacquisition_checked`).
 3. **Motion blur** (``shutter_fraction`` > 0). A target moving fast is smeared over the exposure;
    it is matched against its template smeared by its own image displacement during the
    exposure (:func:`motion_blur_px`: its velocity at the frame from its last measurements, or
@@ -47,7 +49,10 @@ frame's starting guess.
    ones give (PnP with the CMM coordinates or the body's target model, from
    :data:`~mdh_core.track.acquire.PNP_MIN_TARGETS` measured targets on) and measured there: a lost one with its
    model (it came back into the image or from behind something), one never tracked in this
-   camera is seeded there (not in view in its seed frame).
+   camera is seeded there (not in view in its seed frame); without a reference quality (never
+   tracked, or lost past ``coast_frames``) it needs a first acquisition's evidence
+   (:func:`mdh_core.track.acquire.acquisition_accepted`: a high quality near the prediction, or
+   a lower one right at it).
 
 Every range of frames without a row has a stated reason (:func:`loss_reason`): left the image
 (predicted outside or its template cut by the border), occluded (the contrast at the prediction
