@@ -22,6 +22,7 @@ import trimesh
 from mdh_core.distance.engine import compute_distances
 from mdh_core.distance.heatmap import (
     SAMPLE_SPACING_MM,
+    TIER_BELOW_MM,
     VertexDistanceField,
     surface_samples,
     vertex_distances,
@@ -35,7 +36,7 @@ from mdh_core.io.vertex_distance import (
     read_vertex_distances,
     write_vertex_distances,
 )
-from mdh_core.show.heatscale import heat_rgb
+from mdh_core.show.heatscale import HEAT_TICKS_MM, heat_bar_distance, heat_bar_position, heat_rgb
 
 #: float32 products/sums in the brute-force reference vs float64 in the field (mm)
 ROUND_MM = 1e-6
@@ -87,8 +88,8 @@ def test_body_side_coherence_keeps_the_bracket_and_is_used():
     rng = np.random.default_rng(1)
     obj = trimesh.creation.torus(80.0, 15.0, major_sections=32, minor_sections=10)
     field = VertexDistanceField({"rim": obj})
-    far = rng.normal(0, 1, (600, 3)) * 3.0 + [0.0, 0.0, 260.0]  # dense: many points per 3 mm cube
-    across = np.c_[np.full(300, 80.0), np.zeros(300), np.linspace(20.0, 240.0, 300)] + rng.normal(0, 0.5, (300, 3))
+    far = rng.normal(0, 1, (600, 3)) * 3.0 + [0.0, 0.0, 360.0]  # dense: many points per 3 mm cube
+    across = np.c_[np.full(300, 80.0), np.zeros(300), np.linspace(20.0, 340.0, 300)] + rng.normal(0, 0.5, (300, 3))
     pts = np.concatenate([far, across])
     got = field.query(pts, np.eye(4)).astype(float)
     ref = _brute_vertex_distances(pts, obj)
@@ -98,7 +99,7 @@ def test_body_side_coherence_keeps_the_bracket_and_is_used():
     # the coherence is used: without it the far values differ (each point asked itself)
     field.coherence_cell_mm = 0.0
     plain = field.query(pts, np.eye(4)).astype(float)
-    assert np.any(np.abs(got - plain) > 0.1) and np.all(plain[got < 150.0] == got[got < 150.0])
+    assert np.any(np.abs(got - plain) > 0.1) and np.all(plain[got < TIER_BELOW_MM[0]] == got[got < TIER_BELOW_MM[0]])
 
 
 @pytest.fixture(scope="module")
@@ -164,10 +165,18 @@ def test_bad_vertex_distance_files(tmp_path):
 
 
 def test_colour_scale_fixed_points():
-    rgb = heat_rgb([0.0, 5.0, 10.0, 100.0, 500.0, np.nan])
+    rgb = heat_rgb([0.0, 5.0, 10.0, 250.0, 500.0, np.nan])
     assert rgb[0, 0] > 0.7 and rgb[0, 2] < 0.1 and np.allclose(rgb[1], rgb[0], atol=0.05)  # red under 10 mm
-    assert rgb[3, 2] > rgb[3, 0] and np.allclose(rgb[3], rgb[4])  # blue from 100 mm on
+    assert rgb[3, 2] > rgb[3, 0] and np.allclose(rgb[3], rgb[4])  # blue from 250 mm on
     assert np.allclose(rgb[5], 0.5)
+    # structure up to 250 mm: every 50 mm step from 100 mm on is a visibly different colour
+    steps = heat_rgb([100.0, 150.0, 200.0, 250.0])
+    assert np.all(np.linalg.norm(np.diff(steps, axis=0), axis=1) > 0.15)
+    # the colour bar gives each tick interval the same height, and its inverse is exact
+    pos = heat_bar_position(HEAT_TICKS_MM)
+    assert np.allclose(np.diff(pos), 1.0 / (len(HEAT_TICKS_MM) - 1)) and pos[0] == 0.0 and pos[-1] == 1.0
+    d = np.array([3.0, 17.0, 60.0, 120.0, 249.0])
+    assert np.allclose(heat_bar_distance(heat_bar_position(d)), d)
 
 
 def test_software_animation_colours_the_contact_red(approach):

@@ -521,9 +521,10 @@ def _legend(coll, cam, size_wh):
     L, B, Wf, Hf = LEGEND_RECT
     x0, y0, w, h = -hw + 2 * hw * L, -hh + 2 * hh * B, 2 * hw * Wf, 2 * hh * Hf
     z = -HUD_DEPTH_MM
-    top = 1.15 * heatscale.HEAT_TICKS_MM[-1]  # a little of the flat "far" colour above the last tick
-    d = np.linspace(0.0, top, 231)
-    ys = y0 + d / top * h
+    span = 1.1  # a little of the flat "far" colour above the last tick; ticks equally spaced
+    pos = np.linspace(0.0, span, 221)
+    d = np.where(pos <= 1.0, heatscale.heat_bar_distance(np.minimum(pos, 1.0)), 2.0 * heatscale.HEAT_TICKS_MM[-1])
+    ys = y0 + pos / span * h
     verts = [(x, y, z) for y in ys for x in (x0, x0 + w)]
     faces = [(2 * i, 2 * i + 1, 2 * i + 3, 2 * i + 2) for i in range(len(d) - 1)]
     me = bpy.data.meshes.new("mdh_review_legend")
@@ -545,7 +546,7 @@ def _legend(coll, cam, size_wh):
     size = 0.042 * hh
     last = heatscale.HEAT_TICKS_MM[-1]
     for tk in heatscale.HEAT_TICKS_MM:
-        y = y0 + tk / top * h
+        y = y0 + float(heatscale.heat_bar_position(tk)) / span * h
         t = _text("mdh_review_legend_tick", coll, f"\u2265 {tk:g}" if tk == last else f"{tk:g}", size, ink, "RIGHT")
         t.location = (x0 - 0.25 * w, y - 0.35 * size, z)
         items.append((t, None))

@@ -48,14 +48,14 @@ __all__ = [
 SAMPLE_SPACING_MM = 1.0
 #: Tiers of the vertex query (coarse to fine, :class:`VertexDistanceField`): cube size (mm) of each
 #: coarse tier, and the value (mm) below which a vertex is asked again of the next finer tier.
-#: Values below 60 mm are within 0.58 mm of the exact distance; the colour scale changes slowly
-#: above that and is flat from 100 mm on.
+#: Values below 60 mm are within 0.58 mm of the exact distance, 60-250 mm within 5.8 mm (the
+#: colour scale's steps there are 50 mm); the scale is flat from 250 mm on.
 TIER_CELLS_MM = (12.0, 3.0)
-TIER_BELOW_MM = (150.0, 60.0)
+TIER_BELOW_MM = (250.0, 60.0)
 #: Body-side coherence (:meth:`VertexDistanceField.query_points`): the query points are grouped in
 #: cubes of this size (mm); one point per cube is asked of the tiers, and a point whose lower
 #: bound from it is at least ``TIER_BELOW_MM[0]`` takes its value plus their distance (the distance
-#: is 1-Lipschitz) instead of its own query. Widens the bound of the values above 150 mm (blue, the
+#: is 1-Lipschitz) instead of its own query. Widens the bound of the values above 250 mm (blue, the
 #: flat end of the colour scale) by ``2 * cell * sqrt(3)`` (10.4 mm); 0 turns it off.
 COHERENCE_CELL_MM = 3.0
 #: Frames per k-d tree call (bounds the memory of one call to ~50 MB at 200k vertices).
@@ -121,7 +121,7 @@ class VertexDistanceField:
     ``cover_mm[k] = spacing/sqrt(3) + cell*sqrt(3)`` above the exact distance (the nearest fine
     sample is within ``spacing/sqrt(3)`` of the nearest surface point, its cube's representative
     within ``cell*sqrt(3)`` of it). Hence, for the defaults: a value below 60 mm is within 0.58 mm
-    of the exact distance, one in 60-150 mm within 5.8 mm, a larger one within 21.4 mm, or
+    of the exact distance, one in 60-250 mm within 5.8 mm, a larger one within 21.4 mm, or
     31.8 mm with the body-side coherence of :meth:`query_points` (:meth:`cover_of`), and none is
     below it.
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from mdh_core.geometry.camera import project_points
 from mdh_core.geometry.transforms import apply_transform
-from mdh_core.show.heatscale import HEAT_TICKS_MM, heat_rgb
+from mdh_core.show.heatscale import HEAT_TICKS_MM, heat_bar_distance, heat_bar_position, heat_rgb
 from mdh_core.show.render import (
     DISPLAY_FACES_HEAD,
     OBJECT_BGR,
@@ -70,16 +70,16 @@ def _shade_colours(normals_cam, rgb01):
 
 
 def draw_colour_bar(img, x0, y0, height, scale=1.0):
-    """Vertical colour bar of the heat scale with its ticks (mm), in place; top = 0 mm."""
-    top_mm = float(HEAT_TICKS_MM[-1])
+    """Vertical colour bar of the heat scale with its ticks (mm, equally spaced), in place; top = 0 mm."""
     w = int(14 * scale)
-    ys = np.arange(height)
-    rgb = heat_rgb(ys / max(height - 1, 1) * top_mm * 1.1)
+    span = 1.08  # a little of the flat "far" colour below the last tick
+    pos = np.arange(height) / max(height - 1, 1) * span
+    rgb = heat_rgb(np.where(pos <= 1.0, heat_bar_distance(np.minimum(pos, 1.0)), 2.0 * HEAT_TICKS_MM[-1]))
     bar = (rgb[:, ::-1] * 255).astype(np.uint8)[:, None, :].repeat(w, axis=1)
     img[y0:y0 + height, x0:x0 + w] = bar
     cv2.rectangle(img, (x0, y0), (x0 + w, y0 + height), GRAPH_AXIS_BGR, 1)
     for t in HEAT_TICKS_MM:
-        y = y0 + int(round(t / (top_mm * 1.1) * (height - 1)))
+        y = y0 + int(round(float(heat_bar_position(t)) / span * (height - 1)))
         cv2.line(img, (x0 + w, y), (x0 + w + 4, y), GRAPH_AXIS_BGR, 1)
         label = f"{t}" + ("+" if t == HEAT_TICKS_MM[-1] else "")
         cv2.putText(img, label, (x0 + w + 6, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.38 * scale, (40, 40, 40), 1,
