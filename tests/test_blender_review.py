@@ -54,6 +54,25 @@ def test_shot_list_counts_and_cameras_look_at_the_minimum(preset):
             >= review_data.HOLD_STILL
 
 
+def test_hold_looks_across_the_closest_point_line():
+    """The hold camera's view is perpendicular to the line (seen at full length), the camera and
+    orbit shots keep the real camera's direction; a camera looking along the line gets a side view."""
+    c, d = _centre_dir()
+    line = np.array([1.0, -0.6, 0.3])  # partly along the camera's direction: seen foreshortened from it
+    shots = review_data.shot_list("review", np.arange(40), 30, c, d, 100.0, 720 / 1280, line_dir_car=line)
+    view = shots.T_car_from_cvcam[:, :3, 2]
+    u = line / np.linalg.norm(line)
+    for name, along in (("hold", 0.0), ("camera", float(np.dot(-d / np.linalg.norm(d), u)))):
+        sel = np.array([s == name for s in shots.shot])
+        assert np.allclose(view[sel] @ u, along, atol=1e-9)
+    assert abs(along) > 0.3  # the case is one where it matters
+    h = review_data.hold_direction(d, line)
+    assert np.dot(h, d) > 0 and abs(np.linalg.norm(h) - 1.0) < 1e-12  # towards the real camera's side
+    # along the line: a horizontal direction across it, on the camera's side
+    h = review_data.hold_direction([1.0, 0.0, 0.05], [1.0, 0.0, 0.0])
+    assert abs(h[0]) < 1e-12 and abs(h[2]) < 1e-12 and abs(abs(h[1]) - 1.0) < 1e-12
+
+
 def test_shot_list_errors():
     c, d = _centre_dir()
     with pytest.raises(MdhInputError, match="preset"):

@@ -318,7 +318,7 @@ def build_review(case_path, results_dir, preset="review", camera=None, size_wh=(
 
     aspect = size_wh[1] / size_wh[0]
     shots = review_data.shot_list(preset, np.array(sorted(pose_of)), f_min, look_min, view_dir, head_r, aspect,
-                                  centre_of_frame)
+                                  centre_of_frame, p_obj - series.body_xyz_mm[i_min])
     n = len(shots.case_frame)
     keys = np.arange(n)
     sc.frame_start, sc.frame_end = 0, n - 1

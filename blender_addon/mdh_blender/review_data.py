@@ -72,8 +72,36 @@ def framing_distance_mm(head_radius_mm, aspect_hw):
     return FRAME_HEAD_RADII * head_radius_mm * LENS_MM / half_h
 
 
+def hold_direction(view_dir_car, line_dir_car):
+    """Unit direction of the ``hold`` camera: across the closest-point line, near the real camera's.
+
+    The real camera's direction with its component along the line removed, so the line is seen
+    at its full length (perpendicular to the view); if the camera looks along the line, the
+    horizontal direction perpendicular to it.
+
+    Parameters
+    ----------
+    view_dir_car : (3,)  direction from the look-at point towards the real camera
+    line_dir_car : (3,)  closest-point line at the minimum (head point to part point), ``car``
+    """
+    d = np.asarray(view_dir_car, float)
+    d = d / np.linalg.norm(d)
+    u = np.asarray(line_dir_car, float)
+    n = np.linalg.norm(u)
+    if not n > 1e-9:
+        return d
+    u = u / n
+    h = d - np.dot(d, u) * u
+    if np.linalg.norm(h) < 0.2:  # the camera looks (almost) along the line
+        h = np.cross(u, UP_CAR)
+        if np.linalg.norm(h) < 1e-9:
+            h = np.cross(u, [1.0, 0.0, 0.0])
+        h = h if np.dot(h, d) >= 0 else -h
+    return h / np.linalg.norm(h)
+
+
 def shot_list(preset, frames, f_min, centre_min_car, view_dir_car, head_radius_mm, aspect_hw,
-              centre_of_frame=None):
+              centre_of_frame=None, line_dir_car=None):
     """Output frames of a preset.
 
     Parameters
@@ -94,6 +122,9 @@ def shot_list(preset, frames, f_min, centre_min_car, view_dir_car, head_radius_m
         Framing (head size; image height / width).
     centre_of_frame : callable(frame) -> (3,), optional
         Look-at point of the ``camera`` shot per case frame (default ``centre_min_car``).
+    line_dir_car : (3,), optional
+        Closest-point line at the minimum: the ``hold`` shot looks across it
+        (:func:`hold_direction`); default: the real camera's direction.
 
     Returns
     -------
@@ -116,6 +147,7 @@ def shot_list(preset, frames, f_min, centre_min_car, view_dir_car, head_radius_m
             names.append("camera")
             poses.append(look_at(c + 1.6 * dist * d, c))
     if preset in ("review", "hold"):
+        d_cam, d = d, (d if line_dir_car is None else hold_direction(d, line_dir_car))
         i = int(np.searchsorted(frames, f_min))
         seq = frames[max(0, i - HOLD_BEFORE):i + 1]
         n = len(seq) * HOLD_REPEAT + HOLD_STILL
@@ -132,6 +164,7 @@ def shot_list(preset, frames, f_min, centre_min_car, view_dir_car, head_radius_m
         for f in tail:
             for _ in range(HOLD_REPEAT):
                 cf.append(int(f)); names.append("hold"); poses.append(look_at(c_min + dist * d, c_min))
+        d = d_cam
     if preset in ("review", "orbit"):
         # orbit about the car's vertical (-z) through the look-at point, starting at the camera's side
         up = UP_CAR
