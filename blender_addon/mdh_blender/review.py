@@ -45,6 +45,8 @@ REVIEW_END_RADIUS_MM = 4.5
 
 #: Height of the distance text beside the closest-point line, as a fraction of the image width.
 LABEL_WIDTH_FRACTION = 0.030
+#: Bottom-right note: the scene draws the case's measured objects only.
+NOT_DRAWN_NOTE = "parts drawn: the measured ones only (no airbag, no belt)"
 #: Irradiance of the key light at the head (W per scene unit^2, tuned by eye).
 LIGHT_IRRADIANCE = 2.2e-1
 
@@ -576,7 +578,10 @@ def _title(sc, coll, cam, case, body, series, shots, cam_id, size_wh):
     t4 = _text("mdh_review_min_tag", coll, "", 0.05 * hh, red)
     t4.location = (x, y - 0.27 * hh, z)
     t3["mdh_captions"] = "\n".join(review_data.shot_caption(sh, case.fps, cam_id) for sh in shots.shot)
-    _to_hud(coll, cam, [(t1, None), (t2, None), (t3, None), (t4, None)])
+    # bottom right: what is not drawn (mdh measures only the case's objects: no airbag, no belt)
+    t5 = _text("mdh_review_not_drawn", coll, NOT_DRAWN_NOTE, 0.036 * hh, grey, "RIGHT")
+    t5.location = (hw - 0.025 * 2 * hw, -hh + 0.05 * 2 * hh, z)
+    _to_hud(coll, cam, [(t1, None), (t2, None), (t3, None), (t4, None), (t5, None)])
 
 
 # ----------------------------------------------------------------------------- per-frame update
@@ -626,14 +631,18 @@ def update_review(scene):
         if p[2] < -1e-6 and c[2] < -1e-6:
             x, y = p[0] * HUD_DEPTH_MM / -p[2], p[1] * HUD_DEPTH_MM / -p[2]
             cx, cy = c[0] * HUD_DEPTH_MM / -c[2], c[1] * HUD_DEPTH_MM / -c[2]
-            # away from the head's centre in the image, so the text never covers the heat map there
+            # beside the middle of the line, on its upper side (the line runs from the head's side
+            # of the image through the midpoint: the head-centre-to-midpoint direction), so the
+            # text covers neither the heat map nor the part at the line's far end
             u = np.array([x - cx, y - cy])
             u = u / np.linalg.norm(u) if np.linalg.norm(u) > 1e-9 else np.array([1.0, 0.0])
-            gap = 0.05 * hw
+            n = np.array([-u[1], u[0]])
+            n = n if n[1] >= 0 else -n
+            gap = 0.035 * hw
             size = label.data.size
-            right = u[0] < 0
+            right = n[0] < 0 if abs(n[0]) > 0.5 else cx > x  # the text runs away from the head
             label.data.align_x = "RIGHT" if right else "LEFT"
-            lx, ly = x + gap * u[0], y + gap * u[1] - 0.4 * size
+            lx, ly = x + gap * n[0], y + gap * n[1] + 0.1 * size
             label.location = (float(np.clip(lx, -0.95 * hw, 0.95 * hw)), float(np.clip(ly, -0.9 * hh, 0.9 * hh)),
                               -HUD_DEPTH_MM)
             _fit_plate(label, right)

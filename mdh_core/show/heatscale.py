@@ -30,7 +30,7 @@ import numpy as np
 #: Stops of the scale: distance (mm) and sRGB colour; flat below the first and above the last.
 HEAT_STOPS_MM = (0.0, 10.0, 25.0, 50.0, 100.0, 150.0, 200.0, 250.0)
 HEAT_STOPS_RGB = ((0.80, 0.05, 0.05), (0.85, 0.10, 0.05), (1.00, 0.55, 0.05), (1.00, 0.90, 0.25),
-                  (0.55, 0.82, 0.45), (0.25, 0.70, 0.72), (0.35, 0.55, 0.88), (0.20, 0.25, 0.70))
+                  (0.60, 0.85, 0.40), (0.30, 0.75, 0.70), (0.45, 0.62, 0.95), (0.17, 0.22, 0.62))
 #: Tick labels of the colour bar (mm); the last is "far" (>= it).
 HEAT_TICKS_MM = (0, 10, 25, 50, 100, 150, 200, 250)
 
