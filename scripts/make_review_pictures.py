@@ -8,8 +8,9 @@ Usage::
 For each preset the scene ``MDH review`` is built once (``mdh_blender.review.build_review``, as
 ``mdh blender RESULTS --preset P`` does) and one output frame at the minimum is rendered at
 1280 x 720: ``camera`` its frame of the minimum, ``hold`` the last frame of its still,
-``orbit`` the frame 22/120 of the turn (66 deg from the real camera's side), ``review`` the
-frame 48/120 of its orbit (144 deg: the rear three-quarter view from the other side). The PNG is
+``orbit`` the frame 98/120 of the turn (66 deg from the real camera's side towards the front:
+the face, where the head comes closest), ``review`` the frame 108/120 of its orbit (36 deg
+towards the front). The PNG is
 written as a JPEG (quality 90). Prints the render time per frame (the scene's build excluded)
 and the load average.
 RESULTS must hold the full ``head_vertex_distance.npz`` (``mdh heatmap RESULTS --case CASE``).
@@ -34,9 +35,9 @@ def frame_at_minimum(preset, case_frames, shots, f_min):
     """Output frame shown for ``preset`` (see the module docstring)."""
     js = [j for j in range(len(case_frames)) if case_frames[j] == f_min and shots[j] == SHOT_OF_PRESET[preset]]
     if preset == "orbit":
-        return js[len(js) * 22 // 120]
+        return js[len(js) * 98 // 120]
     if preset == "review":
-        return js[len(js) * 48 // 120]
+        return js[len(js) * 108 // 120]
     return js[-1] if preset == "hold" else js[0]
 
 

@@ -70,8 +70,7 @@ def test_hold_looks_across_the_closest_point_line():
     assert np.dot(h, d) > 0 and abs(np.linalg.norm(h) - 1.0) < 1e-12  # towards the real camera's side
     # along the line: a horizontal direction across it, on the camera's side
     h = review_data.hold_direction([1.0, 0.0, 0.05], [1.0, 0.0, 0.0])
-    e = np.radians(review_data.HOLD_ELEVATION_DEG)  # turned up about the line
-    assert abs(h[0]) < 1e-12 and abs(h @ review_data.UP_CAR - np.sin(e)) < 1e-12 and abs(abs(h[1]) - np.cos(e)) < 1e-12
+    assert abs(h[0]) < 1e-12 and abs(h[2]) < 1e-12 and abs(abs(h[1]) - 1.0) < 1e-12
 
 
 def test_shot_list_errors():

@@ -19,10 +19,6 @@ REVIEW_FPS = 30
 #: Slow-motion hold: case frames before/after the minimum, output frames per case frame, and
 #: output frames the minimum is held still.
 HOLD_BEFORE, HOLD_AFTER, HOLD_REPEAT, HOLD_STILL = 24, 6, 3, 24
-#: The hold camera turns this far (deg) about the closest-point line towards "up" from the real
-#: camera's side (:func:`hold_direction`): a part seen edge-on from the side (a steering wheel's
-#: rim) shows its face, the line stays at full length.
-HOLD_ELEVATION_DEG = 20.0
 #: Orbit: output frames for one turn, elevation above the head (deg).
 ORBIT_FRAMES, ORBIT_ELEVATION_DEG = 120, 15.0
 #: The one lens of the review camera (mm, 36 mm sensor width: 40 deg horizontal field of view).
@@ -81,8 +77,7 @@ def hold_direction(view_dir_car, line_dir_car):
 
     The real camera's direction with its component along the line removed, so the line is seen
     at its full length (perpendicular to the view); if the camera looks along the line, the
-    horizontal direction perpendicular to it. Then turned ``HOLD_ELEVATION_DEG`` about the line
-    towards the car's up (still perpendicular to the line).
+    horizontal direction perpendicular to it.
 
     Parameters
     ----------
@@ -102,11 +97,6 @@ def hold_direction(view_dir_car, line_dir_car):
         if np.linalg.norm(h) < 1e-9:
             h = np.cross(u, [1.0, 0.0, 0.0])
         h = h if np.dot(h, d) >= 0 else -h
-    h = h / np.linalg.norm(h)
-    w = UP_CAR - np.dot(UP_CAR, u) * u - np.dot(UP_CAR, h) * h  # up, across both the line and h
-    if np.linalg.norm(w) > 1e-9:
-        e = np.radians(HOLD_ELEVATION_DEG)
-        h = np.cos(e) * h + np.sin(e) * w / np.linalg.norm(w)
     return h / np.linalg.norm(h)
 
 
