@@ -48,10 +48,12 @@ __all__ = [
 SAMPLE_SPACING_MM = 1.0
 #: Tiers of the vertex query (coarse to fine, :class:`VertexDistanceField`): cube size (mm) of each
 #: coarse tier, and the value (mm) below which a vertex is asked again of the next finer tier.
-#: Values below 60 mm are within 0.58 mm of the exact distance, 60-250 mm within 5.8 mm (the
-#: colour scale's steps there are 50 mm); the scale is flat from 250 mm on.
-TIER_CELLS_MM = (12.0, 3.0)
-TIER_BELOW_MM = (250.0, 60.0)
+#: Values below 60 mm are within 0.58 mm of the exact distance, 60-150 mm within 5.8 mm,
+#: 150-250 mm within 11.0 mm (the colour scale's steps there are 50 mm); the scale is flat from
+#: 250 mm on. (A 3 mm tier up to 250 mm costs 5.6x the old 150 mm limit on crash_hard's head,
+#: these three tiers 2.6x: docs/benchmarks.md.)
+TIER_CELLS_MM = (12.0, 6.0, 3.0)
+TIER_BELOW_MM = (250.0, 150.0, 60.0)
 #: Body-side coherence (:meth:`VertexDistanceField.query_points`): the query points are grouped in
 #: cubes of this size (mm); one point per cube is asked of the tiers, and a point whose lower
 #: bound from it is at least ``TIER_BELOW_MM[0]`` takes its value plus their distance (the distance
@@ -121,7 +123,8 @@ class VertexDistanceField:
     ``cover_mm[k] = spacing/sqrt(3) + cell*sqrt(3)`` above the exact distance (the nearest fine
     sample is within ``spacing/sqrt(3)`` of the nearest surface point, its cube's representative
     within ``cell*sqrt(3)`` of it). Hence, for the defaults: a value below 60 mm is within 0.58 mm
-    of the exact distance, one in 60-250 mm within 5.8 mm, a larger one within 21.4 mm, or
+    of the exact distance, one in 60-150 mm within 5.8 mm, one in 150-250 mm within 11.0 mm, a
+    larger one within 21.4 mm, or
     31.8 mm with the body-side coherence of :meth:`query_points` (:meth:`cover_of`), and none is
     below it.
 

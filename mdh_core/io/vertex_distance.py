@@ -17,7 +17,7 @@ key                       shape, dtype                meaning
 ``cover_mm``              (K+1,) float64              ``cover_mm[k]`` bounds (value - exact distance)
                                                       for values ``v`` with ``k = searchsorted(tier_mm,
                                                       v, 'right')`` (before the float16 rounding);
-                                                      default: 0.58 mm below 60 mm, 5.8 mm to 250 mm,
+                                                      default: 0.58 mm below 60 mm, 5.8 mm to 150 mm, 11.0 mm to 250 mm,
                                                       31.8 mm beyond (21.4 without the body-side
                                                       coherence, ``coherence_cell_mm = 0``)
 ``body``                  () str                      body name
