@@ -36,7 +36,12 @@ from mdh_core.io.vertex_distance import (
     read_vertex_distances,
     write_vertex_distances,
 )
-from mdh_core.show.heatscale import HEAT_TICKS_MM, heat_bar_distance, heat_bar_position, heat_rgb
+from mdh_core.show.heatscale import (
+    HEAT_TICKS_MM,
+    heat_bar_distance,
+    heat_bar_position,
+    heat_rgb,
+)
 
 #: float32 products/sums in the brute-force reference vs float64 in the field (mm)
 ROUND_MM = 1e-6
@@ -261,7 +266,11 @@ def test_mdh_heatmap_verb(tmp_path, capsys):
     # diagonal of a measured one (the distance is 1-Lipschitz), so below it by at most that diagonal
     # and above it by at most the file's (grown) cover; the frame minimum never below the exact one.
     from mdh_core.distance.engine import compute_distances
-    from mdh_core.pipeline.heatmap import RUN_VERTEX_CELL_MM, ensure_full_heatmap, write_run_heatmap
+    from mdh_core.pipeline.heatmap import (
+        RUN_VERTEX_CELL_MM,
+        ensure_full_heatmap,
+        write_run_heatmap,
+    )
 
     full = got
     poses = read_poses(res / "poses.csv")

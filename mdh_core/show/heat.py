@@ -12,7 +12,12 @@ import numpy as np
 
 from mdh_core.geometry.camera import project_points
 from mdh_core.geometry.transforms import apply_transform
-from mdh_core.show.heatscale import HEAT_TICKS_MM, heat_bar_distance, heat_bar_position, heat_rgb
+from mdh_core.show.heatscale import (
+    HEAT_TICKS_MM,
+    heat_bar_distance,
+    heat_bar_position,
+    heat_rgb,
+)
 from mdh_core.show.render import (
     DISPLAY_FACES_HEAD,
     OBJECT_BGR,
