@@ -7,6 +7,7 @@ import pytest
 from PIL import Image
 
 from mdh_core.cli import main
+from mdh_core.io.case import load_case
 from synthetic.fastcase import SynthSpec, make_case
 
 OUTPUTS = ("tracks.csv", "poses.csv", "cameras.csv", "distances.csv", "min_distance.png",
@@ -66,6 +67,7 @@ def test_run_then_validate(case, tmp_path, capsys):
         counts[(r["camera"], r["target"])] = counts.get((r["camera"], r["target"]), 0) + 1
     assert {(r["camera"], r["target"]): int(r["rows_tracked"]) for r in qc} == counts
     report = json.loads((out / "tracking_report.json").read_text())
+    assert report["algorithm"] == load_case(case).tracking.algorithm
     for cam, targets in report["cameras"].items():
         for tgt, ranges in targets.items():
             row = next(r for r in qc if (r["camera"], r["target"]) == (cam, tgt))

@@ -5,7 +5,7 @@ import pytest
 
 from mdh_core.io.tables import DistanceRows
 from mdh_core.pipeline.validate import MIN_TIME_TIE_MM
-from mdh_core.pipeline.validate import compare_distances, format_report
+from mdh_core.pipeline.validate import compare_distances, format_report, tracked_algorithm
 
 
 def _rows(frames, d_mm, fps=1000.0, obj="steering_wheel"):
@@ -50,3 +50,16 @@ def test_tie_tolerance_decides_uniqueness():
     v = compare_distances(_rows(f, d), _rows(f, d), fps=1000.0)["head/steering_wheel"]
     assert v["min_time_unique"] is False and v["min_time_window_true_ms"] == [10.0, 12.0]
     assert v["min_time_error_ms"] == 0.0
+
+
+def test_validate_names_the_algorithm_the_results_were_tracked_with(tmp_path):
+    # results tracked from a case copy with another algorithm than the case folder's case.toml
+    from types import SimpleNamespace
+    case = SimpleNamespace(tracking=SimpleNamespace(algorithm="correlation_advanced"))
+    (tmp_path / "tracking_report.json").write_text('{"cameras": {}, "algorithm": "quadrant_symmetry"}')
+    assert tracked_algorithm(tmp_path, case) == "quadrant_symmetry"
+    # an older report without the key (or none at all): the case's, marked as assumed
+    (tmp_path / "tracking_report.json").write_text('{"cameras": {}}')
+    assert tracked_algorithm(tmp_path, case) == "correlation_advanced (case.toml)"
+    (tmp_path / "tracking_report.json").unlink()
+    assert tracked_algorithm(tmp_path, case) == "correlation_advanced (case.toml)"

@@ -118,7 +118,8 @@ def cmd_track(args):
         dt = time.perf_counter() - t_track
         out = folder / "tracks.csv"
         write_tracks(out, tracks)
-        write_tracking_report(folder / "tracking_report.json", lost_ranges, shutter_used)
+        write_tracking_report(folder / "tracking_report.json", lost_ranges, shutter_used,
+                              algorithm=seeded.algorithm)
     print(format_tracking(seeded, len(tracks), dt, time.perf_counter() - t_start))
     print(f"wrote {out}")
     return EXIT_OK

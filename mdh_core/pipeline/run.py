@@ -118,7 +118,8 @@ def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, i
                                        pool=pool)
             track_s = time.perf_counter() - t_track
         write_tracks(out / "tracks.csv", tracks)
-        write_tracking_report(out / "tracking_report.json", lost_ranges, shutter_used)
+        write_tracking_report(out / "tracking_report.json", lost_ranges, shutter_used,
+                              algorithm=seeded.algorithm)
         log(format_tracking(seeded, len(tracks), track_s, time.perf_counter() - t0))
         timings["track_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()

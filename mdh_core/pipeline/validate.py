@@ -119,6 +119,21 @@ def compare_distances(truth, result, fps):
     return out
 
 
+def tracked_algorithm(results_dir, case):
+    """The algorithm the results were tracked with: ``tracking_report.json``'s, else the case's.
+
+    A results folder made by ``mdh track CASE_COPY.toml`` (another algorithm than the case folder's
+    ``case.toml``) records it in its tracking report; older folders do not, and then the case's
+    algorithm is named with ``" (case.toml)"`` after it, as an assumption.
+    """
+    path = Path(results_dir) / "tracking_report.json"
+    try:
+        algorithm = json.loads(path.read_text()).get("algorithm")
+    except (OSError, ValueError, AttributeError):
+        algorithm = None
+    return str(algorithm) if algorithm else f"{case.tracking.algorithm} (case.toml)"
+
+
 def validate(case_dir, results_dir):
     """Compare everything that can be compared; returns the report dict."""
     case_dir = Path(case_dir)
@@ -141,7 +156,7 @@ def validate(case_dir, results_dir):
         return ok
 
     if have("tracks.csv"):
-        report["tracking"] = {"algorithm": case.tracking.algorithm,
+        report["tracking"] = {"algorithm": tracked_algorithm(results_dir, case),
                               **compare_tracks(read_tracks(truth / "tracks.csv"),
                                                read_tracks(results_dir / "tracks.csv"), case.target_owner())}
     if have("cameras.csv"):

@@ -149,7 +149,7 @@ def track_seeded_case(seeded_case, progress=None, report=None, shutter_report=No
                                   pool=pool))
 
 
-def tracking_report(ranges, shutter=None) -> dict:
+def tracking_report(ranges, shutter=None, algorithm=None) -> dict:
     """The ranges of frames without rows, grouped as ``tracking_report.json`` stores them.
 
     Parameters
@@ -159,6 +159,9 @@ def tracking_report(ranges, shutter=None) -> dict:
         :func:`track_seeded_case` reports them.
     shutter : list of dict, optional
         The shutter fractions used (``shutter_report`` of :func:`track_seeded_case`).
+    algorithm : str, optional
+        The tracking algorithm used (``SeededCase.algorithm``: the case's, or the one a command
+        line gave instead), stored as ``"algorithm"`` so that ``mdh validate`` names it.
 
     Returns
     -------
@@ -173,6 +176,8 @@ def tracking_report(ranges, shutter=None) -> dict:
         cams.setdefault(r["camera"], {}).setdefault(r["target"], []).append(
             {"from_frame": int(r["from_frame"]), "to_frame": int(r["to_frame"]), "reason": r["reason"]})
     out = {"cameras": cams}
+    if algorithm is not None:
+        out["algorithm"] = str(algorithm)
     if shutter is not None:
         used = {}
         for g in sorted(shutter, key=lambda g: (g["camera"], g["targets"])):
@@ -203,14 +208,14 @@ def shutter_summary(shutter):
     return res
 
 
-def write_tracking_report(path, ranges, shutter=None):
-    """Write :func:`tracking_report` of ``ranges`` (and ``shutter``) as JSON to ``path`` (atomically)."""
+def write_tracking_report(path, ranges, shutter=None, algorithm=None):
+    """Write :func:`tracking_report` of ``ranges`` (``shutter``, ``algorithm``) as JSON to ``path`` (atomically)."""
     import json
 
     from mdh_core.io.tables import atomic_write
 
     with atomic_write(path) as f:
-        json.dump(tracking_report(ranges, shutter), f, indent=1)
+        json.dump(tracking_report(ranges, shutter, algorithm), f, indent=1)
         f.write("\n")
 
 
