@@ -27,6 +27,8 @@ from mdh_core.track.options import resolve_options
 from mdh_core.track.seeding import seed_targets
 from mdh_core.track.targets import render_coverage
 
+from frames_in_memory import InMemoryFrames
+
 W_PX, H_PX = 400, 300
 K = np.array([[800.0, 0.0, 200.0], [0.0, 800.0, 150.0], [0.0, 0.0, 1.0]])
 DIST = np.zeros(5)
@@ -58,21 +60,6 @@ def _truth(frame):
     return dict(zip(IDS, uv.reshape(-1, 2)))
 
 
-class _Frames:
-    def __init__(self, frames):
-        self.frames = frames
-        self.image_size = (W_PX, H_PX)
-
-    def __len__(self):
-        return len(self.frames)
-
-    def read_gray(self, i):
-        return self.frames[i]
-
-    def close(self):
-        pass
-
-
 def _render(draw, noise_dn, seed=0):
     """Frames with the patterns ``draw(frame) -> [(centre_uv_px, noisy)]``; ``noisy`` ones get
     pixel noise of ``noise_dn`` over their card (a lower quality, no bias)."""
@@ -88,7 +75,7 @@ def _render(draw, noise_dn, seed=0):
                 img[iv - h:iv + h + 1, iu - h:iu + h + 1] += rng.normal(0.0, noise_dn, (2 * h + 1, 2 * h + 1))
         img += rng.normal(0.0, 1.0, img.shape)
         frames.append(np.clip(img, 0, 255).astype(np.uint8))
-    return _Frames(frames)
+    return InMemoryFrames(frames)
 
 
 #: Pixel noise over a "noisy" card, DN: the look-alike's quality falls to ~0.85, H6's to ~0.9

@@ -21,6 +21,8 @@ from mdh_core.track.seeding import seed_targets
 from mdh_core.track.stage import tracking_report, write_tracking_report
 from mdh_core.track.targets import add_sensor_noise, render_coverage, tilt_affine
 
+from frames_in_memory import InMemoryFrames
+
 W_PX, H_PX = 640, 480
 N_FRAMES = 24
 BLUR_PX = 0.7
@@ -108,26 +110,11 @@ def render(frame, rng, occlude=True):
     return add_sensor_noise(img.astype(np.float64), READ_NOISE_DN, dtype=np.uint8, rng=rng)
 
 
-class _Frames:
-    def __init__(self, frames):
-        self.frames = frames
-        self.image_size = (W_PX, H_PX)
-
-    def __len__(self):
-        return len(self.frames)
-
-    def read_gray(self, i):
-        return self.frames[i]
-
-    def close(self):
-        pass
-
-
 @pytest.fixture(scope="module")
 def tracked():
     rng = np.random.default_rng(7)
     frames = [render(i, rng) for i in range(N_FRAMES)]
-    reader = _Frames(frames)
+    reader = InMemoryFrames(frames)
     seeds = {}
     for k, tid in enumerate(_ids()):
         (u, v), _, _ = _truth(tid, 0)

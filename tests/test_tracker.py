@@ -34,6 +34,8 @@ from mdh_core.io.case import load_case
 from mdh_core.io.tables import read_tracks
 from mdh_core.track.targets import add_sensor_noise, render_coverage, tilt_affine
 
+from frames_in_memory import InMemoryFrames
+
 
 def gaussian_blur(image, sigma_px):
     """Gaussian PSF on the pixel grid (symmetric kernel: a point-symmetric pattern stays
@@ -282,20 +284,6 @@ def test_image_template_and_acceleration_options(case_8bit, sequence, tmp_path):
 
 
 # ----------------------------------------------------------------------------- partial occlusion
-class _Frames:
-    """In-memory reader over a list of grey frames."""
-
-    def __init__(self, frames):
-        self.frames = frames
-        self.image_size = (frames[0].shape[1], frames[0].shape[0])
-
-    def __len__(self):
-        return len(self.frames)
-
-    def read_gray(self, i):
-        return self.frames[i]
-
-
 def _sheet_edge_u(frame):
     """Right edge (u, px) of a grey sheet sliding right over H1 from frame 8, back from 24."""
     if frame < 8:
@@ -314,7 +302,7 @@ def sliding_sheet(sequence):
         signal = 230 - 210 * gaussian_blur(cov, BLUR_PX).astype(np.float64)
         signal[150:200, :max(0, int(_sheet_edge_u(i)))] = GREY_DN
         frames.append(add_sensor_noise(signal, 1.5, rng=rng))
-    return truth["H1"][0], _Frames(frames)
+    return truth["H1"][0], InMemoryFrames(frames)
 
 
 @pytest.mark.parametrize("algorithm", ROTATION_INVARIANT)
