@@ -17,6 +17,7 @@ import numpy as np
 from mdh_core.errors import MdhInputError
 from mdh_core.track.targets import KINDS
 
+from synthetic.airbag import AirbagGeometry
 from synthetic.world import CAMERA_ELEVATION_DEG, SEED_OFFSET_MAX_PX
 
 __all__ = [
@@ -162,13 +163,13 @@ class DummySpec:
 
 @dataclass(frozen=True)
 class AirbagSpec:
-    """A driver airbag deploying from the steering-wheel hub (:mod:`synthetic.airbag`)."""
+    """A driver airbag deploying from the steering-wheel hub (:mod:`synthetic.airbag`; its defaults)."""
 
-    start_ms: float = 8.0
-    inflate_ms: float = 22.0
-    radius_mm: float = 320.0
-    depth_mm: float = 280.0
-    vent: float = 0.15
+    start_ms: float = AirbagGeometry.start_ms
+    inflate_ms: float = AirbagGeometry.inflate_ms
+    radius_mm: float = AirbagGeometry.radius_mm
+    depth_mm: float = AirbagGeometry.depth_mm
+    vent: float = AirbagGeometry.vent
     body: str = "head"          # the body that dents it ("" = none)
     colour: float = 0.8
 
