@@ -82,6 +82,8 @@ from mdh_core.track.predict import (neighbour_anchor, neighbour_gate_judges, nei
                                     passes_neighbour_gate, predict_position, rotate_affine)
 from mdh_core.io.regions import window_access
 from mdh_core.track.prefetch import prefetch_track_frames
+from mdh_core.track.scale import (AFFINE_ALGORITHM, SCALE_CHECK_FRAMES, SEED_REMEASURE_RADIUS_PX, SWITCH_RUNGS,
+                                  follow_scale, scale_check, seed_at_rung)
 from mdh_core.track.seeding import seed_target, seed_targets
 from mdh_core.track.wide import (MIN_CONTRAST_RATIO, WIDE_GROWTH_PX_PER_FRAME, WIDE_MAX_RADIUS_PX,
                                 WIDE_SEARCH_RADIUS_PX, intensity_spread, wide_search)
@@ -286,6 +288,9 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     acceleration = opts.prediction == "acceleration"
     coast = opts.coast_frames
     fast_ok = algorithm == "correlation_advanced"
+    # scale tracking (mdh_core.track.scale): the model radius follows the fitted apparent size
+    scaling = opts.scale_tracking
+    scale_fitted = algorithm == AFFINE_ALGORITHM
     estimate = ShutterEstimate() if opts.shutter_fraction == "auto" else None
     shutter = 0.0 if estimate is not None else opts.shutter_fraction
     shutter_used = {"camera": camera_id, "targets": sorted({s.target for s in seeded}),
@@ -306,6 +311,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     dips = []                          # consecutive frames of too low quality while not lost
     owners, starts, anchors = [], [], []   # anchors: (frame, neighbours, affine) or None
     spreads = []                       # intensity spread around the target in its seed frame
+    scale_checked = []                 # frame of the last scale check (detectors fitting no affine)
     gaps = []                          # open range without rows: [from_frame, kind, worst, limit, n] or None
     report = [] if report is None else report
     current = {}                       # target -> index of its state from its latest seed
@@ -411,15 +417,40 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         hist.append((i, det.u, det.v))
         if len(hist) > 3:
             del hist[0]
+        q_shift = 0.0
         if det.affine is not None:
             affines[k] = det.affine
+            if scaling and scale_fitted:
+                m, a = follow_scale(models[k], affines[k], None, SWITCH_RUNGS)
+                if m is not models[k]:
+                    q_shift = switch_model(k, m, a, det, frame_img[0])
+        elif scaling and frame_img[0] is not None and i - scale_checked[k] >= SCALE_CHECK_FRAMES:
+            scale_checked[k] = i
+            m = scale_check(frame_img[0], models[k], affines[k], (det.u, det.v))
+            if m is not models[k]:
+                q_shift = switch_model(k, m, affines[k], det, frame_img[0])
         qk = quals[k]
-        qk.append(det.quality)
+        qk.append(det.quality + q_shift)
         if len(qk) > REFERENCE_QUALITY_FRAMES:
             del qk[0]
         measured.append((det.u, det.v))
         rows_f.append(i), rows_t.append(names[k]), rows_u.append(det.u), rows_v.append(det.v)
         rows_q.append(det.quality)
+
+    def switch_model(k, model, affine, det, image):
+        """Target k, accepted at ``det``, moves to the scale ladder's ``model`` (and ``affine``,
+        the same warped shape): its quality with the new model differs (the template's extent and
+        blur), so its reference qualities are shifted by the difference in this frame, measured
+        again with the new model; returns that shift (0 when the new fit fails)."""
+        models[k], affines[k] = model, affine
+        d = detect(image, (det.u, det.v), model, algorithm, SEED_REMEASURE_RADIUS_PX, affine)
+        if d is None:
+            return 0.0
+        if d.affine is not None:
+            affines[k] = d.affine
+        shift = d.quality - det.quality
+        quals[k][:] = [q + shift for q in quals[k]]
+        return shift
 
     def neighbours_of(k):
         anchor = anchors[k]
@@ -434,23 +465,26 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                 active.remove(current[s.target])
             close_gap(current[s.target], i - 1)
         k = current[s.target] = len(names)
+        model, seed = seed_at_rung(img, s.model, s.seed, algorithm, s.options.min_quality) if scaling \
+            else (s.model, s.seed)
         names.append(s.target)
-        models.append(s.model)
+        models.append(model)
         tops.append(s.options)
-        hists.append([(i, s.seed.u, s.seed.v)])
-        affines.append(s.seed.affine)
+        hists.append([(i, seed.u, seed.v)])
+        affines.append(seed.affine)
         lost.append(0)
         dips.append(0)
         last_err.append(math.inf)
-        quals.append([s.seed.quality])
+        quals.append([seed.quality])
         owners.append(s.owner)
         starts.append(i)
         anchors.append(None)
-        spreads.append(intensity_spread(img, (s.seed.u, s.seed.v), s.model.radius_px) or 0.0)
+        spreads.append(intensity_spread(img, (seed.u, seed.v), model.radius_px) or 0.0)
+        scale_checked.append(i)
         gaps.append(None)
-        rows_f.append(i), rows_t.append(s.target), rows_u.append(s.seed.u), rows_v.append(s.seed.v)
-        rows_q.append(s.seed.quality)
-        measured.append((s.seed.u, s.seed.v))
+        rows_f.append(i), rows_t.append(s.target), rows_u.append(seed.u), rows_v.append(seed.v)
+        rows_q.append(seed.quality)
+        measured.append((seed.u, seed.v))
         active.append(k)
 
     def acquire(i, img, measured):
@@ -701,7 +735,9 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     it = prefetch_track_frames(reader, frames)
     if progress is not None:
         it = progress(it, total=len(frames), desc=f"track {camera_id}".strip())
+    frame_img = [None]                 # the frame being measured (scale ladder switches)
     for i, img in it:
+        frame_img[0] = img
         measured = []                  # (u, v) of targets measured in this frame
         for s in by_start.get(i, ()):
             add_target(s, i, img, measured)

@@ -40,6 +40,10 @@ Options (case file ``[tracking]`` table, all optional)
                           on the frame. ``"auto"``: estimated from the first fast targets.
 ``workers``               Processes for large jobs (default ``min(2, cpu count)``; never more than
                           the usable cores, capped by ``MDH_MAX_WORKERS``).
+``scale_tracking``        ``true`` (default): a rendered model's radius follows the target's
+                          apparent size on a fixed ladder of radii (:mod:`mdh_core.track.scale`;
+                          a given or measured radius is the starting value); ``false``: the
+                          seed's model radius is kept for the whole track.
 ``on_seed_failure``       ``"skip"`` (default: a seed that cannot be measured leaves that target
                           untracked in that camera, with a one-line warning) or ``"error"``.
 ``[tracking.targets.<id>]`` Per-target overrides of ``target_kind``, ``target_radius_px``,
@@ -98,6 +102,8 @@ class TrackOptions:
     shutter_fraction : float or "auto"
         Exposure / frame interval, 0 = no motion-blur model; ``"auto"``: estimated from the
         images (:class:`mdh_core.track.loop.ShutterEstimate`).
+    scale_tracking : bool
+        The model radius follows the target's apparent size (:mod:`mdh_core.track.scale`).
     """
 
     default: TargetOptions = TargetOptions()
@@ -108,6 +114,7 @@ class TrackOptions:
     on_seed_failure: str = "skip"
     shutter_fraction: float | str = 0.0
     quality_lost_frames: int = 3
+    scale_tracking: bool = True
 
     def for_target(self, target_id: str) -> TargetOptions:
         """The options of target ``target_id``: its overrides, else the defaults."""
@@ -115,7 +122,8 @@ class TrackOptions:
 
 
 _TARGET_KEYS = {f.name for f in fields(TargetOptions)}
-_JOB_KEYS = {"coast_frames", "quality_lost_frames", "prediction", "workers", "on_seed_failure", "shutter_fraction"}
+_JOB_KEYS = {"coast_frames", "quality_lost_frames", "prediction", "workers", "on_seed_failure", "shutter_fraction",
+             "scale_tracking"}
 #: Keys of ``[tracking.targets.<id>]`` and of ``[tracking]`` besides ``algorithm`` and ``seeds``
 #: (read by ``load_case``); ``docs/case-reference.md`` documents them, its test checks that.
 PER_TARGET_KEYS = frozenset(_TARGET_KEYS)
@@ -208,5 +216,8 @@ def resolve_options(raw=None, where="[tracking]") -> TrackOptions:
                               or not math.isfinite(shutter) or not 0.0 <= shutter <= 1.0):
         raise MdhInputError(f"{where}: shutter_fraction = {shutter!r}; a number in [0, 1] is needed "
                             f"(exposure time / frame interval, 0 = no motion-blur model) or \"auto\"")
+    scale = raw.get("scale_tracking", True)
+    if not isinstance(scale, bool):
+        raise MdhInputError(f"{where}: scale_tracking = {scale!r}; true or false is needed")
     return TrackOptions(default, per_target, coast, prediction, workers, on_fail,
-                        shutter if shutter == "auto" else float(shutter), q_lost)
+                        shutter if shutter == "auto" else float(shutter), q_lost, scale)
