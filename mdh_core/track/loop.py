@@ -82,8 +82,8 @@ from mdh_core.track.predict import (neighbour_anchor, neighbour_gate_judges, nei
                                     passes_neighbour_gate, predict_position, rotate_affine)
 from mdh_core.io.regions import window_access
 from mdh_core.track.prefetch import prefetch_track_frames
-from mdh_core.track.scale import (AFFINE_ALGORITHM, SCALE_CHECK_FRAMES, SEED_REMEASURE_RADIUS_PX, SWITCH_RUNGS,
-                                  follow_scale, scale_check, seed_at_rung)
+from mdh_core.track.scale import (AFFINE_ALGORITHM, SCALE_CHECK_FRAMES, SEED_REMEASURE_RADIUS_PX, SWITCH_CONFIRM,
+                                  SWITCH_RUNGS, follow_scale, scale_check, seed_at_rung)
 from mdh_core.track.seeding import seed_target, seed_targets
 from mdh_core.track.wide import (MIN_CONTRAST_RATIO, WIDE_GROWTH_PX_PER_FRAME, WIDE_MAX_RADIUS_PX,
                                 WIDE_SEARCH_RADIUS_PX, intensity_spread, wide_search)
@@ -312,6 +312,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     owners, starts, anchors = [], [], []   # anchors: (frame, neighbours, affine) or None
     spreads = []                       # intensity spread around the target in its seed frame
     scale_checked = []                 # frame of the last scale check (detectors fitting no affine)
+    scale_asks = []                    # consecutive fits / checks asking for another rung (SWITCH_CONFIRM)
     gaps = []                          # open range without rows: [from_frame, kind, worst, limit, n] or None
     report = [] if report is None else report
     current = {}                       # target -> index of its state from its latest seed
@@ -422,12 +423,14 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             affines[k] = det.affine
             if scaling and scale_fitted:
                 m, a = follow_scale(models[k], affines[k], None, SWITCH_RUNGS)
-                if m is not models[k]:
+                scale_asks[k] = 0 if m is models[k] else scale_asks[k] + 1
+                if scale_asks[k] >= SWITCH_CONFIRM:
                     q_shift = switch_model(k, m, a, det, frame_img[0])
         elif scaling and frame_img[0] is not None and i - scale_checked[k] >= SCALE_CHECK_FRAMES:
             scale_checked[k] = i
             m = scale_check(frame_img[0], models[k], affines[k], (det.u, det.v))
-            if m is not models[k]:
+            scale_asks[k] = 0 if m is models[k] else scale_asks[k] + 1
+            if scale_asks[k] >= SWITCH_CONFIRM:
                 q_shift = switch_model(k, m, affines[k], det, frame_img[0])
         qk = quals[k]
         qk.append(det.quality + q_shift)
@@ -441,11 +444,13 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         """Target k, accepted at ``det``, moves to the scale ladder's ``model`` (and ``affine``,
         the same warped shape): its quality with the new model differs (the template's extent and
         blur), so its reference qualities are shifted by the difference in this frame, measured
-        again with the new model; returns that shift (0 when the new fit fails)."""
-        models[k], affines[k] = model, affine
+        again with the new model; returns that shift. When the new model cannot measure it (its
+        larger template reaches past the image border), target k keeps its model."""
+        scale_asks[k] = 0
         d = detect(image, (det.u, det.v), model, algorithm, SEED_REMEASURE_RADIUS_PX, affine)
         if d is None:
             return 0.0
+        models[k], affines[k] = model, affine
         if d.affine is not None:
             affines[k] = d.affine
         shift = d.quality - det.quality
@@ -481,6 +486,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         anchors.append(None)
         spreads.append(intensity_spread(img, (seed.u, seed.v), model.radius_px) or 0.0)
         scale_checked.append(i)
+        scale_asks.append(0)
         gaps.append(None)
         rows_f.append(i), rows_t.append(s.target), rows_u.append(seed.u), rows_v.append(seed.v)
         rows_q.append(seed.quality)

@@ -49,6 +49,11 @@ LADDER_RATIO = 1.025
 #: at apparent radii 5.07 and 4.93 px (2.7 %, more than a rung), so with the nearest rung the model
 #: switched back and forth every frame; 1.5 rungs (3.7 %) keeps it where that scatter leaves it.
 SWITCH_RUNGS = 1.5
+#: ... and only once this many consecutive fits (or scale checks) of the target ask for it: on the
+#: Blender sled_6dof render, head targets of 4-5 px switched rungs 24 times in 40 frames (19 targets)
+#: with single fits deciding, back and forth between neighbouring rungs (their fitted scale scatters
+#: by up to ~5 % frame to frame).
+SWITCH_CONFIRM = 3
 #: Smallest model radius, px (``TargetModel`` needs >= 1 px).
 MIN_MODEL_RADIUS_PX = 1.0
 
@@ -126,12 +131,25 @@ SEED_REMEASURE_RADIUS_PX = 0.9
 #: at the accepted centre every this many frames of a track (a head target shrinks by ~15 % over 40
 #: frames on the Blender far_side render, ~0.4 % a frame: a rung of 2.5 % every ~6 frames).
 SCALE_CHECK_FRAMES = 5
+#: At most this many fits move a seed's model along the ladder to its fixed point (seed_at_rung).
+SEED_RUNG_ITER = 4
+#: ... then at most this many steps down to a lower fixed point (seed_at_rung).
+SEED_RUNG_DOWN = 2
 
 
 def seed_at_rung(image, model, seed, algorithm, min_quality):
     """A seeded target's model moved to the rung of its apparent radius in the seed frame, and its seed
     measured again with that model (so the seed row, too, depends on the image rather than on the
     radius the seed started from).
+
+    The affine fit's scale depends a little on the model radius it is fitted with (see
+    :data:`SWITCH_RUNGS`), so the rung is iterated to a fixed point: the target is fitted with the
+    model at the rung of the last fitted apparent radius until that rung repeats
+    (:data:`SEED_RUNG_ITER` fits at most); when the fits cycle between rungs, the smallest rung of the
+    cycle is taken; and when the rung below a fixed point is a fixed point too (a size at a rung
+    boundary: two starts 0.2 % apart reached neighbouring rungs on the Blender sled_6dof render), the
+    lower one (:data:`SEED_RUNG_DOWN`). Each fit starts at the seed's centre, so two seeds of
+    different radii that reach the same rung end with the same model.
 
     Parameters
     ----------
@@ -149,30 +167,67 @@ def seed_at_rung(image, model, seed, algorithm, min_quality):
     Returns
     -------
     (TargetModel, Detection)
-        ``(model, seed)`` unchanged when the model is cut from the image, already at its rung, or the
-        measurement at the rung fails.
+        ``(model, seed)`` unchanged when the model is cut from the image or a measurement at a rung
+        fails.
     """
     # deferred: detectors imports OpenCV; this module's ladder is also used without it (tests)
     from mdh_core.track.detectors import detect
 
     if model.template is not None:
         return model, seed
-    if algorithm == AFFINE_ALGORITHM:
-        m, a = follow_scale(model, seed.affine)
-    else:
-        fit = detect(image, (seed.u, seed.v), model, AFFINE_ALGORITHM, SEED_REMEASURE_RADIUS_PX, seed.affine)
+    uv = (seed.u, seed.v)
+    fitted = algorithm == AFFINE_ALGORITHM
+
+    def size(m, a):
+        """(fit of correlation_advanced, its apparent radius px) with model m from affine a, or None."""
+        fit = detect(image, uv, m, AFFINE_ALGORITHM, SEED_REMEASURE_RADIUS_PX, a)
         if fit is None or fit.affine is None:
+            return None
+        return fit, apparent_radius_px(m.radius_px, fit.affine)
+
+    if fitted:
+        cur, a_cur, r_app = model, seed.affine, apparent_radius_px(model.radius_px, seed.affine)
+    else:
+        got = size(model, seed.affine)
+        if got is None:
             return model, seed
-        m, a = follow_scale(model, seed.affine, apparent_radius_px(model.radius_px, fit.affine))
-    if m is model:
+        cur, a_cur, r_app = model, seed.affine, got[1]
+    visited, best = [], None
+    for _ in range(SEED_RUNG_ITER):
+        rung = ladder_rung_px(r_app)
+        last = rung in visited
+        if last:                                    # a cycle: its smallest rung
+            rung = min(visited[visited.index(rung):])
+        m = replace(model, radius_px=rung)
+        a = None if a_cur is None else np.asarray(a_cur, dtype=float) * (cur.radius_px / rung) if fitted else a_cur
+        got = size(m, a)
+        if got is None:
+            break
+        best = (m, got[0] if fitted else None)
+        visited.append(rung)
+        if last or ladder_rung_px(got[1]) == rung:
+            break
+        cur, a_cur, r_app = m, (got[0].affine if fitted else a_cur), got[1]
+    if best is None:
         return model, seed
-    d = detect(image, (seed.u, seed.v), m, algorithm, SEED_REMEASURE_RADIUS_PX, a)
+    # a fixed point may have a neighbour below that is one too (the fitted size at a rung boundary):
+    # the lower one is taken, whichever the iteration reached first
+    for _ in range(SEED_RUNG_DOWN):
+        m_b, a_b = best[0], (best[1].affine if fitted else seed.affine)
+        down = ladder_rung_px(m_b.radius_px / LADDER_RATIO)
+        m_d = replace(model, radius_px=down)
+        got = size(m_d, np.asarray(a_b, dtype=float) * (m_b.radius_px / down) if fitted else a_b)
+        if got is None or ladder_rung_px(got[1]) != down:
+            break
+        best = (m_d, got[0] if fitted else None)
+    m, d = best
+    if not fitted:
+        d = detect(image, uv, m, algorithm, SEED_REMEASURE_RADIUS_PX, seed.affine)
+        if d is not None and d.affine is None:
+            d = replace(d, affine=seed.affine)
     if d is None or not d.quality >= min_quality:
         return model, seed
-    if d.affine is None:
-        return m, replace(d, affine=a)
-    m2, a2 = follow_scale(m, d.affine)
-    return m2, (d if a2 is d.affine else replace(d, affine=a2))
+    return m, d
 
 
 def scale_check(image, model, affine, uv_px):
