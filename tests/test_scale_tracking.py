@@ -9,6 +9,7 @@ import math
 import cv2
 import numpy as np
 import pytest
+from frames_in_memory import InMemoryFrames
 
 from mdh_core.errors import MdhInputError
 from mdh_core.track import loop, scale
@@ -16,8 +17,6 @@ from mdh_core.track.detectors import TargetModel
 from mdh_core.track.loop import track_camera
 from mdh_core.track.options import resolve_options
 from mdh_core.track.targets import add_sensor_noise, render_coverage, tilt_affine
-
-from frames_in_memory import InMemoryFrames
 
 W, H, N_FRAMES = 96, 96, 30
 RADIUS0_PX = 6.0
