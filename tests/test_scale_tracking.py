@@ -32,6 +32,10 @@ def _gaussian_blur(image, sigma_px):
 
 @pytest.fixture(scope="module")
 def shrinking():
+    return shrinking_sequence()
+
+
+def shrinking_sequence():
     """(reader, exact centres (F, 2) px, radius (F,) px) of the shrinking, turning, moving target."""
     rng = np.random.default_rng(1)
     t = np.arange(N_FRAMES)
@@ -95,36 +99,38 @@ def test_scale_tracking_option_checked():
 
 def test_shrinking_target_model_follows_and_tracks(shrinking, monkeypatch):
     """Started at the frame-0 radius, the adapting model tracks the target shrinking by 20 % at least
-    as well as the fixed one (against the exact centres; measured RMS 0.0081 px adapting, 0.0090 px
-    fixed), and its radius ends at the target's last size (measured 4.74 px for 4.80 px: the affine
-    fit's scale reads ~1-2 % small on this card, and the model moves only beyond SWITCH_RUNGS)."""
+    as well as the fixed one (against the exact centres; measured RMS 0.0085 px adapting, 0.0090 px
+    fixed), and its radius ends at the target's last size (measured: rungs 5.92, 5.63, 5.36, 5.10,
+    4.86 px, the last for 4.80 px; the model moves only beyond SWITCH_RUNGS, and the affine fit's
+    scale reads a few % off on this card)."""
     reader, uv, radius = shrinking
-    radii = []
-    real = loop.follow_scale
+    radii = []                   # the model radius of every measurement (one target: no batched fits)
+    real = loop.detect
 
-    def spy(model, affine, scale_px=None, switch_rungs=0.5):
-        out = real(model, affine, scale_px, switch_rungs)
-        radii.append(out[0].radius_px)
-        return out
+    def spy(image, uv_px, model, *args, **kwargs):
+        radii.append(model.radius_px)
+        return real(image, uv_px, model, *args, **kwargs)
 
-    monkeypatch.setattr(loop, "follow_scale", spy)
+    monkeypatch.setattr(loop, "detect", spy)
     adapting = _track(reader, uv, RADIUS0_PX, True)
+    monkeypatch.setattr(loop, "detect", real)
     fixed = _track(reader, uv, RADIUS0_PX, False)
     rms = [math.sqrt(np.mean(np.sum((tr - uv) ** 2, axis=1))) for tr in (adapting, fixed)]
     assert rms[0] < 0.015 and rms[0] <= rms[1] + 0.001, rms
     band = scale.LADDER_RATIO ** (scale.SWITCH_RUNGS + 1.0)     # switch band + the fit's ~2.5 % bias
     assert 1.0 / band < radii[-1] / radius[-1] < band, (radii[-1], radius[-1])
-    assert len(set(radii)) >= 5                                 # ~8 rungs of 2.5 % in 20 %
+    assert len(set(radii)) >= 4                                 # 20 %: ~9 rungs, a switch every >= 1.5
 
 
 def test_two_starting_radii_give_the_same_tracks(shrinking):
     """Radii 8 % apart (6.0 and 6.48 px, three rungs): with the ladder both runs move to the same rung
     at the seed and follow the same rungs after; the tracks then differ only by what the affine fit
-    carries from its different start (it stops at steps of 1e-3 px / 1e-3, ``LK_STEP_TOL_*``) and by
-    frames where that puts the two runs on either side of a switch: measured max 0.0055 px, median
-    0.0014 px; a fixed model differs by 0.0146 / 0.0045 px."""
+    carries from its different start, which it stops refining at steps of 1e-3 px / 1e-3
+    (``detectors.LK_STEP_TOL_PX``, ``LK_STEP_TOL_AFFINE``): hence the 2e-3 px bound (measured max
+    1e-4 px); a fixed model's tracks differ by up to 0.0146 px (median 0.0045 px). Runs that reach
+    neighbouring rungs (a size at a rung boundary) differ by about a fixed model's 2.5 %."""
     reader, uv, _ = shrinking
     d_adapt = np.hypot(*(_track(reader, uv, RADIUS0_PX, True) - _track(reader, uv, 1.08 * RADIUS0_PX, True)).T)
     d_fixed = np.hypot(*(_track(reader, uv, RADIUS0_PX, False) - _track(reader, uv, 1.08 * RADIUS0_PX, False)).T)
-    assert d_adapt.max() < 0.01 and np.median(d_adapt) < 0.003, (d_adapt.max(), np.median(d_adapt))
-    assert d_adapt.max() < d_fixed.max() and np.median(d_adapt) < np.median(d_fixed)
+    assert d_adapt.max() < 2e-3, d_adapt.max()
+    assert d_fixed.max() > 5e-3            # the case does tell: a fixed model follows its start
