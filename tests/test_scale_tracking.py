@@ -91,8 +91,8 @@ def test_ladder_rungs_and_rescaling_keep_the_warped_shape():
 
 
 def test_scale_tracking_option_checked():
-    assert resolve_options({}).scale_tracking is True
-    assert resolve_options({"scale_tracking": False}).scale_tracking is False
+    assert resolve_options({}).scale_tracking is False
+    assert resolve_options({"scale_tracking": True}).scale_tracking is True
     with pytest.raises(MdhInputError, match="scale_tracking"):
         resolve_options({"scale_tracking": "yes"})
 

@@ -40,10 +40,12 @@ Options (case file ``[tracking]`` table, all optional)
                           on the frame. ``"auto"``: estimated from the first fast targets.
 ``workers``               Processes for large jobs (default ``min(2, cpu count)``; never more than
                           the usable cores, capped by ``MDH_MAX_WORKERS``).
-``scale_tracking``        ``true`` (default): a rendered model's radius follows the target's
-                          apparent size on a fixed ladder of radii (:mod:`mdh_core.track.scale`;
-                          a given or measured radius is the starting value); ``false``: the
-                          seed's model radius is kept for the whole track.
+``scale_tracking``        ``true``: a rendered model's radius follows the target's apparent
+                          size on a fixed ladder of radii (:mod:`mdh_core.track.scale`; a given
+                          or measured radius is the starting value); ``false`` (default): the
+                          seed's model radius is kept for the whole track (on the Blender
+                          scenarios the ladder did not bring hint-free and generated cases'
+                          minima closer, docs/seeding.md).
 ``on_seed_failure``       ``"skip"`` (default: a seed that cannot be measured leaves that target
                           untracked in that camera, with a one-line warning) or ``"error"``.
 ``[tracking.targets.<id>]`` Per-target overrides of ``target_kind``, ``target_radius_px``,
@@ -114,7 +116,7 @@ class TrackOptions:
     on_seed_failure: str = "skip"
     shutter_fraction: float | str = 0.0
     quality_lost_frames: int = 3
-    scale_tracking: bool = True
+    scale_tracking: bool = False
 
     def for_target(self, target_id: str) -> TargetOptions:
         """The options of target ``target_id``: its overrides, else the defaults."""
@@ -216,7 +218,7 @@ def resolve_options(raw=None, where="[tracking]") -> TrackOptions:
                               or not math.isfinite(shutter) or not 0.0 <= shutter <= 1.0):
         raise MdhInputError(f"{where}: shutter_fraction = {shutter!r}; a number in [0, 1] is needed "
                             f"(exposure time / frame interval, 0 = no motion-blur model) or \"auto\"")
-    scale = raw.get("scale_tracking", True)
+    scale = raw.get("scale_tracking", False)
     if not isinstance(scale, bool):
         raise MdhInputError(f"{where}: scale_tracking = {scale!r}; true or false is needed")
     return TrackOptions(default, per_target, coast, prediction, workers, on_fail,

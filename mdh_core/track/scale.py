@@ -22,7 +22,9 @@ rung boundary may change rung back and forth, which costs a cached template look
 (``detectors.model_template`` caches by radius).
 
 Only rendered models (``template = "rendered"``) are rescaled; a template cut from the image
-(``template = "image"``) keeps its pixels. ``[tracking] scale_tracking = false`` turns it off.
+(``template = "image"``) keeps its pixels. ``[tracking] scale_tracking = true`` turns it on (off by
+default: on the Blender scenarios it moved the hint-free and generated cases' minima apart rather
+than together, docs/seeding.md, "Scale tracking").
 """
 
 from __future__ import annotations
