@@ -25,6 +25,8 @@ def print_seed_run(run):
             print(f"  {owner}: {sym['message']}")
         if s.not_found:
             print(f"  not found: {', '.join(sorted(s.not_found))}")
+        if s.faces_away:
+            print(f"  facing away from the camera (by the body's mesh): {', '.join(sorted(s.faces_away))}")
     n_keys = sum(len(k) for k in run.case_keys_added.values())
     added = " (added to [tracking])" if run.seeds_added_to_case else ""
     print(f"wrote {run.seeds_path}{added}, {run.report_path}, {', '.join(p.name for p in run.pictures)}; "

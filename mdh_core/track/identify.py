@@ -216,6 +216,9 @@ class CameraSeeding:
     identified : dict target -> IdentifiedTarget
     not_found : dict target -> (u, v) px
         Predicted in view but not measured confidently (or rejected as an outlier).
+    faces_away : dict target -> (u, v) px
+        Predicted in view but facing away from the camera by its body's mesh (moved here from
+        ``not_found`` by ``mdh seed``, :mod:`mdh_core.track.facing`).
     not_in_view : list of str
         Predicted outside the image (or behind the camera).
     not_identified : dict owner -> str
@@ -246,6 +249,7 @@ class CameraSeeding:
     image: np.ndarray
     identified: dict = field(default_factory=dict)
     not_found: dict = field(default_factory=dict)
+    faces_away: dict = field(default_factory=dict)
     not_in_view: list = field(default_factory=list)
     not_identified: dict = field(default_factory=dict)
     T_cam_from_owner: dict = field(default_factory=dict)

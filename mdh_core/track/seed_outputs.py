@@ -15,7 +15,8 @@ beside the case file:
   the rest of the case file is kept as it is;
 - ``seeds_<camera>.png``: the frame, each identified target (green: id and residual px), the
   hint-free search's unmatched candidates (blue circles), each
-  target predicted in view but not found (red), the hints (yellow);
+  target predicted in view but not found (red), each predicted in view but facing away from the
+  camera by its body's mesh (grey, :mod:`mdh_core.track.facing`), the hints (yellow);
 - ``seed_report.json``: per camera the identified targets with residuals, the not found, the pose
   RMS and source per owner, and notes per owner (a wand labelled by the symmetry convention:
   "identified up to symmetry").
@@ -146,6 +147,35 @@ def _case_keys(case, cameras):
     return out
 
 
+def split_facing_away(case, results):
+    """Move each body target predicted but not found that faces away from its camera (by the
+    body's mesh) from ``not_found`` to ``faces_away``, in every camera's seeding (in place).
+
+    Parameters
+    ----------
+    case : Case
+    results : list of CameraSeeding
+        Bodies without a mesh, or with a mesh that is missing or wound inconsistently, are left
+        as they are (their targets stay "not found").
+    """
+    from mdh_core.io.mesh import load_mesh_mm
+    from mdh_core.track.facing import faces_away, target_normals
+
+    for body in case.bodies.values():
+        todo = [s for s in results if body.name in s.T_cam_from_owner
+                and any(t in body.targets.ids for t in s.not_found)]
+        if body.mesh is None or not body.mesh.is_file() or not todo:
+            continue
+        ids = list(body.targets.ids)
+        pts_body_mm = np.asarray(body.targets.xyz_mm, dtype=float)
+        normals_body = target_normals(load_mesh_mm(body.mesh), pts_body_mm)
+        for s in todo:
+            away = faces_away(pts_body_mm, normals_body, s.T_cam_from_owner[body.name])
+            for j, t in enumerate(ids):
+                if away[j] and t in s.not_found:
+                    s.faces_away[t] = s.not_found.pop(t)
+
+
 def draw_seeding(seeding, hints=None):
     """The picture of one camera's identification: BGR uint8 image (h, w, 3)."""
     img = np.asarray(seeding.image, dtype=float)
@@ -154,7 +184,7 @@ def draw_seeding(seeding, hints=None):
     out = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
     scale = max(0.4, min(out.shape[:2]) / 1400.0)
     font = cv2.FONT_HERSHEY_SIMPLEX
-    green, red, yellow = (60, 220, 60), (40, 40, 255), (0, 230, 255)
+    green, red, yellow, grey_away = (60, 220, 60), (40, 40, 255), (0, 230, 255), (150, 150, 150)
     for tid, (u, v) in (hints or {}).items():
         p = (int(round(u)), int(round(v)))
         cv2.drawMarker(out, p, yellow, cv2.MARKER_CROSS, 10, 1, cv2.LINE_AA)
@@ -166,15 +196,25 @@ def draw_seeding(seeding, hints=None):
         p = (int(round(t.uv_px[0])), int(round(t.uv_px[1])))
         cv2.circle(out, p, int(max(6, t.radius_px * 1.3)), green, 1, cv2.LINE_AA)
         cv2.putText(out, f"{t.target} {t.residual_px:.2f}", (p[0] + 8, p[1] - 8), font, scale, green, 1, cv2.LINE_AA)
+    for tid, (u, v) in seeding.faces_away.items():
+        p = (int(round(u)), int(round(v)))
+        cv2.drawMarker(out, p, grey_away, cv2.MARKER_TILTED_CROSS, 8, 1, cv2.LINE_AA)
+        cv2.putText(out, f"{tid} (back)", (p[0] + 6, p[1] + 12), font, 0.8 * scale, grey_away, 1, cv2.LINE_AA)
     for tid, (u, v) in seeding.not_found.items():
         p = (int(round(u)), int(round(v)))
         cv2.drawMarker(out, p, red, cv2.MARKER_TILTED_CROSS, 14, 2, cv2.LINE_AA)
         cv2.putText(out, f"{tid} ?", (p[0] + 8, p[1] + 16), font, scale, red, 1, cv2.LINE_AA)
     rms = ", ".join(f"{o} {r:.2f} px" for o, r in seeding.rms_px.items()) or "no pose"
     title = (f"{seeding.camera} frame {seeding.frame}: {len(seeding.identified)} identified, "
-             f"{len(seeding.not_found)} not found (red); RMS {rms}")
-    cv2.putText(out, title, (8, int(22 * scale / 0.5)), font, scale, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(out, title, (8, int(22 * scale / 0.5)), font, scale, (255, 255, 255), 1, cv2.LINE_AA)
+             f"{len(seeding.not_found)} not found (red)"
+             + (f", {len(seeding.faces_away)} facing away (grey)" if seeding.faces_away else "") + f"; RMS {rms}")
+    lines = [title]
+    if cv2.getTextSize(title, font, scale, 1)[0][0] > out.shape[1] - 16:    # too wide: the RMS below
+        lines = title.split("; ", 1)
+    step = int(22 * scale / 0.5)
+    for n, line in enumerate(lines, start=1):
+        cv2.putText(out, line, (8, n * step), font, scale, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(out, line, (8, n * step), font, scale, (255, 255, 255), 1, cv2.LINE_AA)
     return out
 
 
@@ -191,6 +231,7 @@ def seeding_report(seeding):
                                   "quality": t.quality, "kind": t.kind, "polarity": t.polarity,
                                   "radius_px": t.radius_px} for t in seeding.identified.values()},
         "not_found": {t: {"predicted_u": uv[0], "predicted_v": uv[1]} for t, uv in seeding.not_found.items()},
+        "faces_away": {t: {"predicted_u": uv[0], "predicted_v": uv[1]} for t, uv in seeding.faces_away.items()},
         "not_in_view": sorted(seeding.not_in_view),
         "not_identified": seeding.not_identified,
         "symmetry": getattr(seeding, "symmetry", {}),
@@ -261,6 +302,7 @@ def seed_command(case_path, frame=0, hints_path=None, corner_half_window_px=None
                 if why and owner in s.not_identified:
                     s.not_identified[owner] += f"; multiview: {why}"
         identify_bodies_from_other_cameras(case, results, hints, options=opts)   # a body found in another camera
+        split_facing_away(case, results)
     folder = case_path.parent
     pictures = []
     for s in results:
