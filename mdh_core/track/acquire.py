@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from mdh_core.track.wide import intensity_spread
+
 #: A pose needs at least this many tracked targets of the owner in the frame.
 PNP_MIN_TARGETS = 4
 #: A pose whose RMS reprojection error on its own targets exceeds this is not used, px
@@ -60,6 +62,18 @@ ACQUIRE_RETRY_FRAMES = 8
 #: Margin from the image border of a prediction worth trying when the target's radius is not
 #: known yet (not given, never measured), px.
 ACQUIRE_DEFAULT_MARGIN_PX = 16.0
+#: A target never tracked in the camera is seeded at its prediction (a shape search of ~30 ms:
+#: 156 masked ``matchTemplate`` calls) only where the image around the prediction
+#: (:func:`mdh_core.track.wide.intensity_spread`, the target's radius) has at least this
+#: fraction of the intensity spread its owner's tracked targets had when they were seeded
+#: (dimensionless; the median of them). Measured on every acquisition attempt of the shipped
+#: hard scenarios (crash_hard, onboard_hard, far_side) and of the issue-21 bench case: the
+#: accepted ones had 0.52-1.42 (lowest: crash_hard cam_rear H06 at frame 26, turning into view),
+#: the hidden targets 0.02-0.14 (the bench's H06, hidden until its seed in frame 400, was tried
+#: 52 times in each camera at 0.019-0.021: 1.5 of its 4.2 CPU s). The loop's own test of an
+#: occluded lost target (:data:`mdh_core.track.wide.MIN_CONTRAST_RATIO`) uses the same 0.25:
+#: half the lowest accepted ratio.
+ACQUIRE_MIN_CONTRAST_RATIO = 0.25
 
 
 @dataclass(frozen=True)
@@ -175,6 +189,39 @@ def solve_pose(xyz_mm, uv_px, K, dist, guess=None):
         if np.all(np.isfinite(err)) and float(np.sqrt(np.mean(np.sum(err ** 2, axis=1)))) <= PNP_MAX_RMS_PX:
             return pose
     return None
+
+
+def has_target_contrast(image, uv_px, radius_px, reference_spreads):
+    """Whether the image around a never-tracked target's prediction could hold the target.
+
+    A cheap test before seeding it there (:func:`mdh_core.track.seeding.seed_target`): the
+    intensity spread around the prediction must reach :data:`ACQUIRE_MIN_CONTRAST_RATIO` times
+    the median spread of its owner's targets in their seed frames (a hidden target shows the
+    surface in front of it, or a smooth one; a target in view its pattern's contrast).
+
+    Parameters
+    ----------
+    image : ndarray or LazyFrame, shape (h, w)
+        The frame (only the window around ``uv_px`` is read).
+    uv_px : (float, float)
+        The prediction, px.
+    radius_px : float or None
+        The target's apparent radius, px (the window is
+        :data:`mdh_core.track.wide.CONTRAST_WINDOW_RADII` of it). None (not known yet): True.
+    reference_spreads : sequence of float
+        Intensity spreads of the owner's tracked targets around their seeds, image units (DN);
+        empty or all zero: True (nothing to compare with).
+
+    Returns
+    -------
+    bool
+        False only when the spread is below the fraction: seeding there cannot start a track.
+    """
+    refs = [s for s in (reference_spreads or ()) if s > 0.0]
+    if radius_px is None or not refs:
+        return True
+    spread = intensity_spread(image, uv_px, radius_px)
+    return spread is None or spread >= ACQUIRE_MIN_CONTRAST_RATIO * float(np.median(refs))
 
 
 def acquisition_accepted(quality, offset_px, min_quality):

@@ -311,6 +311,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     current = {}                       # target -> index of its state from its latest seed
     poses = {}                         # owner -> its last pose in this camera (acquire)
     tries = {}                         # target never tracked here -> (seed attempts, last frame)
+    owner_spreads = {}                 # owner -> seed-frame spreads of its targets (acquire)
     retry_ok = [False]                 # set by measure(): the failed target may be retried
 
     def close_gap(k, to_frame):
@@ -447,6 +448,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         starts.append(i)
         anchors.append(None)
         spreads.append(intensity_spread(img, (s.seed.u, s.seed.v), s.model.radius_px) or 0.0)
+        owner_spreads.setdefault(s.owner, []).append(spreads[-1])
         gaps.append(None)
         rows_f.append(i), rows_t.append(s.target), rows_u.append(s.seed.u), rows_v.append(s.seed.v)
         rows_q.append(s.seed.quality)
@@ -490,6 +492,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                     if n_tried >= acq.ACQUIRE_EVERY_FRAME_TRIES and i - last < acq.ACQUIRE_RETRY_FRAMES:
                         continue
                     tries[t] = (n_tried + 1, i)
+                    if not acq.has_target_contrast(img, (pu, pv), radius, owner_spreads.get(owner)):
+                        continue     # hidden: the attempt counts (the same retry frames as without the test)
                     try:
                         sd = seed_target(img, t, i, (pu, pv), algorithm, topts, owner=owner, explain=False)
                     except MdhInputError:
