@@ -500,6 +500,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                         continue
                     det = sd.seed
                 else:
+                    if not acq.has_target_contrast(img, (pu, pv), radius, (spreads[k],)):
+                        continue     # still hidden: measure() noted the frame (occluded)
                     det = detect(img, (pu, pv), models[k], algorithm, acq.ACQUIRE_SEARCH_RADIUS_PX, affines[k])
                 if det is None:
                     continue
@@ -639,6 +641,11 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         # target correlates well but its centre is biased)
         q_min = quality_floor(k, is_lost or dips[k] > 0, blur)
         model = models[k]
+        if is_lost and spreads[k] > 0:
+            # no contrast left at the prediction (give_up's "occluded"): no detection there
+            spread = intensity_spread(img, (pu, pv), model.radius_px)
+            if spread is not None and spread / spreads[k] < MIN_CONTRAST_RATIO:
+                return give_up(k, i, img, measured, pu, pv, q_min, None, blur)
         near = None                    # a smeared fit at the prediction, already made (fast path)
         if blur is not None and fast_ok and math.hypot(*blur) >= MOTION_BLUR_FREEZE_RADII * model.radius_px:
             # smeared: the fit keeps the affine it starts from, so it is refitted with the
