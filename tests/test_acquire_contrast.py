@@ -40,7 +40,8 @@ def _pattern(radius_px=6.0, contrast_dn=800.0, size=41):
 
 def test_contrast_test_against_the_window_std():
     """The test compares numpy's std of the CONTRAST_WINDOW_RADII window with the fraction of
-    the references' median: a target passes, plain noise and a 1/5-contrast ghost do not."""
+    the least reference: a target passes, plain noise and a 1/5-contrast ghost do not; a
+    target of 1/3 the contrast passes when one reference is as faint as the target was."""
     img = _pattern()
     c = (20.0, 20.0)
     half = int(np.ceil(CONTRAST_WINDOW_RADII * 6.0))
@@ -51,6 +52,9 @@ def test_contrast_test_against_the_window_std():
     assert not acquire.has_target_contrast(noise, c, 6.0, refs)
     ghost = 1000.0 + (img - 1000.0) / 5.0          # 0.2 of the contrast < ACQUIRE_MIN_CONTRAST_RATIO
     assert not acquire.has_target_contrast(ghost, c, 6.0, refs)
+    faint = 1000.0 + (img - 1000.0) / 3.0          # a target in a darker part of the scene
+    assert acquire.has_target_contrast(faint, c, 6.0, [spread, 4.0 * spread, 4.0 * spread])
+    assert not acquire.has_target_contrast(faint, c, 6.0, [2.0 * spread, 4.0 * spread])
     assert acquire.has_target_contrast(noise, c, None, refs)       # radius unknown: tried
     assert acquire.has_target_contrast(noise, c, 6.0, [])          # nothing to compare with
     assert acquire.has_target_contrast(noise, (1.0, 1.0), 6.0, refs)  # window off the image: tried

@@ -65,14 +65,16 @@ ACQUIRE_DEFAULT_MARGIN_PX = 16.0
 #: A target never tracked in the camera is seeded at its prediction (a shape search of ~30 ms:
 #: 156 masked ``matchTemplate`` calls) only where the image around the prediction
 #: (:func:`mdh_core.track.wide.intensity_spread`, the target's radius) has at least this
-#: fraction of the intensity spread its owner's tracked targets had when they were seeded
-#: (dimensionless; the median of them). Measured on every acquisition attempt of the shipped
-#: hard scenarios (crash_hard, onboard_hard, far_side) and of the issue-21 bench case: the
-#: accepted ones had 0.52-1.42 (lowest: crash_hard cam_rear H06 at frame 26, turning into view),
-#: the hidden targets 0.02-0.14 (the bench's H06, hidden until its seed in frame 400, was tried
-#: 52 times in each camera at 0.019-0.021: 1.5 of its 4.2 CPU s). The loop's own test of an
-#: occluded lost target (:data:`mdh_core.track.wide.MIN_CONTRAST_RATIO`) uses the same 0.25:
-#: half the lowest accepted ratio.
+#: fraction of the intensity spread of the least contrasted of its owner's tracked targets
+#: when they were seeded (dimensionless; the least, not the median, so that a target in a darker
+#: part of the scene than its owner's others is still tried). Measured on every acquisition
+#: attempt of the shipped hard scenarios (crash_hard, onboard_hard, far_side; generated seeds)
+#: and of the issue-21 bench case: the accepted ones had 0.61-2.45 (lowest: crash_hard cam_rear
+#: H06 at frame 26, turning into view), the failed ones of hidden targets 0.03-0.23 (the bench's
+#: H06, hidden until its seed in frame 400, was tried 52 times in each camera at 0.020-0.022:
+#: 1.5 of the camera's 4.2 CPU s). The loop's own test of an occluded lost target
+#: (:data:`mdh_core.track.wide.MIN_CONTRAST_RATIO`, against the target's own seed) uses the
+#: same 0.25.
 ACQUIRE_MIN_CONTRAST_RATIO = 0.25
 
 
@@ -196,7 +198,7 @@ def has_target_contrast(image, uv_px, radius_px, reference_spreads):
 
     A cheap test before seeding it there (:func:`mdh_core.track.seeding.seed_target`): the
     intensity spread around the prediction must reach :data:`ACQUIRE_MIN_CONTRAST_RATIO` times
-    the median spread of its owner's targets in their seed frames (a hidden target shows the
+    the smallest spread of its owner's targets in their seed frames (a hidden target shows the
     surface in front of it, or a smooth one; a target in view its pattern's contrast).
 
     Parameters
@@ -221,7 +223,7 @@ def has_target_contrast(image, uv_px, radius_px, reference_spreads):
     if radius_px is None or not refs:
         return True
     spread = intensity_spread(image, uv_px, radius_px)
-    return spread is None or spread >= ACQUIRE_MIN_CONTRAST_RATIO * float(np.median(refs))
+    return spread is None or spread >= ACQUIRE_MIN_CONTRAST_RATIO * min(refs)
 
 
 def acquisition_accepted(quality, offset_px, min_quality):
