@@ -36,7 +36,6 @@ from functools import lru_cache
 
 import cv2
 import numpy as np
-import scipy.sparse
 
 from mdh_core.track.detectors import template_size_px
 from mdh_core.track.targets import KINDS, render_target
@@ -494,6 +493,10 @@ def _extent_samples(img, c, mv, polarity):
     ``wts``), ``y`` pixel centres minus ``c`` (p, 2) px and ``diff`` (n,) the white-ray minus
     dark-ray image values (sign flipped for a bright pattern).
     """
+    # imported here: scipy.sparse costs ~0.13 s of each tracking interpreter's start (the parent
+    # and its two workers), and only the radius measurement of a target without a given radius needs it
+    import scipy.sparse
+
     r_px = float(np.linalg.norm(mv, 2))
     t = np.arange(EXTENT_T_RANGE[0] * r_px, EXTENT_T_RANGE[1] * r_px + 1e-9, EXTENT_STEP_PX) / r_px
     half = math.radians(EXTENT_SECTOR_SPAN_DEG)
