@@ -7,7 +7,8 @@ car targets tracked in it (``cv2.solvePnP``, :func:`solve_pose`), and every untr
 target projects into the frame (:func:`project_points`). The loop
 (:func:`mdh_core.track.loop.track_seeded`) starts tracking one where its prediction lies inside
 the image with its template margin and the tracker's detector finds it there, within
-:data:`ACQUIRE_MAX_OFFSET_PX` and with its quality. A body's untracked targets are predicted the
+:data:`ACQUIRE_MAX_OFFSET_PX` and with its quality; where the image around the prediction has
+no target's contrast (:func:`has_target_contrast`) no attempt is made. A body's untracked targets are predicted the
 same way when at least :data:`PNP_MIN_TARGETS` of its targets are tracked in that camera (its
 target model, body frame). One PnP per owner, frame and camera, and only when one of the
 owner's targets is not tracked in that frame.
@@ -194,12 +195,15 @@ def solve_pose(xyz_mm, uv_px, K, dist, guess=None):
 
 
 def has_target_contrast(image, uv_px, radius_px, reference_spreads):
-    """Whether the image around a never-tracked target's prediction could hold the target.
+    """Whether the image around an untracked target's prediction could hold the target.
 
-    A cheap test before seeding it there (:func:`mdh_core.track.seeding.seed_target`): the
+    A cheap test before seeding a never-tracked target there
+    (:func:`mdh_core.track.seeding.seed_target`, ~30 ms) or detecting a lost one there: the
     intensity spread around the prediction must reach :data:`ACQUIRE_MIN_CONTRAST_RATIO` times
-    the smallest spread of its owner's targets in their seed frames (a hidden target shows the
-    surface in front of it, or a smooth one; a target in view its pattern's contrast).
+    the smallest of ``reference_spreads`` (the loop passes the spreads of the owner's targets in
+    their seed frames for a never-tracked target, the target's own for a lost one). A hidden
+    target shows the surface in front of it, or a smooth one; a target in view its pattern's
+    contrast.
 
     Parameters
     ----------
@@ -210,14 +214,15 @@ def has_target_contrast(image, uv_px, radius_px, reference_spreads):
     radius_px : float or None
         The target's apparent radius, px (the window is
         :data:`mdh_core.track.wide.CONTRAST_WINDOW_RADII` of it). None (not known yet): True.
-    reference_spreads : sequence of float
-        Intensity spreads of the owner's tracked targets around their seeds, image units (DN);
-        empty or all zero: True (nothing to compare with).
+    reference_spreads : sequence of float or None
+        Intensity spreads around seeded targets, image units (DN); None, empty or all zero:
+        True (nothing to compare with).
 
     Returns
     -------
     bool
-        False only when the spread is below the fraction: seeding there cannot start a track.
+        False only when the spread is below the fraction (the loop then makes no attempt there;
+        the window off the image: True).
     """
     refs = [s for s in (reference_spreads or ()) if s > 0.0]
     if radius_px is None or not refs:
