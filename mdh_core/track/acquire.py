@@ -7,7 +7,8 @@ car targets tracked in it (``cv2.solvePnP``, :func:`solve_pose`), and every untr
 target projects into the frame (:func:`project_points`). The loop
 (:func:`mdh_core.track.loop.track_seeded`) starts tracking one where its prediction lies inside
 the image with its template margin and the tracker's detector finds it there, within
-:data:`ACQUIRE_MAX_OFFSET_PX` and with its quality. A body's untracked targets are predicted the
+:data:`ACQUIRE_MAX_OFFSET_PX` and with its quality; where the image around the prediction has
+no target's contrast (:func:`has_target_contrast`) no attempt is made. A body's untracked targets are predicted the
 same way when at least :data:`PNP_MIN_TARGETS` of its targets are tracked in that camera (its
 target model, body frame). One PnP per owner, frame and camera, and only when one of the
 owner's targets is not tracked in that frame.
@@ -22,6 +23,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from mdh_core.track.wide import intensity_spread
 
 #: A pose needs at least this many tracked targets of the owner in the frame.
 PNP_MIN_TARGETS = 4
@@ -60,6 +63,20 @@ ACQUIRE_RETRY_FRAMES = 8
 #: Margin from the image border of a prediction worth trying when the target's radius is not
 #: known yet (not given, never measured), px.
 ACQUIRE_DEFAULT_MARGIN_PX = 16.0
+#: A target never tracked in the camera is seeded at its prediction (a shape search of ~30 ms:
+#: 156 masked ``matchTemplate`` calls) only where the image around the prediction
+#: (:func:`mdh_core.track.wide.intensity_spread`, the target's radius) has at least this
+#: fraction of the intensity spread of the least contrasted of its owner's tracked targets
+#: when they were seeded (dimensionless; the least, not the median, so that a target in a darker
+#: part of the scene than its owner's others is still tried). Measured on every acquisition
+#: attempt of the shipped hard scenarios (crash_hard, onboard_hard, far_side; generated seeds)
+#: and of the issue-21 bench case: the accepted ones had 0.61-2.45 (lowest: crash_hard cam_rear
+#: H06 at frame 26, turning into view), the failed ones of hidden targets 0.03-0.23 (the bench's
+#: H06, hidden until its seed in frame 400, was tried 52 times in each camera at 0.020-0.022:
+#: 1.5 of the camera's 4.2 CPU s). The loop's own test of an occluded lost target
+#: (:data:`mdh_core.track.wide.MIN_CONTRAST_RATIO`, against the target's own seed) uses the
+#: same 0.25.
+ACQUIRE_MIN_CONTRAST_RATIO = 0.25
 
 
 @dataclass(frozen=True)
@@ -175,6 +192,43 @@ def solve_pose(xyz_mm, uv_px, K, dist, guess=None):
         if np.all(np.isfinite(err)) and float(np.sqrt(np.mean(np.sum(err ** 2, axis=1)))) <= PNP_MAX_RMS_PX:
             return pose
     return None
+
+
+def has_target_contrast(image, uv_px, radius_px, reference_spreads):
+    """Whether the image around an untracked target's prediction could hold the target.
+
+    A cheap test before seeding a never-tracked target there
+    (:func:`mdh_core.track.seeding.seed_target`, ~30 ms) or detecting a lost one there: the
+    intensity spread around the prediction must reach :data:`ACQUIRE_MIN_CONTRAST_RATIO` times
+    the smallest of ``reference_spreads`` (the loop passes the spreads of the owner's targets in
+    their seed frames for a never-tracked target, the target's own for a lost one). A hidden
+    target shows the surface in front of it, or a smooth one; a target in view its pattern's
+    contrast.
+
+    Parameters
+    ----------
+    image : ndarray or LazyFrame, shape (h, w)
+        The frame (only the window around ``uv_px`` is read).
+    uv_px : (float, float)
+        The prediction, px.
+    radius_px : float or None
+        The target's apparent radius, px (the window is
+        :data:`mdh_core.track.wide.CONTRAST_WINDOW_RADII` of it). None (not known yet): True.
+    reference_spreads : sequence of float or None
+        Intensity spreads around seeded targets, image units (DN); None, empty or all zero:
+        True (nothing to compare with).
+
+    Returns
+    -------
+    bool
+        False only when the spread is below the fraction (the loop then makes no attempt there;
+        the window off the image: True).
+    """
+    refs = [s for s in (reference_spreads or ()) if s > 0.0]
+    if radius_px is None or not refs:
+        return True
+    spread = intensity_spread(image, uv_px, radius_px)
+    return spread is None or spread >= ACQUIRE_MIN_CONTRAST_RATIO * min(refs)
 
 
 def acquisition_accepted(quality, offset_px, min_quality):

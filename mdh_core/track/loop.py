@@ -318,6 +318,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     current = {}                       # target -> index of its state from its latest seed
     poses = {}                         # owner -> its last pose in this camera (acquire)
     tries = {}                         # target never tracked here -> (seed attempts, last frame)
+    owner_spreads = {}                 # owner -> seed-frame spreads of its targets (acquire)
     retry_ok = [False]                 # set by measure(): the failed target may be retried
 
     def close_gap(k, to_frame):
@@ -485,6 +486,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         starts.append(i)
         anchors.append(None)
         spreads.append(intensity_spread(img, (seed.u, seed.v), model.radius_px) or 0.0)
+        owner_spreads.setdefault(s.owner, []).append(spreads[-1])
         scale_checked.append(i)
         scale_asks.append(0)
         gaps.append(None)
@@ -530,12 +532,16 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                     if n_tried >= acq.ACQUIRE_EVERY_FRAME_TRIES and i - last < acq.ACQUIRE_RETRY_FRAMES:
                         continue
                     tries[t] = (n_tried + 1, i)
+                    if not acq.has_target_contrast(img, (pu, pv), radius, owner_spreads.get(owner)):
+                        continue     # hidden: the attempt counts (the same retry frames as without the test)
                     try:
                         sd = seed_target(img, t, i, (pu, pv), algorithm, topts, owner=owner, explain=False)
                     except MdhInputError:
                         continue
                     det = sd.seed
                 else:
+                    if not acq.has_target_contrast(img, (pu, pv), radius, (spreads[k],)):
+                        continue     # still hidden: measure() noted the frame (occluded)
                     det = detect(img, (pu, pv), models[k], algorithm, acq.ACQUIRE_SEARCH_RADIUS_PX, affines[k])
                 if det is None:
                     continue
@@ -675,6 +681,11 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         # target correlates well but its centre is biased)
         q_min = quality_floor(k, is_lost or dips[k] > 0, blur)
         model = models[k]
+        if is_lost and spreads[k] > 0:
+            # no contrast left at the prediction (give_up's "occluded"): no detection there
+            spread = intensity_spread(img, (pu, pv), model.radius_px)
+            if spread is not None and spread / spreads[k] < MIN_CONTRAST_RATIO:
+                return give_up(k, i, img, measured, pu, pv, q_min, None, blur)
         near = None                    # a smeared fit at the prediction, already made (fast path)
         if blur is not None and fast_ok and math.hypot(*blur) >= MOTION_BLUR_FREEZE_RADII * model.radius_px:
             # smeared: the fit keeps the affine it starts from, so it is refitted with the
