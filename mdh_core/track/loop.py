@@ -82,8 +82,8 @@ from mdh_core.track.predict import (neighbour_anchor, neighbour_gate_judges, nei
                                     passes_neighbour_gate, predict_position, rotate_affine)
 from mdh_core.io.regions import window_access
 from mdh_core.track.prefetch import prefetch_track_frames
-from mdh_core.track.scale import (AFFINE_ALGORITHM, SCALE_CHECK_FRAMES, SEED_REMEASURE_RADIUS_PX, SWITCH_CONFIRM,
-                                  SWITCH_RUNGS, follow_scale, scale_check, seed_at_rung)
+from mdh_core.track.scale import (AFFINE_ALGORITHM, SCALE_CHECK_FRAMES, SEED_REMEASURE_RADIUS_PX, follow_scale,
+                                  scale_check, seed_at_rung, switch_rule)
 from mdh_core.track.seeding import seed_target, seed_targets
 from mdh_core.track.wide import (MIN_CONTRAST_RATIO, WIDE_GROWTH_PX_PER_FRAME, WIDE_MAX_RADIUS_PX,
                                 WIDE_SEARCH_RADIUS_PX, intensity_spread, wide_search)
@@ -289,7 +289,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     coast = opts.coast_frames
     fast_ok = algorithm == "correlation_advanced"
     # scale tracking (mdh_core.track.scale): the model radius follows the fitted apparent size
-    scaling = opts.scale_tracking
+    scaling = opts.scale_tracking is not False       # True (every rung) or "auto" (large changes only)
+    switch_rungs, switch_confirm = switch_rule(opts.scale_tracking)
     scale_fitted = algorithm == AFFINE_ALGORITHM
     estimate = ShutterEstimate() if opts.shutter_fraction == "auto" else None
     shutter = 0.0 if estimate is not None else opts.shutter_fraction
@@ -312,7 +313,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
     owners, starts, anchors = [], [], []   # anchors: (frame, neighbours, affine) or None
     spreads = []                       # intensity spread around the target in its seed frame
     scale_checked = []                 # frame of the last scale check (detectors fitting no affine)
-    scale_asks = []                    # consecutive fits / checks asking for another rung (SWITCH_CONFIRM)
+    scale_asks = []                    # consecutive fits / checks asking for another rung (switch_confirm)
     gaps = []                          # open range without rows: [from_frame, kind, worst, limit, n] or None
     report = [] if report is None else report
     current = {}                       # target -> index of its state from its latest seed
@@ -423,15 +424,15 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         if det.affine is not None:
             affines[k] = det.affine
             if scaling and scale_fitted:
-                m, a = follow_scale(models[k], affines[k], None, SWITCH_RUNGS)
+                m, a = follow_scale(models[k], affines[k], None, switch_rungs)
                 scale_asks[k] = 0 if m is models[k] else scale_asks[k] + 1
-                if scale_asks[k] >= SWITCH_CONFIRM:
+                if scale_asks[k] >= switch_confirm:
                     q_shift = switch_model(k, m, a, det, frame_img[0])
         elif scaling and frame_img[0] is not None and i - scale_checked[k] >= SCALE_CHECK_FRAMES:
             scale_checked[k] = i
-            m = scale_check(frame_img[0], models[k], affines[k], (det.u, det.v))
+            m = scale_check(frame_img[0], models[k], affines[k], (det.u, det.v), switch_rungs)
             scale_asks[k] = 0 if m is models[k] else scale_asks[k] + 1
-            if scale_asks[k] >= SWITCH_CONFIRM:
+            if scale_asks[k] >= switch_confirm:
                 q_shift = switch_model(k, m, affines[k], det, frame_img[0])
         qk = quals[k]
         qk.append(det.quality + q_shift)
@@ -471,7 +472,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                 active.remove(current[s.target])
             close_gap(current[s.target], i - 1)
         k = current[s.target] = len(names)
-        model, seed = seed_at_rung(img, s.model, s.seed, algorithm, s.options.min_quality) if scaling \
+        model, seed = seed_at_rung(img, s.model, s.seed, algorithm, s.options.min_quality) \
+            if opts.scale_tracking is True \
             else (s.model, s.seed)
         names.append(s.target)
         models.append(model)

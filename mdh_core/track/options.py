@@ -40,12 +40,12 @@ Options (case file ``[tracking]`` table, all optional)
                           on the frame. ``"auto"``: estimated from the first fast targets.
 ``workers``               Processes for large jobs (default ``min(2, cpu count)``; never more than
                           the usable cores, capped by ``MDH_MAX_WORKERS``).
-``scale_tracking``        ``true``: a rendered model's radius follows the target's apparent
-                          size on a fixed ladder of radii (:mod:`mdh_core.track.scale`; a given
-                          or measured radius is the starting value); ``false`` (default): the
-                          seed's model radius is kept for the whole track (on the Blender
-                          scenarios the ladder did not bring hint-free and generated cases'
-                          minima closer, docs/seeding.md).
+``scale_tracking``        ``"auto"`` (default): a rendered model's radius follows the target's
+                          apparent size once that has changed by more than 25 % (a target
+                          approaching or leaving the camera; :mod:`mdh_core.track.scale`);
+                          ``true``: it follows every 2.5 % step of a fixed ladder of radii, from
+                          the seed on; ``false``: the seed's model radius is kept for the whole
+                          track. A given or measured radius is the starting value.
 ``on_seed_failure``       ``"skip"`` (default: a seed that cannot be measured leaves that target
                           untracked in that camera, with a one-line warning) or ``"error"``.
 ``[tracking.targets.<id>]`` Per-target overrides of ``target_kind``, ``target_radius_px``,
@@ -104,8 +104,9 @@ class TrackOptions:
     shutter_fraction : float or "auto"
         Exposure / frame interval, 0 = no motion-blur model; ``"auto"``: estimated from the
         images (:class:`mdh_core.track.loop.ShutterEstimate`).
-    scale_tracking : bool
-        The model radius follows the target's apparent size (:mod:`mdh_core.track.scale`).
+    scale_tracking : bool or "auto"
+        The model radius follows the target's apparent size (:mod:`mdh_core.track.scale`): ``True``
+        every ladder step, ``"auto"`` changes beyond ``scale.AUTO_SWITCH_RATIO``, ``False`` never.
     """
 
     default: TargetOptions = TargetOptions()
@@ -116,7 +117,7 @@ class TrackOptions:
     on_seed_failure: str = "skip"
     shutter_fraction: float | str = 0.0
     quality_lost_frames: int = 3
-    scale_tracking: bool = False
+    scale_tracking: bool | str = "auto"
 
     def for_target(self, target_id: str) -> TargetOptions:
         """The options of target ``target_id``: its overrides, else the defaults."""
@@ -218,8 +219,8 @@ def resolve_options(raw=None, where="[tracking]") -> TrackOptions:
                               or not math.isfinite(shutter) or not 0.0 <= shutter <= 1.0):
         raise MdhInputError(f"{where}: shutter_fraction = {shutter!r}; a number in [0, 1] is needed "
                             f"(exposure time / frame interval, 0 = no motion-blur model) or \"auto\"")
-    scale = raw.get("scale_tracking", False)
-    if not isinstance(scale, bool):
-        raise MdhInputError(f"{where}: scale_tracking = {scale!r}; true or false is needed")
+    scale = raw.get("scale_tracking", "auto")
+    if not (isinstance(scale, bool) or scale == "auto"):
+        raise MdhInputError(f"{where}: scale_tracking = {scale!r}; \"auto\", true or false is needed")
     return TrackOptions(default, per_target, coast, prediction, workers, on_fail,
                         shutter if shutter == "auto" else float(shutter), q_lost, scale)

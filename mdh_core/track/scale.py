@@ -22,9 +22,12 @@ rung boundary may change rung back and forth, which costs a cached template look
 (``detectors.model_template`` caches by radius).
 
 Only rendered models (``template = "rendered"``) are rescaled; a template cut from the image
-(``template = "image"``) keeps its pixels. ``[tracking] scale_tracking = true`` turns it on (off by
-default: on the Blender scenarios it moved the hint-free and generated cases' minima apart rather
-than together, docs/seeding.md, "Scale tracking").
+(``template = "image"``) keeps its pixels. ``[tracking] scale_tracking = true`` follows every rung
+(:data:`SWITCH_RUNGS`) and moves the seed's model to its rung; the default, ``"auto"``, keeps the
+seed's model until the target's size has changed by more than :data:`AUTO_SWITCH_RATIO` (on the
+Blender scenarios following every rung moved the hint-free and generated cases' minima apart
+rather than together, docs/seeding.md, "Scale tracking"; large changes are tracked better with
+the model following them); ``false`` never changes the model.
 """
 
 from __future__ import annotations
@@ -56,6 +59,21 @@ SWITCH_RUNGS = 1.5
 #: with single fits deciding, back and forth between neighbouring rungs (their fitted scale scatters
 #: by up to ~5 % frame to frame).
 SWITCH_CONFIRM = 3
+#: ``scale_tracking = "auto"`` (the default): the seed's model is kept (no move to a rung at the seed)
+#: until the fitted apparent radius lies more than this factor from the model's radius in
+#: :data:`AUTO_SWITCH_CONFIRM` fits in a row, then the model moves to the rung of the apparent
+#: radius. The affine fit carries moderate changes of size well, and within them the ladder's rung
+#: choices moved the Blender scenarios' minima (docs/seeding.md, "Scale tracking"), whose targets
+#: change size by at most ~15 % (far_side's head targets 5.1 -> 4.4 px); a fixed model tracks large
+#: changes with more error: a target growing 4 -> 12 px over 80 frames, 0.0125 px RMS fixed against
+#: 0.0089 px with this rule (0.0065 px following every rung), ``tests/test_scale_tracking.py``'s
+#: sequence. At 1.25 the Blender onboard and onboard_hard head targets switched on fits of a
+#: motion-blurred target (tracks within 0.05 px of the fixed model's, no better against the truth).
+AUTO_SWITCH_RATIO = 1.4
+#: ... in this many consecutive fits: crash_hard cam_side H10, turning into view at a grazing angle,
+#: was fitted 34 % small (3.6 px for a 5.5 px model) in 3 frames in a row, then 5.1-5.3 px again; a
+#: real change of 40 % builds up over tens of frames at 1000 fps.
+AUTO_SWITCH_CONFIRM = 8
 #: Smallest model radius, px (``TargetModel`` needs >= 1 px).
 MIN_MODEL_RADIUS_PX = 1.0
 
@@ -232,10 +250,22 @@ def seed_at_rung(image, model, seed, algorithm, min_quality):
     return m, d
 
 
-def scale_check(image, model, affine, uv_px):
+def switch_rule(scale_tracking) -> tuple[float, int]:
+    """``(switch_rungs, confirm)`` for the ``[tracking] scale_tracking`` option: the model moves when
+    the apparent radius lies more than ``switch_rungs`` rungs from it (:func:`follow_scale`) in
+    ``confirm`` consecutive fits. ``True``: :data:`SWITCH_RUNGS`, :data:`SWITCH_CONFIRM`; ``"auto"``:
+    the rungs of :data:`AUTO_SWITCH_RATIO`, :data:`AUTO_SWITCH_CONFIRM`; ``False``: never (infinite)."""
+    if scale_tracking is True:
+        return SWITCH_RUNGS, SWITCH_CONFIRM
+    if scale_tracking == "auto":
+        return math.log(AUTO_SWITCH_RATIO) / _LOG_Q, AUTO_SWITCH_CONFIRM
+    return math.inf, SWITCH_CONFIRM
+
+
+def scale_check(image, model, affine, uv_px, switch_rungs=SWITCH_RUNGS):
     """For a detector that fits no affine: ``model``, or the model at the rung of the apparent radius
     one ``correlation_advanced`` fit measures at ``uv_px`` (its start: ``affine``, the seed's shape)
-    when that lies more than :data:`SWITCH_RUNGS` from it; ``model`` itself when that fit fails."""
+    when that lies more than ``switch_rungs`` from it; ``model`` itself when that fit fails."""
     from mdh_core.track.detectors import detect
 
     if model.template is not None:
@@ -243,4 +273,4 @@ def scale_check(image, model, affine, uv_px):
     fit = detect(image, uv_px, model, AFFINE_ALGORITHM, SEED_REMEASURE_RADIUS_PX, affine)
     if fit is None or fit.affine is None:
         return model
-    return follow_scale(model, affine, apparent_radius_px(model.radius_px, fit.affine), SWITCH_RUNGS)[0]
+    return follow_scale(model, affine, apparent_radius_px(model.radius_px, fit.affine), switch_rungs)[0]
