@@ -165,3 +165,27 @@ def test_filtered_outputs_and_isomme_leave_rejected_rows_out():
     body = PoseTrack("head", np.arange(N), T_bad, t_ms, {"status": st})
     (fp,) = cfc_filtered_poses([body], 180)
     assert BAD not in fp.frame and len(fp) == N - 1
+
+
+def test_a_minimum_on_a_suspect_pose_names_the_ok_frames_minimum():
+    """The minimum is over ok and suspect frames; when it falls on a suspect one, the summary says so
+    and gives the minimum over the ok frames beside it (brute force: the smallest ok value)."""
+    d = _parabola()
+    st = np.full(N, "ok", dtype=object)
+    st[BAD] = "suspect"
+    st[41] = "suspect"
+    rows = _rows(st, d)
+    body = PoseTrack("head", np.arange(N), np.tile(np.eye(4), (N, 1, 1)), np.arange(N) * 1.0, {"status": st})
+    solution = SimpleNamespace(bodies=[body], covariances={"head": np.tile(np.eye(6) * 1e-4, (N, 1, 1))})
+    s = objects_summary(rows, solution)["wheel"]
+    assert s["frame"] == BAD and s["status"] == "suspect" and s["min_distance_mm"] == 5.0
+    ok = st == "ok"
+    j = int(np.flatnonzero(ok)[np.argmin(d[ok])])
+    assert s["ok_min"] == {"min_distance_mm": float(d[j]), "frame": j, "time_ms": j * 1.0} and j == 40
+    text = format_summary({"objects": {"wheel": s}, "cameras": {}, "bodies": {}, "timings_s": {}}, "out")
+    assert "(frame 30, a suspect pose)" in text and "over the ok frames alone: 20.00 mm at 40.0 ms (frame 40)" in text
+    st[BAD] = "ok"                          # the minimum on an ok frame: nothing beside it
+    s = objects_summary(_rows(st, d), SimpleNamespace(bodies=[PoseTrack("head", np.arange(N), np.tile(np.eye(4), (N, 1, 1)),
+                                                                         np.arange(N) * 1.0, {"status": st})],
+                                                      covariances=solution.covariances))["wheel"]
+    assert s["ok_min"] is None and s["status"] == "ok"

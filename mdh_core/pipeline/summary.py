@@ -63,7 +63,9 @@ def objects_summary(rows, solution):
         covariance of its frame (:func:`distance_sigma_mm`); ``interval_mm`` ``[lo, hi]`` =
         ``min +- Z_95 sigma`` (95 %, normal errors), None when the sigma is unknown.
         ``filled_min`` is ``{"min_distance_mm", "frame", "time_ms"}`` of a filled frame lower than
-        the minimum (not measured: reported beside it), else None.
+        the minimum (not measured: reported beside it), else None. ``ok_min``, when the minimum's
+        frame is ``suspect``: the same of the minimum over the ``ok`` frames alone (None when there
+        is none), so that a minimum resting on a doubtful pose shows what the trusted frames give.
     """
     from mdh_core.distance.minima import series_minimum
     from mdh_core.io.tables import status_of
@@ -82,6 +84,14 @@ def objects_summary(rows, solution):
         d_mm = float(rows.distance_mm[i])
         sigma = distance_sigma_mm(solution.covariances[body][fi], pb.T_car_from_body[fi],
                                   rows.body_xyz_mm[i], rows.object_xyz_mm[i])
+        ok_min = None
+        if status[i] == "suspect":
+            st_ok = np.where(status[idx] == "ok", "ok", "rejected")
+            k_ok, _ = series_minimum(rows.distance_mm[idx], st_ok)
+            if k_ok is not None:
+                j = int(idx[k_ok])
+                ok_min = {"min_distance_mm": float(rows.distance_mm[j]), "frame": int(rows.frame[j]),
+                          "time_ms": float(rows.time_ms[j])}
         filled_min = None
         if k_filled is not None:
             j = int(idx[k_filled])
@@ -96,6 +106,7 @@ def objects_summary(rows, solution):
             "interval_mm": [d_mm - Z_95 * sigma, d_mm + Z_95 * sigma] if np.isfinite(sigma) else None,
             "interval_level": INTERVAL_LEVEL,
             "filled_min": filled_min,
+            "ok_min": ok_min,
         }
     return out
 
@@ -196,7 +207,12 @@ def format_summary(summary, out_dir):
         ci = f", 95 % [{iv[0]:.2f}, {iv[1]:.2f}]" if iv else ""
         lines.append(f"  {obj:<22}{v['min_distance_mm']:8.2f} mm +- {v['sigma_mm']:.2f} (1 sigma{ci}) "
                      f"at {v['time_ms']:.1f} ms (frame {v['frame']}"
-                     + (", a filled frame: not measured)" if v.get("status") == "filled" else ")"))
+                     + (", a filled frame: not measured)" if v.get("status") == "filled" else
+                        ", a suspect pose)" if v.get("status") == "suspect" else ")"))
+        om = v.get("ok_min")
+        if om:
+            lines.append(f"  {'':<22}over the ok frames alone: {om['min_distance_mm']:.2f} mm "
+                         f"at {om['time_ms']:.1f} ms (frame {om['frame']})")
         fm = v.get("filled_min")
         if fm:
             lines.append(f"  {'':<22}a filled (not measured) frame is lower: {fm['min_distance_mm']:.2f} mm "
