@@ -8,11 +8,13 @@ One estimator serves every case (docs/solver.md explains the maths):
   every camera that sees them.
 
 All unknowns of a frame are estimated together by minimising the reprojection error of all
-observations of that frame (Levenberg-Marquardt with Huber weights, then outlier rejection and a
-final plain least-squares polish). With two or more cameras this is 3-D tracking (the head's
-depth comes from the baseline); with one camera it is single-camera 6DoF. Frames are independent
-and solved as one vectorised batch: the normal equations of all frames are assembled with
-``np.bincount`` and solved with batched ``np.linalg.solve``.
+observations of that frame (Levenberg-Marquardt with Huber weights, then outlier rejection, checked
+against the largest consensus of the body's observations where it rejects any
+(:mod:`mdh_core.solve.consensus`), and a final plain least-squares polish). With two or more
+cameras this is 3-D tracking (the head's depth comes from the baseline); with one camera it is
+single-camera 6DoF. Frames are independent and solved as one vectorised batch: the normal
+equations of all frames are assembled with ``np.bincount`` and solved with batched
+``np.linalg.solve``.
 
 Why hand-written: OpenCV's ``solvePnP`` handles one camera and one rigid set; scipy's
 ``least_squares`` solves one problem at a time (a Python call per frame is 20x slower here and
@@ -102,6 +104,10 @@ class JointResult:
         Observations kept (False: rejected as outliers).
     sigma_px : float
         Pooled residual standard deviation used for the covariances (px).
+    body_ambiguous : ndarray of bool, shape (F, B), or None
+        The robust stage's consensus check (:mod:`mdh_core.solve.consensus`) found two or more
+        different observation sets of the body equally consistent in that frame: the outlier
+        cannot be told, the solver marks the pose ``suspect``. None: not checked.
     """
 
     T_cam_from_car: np.ndarray
@@ -113,6 +119,7 @@ class JointResult:
     cam_rms_px: np.ndarray
     inlier: np.ndarray
     sigma_px: float
+    body_ambiguous: np.ndarray = None
 
 
 def _skew(p):
@@ -352,6 +359,7 @@ def solve_joint(obs, T_cam_from_car0, T_car_from_body0, cam_free, cam_ok, body_o
     inlier = _usable(obs, cam_ok, body_ok)
     Tc = np.array(T_cam_from_car0, dtype=float)
     Tb = np.array(T_car_from_body0, dtype=float)
+    ambiguous = np.zeros((F, B), dtype=bool)
     for stage in ("robust", "polish"):
         sub = obs.select(inlier)
         prob = JointProblem(sub, F, C, B, cam_free)
@@ -360,6 +368,12 @@ def solve_joint(obs, T_cam_from_car0, T_car_from_body0, cam_free, cam_ok, body_o
                                    robust=(stage == "robust"), n_iter=n_iter)
         if stage == "robust":
             bad = np.linalg.norm(r, axis=1) > outlier_px
+            if B and np.any(bad & (sub.body >= 0)):
+                # the compromise may have kept an outlier and dropped good ones: largest consensus
+                from mdh_core.solve.consensus import consensus_bodies
+
+                bad, Tb, amb = consensus_bodies(sub, r, bad, Tc, Tb, K, dist, outlier_px, n_iter)
+                ambiguous |= amb
             idx = np.flatnonzero(inlier)
             inlier[idx[bad]] = False
             if bad.any():
@@ -392,7 +406,7 @@ def solve_joint(obs, T_cam_from_car0, T_car_from_body0, cam_free, cam_ok, body_o
     body_rms = rms(lambda b: sub.body == b, B)
     cam_rms = rms(lambda c: (sub.camera == c) & (sub.body < 0), C)
     return JointResult(Tc, Tb, cam_ok.copy(), body_ok.copy(), body_cov, body_rms, cam_rms,
-                       inlier, np.sqrt(sigma2))
+                       inlier, np.sqrt(sigma2), ambiguous & body_ok)
 
 
 def enough_observations(obs, n_frames, n_cams, n_bodies, min_cam=MIN_POINTS_PNP,

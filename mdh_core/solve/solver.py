@@ -295,12 +295,17 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     status, integrity = np.full((F, B), "ok", dtype=object), None
     if estimator == "joint":
         res = solve_joint(obs, Tc0, Tb0, cam_free, cam_ok, body_ok, K, dist)
+        ambiguous = res.body_ambiguous.copy()   # outlier that cannot be told (solve/consensus.py)
         if camera_model == "smooth":   # --- hook: dynamic cameras on a motion model (camera_motion.py)
             from mdh_core.solve.camera_motion import smooth_camera_solution
             res, _ = smooth_camera_solution(obs, res, cam_free, K, dist, case.time_ms(frames))
+            ambiguous |= res.body_ambiguous
         if check_integrity:
             from mdh_core.solve.integrity import check_solution
             status, integrity = check_solution(obs, res, cam_free & (camera_model == "per_frame"), K, dist)
+        if np.any(ambiguous & res.body_ok):
+            from mdh_core.solve.integrity import STATUS_OK, STATUS_SUSPECT, worst
+            status = worst(status, np.where(ambiguous & res.body_ok, STATUS_SUSPECT, STATUS_OK))
     else:
         res = solve_joint(obs.select(obs.body < 0), Tc0, np.zeros((F, 0, 4, 4)), cam_free, cam_ok,
                           np.zeros((F, 0), dtype=bool), K, dist)

@@ -1,0 +1,199 @@
+"""Consensus re-check of the robust stage: the largest self-consistent set of a body's observations.
+
+The robust stage of :func:`mdh_core.solve.pose.solve_joint` (Huber weights, from the initial poses)
+finds a *compromise*. With few observations of a body in a frame (4-8 head targets, often one
+camera), one gross outlier (a target locked 10-50 px off) can pull that compromise so far that the
+outlier ends below ``OUTLIER_RESIDUAL_PX`` and good observations above it: the rejection step would
+keep the outlier and drop the good ones.
+
+Here, for every (frame, body) where the robust stage rejects one or more of the body's
+observations (only those: a clean frame rejects nothing and pays nothing), poses are hypothesised
+from subsets of the body's observations in that frame that leave out ``1..CONSENSUS_MAX_LEAVE_OUT``
+of them (exhaustive, so a single outlier among any number of observations is always left out by
+one hypothesis, and two by one hypothesis when ``n <= CONSENSUS_PAIRS_MAX_OBS``). Each subset is
+fitted by plain least squares (the batched Levenberg-Marquardt of ``pose.py``, cameras held at their
+robust-stage orientation) from two starts: OpenCV SQPnP on the subset's observations in the camera
+that sees most of them, and the robust-stage pose. Every hypothesis is scored by the number of the
+body's observations within ``outlier_px`` (consensus), ties by the RMS of those. The robust-stage
+result is replaced only by a hypothesis with *strictly more* inliers, so where it already was the
+consensus nothing changes (bit-identical poses downstream).
+
+Why not a redescending loss (Tukey) from a robust start: it needs a start inside the basin of the
+right solution, which is exactly what the outlier spoils; the exhaustive subsets guarantee the
+right basin for up to ``CONSENSUS_MAX_LEAVE_OUT`` outliers at a cost of ``n + n(n-1)/2`` tiny
+fits per affected (frame, body), all in one batched solve.
+
+What it cannot do: tell the outlier when no redundancy is left. With 4 observations in one camera,
+every 3-subset fits its 3 points exactly and all hypotheses tie; when the largest consensus is
+reached by two or more *different* observation sets that fit about equally well
+(``CONSENSUS_TIE_RMS_RATIO``, ``CONSENSUS_TIE_RMS_PX``) the (frame, body) is reported ambiguous,
+and the solver marks the pose ``suspect`` (never a silently wrong ``ok``).
+"""
+
+from itertools import combinations
+
+import cv2
+import numpy as np
+
+from mdh_core.geometry.transforms import invert_transform
+from mdh_core.tolerances import MIN_POINTS_RIGID_FIT
+
+#: Largest number of a body's observations a hypothesis leaves out (1: one outlier; 2: two).
+CONSENSUS_MAX_LEAVE_OUT = 2
+#: Leave-two-out subsets only up to this many observations of the body in the frame
+#: (n (n - 1) / 2 = 45 pairs at 10); above it leave-one-out only, which still catches one outlier.
+CONSENSUS_PAIRS_MAX_OBS = 10
+#: Smallest subset fitted (points): 3 points are the minimum that fixes a rigid pose (6 unknowns,
+#: 6 equations in one camera; in one camera up to the P3P ambiguity, which the scoring resolves
+#: when a 4th observation exists).
+CONSENSUS_MIN_SUBSET = MIN_POINTS_RIGID_FIT
+#: A rival observation set of the same consensus size ties with the best one (the outlier cannot be
+#: told) when its inlier RMS (px) is within this factor of the best one's (the ratio of the
+#: alternatives check, ``integrity.ALT_RMS_RATIO``) ...
+CONSENSUS_TIE_RMS_RATIO = 1.5
+#: ... or below this (px): 5x the default 0.1 px target noise (``integrity.REJECT_RESIDUAL_FACTOR``
+#: times ``DEFAULT_SIGMA_PX``), beyond which the chi-square test would reject the rival anyway, so
+#: a rival fitting its inliers worse than this is not a plausible explanation of the image.
+CONSENSUS_TIE_RMS_PX = 0.5
+
+
+def _subsets(n):
+    """Keep-masks (H, n) of the hypotheses for ``n`` observations (leave 1..k out, >= min size)."""
+    out = []
+    for k in range(1, CONSENSUS_MAX_LEAVE_OUT + 1):
+        if n - k < CONSENSUS_MIN_SUBSET or (k >= 2 and n > CONSENSUS_PAIRS_MAX_OBS):
+            break
+        for drop in combinations(range(n), k):
+            m = np.ones(n, dtype=bool)
+            m[list(drop)] = False
+            out.append(m)
+    return np.array(out, dtype=bool).reshape(-1, n)
+
+
+def _pnp_start(pts_mm, uv_px, cams, T_cam_from_car, K, dist, fallback):
+    """``T_car_from_body`` from SQPnP in the camera that sees most of the subset, else ``fallback``."""
+    c = int(np.bincount(cams).argmax())
+    m = cams == c
+    if m.sum() < CONSENSUS_MIN_SUBSET:
+        return fallback
+    try:
+        ok, rvec, tvec = cv2.solvePnP(pts_mm[m].astype(np.float64), uv_px[m].astype(np.float64), K[c], dist[c],
+                                      flags=cv2.SOLVEPNP_SQPNP)
+    except cv2.error:   # degenerate subset (coincident image points): the other start remains
+        return fallback
+    if not ok or not np.all(np.isfinite(tvec)):
+        return fallback
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(rvec)[0]
+    T[:3, 3] = tvec.ravel()
+    return invert_transform(T_cam_from_car[c]) @ T
+
+
+def consensus_bodies(sub, r, bad, T_cam_from_car, T_car_from_body, K, dist, outlier_px, n_iter):
+    """Replace the robust stage's rejections by the largest consensus, per (frame, body).
+
+    Parameters
+    ----------
+    sub : mdh_core.solve.pose.Observations
+        The M observations the robust stage was solved from.
+    r : ndarray, shape (M, 2)
+        Their residuals at the robust-stage poses (px).
+    bad : ndarray of bool, shape (M,)
+        Rejected by the robust stage (``|r| > outlier_px``).
+    T_cam_from_car : ndarray, shape (F, C, 4, 4)
+        Robust-stage camera orientations (mm); held fixed here.
+    T_car_from_body : ndarray, shape (F, B, 4, 4)
+        Robust-stage body poses (mm).
+    K, dist : per-camera intrinsics (3, 3) and distortion coefficients
+    outlier_px : float
+        Inlier threshold of the consensus count (px).
+    n_iter : int
+        Levenberg-Marquardt iterations per hypothesis.
+
+    Returns
+    -------
+    bad : ndarray of bool, shape (M,)
+        Rejections after the consensus (changed only for (frame, body) whose consensus grew).
+    T_car_from_body : ndarray, shape (F, B, 4, 4)
+        Poses to polish from (the winning hypothesis where it replaced the robust result).
+    ambiguous : ndarray of bool, shape (F, B)
+        The largest consensus is reached by two or more different observation sets.
+    """
+    from mdh_core.solve.pose import JointProblem, Observations, _lm, residuals_jacobians
+
+    F, C = T_cam_from_car.shape[:2]
+    B = T_car_from_body.shape[1]
+    bad = bad.copy()
+    Tb_out = T_car_from_body.copy()
+    ambiguous = np.zeros((F, B), dtype=bool)
+    units = np.unique(np.stack([sub.frame[bad & (sub.body >= 0)], sub.body[bad & (sub.body >= 0)]], 1), axis=0)
+    if len(units) == 0:
+        return bad, Tb_out, ambiguous
+    # --- hypotheses of every unit, as the frames of one batched fit (one body slot, cameras fixed)
+    fit_rows, fit_h, score_rows, score_h, h_unit, Tc_h, Tb_h = [], [], [], [], [], [], []
+    unit_rows = []
+    for u, (f, b) in enumerate(units):
+        rows = np.flatnonzero((sub.frame == f) & (sub.body == b))
+        unit_rows.append(rows)
+        masks = _subsets(len(rows))
+        for m in masks:
+            g = rows[m]
+            starts = (_pnp_start(sub.pts_mm[g], sub.uv_px[g], sub.camera[g], T_cam_from_car[f], K, dist,
+                                 T_car_from_body[f, b]), T_car_from_body[f, b])
+            for T0 in starts:
+                h = len(h_unit)
+                fit_rows.append(g)
+                fit_h.append(np.full(len(g), h))
+                score_rows.append(rows)
+                score_h.append(np.full(len(rows), h))
+                h_unit.append(u)
+                Tc_h.append(T_cam_from_car[f])
+                Tb_h.append(T0)
+    H = len(h_unit)
+    unit_rows_keep = [~bad[rows] for rows in unit_rows]
+    if H:
+        Tc_h = np.stack(Tc_h)
+        Tb_h = np.stack(Tb_h)[:, None]
+        fr, fh = np.concatenate(fit_rows), np.concatenate(fit_h)
+        hyp = Observations(fh, sub.camera[fr], np.zeros(len(fr), dtype=int), sub.pts_mm[fr], sub.uv_px[fr],
+                           sub.target[fr])
+        prob = JointProblem(hyp, H, C, 1, np.zeros(C, dtype=bool))
+        active = np.ones((H, prob.P), dtype=bool)
+        _, Tb_h, _, _, _, _ = _lm(prob, Tc_h, Tb_h, K, dist, active, robust=False, n_iter=n_iter)
+        sr, sh = np.concatenate(score_rows), np.concatenate(score_h)
+        every = Observations(sh, sub.camera[sr], np.zeros(len(sr), dtype=int), sub.pts_mm[sr], sub.uv_px[sr],
+                             sub.target[sr])
+        r_h, _, _ = residuals_jacobians(JointProblem(every, H, C, 1, np.zeros(C, dtype=bool)), Tc_h, Tb_h, K, dist)
+        e_h = np.linalg.norm(r_h, axis=1)
+        inl_h = e_h <= outlier_px
+        count_h = np.bincount(sh, inl_h, minlength=H)
+        rms_h = np.sqrt(np.bincount(sh, np.where(inl_h, e_h ** 2, 0.0), minlength=H) / np.maximum(count_h, 1))
+        starts_h = np.cumsum([0] + [len(x) for x in score_rows])
+    h_unit = np.array(h_unit, dtype=int)
+    e0 = np.linalg.norm(r, axis=1)
+    for u, (f, b) in enumerate(units):
+        rows = unit_rows[u]
+        keep0 = unit_rows_keep[u]
+        n0 = int(keep0.sum())
+        rms0 = float(np.sqrt(np.mean(e0[rows][keep0] ** 2))) if n0 else 0.0
+        hs = np.flatnonzero(h_unit == u)
+        n_max = max(int(count_h[hs].max()) if len(hs) else 0, n0)
+        top = [h for h in hs if count_h[h] == n_max]
+        cand = [(tuple(inl_h[starts_h[h]:starts_h[h + 1]]), float(rms_h[h]), h) for h in top]
+        if n_max == n0:
+            cand.append((tuple(keep0), rms0, None))
+        rms_min = min(c[1] for c in cand)
+        tie_px = max(CONSENSUS_TIE_RMS_RATIO * rms_min, CONSENSUS_TIE_RMS_PX)
+        # the winner: the robust result unless a hypothesis explains more observations, or as many
+        # but a different set that the robust compromise fits clearly worse (e.g. it kept the outlier)
+        best = None
+        if n_max > n0 or (n0 and rms0 > tie_px):
+            h = min((c for c in cand if c[2] is not None), key=lambda c: c[1])
+            if h[0] != tuple(keep0):
+                best = h[2]
+        # the observation sets that explain the largest consensus about as well as the best one
+        ambiguous[f, b] = n_max > 0 and len({c[0] for c in cand if c[1] <= tie_px}) > 1
+        if best is not None:
+            bad[rows] = ~inl_h[starts_h[best]:starts_h[best + 1]]
+            Tb_out[f, b] = Tb_h[best, 0]
+    return bad, Tb_out, ambiguous
