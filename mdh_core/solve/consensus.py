@@ -47,6 +47,10 @@ CONSENSUS_PAIRS_MAX_OBS = 10
 #: 6 equations in one camera; in one camera up to the P3P ambiguity, which the scoring resolves
 #: when a 4th observation exists).
 CONSENSUS_MIN_SUBSET = MIN_POINTS_RIGID_FIT
+#: Levenberg-Marquardt iterations per hypothesis (at most): scoring needs the pose to well within
+#: OUTLIER_RESIDUAL_PX, not to solver precision (the winner is polished with the full iterations
+#: afterwards); from SQPnP on a clean subset LM converges in 3-5 iterations.
+CONSENSUS_LM_ITER = 10
 #: A rival observation set of the same consensus size ties with the best one (the outlier cannot be
 #: told) when its inlier RMS (px) is within this factor of the best one's (the ratio of the
 #: alternatives check, ``integrity.ALT_RMS_RATIO``) ...
@@ -108,7 +112,7 @@ def consensus_bodies(sub, r, bad, T_cam_from_car, T_car_from_body, K, dist, outl
     outlier_px : float
         Inlier threshold of the consensus count (px).
     n_iter : int
-        Levenberg-Marquardt iterations per hypothesis.
+        Levenberg-Marquardt iterations of the caller; hypotheses get at most ``CONSENSUS_LM_ITER``.
 
     Returns
     -------
@@ -159,7 +163,8 @@ def consensus_bodies(sub, r, bad, T_cam_from_car, T_car_from_body, K, dist, outl
                            sub.target[fr])
         prob = JointProblem(hyp, H, C, 1, np.zeros(C, dtype=bool))
         active = np.ones((H, prob.P), dtype=bool)
-        _, Tb_h, _, _, _, _ = _lm(prob, Tc_h, Tb_h, K, dist, active, robust=False, n_iter=n_iter)
+        _, Tb_h, _, _, _, _ = _lm(prob, Tc_h, Tb_h, K, dist, active, robust=False,
+                                  n_iter=min(n_iter, CONSENSUS_LM_ITER))
         sr, sh = np.concatenate(score_rows), np.concatenate(score_h)
         every = Observations(sh, sub.camera[sr], np.zeros(len(sr), dtype=int), sub.pts_mm[sr], sub.uv_px[sr],
                              sub.target[sr])
