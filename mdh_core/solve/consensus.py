@@ -178,27 +178,46 @@ def consensus_bodies(sub, r, bad, T_cam_from_car, T_car_from_body, K, dist, outl
     e0 = np.linalg.norm(r, axis=1)
     for u, (f, b) in enumerate(units):
         rows = unit_rows[u]
-        keep0 = unit_rows_keep[u]
-        n0 = int(keep0.sum())
-        rms0 = float(np.sqrt(np.mean(e0[rows][keep0] ** 2))) if n0 else 0.0
         hs = np.flatnonzero(h_unit == u)
-        n_max = max(int(count_h[hs].max()) if len(hs) else 0, n0)
-        top = [h for h in hs if count_h[h] == n_max]
-        cand = [(tuple(inl_h[starts_h[h]:starts_h[h + 1]]), float(rms_h[h]), h) for h in top]
-        if n_max == n0:
-            cand.append((tuple(keep0), rms0, None))
-        rms_min = min(c[1] for c in cand)
-        tie_px = max(CONSENSUS_TIE_RMS_RATIO * rms_min, CONSENSUS_TIE_RMS_PX)
-        # the winner: the robust result unless a hypothesis explains more observations, or as many
-        # but a different set that the robust compromise fits clearly worse (e.g. it kept the outlier)
-        best = None
-        if n_max > n0 or (n0 and rms0 > tie_px):
-            h = min((c for c in cand if c[2] is not None), key=lambda c: c[1])
-            if h[0] != tuple(keep0):
-                best = h[2]
-        # the observation sets that explain the largest consensus about as well as the best one
-        ambiguous[f, b] = n_max > 0 and len({c[0] for c in cand if c[1] <= tie_px}) > 1
+        best, ambiguous[f, b] = _choose(unit_rows_keep[u], e0[rows], [(inl_h[starts_h[h]:starts_h[h + 1]],
+                                        int(count_h[h]), float(rms_h[h])) for h in hs])
         if best is not None:
-            bad[rows] = ~inl_h[starts_h[best]:starts_h[best + 1]]
-            Tb_out[f, b] = Tb_h[best, 0]
+            bad[rows] = ~inl_h[starts_h[hs[best]]:starts_h[hs[best] + 1]]
+            Tb_out[f, b] = Tb_h[hs[best], 0]
     return bad, Tb_out, ambiguous
+
+
+def _choose(keep0, e0_px, hyps):
+    """The winning hypothesis of one unit and whether the unit is ambiguous.
+
+    Parameters
+    ----------
+    keep0 : ndarray of bool, shape (n,)
+        The robust stage's inliers among the unit's n observations.
+    e0_px : ndarray, shape (n,)
+        Their residual norms at the robust-stage pose (px).
+    hyps : list of (inlier mask (n,), inlier count, inlier RMS px)
+
+    Returns
+    -------
+    best : int or None
+        Index into ``hyps`` of the replacement, None to keep the robust result.
+    ambiguous : bool
+        Two or more different observation sets reach the largest consensus about equally well.
+    """
+    n0 = int(keep0.sum())
+    rms0 = float(np.sqrt(np.mean(e0_px[keep0] ** 2))) if n0 else 0.0
+    n_max = max([n0] + [h[1] for h in hyps])
+    cand = [(tuple(m), rms, i) for i, (m, n, rms) in enumerate(hyps) if n == n_max]
+    if n_max == n0:
+        cand.append((tuple(keep0), rms0, None))
+    tie_px = max(CONSENSUS_TIE_RMS_RATIO * min(c[1] for c in cand), CONSENSUS_TIE_RMS_PX)
+    # the winner: the robust result unless a hypothesis explains more observations, or as many
+    # but through a different set that the robust compromise fits clearly worse (it kept the outlier)
+    best = None
+    if n_max > n0 or (n0 and rms0 > tie_px):
+        w = min((c for c in cand if c[2] is not None), key=lambda c: c[1])
+        if w[0] != tuple(keep0):
+            best = w[2]
+    # the observation sets that explain the largest consensus about as well as the best one
+    return best, bool(n_max > 0 and len({c[0] for c in cand if c[1] <= tie_px}) > 1)
