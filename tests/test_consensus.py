@@ -125,3 +125,43 @@ def test_subsets_are_every_leave_one_and_leave_two_out():
         assert len({tuple(m) for m in masks}) == len(masks)
         assert np.all(masks.sum(axis=1) >= CONSENSUS_MIN_SUBSET)
         assert np.all(n - masks.sum(axis=1) <= 2)
+
+
+def _car_displaced(n_car, seed, disp_px):
+    case, tracks, T_head, T_cams, _, _ = scene(n_frames=2, angles_deg=(0,), seed=seed, n_car=n_car)
+    m = (tracks.frame == 1) & (tracks.camera == "cam_0") & (tracks.target == "C0")
+    tracks.uv_px[m] += disp_px
+    return case, tracks, T_head, T_cams
+
+
+def test_dynamic_camera_outlier_among_five_car_targets():
+    """One dynamic camera seeing 5 car targets, C0 30 px off in frame 1. main: the robust stage
+    rejected 4 of the 5 car targets (the camera lost its orientation) but the head stayed ``ok`` at
+    its robust pose with no observation left behind it: 184.1 mm off, status ok. Now: C0 alone
+    rejected, camera and head exact."""
+    case, tracks, T_head, T_cams = _car_displaced(5, 1, np.array([30.0, 0.0]))
+    res = solve_case(case, tracks)
+    assert res.n_outliers == 1
+    body, cam = res.bodies[0], res.cameras[0]
+    i = int(np.flatnonzero(body.frame == 1)[0])
+    j = int(np.flatnonzero(cam.frame == 1)[0])
+    assert body.extra["status"][i] == "ok"
+    err_mm, err_deg = _errors(body.T_car_from_body[i], T_head[1])
+    assert err_mm < EXACT_MM and err_deg < EXACT_DEG, (err_mm, err_deg)
+    cam_mm, cam_deg = _errors(cam.T_car_from_body[j], T_cams[0][1])
+    assert cam_mm < EXACT_MM and cam_deg < EXACT_DEG, (cam_mm, cam_deg)
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_dynamic_camera_with_four_car_targets_never_a_silently_wrong_head(seed):
+    """4 car targets (the PnP minimum), C0 25-41 px off: the outlier cannot be told. main gave a
+    head 26-39 mm (seed 0) and 81-208 mm (seed 3) off with status ok; the frame must now have no
+    head pose, or a flagged one, or the true one. (Not covered: an outlier that the robust stage
+    does not reject at all, e.g. seed 1 with (0, 30) px, where all 4 residuals stay below 3 px.)"""
+    for disp in ([30.0, 0.0], [0.0, 30.0], [-25.0, 20.0], [40.0, -10.0]):
+        case, tracks, T_head, _ = _car_displaced(4, seed, np.array(disp))
+        body = solve_case(case, tracks).bodies[0]
+        i = np.flatnonzero(body.frame == 1)
+        if len(i) and body.extra["status"][i[0]] == "ok":
+            err_mm, err_deg = _errors(body.T_car_from_body[i[0]], T_head[1])
+            assert err_mm < EXACT_MM and err_deg < EXACT_DEG, (disp, err_mm, err_deg)

@@ -74,23 +74,29 @@ def _subsets(n):
     return np.array(out, dtype=bool).reshape(-1, n)
 
 
+def _sqpnp(pts_mm, uv_px, K, dist):
+    """``T_cam_from_obj`` (4, 4) from OpenCV SQPnP, or None when the points are degenerate."""
+    if len(pts_mm) < CONSENSUS_MIN_SUBSET:
+        return None
+    try:
+        ok, rvec, tvec = cv2.solvePnP(pts_mm.astype(np.float64), uv_px.astype(np.float64), K, dist,
+                                      flags=cv2.SOLVEPNP_SQPNP)
+    except cv2.error:   # degenerate subset (coincident image points): the other start remains
+        return None
+    if not ok or not np.all(np.isfinite(tvec)):
+        return None
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(rvec)[0]
+    T[:3, 3] = tvec.ravel()
+    return T
+
+
 def _pnp_start(pts_mm, uv_px, cams, T_cam_from_car, K, dist, fallback):
     """``T_car_from_body`` from SQPnP in the camera that sees most of the subset, else ``fallback``."""
     c = int(np.bincount(cams).argmax())
     m = cams == c
-    if m.sum() < CONSENSUS_MIN_SUBSET:
-        return fallback
-    try:
-        ok, rvec, tvec = cv2.solvePnP(pts_mm[m].astype(np.float64), uv_px[m].astype(np.float64), K[c], dist[c],
-                                      flags=cv2.SOLVEPNP_SQPNP)
-    except cv2.error:   # degenerate subset (coincident image points): the other start remains
-        return fallback
-    if not ok or not np.all(np.isfinite(tvec)):
-        return fallback
-    T = np.eye(4)
-    T[:3, :3] = cv2.Rodrigues(rvec)[0]
-    T[:3, 3] = tvec.ravel()
-    return invert_transform(T_cam_from_car[c]) @ T
+    T = _sqpnp(pts_mm[m], uv_px[m], K[c], dist[c])
+    return fallback if T is None else invert_transform(T_cam_from_car[c]) @ T
 
 
 def consensus_bodies(sub, r, bad, T_cam_from_car, T_car_from_body, K, dist, outlier_px, n_iter):
@@ -221,3 +227,92 @@ def _choose(keep0, e0_px, hyps):
             best = w[2]
     # the observation sets that explain the largest consensus about as well as the best one
     return best, bool(n_max > 0 and len({c[0] for c in cand if c[1] <= tie_px}) > 1)
+
+
+def consensus_cameras(sub, r, bad, T_cam_from_car, cam_free, K, dist, outlier_px, n_iter):
+    """The same consensus check for the per-frame orientation of dynamic cameras (car targets).
+
+    Parameters
+    ----------
+    sub, r, bad, K, dist, outlier_px, n_iter
+        As :func:`consensus_bodies`.
+    T_cam_from_car : ndarray, shape (F, C, 4, 4)
+        Robust-stage camera orientations (mm).
+    cam_free : ndarray of bool, shape (C,)
+        Dynamic cameras (only those are checked; a static camera is fitted to many frames).
+
+    Returns
+    -------
+    bad : ndarray of bool, shape (M,)
+    T_cam_from_car : ndarray, shape (F, C, 4, 4)
+        Orientations to polish from.
+    ambiguous : ndarray of bool, shape (F, C)
+        The camera's largest consensus of car targets is reached by two or more different sets.
+    """
+    from mdh_core.solve.pose import (
+        JointProblem,
+        Observations,
+        _active_slot_mask,
+        _lm,
+        residuals_jacobians,
+    )
+
+    F, C = T_cam_from_car.shape[:2]
+    bad = bad.copy()
+    Tc_out = T_cam_from_car.copy()
+    ambiguous = np.zeros((F, C), dtype=bool)
+    sel = bad & (sub.body < 0) & cam_free[sub.camera]
+    units = np.unique(np.stack([sub.frame[sel], sub.camera[sel]], 1), axis=0)
+    if len(units) == 0:
+        return bad, Tc_out, ambiguous
+    fit_rows, fit_h, score_rows, score_h, h_unit, Tc_h, ok_h = [], [], [], [], [], [], []
+    unit_rows = []
+    for u, (f, c) in enumerate(units):
+        rows = np.flatnonzero((sub.frame == f) & (sub.camera == c) & (sub.body < 0))
+        unit_rows.append(rows)
+        for m in _subsets(len(rows)):
+            g = rows[m]
+            T_pnp = _sqpnp(sub.pts_mm[g], sub.uv_px[g], K[c], dist[c])
+            starts = [T_cam_from_car[f, c]] + ([] if T_pnp is None else [T_pnp])
+            for T0 in starts:
+                h = len(h_unit)
+                Tc = T_cam_from_car[f].copy()
+                Tc[c] = T0
+                fit_rows.append(g)
+                fit_h.append(np.full(len(g), h))
+                score_rows.append(rows)
+                score_h.append(np.full(len(rows), h))
+                h_unit.append(u)
+                Tc_h.append(Tc)
+                ok = np.zeros(C, dtype=bool)
+                ok[c] = True
+                ok_h.append(ok)
+    H = len(h_unit)
+    if H:
+        Tc_h, ok_h = np.stack(Tc_h), np.stack(ok_h)
+        no_body = np.zeros((H, 0, 4, 4))
+        fr, fh = np.concatenate(fit_rows), np.concatenate(fit_h)
+        hyp = Observations(fh, sub.camera[fr], sub.body[fr], sub.pts_mm[fr], sub.uv_px[fr], sub.target[fr])
+        prob = JointProblem(hyp, H, C, 0, cam_free)
+        active = _active_slot_mask(prob, ok_h, np.zeros((H, 0), dtype=bool))
+        Tc_h, _, _, _, _, _ = _lm(prob, Tc_h, no_body, K, dist, active, robust=False,
+                                  n_iter=min(n_iter, CONSENSUS_LM_ITER))
+        sr, sh = np.concatenate(score_rows), np.concatenate(score_h)
+        every = Observations(sh, sub.camera[sr], sub.body[sr], sub.pts_mm[sr], sub.uv_px[sr], sub.target[sr])
+        r_h, _, _ = residuals_jacobians(JointProblem(every, H, C, 0, cam_free), Tc_h, no_body, K, dist)
+        e_h = np.linalg.norm(r_h, axis=1)
+        inl_h = e_h <= outlier_px
+        count_h = np.bincount(sh, inl_h, minlength=H)
+        rms_h = np.sqrt(np.bincount(sh, np.where(inl_h, e_h ** 2, 0.0), minlength=H) / np.maximum(count_h, 1))
+        starts_h = np.cumsum([0] + [len(x) for x in score_rows])
+    h_unit = np.array(h_unit, dtype=int)
+    e0 = np.linalg.norm(r, axis=1)
+    for u, (f, c) in enumerate(units):
+        rows = unit_rows[u]
+        hs = np.flatnonzero(h_unit == u)
+        best, ambiguous[f, c] = _choose(~bad[rows], e0[rows], [(inl_h[starts_h[h]:starts_h[h + 1]],
+                                        int(count_h[h]), float(rms_h[h])) for h in hs])
+        if best is not None:
+            bad[rows] = ~inl_h[starts_h[hs[best]]:starts_h[hs[best] + 1]]
+            Tc_out[f, c] = Tc_h[hs[best], c]
+    return bad, Tc_out, ambiguous

@@ -374,11 +374,24 @@ def solve_joint(obs, T_cam_from_car0, T_car_from_body0, cam_free, cam_ok, body_o
 
                 bad, Tb, amb = consensus_bodies(sub, r, bad, Tc, Tb, K, dist, outlier_px, n_iter)
                 ambiguous |= amb
+            if np.any(bad & (sub.body < 0) & cam_free[sub.camera]):
+                # the same for the dynamic cameras' car targets; an ambiguous camera makes every
+                # body it sees in that frame ambiguous
+                from mdh_core.solve.consensus import consensus_cameras
+
+                bad, Tc, amb_c = consensus_cameras(sub, r, bad, Tc, cam_free, K, dist, outlier_px, n_iter)
+                if B and amb_c.any():
+                    m = (sub.body >= 0) & amb_c[sub.frame, sub.camera]
+                    ambiguous[sub.frame[m], sub.body[m]] = True
             idx = np.flatnonzero(inlier)
             inlier[idx[bad]] = False
             if bad.any():
-                ok_c, ok_b = enough_observations(obs.select(inlier), F, C, B)
+                ok_c, _ = enough_observations(obs.select(inlier), F, C, B)
                 cam_ok = cam_ok & (ok_c | ~cam_free[None, :])
+                # a body counts only its observations in cameras still determined (a camera that
+                # lost its car targets must not leave a body "ok" with no observation behind it)
+                inlier &= _usable(obs, cam_ok, body_ok)
+                _, ok_b = enough_observations(obs.select(inlier), F, C, B)
                 body_ok = body_ok & ok_b
                 inlier &= _usable(obs, cam_ok, body_ok)
     # covariance from the final (unweighted) normal equations
