@@ -161,6 +161,7 @@ def consensus_bodies(sub, r, bad, T_cam_from_car, T_car_from_body, K, dist, outl
                 Tb_h.append(T0)
     H = len(h_unit)
     unit_rows_keep = [~bad[rows] for rows in unit_rows]
+    scores = []
     if H:
         Tc_h = np.stack(Tc_h)
         Tb_h = np.stack(Tb_h)[:, None]
@@ -175,22 +176,46 @@ def consensus_bodies(sub, r, bad, T_cam_from_car, T_car_from_body, K, dist, outl
         every = Observations(sh, sub.camera[sr], np.zeros(len(sr), dtype=int), sub.pts_mm[sr], sub.uv_px[sr],
                              sub.target[sr])
         r_h, _, _ = residuals_jacobians(JointProblem(every, H, C, 1, np.zeros(C, dtype=bool)), Tc_h, Tb_h, K, dist)
-        e_h = np.linalg.norm(r_h, axis=1)
-        inl_h = e_h <= outlier_px
-        count_h = np.bincount(sh, inl_h, minlength=H)
-        rms_h = np.sqrt(np.bincount(sh, np.where(inl_h, e_h ** 2, 0.0), minlength=H) / np.maximum(count_h, 1))
-        starts_h = np.cumsum([0] + [len(x) for x in score_rows])
+        scores = _scores(r_h, sh, score_rows, H, outlier_px)
     h_unit = np.array(h_unit, dtype=int)
     e0 = np.linalg.norm(r, axis=1)
     for u, (f, b) in enumerate(units):
         rows = unit_rows[u]
         hs = np.flatnonzero(h_unit == u)
-        best, ambiguous[f, b] = _choose(unit_rows_keep[u], e0[rows], [(inl_h[starts_h[h]:starts_h[h + 1]],
-                                        int(count_h[h]), float(rms_h[h])) for h in hs])
+        best, ambiguous[f, b] = _choose(unit_rows_keep[u], e0[rows], [scores[h] for h in hs])
         if best is not None:
-            bad[rows] = ~inl_h[starts_h[hs[best]]:starts_h[hs[best] + 1]]
+            bad[rows] = ~scores[hs[best]][0]
             Tb_out[f, b] = Tb_h[hs[best], 0]
     return bad, Tb_out, ambiguous
+
+
+def _scores(r_h, sh, score_rows, n_hyp, outlier_px):
+    """Each hypothesis's score from the residuals of the observations it is judged on.
+
+    Parameters
+    ----------
+    r_h : ndarray, shape (M, 2)
+        Residuals, px, of every scored observation under its hypothesis.
+    sh : ndarray of int, shape (M,)
+        The hypothesis of each row (rows grouped by hypothesis, in order).
+    score_rows : list of ndarray
+        Per hypothesis, its scored rows (only their lengths are used).
+    n_hyp : int
+    outlier_px : float
+        An observation within this of its projection is an inlier, px.
+
+    Returns
+    -------
+    list of (ndarray of bool, int, float), one per hypothesis
+        Its rows' inlier flags (in ``score_rows`` order), its inlier count and the RMS of its
+        inliers' residuals, px (the form :func:`_choose` takes).
+    """
+    e_h = np.linalg.norm(r_h, axis=1)
+    inl_h = e_h <= outlier_px
+    count_h = np.bincount(sh, inl_h, minlength=n_hyp)
+    rms_h = np.sqrt(np.bincount(sh, np.where(inl_h, e_h ** 2, 0.0), minlength=n_hyp) / np.maximum(count_h, 1))
+    starts_h = np.cumsum([0] + [len(x) for x in score_rows])
+    return [(inl_h[starts_h[h]:starts_h[h + 1]], int(count_h[h]), float(rms_h[h])) for h in range(n_hyp)]
 
 
 def _choose(keep0, e0_px, hyps):
@@ -288,6 +313,7 @@ def consensus_cameras(sub, r, bad, T_cam_from_car, cam_free, K, dist, outlier_px
                 ok[c] = True
                 ok_h.append(ok)
     H = len(h_unit)
+    scores = []
     if H:
         Tc_h, ok_h = np.stack(Tc_h), np.stack(ok_h)
         no_body = np.zeros((H, 0, 4, 4))
@@ -300,19 +326,14 @@ def consensus_cameras(sub, r, bad, T_cam_from_car, cam_free, K, dist, outlier_px
         sr, sh = np.concatenate(score_rows), np.concatenate(score_h)
         every = Observations(sh, sub.camera[sr], sub.body[sr], sub.pts_mm[sr], sub.uv_px[sr], sub.target[sr])
         r_h, _, _ = residuals_jacobians(JointProblem(every, H, C, 0, cam_free), Tc_h, no_body, K, dist)
-        e_h = np.linalg.norm(r_h, axis=1)
-        inl_h = e_h <= outlier_px
-        count_h = np.bincount(sh, inl_h, minlength=H)
-        rms_h = np.sqrt(np.bincount(sh, np.where(inl_h, e_h ** 2, 0.0), minlength=H) / np.maximum(count_h, 1))
-        starts_h = np.cumsum([0] + [len(x) for x in score_rows])
+        scores = _scores(r_h, sh, score_rows, H, outlier_px)
     h_unit = np.array(h_unit, dtype=int)
     e0 = np.linalg.norm(r, axis=1)
     for u, (f, c) in enumerate(units):
         rows = unit_rows[u]
         hs = np.flatnonzero(h_unit == u)
-        best, ambiguous[f, c] = _choose(~bad[rows], e0[rows], [(inl_h[starts_h[h]:starts_h[h + 1]],
-                                        int(count_h[h]), float(rms_h[h])) for h in hs])
+        best, ambiguous[f, c] = _choose(~bad[rows], e0[rows], [scores[h] for h in hs])
         if best is not None:
-            bad[rows] = ~inl_h[starts_h[hs[best]]:starts_h[hs[best] + 1]]
+            bad[rows] = ~scores[hs[best]][0]
             Tc_out[f, c] = Tc_h[hs[best], c]
     return bad, Tc_out, ambiguous
