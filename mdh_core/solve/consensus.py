@@ -36,6 +36,13 @@ import cv2
 import numpy as np
 
 from mdh_core.geometry.transforms import invert_transform
+from mdh_core.solve.joint_lm import (
+    JointProblem,
+    Observations,
+    _active_slot_mask,
+    _lm,
+    residuals_jacobians,
+)
 from mdh_core.tolerances import MIN_POINTS_RIGID_FIT
 
 #: Largest number of a body's observations a hypothesis leaves out (1: one outlier; 2: two).
@@ -129,7 +136,6 @@ def consensus_bodies(sub, r, bad, T_cam_from_car, T_car_from_body, K, dist, outl
     ambiguous : ndarray of bool, shape (F, B)
         The largest consensus is reached by two or more different observation sets.
     """
-    from mdh_core.solve.pose import JointProblem, Observations, _lm, residuals_jacobians
 
     F, C = T_cam_from_car.shape[:2]
     B = T_car_from_body.shape[1]
@@ -274,13 +280,6 @@ def consensus_cameras(sub, r, bad, T_cam_from_car, cam_free, K, dist, outlier_px
     ambiguous : ndarray of bool, shape (F, C)
         The camera's largest consensus of car targets is reached by two or more different sets.
     """
-    from mdh_core.solve.pose import (
-        JointProblem,
-        Observations,
-        _active_slot_mask,
-        _lm,
-        residuals_jacobians,
-    )
 
     F, C = T_cam_from_car.shape[:2]
     bad = bad.copy()
