@@ -165,3 +165,34 @@ def test_dynamic_camera_with_four_car_targets_never_a_silently_wrong_head(seed):
         if len(i) and body.extra["status"][i[0]] == "ok":
             err_mm, err_deg = _errors(body.T_car_from_body[i[0]], T_head[1])
             assert err_mm < EXACT_MM and err_deg < EXACT_DEG, (disp, err_mm, err_deg)
+
+
+def test_a_re_solved_frame_keeps_its_ambiguity():
+    """integrity._resolve_frames adopts a re-solved frame's pose; the consensus's doubt about it
+    (``body_ambiguous``) comes along, so the solver marks that frame suspect (a fake re-solve that is
+    better and ambiguous; the other frame untouched)."""
+    from dataclasses import replace as dc_replace
+
+    from mdh_core.solve.integrity import _resolve_frames
+    from mdh_core.solve.pose import JointResult, Observations
+
+    F, B, C = 2, 1, 1
+    eye = np.tile(np.eye(4), (F, C, 1, 1))
+    res = JointResult(eye.copy(), np.tile(np.eye(4), (F, B, 1, 1)), np.ones((F, C), bool), np.ones((F, B), bool),
+                      np.tile(np.eye(6), (F, B, 1, 1)), np.full((F, B), 2.0), np.full((F, C), 0.5),
+                      np.ones(4, bool), 1.0, np.zeros((F, B), bool))
+    obs = Observations(np.array([0, 0, 1, 1]), np.zeros(4, int), np.zeros(4, int), np.zeros((4, 3)),
+                       np.zeros((4, 2)), np.array(["H1", "H2", "H1", "H2"], dtype=object))
+
+    def fake_solve_joint(sub, Tc, Tb, cam_free, cam_ok, body_ok, K, dist):
+        n = len(np.unique(sub.frame))
+        return dc_replace(res, T_cam_from_car=Tc, T_car_from_body=Tb, cam_ok=cam_ok, body_ok=body_ok,
+                          body_cov=np.tile(np.eye(6), (n, B, 1, 1)), body_rms_px=np.full((n, B), 1.0),
+                          cam_rms_px=np.full((n, C), 0.5), inlier=np.ones(len(sub.frame), bool),
+                          body_ambiguous=np.ones((n, B), bool))
+
+    report = {"switched": []}
+    _resolve_frames(obs, res, {(1, 0): np.eye(4)}, np.zeros(C, bool), [np.eye(3)], [np.zeros(5)],
+                    fake_solve_joint, report)
+    assert report["switched"] == [(1, 0)]
+    assert res.body_ambiguous.tolist() == [[False], [True]] and res.body_rms_px[1, 0] == 1.0

@@ -367,6 +367,8 @@ def _resolve_frames(obs, res, switch_T, cam_free, K, dist, solve_joint, report):
         res.body_cov[f] = r2.body_cov[i] * scale
         res.body_rms_px[f] = r2.body_rms_px[i]
         res.cam_rms_px[f] = r2.cam_rms_px[i]
+        if res.body_ambiguous is not None and r2.body_ambiguous is not None:
+            res.body_ambiguous[f] |= r2.body_ambiguous[i]     # the new solution's doubt is kept (consensus.py)
         if len(res.inlier) == len(obs):
             in_f = sub.frame == i
             res.inlier[rows[in_f]] = r2.inlier[in_f]

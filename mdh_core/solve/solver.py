@@ -303,6 +303,8 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
         if check_integrity:
             from mdh_core.solve.integrity import check_solution
             status, integrity = check_solution(obs, res, cam_free & (camera_model == "per_frame"), K, dist)
+            if res.body_ambiguous is not None:   # frames the check re-solved (integrity._resolve_frames)
+                ambiguous |= res.body_ambiguous
         if np.any(ambiguous & res.body_ok):
             from mdh_core.solve.integrity import STATUS_OK, STATUS_SUSPECT, worst
             status = worst(status, np.where(ambiguous & res.body_ok, STATUS_SUSPECT, STATUS_OK))
