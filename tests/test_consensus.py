@@ -96,17 +96,21 @@ def test_outlier_that_cannot_be_told_is_flagged():
     assert len(i) == 0 or body.extra["status"][i[0]] != "ok"
 
 
+def _assert_no_silently_wrong_pose(body, T_true, label):
+    """Frame 1 of ``body`` has no pose, a flagged one (not ``ok``), or the true one (mm, deg)."""
+    i = np.flatnonzero(body.frame == 1)
+    if len(i) and body.extra["status"][i[0]] == "ok":
+        err_mm, err_deg = _errors(body.T_car_from_body[i[0]], T_true)
+        assert err_mm < EXACT_MM and err_deg < EXACT_DEG, (label, err_mm, err_deg)
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_four_observations_never_a_silently_wrong_pose(seed):
     """4 observations in one camera (the PnP minimum) with one 25-45 px off: no redundancy to find
     the outlier. Each frame must have no pose, or a flagged one, or the true one."""
     for disp in ([30.0, 0.0], [0.0, 30.0], [-25.0, 20.0], [40.0, -10.0], [0.0, -45.0]):
         case, tracks, T_head = _displaced(4, (0,), seed, np.array(disp))
-        body = solve_case(case, tracks).bodies[0]
-        i = np.flatnonzero(body.frame == 1)
-        if len(i) and body.extra["status"][i[0]] == "ok":
-            err_mm, err_deg = _errors(body.T_car_from_body[i[0]], T_head[1])
-            assert err_mm < EXACT_MM and err_deg < EXACT_DEG, (disp, err_mm, err_deg)
+        _assert_no_silently_wrong_pose(solve_case(case, tracks).bodies[0], T_head[1], disp)
 
 
 def test_subsets_are_every_leave_one_and_leave_two_out():
@@ -160,11 +164,7 @@ def test_dynamic_camera_with_four_car_targets_never_a_silently_wrong_head(seed):
     does not reject at all, e.g. seed 1 with (0, 30) px, where all 4 residuals stay below 3 px.)"""
     for disp in ([30.0, 0.0], [0.0, 30.0], [-25.0, 20.0], [40.0, -10.0]):
         case, tracks, T_head, _ = _car_displaced(4, seed, np.array(disp))
-        body = solve_case(case, tracks).bodies[0]
-        i = np.flatnonzero(body.frame == 1)
-        if len(i) and body.extra["status"][i[0]] == "ok":
-            err_mm, err_deg = _errors(body.T_car_from_body[i[0]], T_head[1])
-            assert err_mm < EXACT_MM and err_deg < EXACT_DEG, (disp, err_mm, err_deg)
+        _assert_no_silently_wrong_pose(solve_case(case, tracks).bodies[0], T_head[1], disp)
 
 
 def test_a_re_solved_frame_keeps_its_ambiguity():
