@@ -4,13 +4,35 @@ analytic answer on a sphere, and in ``mdh seed``'s outputs."""
 import numpy as np
 import trimesh
 
-from mdh_core.track.facing import TARGET_ON_MESH_MAX_MM, faces_away, target_normals
+from mdh_core.track.facing import (
+    TARGET_ON_MESH_MAX_MM,
+    faces_away,
+    nearest_faces,
+    target_normals,
+)
 
 
 def _sphere_targets(radius_mm, n=40, seed=0):
     rng = np.random.default_rng(seed)
     d = rng.normal(size=(n, 3))
     return d / np.linalg.norm(d, axis=1, keepdims=True) * radius_mm
+
+
+def test_nearest_faces_equal_trimesh_closest_point():
+    """The k-d tree search finds the faces (and distances) trimesh's R-tree query finds, on an
+    irregular mesh (a bumpy sphere of uneven triangles) and points from on it to far off it."""
+    rng = np.random.default_rng(4)
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=100.0)
+    mesh.vertices *= 1.0 + 0.15 * rng.random((len(mesh.vertices), 1))
+    d = rng.normal(size=(60, 3))
+    pts = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(60.0, 200.0, (60, 1))
+    dist_mm, face = nearest_faces(mesh, pts)
+    _, ref_mm, ref_face = trimesh.proximity.closest_point(mesh, pts)
+    np.testing.assert_allclose(dist_mm, ref_mm, atol=1e-9)
+    same = face == ref_face      # a tie (the point nearest an edge or corner) may name the other face
+    tri = mesh.triangles[face[~same]]
+    got = trimesh.triangles.closest_point(tri, pts[~same])
+    np.testing.assert_allclose(np.linalg.norm(got - pts[~same], axis=1), ref_mm[~same], atol=1e-9)
 
 
 def test_normals_on_a_sphere_are_radial_and_outward():

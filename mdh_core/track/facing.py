@@ -6,8 +6,13 @@ not found: a target's outward normal is the normal of the body mesh's face neare
 list carries no normals), and a target faces away when that normal points away from the camera
 centre.
 
-The nearest face comes from trimesh's ``proximity.closest_point`` (a BVH query); nothing here is
-written by hand beyond the sign test.
+The nearest face is found exactly, but only among the faces that can hold it: a k-d tree
+(SciPy's ``cKDTree``) of the face centroids gives the nearest centroid ``c`` of a target ``p``, and
+the nearest face lies within ``|p - c| + R`` of ``p`` (``R``: the largest centroid-to-corner distance
+of any face), so only the faces whose centroids lie in that ball are measured, with trimesh's exact
+point-triangle distance. ``trimesh.proximity.closest_point`` gives the same faces (the reference of
+the tests) but first builds an R-tree of every face: 2.9 s on the 406k-face Blender dummy head,
+against ~0.3 s here.
 """
 
 from __future__ import annotations
@@ -41,19 +46,48 @@ def target_normals(mesh, pts_body_mm):
         :data:`TARGET_ON_MESH_MAX_MM` from the mesh, or every row when the mesh's winding is not
         consistent.
     """
-    import trimesh
-
     pts = np.asarray(pts_body_mm, dtype=float).reshape(-1, 3)
     out = np.full(pts.shape, np.nan)
     if len(pts) == 0 or not mesh.is_winding_consistent:
         return out
-    _, dist_mm, face = trimesh.proximity.closest_point(mesh, pts)
+    dist_mm, face = nearest_faces(mesh, pts)
     normals = np.asarray(mesh.face_normals)[face]
     if mesh.is_watertight and mesh.volume < 0:      # wound inside out: the faces' normals point in
         normals = -normals
     ok = np.asarray(dist_mm) <= TARGET_ON_MESH_MAX_MM
     out[ok] = normals[ok]
     return out
+
+
+def nearest_faces(mesh, pts_mm):
+    """The nearest face of ``mesh`` to each point, and the distance, exact (see the module's text).
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+    pts_mm : ndarray, shape (N, 3)
+        Points in the mesh's frame, mm.
+
+    Returns
+    -------
+    dist_mm : ndarray, shape (N,)
+    face : ndarray of int, shape (N,)
+    """
+    from scipy.spatial import cKDTree
+    from trimesh.triangles import closest_point
+
+    tri = np.asarray(mesh.triangles, dtype=float)
+    centroids = tri.mean(axis=1)
+    reach_mm = float(np.linalg.norm(tri - centroids[:, None, :], axis=2).max())
+    tree = cKDTree(centroids)
+    d_c, _ = tree.query(pts_mm)
+    dist_mm, face = np.empty(len(pts_mm)), np.empty(len(pts_mm), dtype=int)
+    for i, (p, cand) in enumerate(zip(pts_mm, tree.query_ball_point(pts_mm, d_c + reach_mm))):
+        cand = np.asarray(cand, dtype=int)
+        d = np.linalg.norm(closest_point(tri[cand], np.repeat(p[None], len(cand), axis=0)) - p, axis=1)
+        k = int(np.argmin(d))
+        dist_mm[i], face[i] = d[k], cand[k]
+    return dist_mm, face
 
 
 def faces_away(pts_body_mm, normals_body, T_cam_from_body):
