@@ -262,3 +262,19 @@ def test_each_owner_is_acquired_by_one_worker_group():
     out = group_geometry(geo, [[st[0]], [st[1], st[2]], [st[3]]])
     assert set(out[0].owners) == {"car"} and set(out[1].owners) == {"head"} and out[2] is None
     assert group_geometry(None, [[st[0]]]) == [None]
+
+
+def test_untracked_target_of_unknown_radius_is_kept_clear_of_measured_cards():
+    """The clearance rule (``acquire.is_covered``): with the target's radius known, a measured
+    centre within ACQUIRE_CLEARANCE_RADII of it covers the prediction; with the radius unknown
+    (an ``mdh seed`` case writes radii only for the targets it found), the measured target's own
+    radius counts (far_side cam_side C02, 8 px from C12's centre under its card, radius 5 px)."""
+    c12 = [(53.27, 285.14, 5.02)]
+    c02 = (53.27 + 8.0 * math.cos(0.3), 285.14 - 8.0 * math.sin(0.3))
+    assert acquire.is_covered(c02, None, c12)                      # 8 px < 2 x 5.02
+    assert acquire.is_covered(c02, 4.26, c12)                      # 8 px < 2 x 4.26
+    assert not acquire.is_covered(c02, 3.9, c12)                   # 8 px > 2 x 3.9
+    assert not acquire.is_covered(c02, None, [(53.27, 285.14, 3.9)])
+    assert not acquire.is_covered(c02, None, [])
+    far = [(53.27 + 40.0, 285.14, 10.0), (0.0, 0.0, 50.0)]
+    assert not acquire.is_covered(c02, None, far) and acquire.is_covered(c02, None, far + c12)

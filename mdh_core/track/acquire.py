@@ -19,6 +19,7 @@ owner's frame (car, or the body's) in mm to the camera frame in mm.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -54,7 +55,11 @@ ACQUIRE_CONSISTENT_MIN_QUALITY = 0.8
 #: at quality 0.89-0.91 (not acquired).
 ACQUIRE_CONSISTENT_OFFSET_PX = 0.5
 #: A prediction within this many of the target's radii of a target measured in the frame is
-#: not tried: the nearer target covers it (a card is twice its pattern's radius).
+#: not tried: the nearer target covers it (a card is twice its pattern's radius). A target whose
+#: radius is not known yet (a case seeded by ``mdh seed``, which writes radii only for the targets
+#: it found) is kept this many of the measured target's radii away: far_side cam_side C02, under
+#: C12's card 8 px from its centre with one quadrant showing, was otherwise seeded 2.9 px off its
+#: prediction at quality 0.99 and spoilt the camera's frame-0 orientation (0.77 px RMS).
 ACQUIRE_CLEARANCE_RADII = 2.0
 #: A target whose prediction is inside the image is tried every frame this many times; then
 #: (hidden behind something) every ACQUIRE_RETRY_FRAMES frames, until it leaves the image.
@@ -192,6 +197,30 @@ def solve_pose(xyz_mm, uv_px, K, dist, guess=None):
         if np.all(np.isfinite(err)) and float(np.sqrt(np.mean(np.sum(err ** 2, axis=1)))) <= PNP_MAX_RMS_PX:
             return pose
     return None
+
+
+def is_covered(uv_px, radius_px, measured_uvr):
+    """Whether an untracked target's prediction lies under a target measured in the frame.
+
+    Parameters
+    ----------
+    uv_px : (float, float)
+        The prediction, px.
+    radius_px : float or None
+        The target's radius, px; None when not known yet.
+    measured_uvr : iterable of (float, float, float)
+        The targets measured in the frame: centre u, v and radius, px.
+
+    Returns
+    -------
+    bool
+        True when a measured centre lies within :data:`ACQUIRE_CLEARANCE_RADII` times
+        ``radius_px`` of the prediction, or (``radius_px`` None) within that many of the measured
+        target's own radius.
+    """
+    u, v = uv_px
+    return any(math.hypot(u - mu, v - mv) < ACQUIRE_CLEARANCE_RADII * (radius_px if radius_px is not None else mr)
+               for mu, mv, mr in measured_uvr)
 
 
 def has_target_contrast(image, uv_px, radius_px, reference_spreads):

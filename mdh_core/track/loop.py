@@ -66,9 +66,11 @@ import math
 
 import numpy as np
 
-from mdh_core.io.tables import Tracks
 from mdh_core.errors import MdhInputError
+from mdh_core.io.regions import window_access
+from mdh_core.io.tables import Tracks
 from mdh_core.track import acquire as acq
+from mdh_core.track import predict
 from mdh_core.track.detectors import (
     MOTION_BLUR_FREEZE_RADII,
     detect,
@@ -77,16 +79,34 @@ from mdh_core.track.detectors import (
 )
 from mdh_core.track.group_search import GROUP_MIN_TARGETS, group_shift
 from mdh_core.track.options import resolve_options
-from mdh_core.track import predict
-from mdh_core.track.predict import (neighbour_anchor, neighbour_gate_judges, neighbour_prediction, no_velocity,
-                                    passes_neighbour_gate, predict_position, rotate_affine)
-from mdh_core.io.regions import window_access
+from mdh_core.track.predict import (
+    neighbour_anchor,
+    neighbour_gate_judges,
+    neighbour_prediction,
+    no_velocity,
+    passes_neighbour_gate,
+    predict_position,
+    rotate_affine,
+)
 from mdh_core.track.prefetch import prefetch_track_frames
-from mdh_core.track.scale import (AFFINE_ALGORITHM, SCALE_CHECK_FRAMES, SEED_REMEASURE_RADIUS_PX, follow_scale,
-                                  scale_check, seed_at_rung, switch_rule)
+from mdh_core.track.scale import (
+    AFFINE_ALGORITHM,
+    SCALE_CHECK_FRAMES,
+    SEED_REMEASURE_RADIUS_PX,
+    follow_scale,
+    scale_check,
+    seed_at_rung,
+    switch_rule,
+)
 from mdh_core.track.seeding import seed_target, seed_targets
-from mdh_core.track.wide import (MIN_CONTRAST_RATIO, WIDE_GROWTH_PX_PER_FRAME, WIDE_MAX_RADIUS_PX,
-                                WIDE_SEARCH_RADIUS_PX, intensity_spread, wide_search)
+from mdh_core.track.wide import (
+    MIN_CONTRAST_RATIO,
+    WIDE_GROWTH_PX_PER_FRAME,
+    WIDE_MAX_RADIUS_PX,
+    WIDE_SEARCH_RADIUS_PX,
+    intensity_spread,
+    wide_search,
+)
 
 #: A re-acquired target must be at least this many of its radii away from every target
 #: already measured in the same frame (else it latched onto a neighbour).
@@ -526,8 +546,8 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                 if not inside:
                     tries.pop(t, None)
                     continue
-                if radius is not None and any(math.hypot(pu - mu, pv - mv) < acq.ACQUIRE_CLEARANCE_RADII * radius
-                                              for mu, mv in measured):
+                if acq.is_covered((pu, pv), radius, ((hists[m][-1][1], hists[m][-1][2], models[m].radius_px)
+                                                     for m in active if hists[m][-1][0] == i)):
                     continue
                 if k is None:
                     n_tried, last = tries.get(t, (0, -math.inf))
