@@ -184,8 +184,15 @@ def test_a_minimum_on_a_suspect_pose_names_the_ok_frames_minimum():
     assert s["ok_min"] == {"min_distance_mm": float(d[j]), "frame": j, "time_ms": j * 1.0} and j == 40
     text = format_summary({"objects": {"wheel": s}, "cameras": {}, "bodies": {}, "timings_s": {}}, "out")
     assert "(frame 30, a suspect pose)" in text and "over the ok frames alone: 20.00 mm at 40.0 ms (frame 40)" in text
+    # mdh batch's summary.csv row carries it too
+    row = summary_rows("case", {"objects": {"wheel": s}, "bodies": {}, "cameras": {}})[0]
+    assert row["min_status"] == "suspect" and row["min_frame"] == BAD
+    assert (row["ok_min_distance_mm"], row["ok_min_frame"]) == (float(d[j]), j)
+    assert {"ok_min_distance_mm", "ok_min_frame"} <= set(SUMMARY_COLUMNS)
     st[BAD] = "ok"                          # the minimum on an ok frame: nothing beside it
     s = objects_summary(_rows(st, d), SimpleNamespace(bodies=[PoseTrack("head", np.arange(N), np.tile(np.eye(4), (N, 1, 1)),
                                                                          np.arange(N) * 1.0, {"status": st})],
                                                       covariances=solution.covariances))["wheel"]
     assert s["ok_min"] is None and s["status"] == "ok"
+    row = summary_rows("case", {"objects": {"wheel": s}, "bodies": {}, "cameras": {}})[0]
+    assert (row["ok_min_distance_mm"], row["ok_min_frame"]) == (None, None)

@@ -15,7 +15,7 @@ __all__ = ["SUMMARY_COLUMNS", "summary_rows", "failed_row", "sweep_row", "write_
 SUMMARY_COLUMNS = (
     "case", "status", "body", "object", "min_distance_mm", "min_time_ms", "min_frame", "sigma_mm",
     "frames_solved", "median_rms_px", "mean_quality", "lost_target_frames", "reused", "seconds",
-    "error", "min_status", "filled_min_distance_mm", "filled_min_frame",
+    "error", "min_status", "filled_min_distance_mm", "filled_min_frame", "ok_min_distance_mm", "ok_min_frame",
 )
 
 
@@ -59,7 +59,9 @@ def summary_rows(name, summary, reused=False, seconds=None):
     ``lost_target_frames`` their sum (empty when unknown), ``median_rms_px`` and
     ``frames_solved`` the body's. ``min_status`` is the pose status of the minimum's frame
     (``ok``/``suspect``; ``filled`` only when the series has no measured frame) and
-    ``filled_min_*`` a gap-filled frame lower than the minimum (reported beside it, never as it).
+    ``filled_min_*`` a gap-filled frame lower than the minimum (reported beside it, never as it);
+    ``ok_min_*``, when the minimum's frame is ``suspect``, the minimum over the ``ok`` frames alone
+    (``summary.json``'s ``ok_min``; empty otherwise).
     """
     rows_q = [(c["rows"], c["mean_quality"]) for c in summary.get("cameras", {}).values()
               if c.get("mean_quality") is not None and c.get("rows")]
@@ -78,12 +80,14 @@ def summary_rows(name, summary, reused=False, seconds=None):
     for obj, v in objs.items():
         b = summary.get("bodies", {}).get(v["body"], {})
         filled = v.get("filled_min") or {}
+        ok_min = v.get("ok_min") or {}
         out.append(dict(common, body=v["body"], object=obj, min_distance_mm=v["min_distance_mm"],
                         min_time_ms=v["time_ms"], min_frame=v["frame"], sigma_mm=v.get("sigma_mm"),
                         frames_solved=b.get("frames_solved"), median_rms_px=b.get("median_rms_px"),
                         min_status=v.get("status"),
                         filled_min_distance_mm=filled.get("min_distance_mm"),
-                        filled_min_frame=filled.get("frame")))
+                        filled_min_frame=filled.get("frame"),
+                        ok_min_distance_mm=ok_min.get("min_distance_mm"), ok_min_frame=ok_min.get("frame")))
     return out
 
 
