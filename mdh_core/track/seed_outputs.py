@@ -16,7 +16,9 @@ beside the case file:
 - ``seeds_<camera>.png``: the frame, each identified target (green: id and residual px), the
   hint-free search's unmatched candidates (blue circles), each
   target predicted in view but not found (red), each predicted in view but facing away from the
-  camera by its body's mesh (grey, :mod:`mdh_core.track.facing`), the hints (yellow);
+  camera by its body's mesh (grey, :mod:`mdh_core.track.facing`), the hints (yellow); a frame
+  smaller than :data:`PICTURE_MIN_SIDE_PX` enlarged by an integer factor, each label placed
+  beside its marker where it overlaps no other label and stays in the picture;
 - ``seed_report.json``: per camera the identified targets with residuals, the not found, the pose
   RMS and source per owner, and notes per owner (a wand labelled by the symmetry convention:
   "identified up to symmetry").
@@ -33,6 +35,7 @@ report are written (the seeds file and the case are then left unchanged).
 from __future__ import annotations
 
 import json
+import math
 import re
 import tomllib
 from dataclasses import dataclass
@@ -53,6 +56,10 @@ from mdh_core.track.options import resolve_options
 #: Radii measured in several cameras are written as one ``target_radius_px`` when max/min stays
 #: below this ratio (else the tracker measures the radius per camera).
 RADIUS_AGREEMENT = 1.15
+#: ``seeds_<camera>.png`` of a frame whose longer side is below this is enlarged by the smallest
+#: integer factor reaching it, px (on a 512 px Blender frame the ids and residuals of a head's
+#: targets, 15-25 px apart, overlapped into one blot).
+PICTURE_MIN_SIDE_PX = 1024
 
 
 @dataclass
@@ -177,33 +184,45 @@ def split_facing_away(case, results):
 
 
 def draw_seeding(seeding, hints=None):
-    """The picture of one camera's identification: BGR uint8 image (h, w, 3)."""
+    """The picture of one camera's identification: BGR uint8 image (k h, k w, 3).
+
+    ``k`` is 1, or the integer factor that brings a frame smaller than :data:`PICTURE_MIN_SIDE_PX`
+    up to it (marks drawn at ``k (u + 0.5) - 0.5``). Labels go to the first of eight places around
+    their marker that stays inside the picture and clears every label placed before (identified
+    targets first), else to the place overlapping least.
+    """
     img = np.asarray(seeding.image, dtype=float)
     hi = float(np.percentile(img, 99.9)) or 1.0
     grey = np.clip(img * (255.0 / hi), 0, 255).astype(np.uint8)
+    k = max(1, -(-PICTURE_MIN_SIDE_PX // max(grey.shape[:2])))
+    if k > 1:
+        grey = cv2.resize(grey, None, fx=k, fy=k, interpolation=cv2.INTER_LINEAR)
     out = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
-    scale = max(0.4, min(out.shape[:2]) / 1400.0)
+    scale = max(0.4, min(out.shape[:2]) / 2000.0)
     font = cv2.FONT_HERSHEY_SIMPLEX
     green, red, yellow, grey_away = (60, 220, 60), (40, 40, 255), (0, 230, 255), (150, 150, 150)
+    labels = _Labels(out, font)
+
+    def at(u, v):
+        return round(k * (u + 0.5) - 0.5), round(k * (v + 0.5) - 0.5)
+
     for tid, (u, v) in (hints or {}).items():
-        p = (int(round(u)), int(round(v)))
-        cv2.drawMarker(out, p, yellow, cv2.MARKER_CROSS, 10, 1, cv2.LINE_AA)
+        cv2.drawMarker(out, at(u, v), yellow, cv2.MARKER_CROSS, 10 * k, 1, cv2.LINE_AA)
     taken = np.array([t.uv_px for t in seeding.identified.values()], dtype=float).reshape(-1, 2)
     for c in getattr(seeding, "candidates", ()):       # hint-free search: candidates left unmatched (blue)
         if not len(taken) or np.min(np.hypot(taken[:, 0] - c.u, taken[:, 1] - c.v)) >= 2.0:
-            cv2.circle(out, (int(round(c.u)), int(round(c.v))), 5, (255, 160, 0), 1, cv2.LINE_AA)
+            cv2.circle(out, at(c.u, c.v), 5 * k, (255, 160, 0), 1, cv2.LINE_AA)
+    marks = []
     for t in seeding.identified.values():
-        p = (int(round(t.uv_px[0])), int(round(t.uv_px[1])))
-        cv2.circle(out, p, int(max(6, t.radius_px * 1.3)), green, 1, cv2.LINE_AA)
-        cv2.putText(out, f"{t.target} {t.residual_px:.2f}", (p[0] + 8, p[1] - 8), font, scale, green, 1, cv2.LINE_AA)
+        r = int(max(6, t.radius_px * 1.3) * k)
+        cv2.circle(out, at(*t.uv_px), r, green, 1, cv2.LINE_AA)
+        marks.append((f"{t.target} {t.residual_px:.2f}", at(*t.uv_px), r, scale, green))
     for tid, (u, v) in seeding.faces_away.items():
-        p = (int(round(u)), int(round(v)))
-        cv2.drawMarker(out, p, grey_away, cv2.MARKER_TILTED_CROSS, 8, 1, cv2.LINE_AA)
-        cv2.putText(out, f"{tid} (back)", (p[0] + 6, p[1] + 12), font, 0.8 * scale, grey_away, 1, cv2.LINE_AA)
+        cv2.drawMarker(out, at(u, v), grey_away, cv2.MARKER_TILTED_CROSS, 8 * k, 1, cv2.LINE_AA)
+        marks.append((f"{tid} (back)", at(u, v), 4 * k, 0.8 * scale, grey_away))
     for tid, (u, v) in seeding.not_found.items():
-        p = (int(round(u)), int(round(v)))
-        cv2.drawMarker(out, p, red, cv2.MARKER_TILTED_CROSS, 14, 2, cv2.LINE_AA)
-        cv2.putText(out, f"{tid} ?", (p[0] + 8, p[1] + 16), font, scale, red, 1, cv2.LINE_AA)
+        cv2.drawMarker(out, at(u, v), red, cv2.MARKER_TILTED_CROSS, 14 * k, 2, cv2.LINE_AA)
+        marks.append((f"{tid} ?", at(u, v), 7 * k, scale, red))
     rms = ", ".join(f"{o} {r:.2f} px" for o, r in seeding.rms_px.items()) or "no pose"
     title = (f"{seeding.camera} frame {seeding.frame}: {len(seeding.identified)} identified, "
              f"{len(seeding.not_found)} not found (red)"
@@ -213,9 +232,60 @@ def draw_seeding(seeding, hints=None):
         lines = title.split("; ", 1)
     step = int(22 * scale / 0.5)
     for n, line in enumerate(lines, start=1):
-        cv2.putText(out, line, (8, n * step), font, scale, (0, 0, 0), 3, cv2.LINE_AA)
-        cv2.putText(out, line, (8, n * step), font, scale, (255, 255, 255), 1, cv2.LINE_AA)
+        (w, h), _ = cv2.getTextSize(line, font, scale, 1)
+        labels.boxes.append((8, n * step - h, 8 + w, n * step + 4))
+        _outlined_text(out, line, (8, n * step), font, scale, (255, 255, 255))
+    # every marker is an obstacle to every label (a label over a neighbour's circle is misread as its)
+    labels.boxes += [(p[0] - r, p[1] - r, p[0] + r, p[1] + r) for _, p, r, _, _ in marks]
+    for text, p, r, sc, colour in marks:
+        labels.place(text, p, r, sc, colour)
     return out
+
+
+def _outlined_text(out, text, org, font, scale, colour):
+    """``text`` at ``org`` (px, baseline left) in ``colour`` over a black outline (legible on any grey)."""
+    cv2.putText(out, text, org, font, scale, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(out, text, org, font, scale, colour, 1, cv2.LINE_AA)
+
+
+class _Labels:
+    """Greedy placement of marker labels on a picture: no label over another or over a marker, none cut
+    by the border; a label not at its first place gets a leader line to its marker."""
+
+    #: Places tried around a marker of radius r, in order: (dx, dy) in units of (r + 2 px) for the
+    #: label box's corner nearest to the marker (right-up first, as before).
+    _PLACES = ((1, -1), (1, 1), (-1, -1), (-1, 1), (0, -1.4), (0, 1.4), (1.4, 0), (-1.4, 0))
+
+    def __init__(self, out, font):
+        self.out, self.font, self.boxes = out, font, []
+
+    def place(self, text, p, r, scale, colour):
+        (w, h), base = cv2.getTextSize(text, self.font, scale, 1)
+        H, W = self.out.shape[:2]
+        best = None
+        own = (p[0] - r, p[1] - r, p[0] + r, p[1] + r)
+        for n, (dx, dy) in enumerate(self._PLACES):
+            x0 = p[0] + dx * (r + 2) - (w if dx < 0 else w / 2 if dx == 0 else 0)
+            y1 = p[1] + dy * (r + 2) + (h + base if dy > 0 else (h + base) / 2 if dy == 0 else 0)
+            box = (int(x0), int(y1 - h - base), int(x0 + w), int(y1))
+            inside = box[0] >= 0 and box[1] >= 0 and box[2] < W and box[3] < H
+            overlap = sum(max(0, min(box[2], b[2]) - max(box[0], b[0])) * max(0, min(box[3], b[3]) - max(box[1], b[1]))
+                          for b in self.boxes if b != own)
+            cost = (not inside, overlap)
+            if best is None or cost < best[0]:
+                best = (cost, box, n)
+            if inside and overlap == 0:
+                break
+        _, box, n = best
+        self.boxes.append(box)
+        if n:
+            # from the marker's edge to the nearest point of the label's box
+            q = (min(max(p[0], box[0]), box[2]), min(max(p[1], box[1]), box[3]))
+            d = math.hypot(q[0] - p[0], q[1] - p[1])
+            if d > r:
+                e = (round(p[0] + (q[0] - p[0]) * r / d), round(p[1] + (q[1] - p[1]) * r / d))
+                cv2.line(self.out, e, (int(q[0]), int(q[1])), colour, 1, cv2.LINE_AA)
+        _outlined_text(self.out, text, (box[0], box[3] - base), self.font, scale, colour)
 
 
 def seeding_report(seeding):
