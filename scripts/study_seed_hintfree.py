@@ -15,7 +15,13 @@ under ``--workdir``), then:
    :data:`MINIMUM_TOLERANCE_MM`);
 5. with ``--decompose`` also on a third case, the generated seeds with mdh's own kinds and radii
    (``<scenario>_mix``): own minus mix is what the seeds (which targets, from which frame) change,
-   mix minus generated what the radii change.
+   mix minus generated what the radii change;
+6. with ``--perturb-radii 0.98,1.02`` also on the generated case with every ``target_radius_px``
+   multiplied by each factor (``<scenario>_r0.98``, ...): how far the minima move when nothing but
+   the radii the tracker starts from changes by that much (the sensitivity the 0.02 mm comparison
+   runs into);
+7. every minimum is also compared with the truth's (``truth/distances.csv``): the accuracy of the
+   generated and of the hint-free case (last table).
 
 Usage::
 
@@ -122,6 +128,21 @@ def mixed_copy(src, case_hf):
     return dst / "case.toml"
 
 
+_RADIUS_LINE = re.compile(r"^(\s*target_radius_px\s*=\s*)([0-9.eE+-]+)", re.MULTILINE)
+
+
+def perturbed_copy(src, factor):
+    """Case folder ``src_r<factor>``: the generated case with every ``target_radius_px`` times ``factor``."""
+    dst = src.parent / f"{src.name}_r{factor:g}"
+    shutil.rmtree(dst, ignore_errors=True)
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("run", "run_*", "seeds_*.png"))
+    case_path = dst / "case.toml"
+    text = case_path.read_text(encoding="utf-8")
+    case_path.write_text(_RADIUS_LINE.sub(lambda m: f"{m.group(1)}{float(m.group(2)) * factor:.4f}", text),
+                         encoding="utf-8")
+    return case_path
+
+
 def score_seeds(case_dir, frame=0):
     """Compare ``case_dir/seeds.csv`` with the truth of ``frame``, per camera.
 
@@ -187,6 +208,8 @@ def main():
     ap.add_argument("--no-run", action="store_true", help="seed only, no mdh run comparison")
     ap.add_argument("--decompose", action="store_true",
                     help="also run the generated seeds with mdh's own radii (seeds vs radii effect)")
+    ap.add_argument("--perturb-radii", default="",
+                    help="comma-separated factors: also run the generated case with its radii times each")
     args = ap.parse_args()
     from mdh_core.errors import MdhError
     from mdh_core.pipeline.run import run_case
@@ -213,6 +236,8 @@ def main():
             cases = [("generated", src / "case.toml"), ("own", case_hf)]
             if args.decompose:
                 cases.append(("mix", mixed_copy(src, case_hf)))
+            factors = [float(f) for f in args.perturb_radii.split(",") if f.strip()]
+            cases += [(f"radii_x{f:g}", perturbed_copy(src, f)) for f in factors]
             for label, case_path in cases:
                 out = case_path.parent / "run"
                 run_case(case_path, out, pictures=False)
@@ -222,6 +247,12 @@ def main():
                 (abs(mins["generated"][k] - mins["own"].get(k, np.inf)) for k in mins["generated"]), default=0.0)
             if "mix" in mins:
                 r["minima_generated_seeds_own_radii_mm"] = mins["mix"]
+            for label in mins:
+                if label.startswith("radii_x"):
+                    r[f"minima_generated_{label}_mm"] = mins[label]
+            truth = src / "truth" / "distances.csv"
+            if truth.exists():
+                r["minima_truth_mm"] = minima(truth.parent)
         results[name] = r
         print(f"{name}: {json.dumps(r)}", flush=True)
     (args.workdir / "seed_hintfree.json").write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
@@ -255,6 +286,36 @@ def main():
             d_seed = f"{o[k] - m[k]:+.4f}" if m and k in o and k in m else "-"
             d_rad = f"{m[k] - g[k]:+.4f}" if m and k in m else "-"
             print(f"| {name} {part} | {d_own} | {d_seed} | {d_rad} |")
+    perturbed = sorted({k for r in results.values() for k in r if k.startswith("minima_generated_radii_x")})
+    if perturbed:
+        labels = [k[len("minima_generated_radii_"):-len("_mm")] for k in perturbed]
+        print("\n| scenario | part | own minus generated, mm | " +
+              " | ".join(f"radii {lab} minus generated, mm" for lab in labels) + " |")
+        print("| --- | --- | --- | " + " | ".join("---" for _ in labels) + " |")
+        for name, r in results.items():
+            g, o = r.get("minima_generated_mm"), r.get("minima_own_mm") or {}
+            for k in g or {}:
+                cells = [f"{r[p][k] - g[k]:+.4f}" if k in r.get(p, {}) else "-" for p in perturbed]
+                d_own = f"{o[k] - g[k]:+.4f}" if k in o else "-"
+                print(f"| {name} | {k.split('-', 1)[1]} | {d_own} | " + " | ".join(cells) + " |")
+    print("\n| scenario | parts | generated: mean / max abs(minimum - truth), mm | hint-free: mean / max, mm | "
+          "hint-free within 0.02 mm of generated |")
+    print("| --- | --- | --- | --- | --- |")
+    e_all_g, e_all_o, n_all, ok_all = [], [], 0, 0
+    for name, r in results.items():
+        g, o, t = r.get("minima_generated_mm"), r.get("minima_own_mm") or {}, r.get("minima_truth_mm") or {}
+        keys = [k for k in (g or {}) if k in t and k in o]
+        if not keys:
+            continue
+        e_g = [abs(g[k] - t[k]) for k in keys]
+        e_o = [abs(o[k] - t[k]) for k in keys]
+        ok = sum(abs(o[k] - g[k]) <= MINIMUM_TOLERANCE_MM for k in keys)
+        e_all_g, e_all_o, n_all, ok_all = e_all_g + e_g, e_all_o + e_o, n_all + len(keys), ok_all + ok
+        print(f"| {name} | {len(keys)} | {np.mean(e_g):.3f} / {max(e_g):.3f} | {np.mean(e_o):.3f} / {max(e_o):.3f} | "
+              f"{ok} of {len(keys)} |")
+    if n_all:
+        print(f"| all | {n_all} | {np.mean(e_all_g):.3f} / {max(e_all_g):.3f} | "
+              f"{np.mean(e_all_o):.3f} / {max(e_all_o):.3f} | {ok_all} of {n_all} |")
 
 
 if __name__ == "__main__":
