@@ -45,7 +45,7 @@ ACQUIRE_MAX_OFFSET_PX = 3.0
 ACQUIRE_MIN_QUALITY = 0.95
 #: ... or with at least this quality when it lies within ACQUIRE_CONSISTENT_OFFSET_PX of the
 #: prediction (the quality ``mdh seed`` identifies a target at,
-#: :data:`mdh_core.track.identify.CONFIDENT_QUALITY`). Blender head targets turning into view
+#: :data:`mdh_core.track.measure_predicted.CONFIDENT_QUALITY`). Blender head targets turning into view
 #: first measure 0.84-0.93 (crash_hard cam_side H04 frame 18: 0.86, 0.15 px from the prediction,
 #: 0.16 px from the truth; onboard_hard H08 frame 18: 0.93, 0.09 px; far_side cam_side H09: 0.88,
 #: 0.21 px), ...

@@ -39,22 +39,29 @@ import cv2
 import numpy as np
 
 from mdh_core.errors import MdhInputError
-from mdh_core.geometry.camera import project_points
 from mdh_core.geometry.symmetry import rigid_symmetries
-from mdh_core.geometry.transforms import apply_transform, invert_transform, rotation_angle_deg, transform_from
+from mdh_core.geometry.transforms import invert_transform, rotation_angle_deg, transform_from
 from mdh_core.io.tables import _read_rows, _floats, _strings
 from mdh_core.track.candidates import find_candidates
+from mdh_core.track.measure_predicted import (  # noqa: F401  (measure_x_corner: also this module's API)
+    BORDER_MARGIN_PX,
+    CONFIDENT_QUALITY,
+    DUPLICATE_PX,
+    Measured,
+    MeasuredPoint,
+    MeasuredShape,
+    drop_duplicates,
+    measure_predicted,
+    measure_x_corner,
+    project_owner,
+)
 from mdh_core.track.options import resolve_options
 from mdh_core.track.pose_search import AMBIGUITY_MARGIN, MIN_INLIERS, search_pose
-from mdh_core.track.seeding import seed_target
 
 #: Hints (clicks) of an owner's targets needed to orient it in a camera (PnP).
 MIN_HINTS = 4
 #: Measured targets of an owner needed for its pose (PnP).
 MIN_MEASURED = 4
-#: A measurement counts as confident at this detector quality or better (dimensionless, [0, 1]);
-#: rendered synthetic targets reach 0.95-0.999, chessboard corners 0.9-0.99.
-CONFIDENT_QUALITY = 0.8
 #: Search radius around the prediction, px, per round: the first prediction (from 4 clicks about
 #: 1 px off, extrapolated across the image) may be several px off; the second comes from every
 #: measured target.
@@ -70,10 +77,6 @@ OUTLIER_PX = 1.5
 #: A target rejected as an outlier in one round and measured again (a new shape) in the next is
 #: kept only with a residual up to this, px (a correct one is measured within ~0.3 px).
 REMEASURED_MAX_RESIDUAL_PX = 0.5
-#: Two targets measured closer than this are both rejected (one image target, two ids), px.
-DUPLICATE_PX = 2.0
-#: A target is predicted in view when its projection lies this far inside the image, px.
-BORDER_MARGIN_PX = 3.0
 #: Without hints or a calibrated pose, a few hints (1-3) must agree with the searched pose this
 #: well, px (clicks are ~1 px off, the searched pose is refined on its inliers).
 HINT_AGREEMENT_PX = 5.0
@@ -105,72 +108,6 @@ SUSPECT_RESIDUAL_RATIO = 4.0
 #: must be this much nearer the identity than the next one, deg; else the cameras could choose
 #: differently (pose noise ~0.1-1 deg) and the body is refused (hints needed).
 CONVENTION_MARGIN_DEG = 10.0
-#: Chessboard X-corners (``corner_half_window_px``): OpenCV ``cornerSubPix`` stops after this
-#: many iterations or a step below this, px (as in OpenCV's calibration samples).
-CORNER_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.01)
-
-
-@dataclass(frozen=True)
-class _Measured:
-    """A measurement: ``seed`` (u, v px, quality) and ``model`` (kind, polarity, radius_px)."""
-
-    seed: object
-    model: object
-
-
-@dataclass(frozen=True)
-class _Point:
-    u: float
-    v: float
-    quality: float
-
-
-@dataclass(frozen=True)
-class _Shape:
-    kind: str
-    polarity: str
-    radius_px: float
-
-
-def measure_x_corner(image, uv_px, half_window_px=5, search_radius_px=4.0):
-    """A chessboard X-corner near ``uv_px``: OpenCV ``cornerSubPix`` and a point-symmetry quality.
-
-    Parameters
-    ----------
-    image : ndarray, shape (h, w)
-        Grey image.
-    uv_px : (float, float)
-        Predicted corner, px.
-    half_window_px : int
-        ``cornerSubPix`` half window, px (5: an 11 x 11 window).
-    search_radius_px : float
-        The corner must end within this distance of ``uv_px``, px.
-
-    Returns
-    -------
-    (u, v, quality) or None
-        Corner, px; quality = NCC of the window around it with the window turned by 180 deg
-        (1 for an X-corner, -1 for a straight edge, ~0 for texture), clipped to [0, 1]. None when
-        the corner leaves the search radius or the window the image.
-    """
-    img = np.ascontiguousarray(image, dtype=np.float32)
-    h, w = img.shape[:2]
-    hw = int(half_window_px)
-    u0, v0 = float(uv_px[0]), float(uv_px[1])
-    if not (hw + 1 <= u0 <= w - hw - 2 and hw + 1 <= v0 <= h - hw - 2):
-        return None
-    c = cv2.cornerSubPix(img, np.array([[[u0, v0]]], np.float32), (hw, hw), (-1, -1), CORNER_CRITERIA)
-    u, v = (float(x) for x in c.reshape(2))
-    if not (math.hypot(u - u0, v - v0) <= search_radius_px and hw + 1 <= u <= w - hw - 2 and hw + 1 <= v <= h - hw - 2):
-        return None
-    patch = cv2.getRectSubPix(img, (2 * hw + 1, 2 * hw + 1), (u, v)).astype(float)
-    a = patch - patch.mean()
-    b = a[::-1, ::-1]
-    den = math.sqrt(float((a * a).sum() * (b * b).sum()))
-    q = float((a * b).sum() / den) if den > 0 else 0.0
-    return u, v, max(0.0, q)
-
-
 @dataclass(frozen=True)
 class IdentifiedTarget:
     """One target identified in one camera image.
@@ -333,12 +270,6 @@ def pnp_pose(pts_mm, uv_px, K, dist, T_init=None):
     return transform_from(cv2.Rodrigues(rvec)[0], tvec.ravel())
 
 
-def _project(T_cam_from_obj, pts_mm, K, dist):
-    """Projections (N, 2) px and depths (N,) mm of ``pts_mm`` (N, 3) given in the object frame."""
-    p_cam = apply_transform(T_cam_from_obj, np.asarray(pts_mm, dtype=float).reshape(-1, 3))
-    return project_points(p_cam, K, dist), p_cam[:, 2]
-
-
 def robust_pose(T_init, ids, pts_mm, uv_px, K, dist):
     """Pose from measured targets, rejecting reprojection outliers one at a time.
 
@@ -359,30 +290,13 @@ def robust_pose(T_init, ids, pts_mm, uv_px, K, dist):
     T = T_init
     while keep.sum() >= MIN_MEASURED:
         T = pnp_pose(pts[keep], uv[keep], K, dist, T)
-        res = np.linalg.norm(_project(T, pts, K, dist)[0] - uv, axis=1)
+        res = np.linalg.norm(project_owner(T, pts, K, dist)[0] - uv, axis=1)
         res[~keep] = -1.0
         worst = int(np.argmax(res))
         if res[worst] <= OUTLIER_PX:
             return T, [i for i, k in zip(ids, keep) if k]
         keep[worst] = False
     return None, []
-
-
-def _measure(image, tid, frame, uv_pred, algorithm, topts, radius_px, where, owner, corner_half_window_px=None):
-    """Measure target ``tid`` near ``uv_pred``: (Detection, model) or None when not confident."""
-    if corner_half_window_px is not None:
-        m = measure_x_corner(image, uv_pred, corner_half_window_px, radius_px)
-        if m is None or not m[2] >= max(CONFIDENT_QUALITY, topts.min_quality):
-            return None
-        return _Measured(_Point(*m), _Shape("x_corner", "dark", float(corner_half_window_px)))
-    try:
-        st = seed_target(image, tid, frame, uv_pred, algorithm, replace(topts, seed_search_radius_px=radius_px),
-                         where, owner, explain=False)
-    except MdhInputError:
-        return None
-    if not st.seed.quality >= max(CONFIDENT_QUALITY, topts.min_quality):
-        return None
-    return st
 
 
 def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, corner_half_window_px=None,
@@ -401,7 +315,7 @@ def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, co
     again = set()
     failed = {}                 # target -> (prediction px, search radius px) where nothing was measured
     for rnd, search_px in enumerate(ROUND_SEARCH_RADIUS_PX):
-        uv_pred, z = _project(T, pts, K, dist)
+        uv_pred, z = project_owner(T, pts, K, dist)
         measured = {}
         for i, tid in enumerate(ids):
             u, v = uv_pred[i]
@@ -412,7 +326,7 @@ def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, co
                     u - failed[tid][0][0], v - failed[tid][0][1]) < RETRY_MIN_MOVE_PX:
                 continue
             topts = fixed.get(tid) or opts.for_target(tid)
-            st = _measure(image, tid, seeding.frame, (u, v), algorithm, topts, search_px, where, owner,
+            st = measure_predicted(image, tid, seeding.frame, (u, v), algorithm, topts, search_px, where, owner,
                           corner_half_window_px)
             if st is None:
                 failed[tid] = ((u, v), search_px)
@@ -422,7 +336,7 @@ def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, co
                 if rnd == 0 and corner_half_window_px is None:     # the shape measured once is kept for the next round (speed, stability)
                     m = st.model
                     fixed[tid] = replace(topts, target_kind=m.kind, polarity=m.polarity, target_radius_px=m.radius_px)
-        measured = _drop_duplicates(measured)
+        measured = drop_duplicates(measured)
         if len(measured) < MIN_MEASURED:
             break
         sel = [ids.index(t) for t in measured]
@@ -433,7 +347,7 @@ def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, co
         measured = {t: measured[t] for t in kept}
         again |= {t for t in fixed if t not in measured}     # an outlier's shape is measured again, ...
         fixed = {t: o for t, o in fixed.items() if t in measured}
-    uv_pred, z = _project(T, pts, K, dist)
+    uv_pred, z = project_owner(T, pts, K, dist)
     in_view = [(z[i] > 0 and BORDER_MARGIN_PX <= uv_pred[i, 0] <= w - 1 - BORDER_MARGIN_PX
                 and BORDER_MARGIN_PX <= uv_pred[i, 1] <= h - 1 - BORDER_MARGIN_PX) for i in range(len(ids))]
     # ... and kept only when it agrees with the pose of the others this well (a partly hidden target
@@ -442,7 +356,7 @@ def _identify_owner(seeding, owner, points, T0, source, cam, algorithm, opts, co
         st.seed.u - uv_pred[ids.index(t), 0], st.seed.v - uv_pred[ids.index(t), 1]) <= REMEASURED_MAX_RESIDUAL_PX}
     if len(measured) > MIN_MEASURED and corner_half_window_px is None:
         T, measured = _drop_suspects(T, measured, ids, pts, K, dist)
-        uv_pred, z = _project(T, pts, K, dist)
+        uv_pred, z = project_owner(T, pts, K, dist)
     oriented = len(measured) >= min_measured
     res = []
     for i, tid in enumerate(ids):
@@ -471,7 +385,7 @@ def _drop_suspects(T, measured, ids, pts, K, dist):
     re-solve the pose without them: (T, measured)."""
     sel = [ids.index(t) for t in measured]
     uv = np.array([(st.seed.u, st.seed.v) for st in measured.values()], dtype=float)
-    res = np.hypot(*(uv - _project(T, pts[sel], K, dist)[0]).T)
+    res = np.hypot(*(uv - project_owner(T, pts[sel], K, dist)[0]).T)
     drop = []
     for k, (t, st) in enumerate(measured.items()):
         others = np.delete(res, k)
@@ -485,18 +399,6 @@ def _drop_suspects(T, measured, ids, pts, K, dist):
     sel = [ids.index(t) for t in kept]
     T_new = pnp_pose(pts[sel], [(st.seed.u, st.seed.v) for st in kept.values()], K, dist, T)
     return T_new, kept
-
-
-def _drop_duplicates(measured):
-    """Remove every pair of targets measured at the same image point (two ids, one target)."""
-    tids = list(measured)
-    bad = set()
-    for a in range(len(tids)):
-        for b in range(a + 1, len(tids)):
-            sa, sb = measured[tids[a]].seed, measured[tids[b]].seed
-            if math.hypot(sa.u - sb.u, sa.v - sb.v) < DUPLICATE_PX:
-                bad |= {tids[a], tids[b]}
-    return {t: s for t, s in measured.items() if t not in bad}
 
 
 def identify_camera(case, cam_id, image, frame=0, hints=None, options=None, algorithm=None,
@@ -618,7 +520,7 @@ def identify_bodies_from_other_cameras(case, seedings, hints=None, algorithm=Non
             T0 = s.T_cam_from_owner["car"] @ T_car_from_body
             hinted = {t: uv for t, uv in (hints.get(s.camera) or {}).items() if t in ids}
             if hinted:
-                p = _project(T0, np.asarray(points.xyz_mm, dtype=float)[[ids.index(t) for t in hinted]],
+                p = project_owner(T0, np.asarray(points.xyz_mm, dtype=float)[[ids.index(t) for t in hinted]],
                              cam.K, cam.dist)[0]
                 worst = max(math.hypot(p[k, 0] - uv[0], p[k, 1] - uv[1]) for k, uv in enumerate(hinted.values()))
                 if worst > HINT_AGREEMENT_PX:
@@ -745,7 +647,7 @@ def search_owner_pose(uv_px, points, cam, owner, hints=None, T_cam_from_car=None
         hinted = [t for t in hints if t in ids]
         if hinted:
             def worst_px(T):
-                p = _project(T, pts[[ids.index(t) for t in hinted]], cam.K, cam.dist)[0]
+                p = project_owner(T, pts[[ids.index(t) for t in hinted]], cam.K, cam.dist)[0]
                 return max(math.hypot(p[k, 0] - hints[t][0], p[k, 1] - hints[t][1]) for k, t in enumerate(hinted))
             k = int(np.argmin([worst_px(T) for T, _ in options]))
             T0, assignment = options[k]
@@ -772,7 +674,7 @@ def search_owner_pose(uv_px, points, cam, owner, hints=None, T_cam_from_car=None
     sel = sorted(assignment)
     T = pnp_pose(pts[sel], uv[[assignment[i] for i in sel]], cam.K, cam.dist, T0)
     for t, (u, v) in hints.items():
-        p = _project(T, pts[ids.index(t)][None], cam.K, cam.dist)[0][0]
+        p = project_owner(T, pts[ids.index(t)][None], cam.K, cam.dist)[0][0]
         if math.hypot(p[0] - u, p[1] - v) > HINT_AGREEMENT_PX:
             return None, (f"{res.n_inliers} {owner} targets identified by the pose search, but hint {t} lies "
                           f"{math.hypot(p[0] - u, p[1] - v):.1f} px from its prediction; {MIN_HINTS} hints needed"), None

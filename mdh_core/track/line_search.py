@@ -44,6 +44,13 @@ from mdh_core.geometry.transforms import (
     transform_from,
 )
 from mdh_core.geometry.triangulate import triangulate_points
+from mdh_core.track.measure_predicted import (
+    BORDER_MARGIN_PX,
+    DUPLICATE_PX,
+    drop_duplicates,
+    measure_predicted,
+    project_owner,
+)
 from mdh_core.track.pose_search import MIN_INLIERS
 
 #: A body is collinear when every target lies this close to the targets' best-fit line, mm.
@@ -204,7 +211,6 @@ def _rotation_angle(R):
 # ----------------------------------------------------------------------------- measuring
 def _free_candidates(seeding):
     """Indices of the seeding's candidates not within DUPLICATE_PX of an identified target."""
-    from mdh_core.track.identify import DUPLICATE_PX
     taken = np.array([t.uv_px for t in seeding.identified.values()], dtype=float).reshape(-1, 2)
     return [i for i, c in enumerate(seeding.candidates)
             if not len(taken) or np.min(np.hypot(taken[:, 0] - c.u, taken[:, 1] - c.v)) >= DUPLICATE_PX]
@@ -222,32 +228,26 @@ def _clear_owner(seeding, owner, ids):
 
 def _measure_targets(seeding, owner, points, T_cam_from_body, cam, algorithm, opts):
     """Measure every target of ``owner`` predicted in view: dict target -> measurement."""
-    from mdh_core.track.identify import (
-        BORDER_MARGIN_PX,
-        _drop_duplicates,
-        _measure,
-        _project,
-    )
     ids = list(points.ids)
     w, h = cam.image_size
-    uv, z = _project(T_cam_from_body, np.asarray(points.xyz_mm, float), cam.K, cam.dist)
+    uv, z = project_owner(T_cam_from_body, np.asarray(points.xyz_mm, float), cam.K, cam.dist)
     out = {}
     for i, tid in enumerate(ids):
         u, v = uv[i]
         if z[i] > 0 and BORDER_MARGIN_PX <= u <= w - 1 - BORDER_MARGIN_PX and BORDER_MARGIN_PX <= v <= h - 1 - BORDER_MARGIN_PX:
-            st = _measure(seeding.image, tid, seeding.frame, (u, v), algorithm, opts.for_target(tid),
+            st = measure_predicted(seeding.image, tid, seeding.frame, (u, v), algorithm, opts.for_target(tid),
                           MEASURE_RADIUS_PX, f"camera {cam.id!r}, ", owner)
             if st is not None:
                 out[tid] = st
-    return _drop_duplicates(out)
+    return drop_duplicates(out)
 
 
 def _record(seeding, owner, points, T_cam_from_body, measured, cam, source, note=None, min_identified=2):
     """Fill ``seeding`` with the measured targets within MEASURED_OUTLIER_PX of the final prediction."""
-    from mdh_core.track.identify import BORDER_MARGIN_PX, IdentifiedTarget, _project
+    from mdh_core.track.identify import IdentifiedTarget  # identify imports this module
     ids = list(points.ids)
     w, h = cam.image_size
-    uv, z = _project(T_cam_from_body, np.asarray(points.xyz_mm, float), cam.K, cam.dist)
+    uv, z = project_owner(T_cam_from_body, np.asarray(points.xyz_mm, float), cam.K, cam.dist)
     good = {t: m for t, m in measured.items()
             if math.hypot(m.seed.u - uv[ids.index(t), 0], m.seed.v - uv[ids.index(t), 1]) <= MEASURED_OUTLIER_PX}
     _clear_owner(seeding, owner, ids)
@@ -481,7 +481,6 @@ def identify_bodies_multiview(case, seedings, hints=None, algorithm=None, option
         Per body tried: ``""`` when identified, else why not.
     """
     from mdh_core.track.candidates import find_candidates
-    from mdh_core.track.identify import _project  # identify imports this module
     from mdh_core.track.options import resolve_options
     opts = resolve_options(case.tracking.options if options is None else options)
     algorithm = algorithm or case.tracking.algorithm
@@ -520,7 +519,7 @@ def identify_bodies_multiview(case, seedings, hints=None, algorithm=None, option
                         continue
                     ok = True
                     for T, c, u in ((Ts[0], ca, uv[0, 0]), (Ts[1], cb, uv[1, 0])):
-                        p, z = _project(T, X[None], c.K, c.dist)
+                        p, z = project_owner(T, X[None], c.K, c.dist)
                         if z[0] <= 0 or math.hypot(*(p[0] - u)) > TRIANGULATION_PX:
                             ok = False
                             break
