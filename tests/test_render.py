@@ -63,6 +63,28 @@ def test_overlay_silhouette_matches_projection():
     assert (mask > 0).sum() == pytest.approx(np.pi * r_px**2, rel=0.08)
 
 
+#: Mean error of a GIF's smoothed shading, DN.
+GIF_SHADE_DN = 1.2
+
+
+def test_gif_keeps_smooth_shading(tmp_path):
+    """A shaded two-colour gradient with more shades than the palette holds comes back, as the eye
+    averages it (a 1.5 px Gaussian), within GIF_SHADE_DN on average (error diffusion keeps the local
+    mean; the undithered palette's flat patches missed by more)."""
+    from PIL import Image
+    yy, xx = np.mgrid[0:120, 0:160] / np.array([119.0, 159.0])[:, None, None]
+    a, b = np.array([200.0, 80.0, 30.0]), np.array([40.0, 180.0, 90.0])       # BGR ends of the ramp
+    img = (a * (1 - xx[..., None]) + b * xx[..., None]) * (0.4 + 0.6 * yy[..., None])
+    frames = [np.clip(img + 3 * k, 0, 255).astype(np.uint8) for k in range(3)]
+    write_gif(tmp_path / "g.gif", frames)
+    im = Image.open(tmp_path / "g.gif")
+    for k in range(3):
+        im.seek(k)
+        back = cv2.cvtColor(np.asarray(im.convert("RGB")), cv2.COLOR_RGB2BGR).astype(float)
+        err = np.abs(cv2.GaussianBlur(back, (0, 0), 1.5) - cv2.GaussianBlur(frames[k].astype(float), (0, 0), 1.5))
+        assert err.mean() < GIF_SHADE_DN
+
+
 def test_gif_and_mp4_frame_counts(tmp_path):
     from PIL import Image
     frames = [np.full((48, 64, 3), 20 * i, np.uint8) for i in range(5)]

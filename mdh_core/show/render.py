@@ -353,6 +353,10 @@ def render_animation_frames(head_vertices, head_faces, objects, T_car_from_head,
     return n
 
 
+#: Palette size of ``animation.gif`` (GIF's largest), shared by all its frames.
+GIF_COLOURS = 256
+
+
 def write_gif(path, frames_bgr, frame_ms=40):
     """Write frames (list of BGR uint8 images) as a looping GIF, atomically."""
     from PIL import Image
@@ -365,8 +369,11 @@ def write_gif(path, frames_bgr, frame_ms=40):
     strip = Image.new("RGB", (picks[0].width, picks[0].height * len(picks)))
     for k, im in enumerate(picks):
         strip.paste(im, (0, k * picks[0].height))
-    pal = strip.quantize(colors=160, method=Image.Quantize.MEDIANCUT)
-    imgs = [im.quantize(palette=pal, dither=Image.Dither.NONE) for im in rgb]
+    pal = strip.quantize(colors=GIF_COLOURS, method=Image.Quantize.MEDIANCUT)
+    # error diffusion: a shaded heat map has more shades than any palette holds; without it they
+    # collapsed into flat patches (mean error 2.7 DN on the default scenario's animation, the chin
+    # brown), with it 0.6 DN for a file 1.7 times the size
+    imgs = [im.quantize(palette=pal, dither=Image.Dither.FLOYDSTEINBERG) for im in rgb]
     with atomic_output_path(path) as tmp:
         imgs[0].save(tmp, save_all=True, append_images=imgs[1:], duration=frame_ms, loop=0, optimize=False)
 
