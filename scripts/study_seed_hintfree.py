@@ -26,6 +26,7 @@ under ``--workdir``), then:
 Usage::
 
     .venv/bin/python scripts/study_seed_hintfree.py [--scenarios default,wand] [--workdir DIR] [--force] [--decompose]
+        [--perturb-radii 0.98,1.02]
 
 Prints a Markdown table (the one in docs/seeding.md, "without hints, Blender") and writes
 ``seed_hintfree.json`` into the work folder. Rendering the six older scenarios takes about 5-8
