@@ -359,8 +359,11 @@ GIF_COLOURS = 256
 
 def write_gif(path, frames_bgr, frame_ms=40):
     """Write frames (list of BGR uint8 images) as a looping GIF, atomically."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from PIL import Image
 
+    from mdh_core.cpus import usable_cpus
     from mdh_core.io.tables import atomic_output_path
 
     rgb = [Image.fromarray(cv2.cvtColor(f, cv2.COLOR_BGR2RGB)) for f in frames_bgr]
@@ -372,8 +375,10 @@ def write_gif(path, frames_bgr, frame_ms=40):
     pal = strip.quantize(colors=GIF_COLOURS, method=Image.Quantize.MEDIANCUT)
     # error diffusion: a shaded heat map has more shades than any palette holds; without it they
     # collapsed into flat patches (mean error 2.7 DN on the default scenario's animation, the chin
-    # brown), with it 0.6 DN for a file 1.7 times the size
-    imgs = [im.quantize(palette=pal, dither=Image.Dither.FLOYDSTEINBERG) for im in rgb]
+    # brown), with it 0.6 DN for a file 1.7 times the size (5 ms a 640 x 480 frame, in C without
+    # the GIL: two threads halve it, with identical output)
+    with ThreadPoolExecutor(max(1, min(2, usable_cpus())), thread_name_prefix="mdh-gif") as ex:
+        imgs = list(ex.map(lambda im: im.quantize(palette=pal, dither=Image.Dither.FLOYDSTEINBERG), rgb))
     with atomic_output_path(path) as tmp:
         imgs[0].save(tmp, save_all=True, append_images=imgs[1:], duration=frame_ms, loop=0, optimize=False)
 
