@@ -196,3 +196,46 @@ def test_a_re_solved_frame_keeps_its_ambiguity():
                     fake_solve_joint, report)
     assert report["switched"] == [(1, 0)]
     assert res.body_ambiguous.tolist() == [[False], [True]] and res.body_rms_px[1, 0] == 1.0
+
+
+@pytest.mark.parametrize("noise_px, rejected", [(0.02, True), (0.4, False)])
+def test_moderate_outlier_rejected_when_the_residuals_are_small(noise_px, rejected):
+    """The rejection threshold follows the batch's residuals (``outlier_threshold_px``): with the
+    tracker's 0.02 px noise a target 2 px off (a half-hidden card seeded off centre: far_side C02)
+    is rejected (threshold OUTLIER_FLOOR_PX) and the head pose keeps to the noise; with 0.4 px noise
+    the threshold stays at OUTLIER_RESIDUAL_PX and the observation is kept, as it was before."""
+    from mdh_core.solve.pose import OUTLIER_FLOOR_PX, OUTLIER_RESIDUAL_PX, outlier_threshold_px
+
+    case, tracks, T_head = _displaced(6, (-15, 15), 3, np.array([1.6, -1.2]))
+    tracks.uv_px[...] += np.random.default_rng(1).normal(0.0, noise_px, tracks.uv_px.shape)
+    res, head1, outlier = _joint(case, tracks)
+    assert res.outlier_px == (OUTLIER_FLOOR_PX if rejected else OUTLIER_RESIDUAL_PX)
+    assert res.inlier[outlier].any() != rejected
+    good = np.setdiff1d(head1, outlier)
+    assert res.inlier[good].all()
+    if rejected:       # against the same observations without the displaced one (brute force)
+        m = np.ones(len(tracks), bool)
+        m[(tracks.frame == 1) & (tracks.camera == "cam_0") & (tracks.target == "H0")] = False
+        ref, _, _ = _joint(case, tracks.select(m))
+        err_mm, err_deg = _errors(res.T_car_from_body[1, 0], ref.T_car_from_body[1, 0])
+        assert err_mm < EXACT_MM and err_deg < EXACT_DEG, (err_mm, err_deg)
+    # the rule itself
+    assert outlier_threshold_px(np.full(50, 0.03)) == OUTLIER_FLOOR_PX
+    assert outlier_threshold_px(np.full(50, 0.2)) == pytest.approx(2.0)
+    assert outlier_threshold_px(np.full(50, 0.5)) == OUTLIER_RESIDUAL_PX
+    assert outlier_threshold_px(np.array([np.nan])) == OUTLIER_RESIDUAL_PX
+
+
+def test_results_folder_gives_its_outlier_threshold(tmp_path):
+    """The marks drawn from a results folder (Blender add-on, ``mdh blender``) use the solver's
+    threshold from ``summary.json``; without it (an older folder) OUTLIER_RESIDUAL_PX."""
+    import json
+
+    from mdh_core.show.marks import _outlier_threshold_px
+    from mdh_core.solve.pose import OUTLIER_RESIDUAL_PX
+
+    assert _outlier_threshold_px(tmp_path) == OUTLIER_RESIDUAL_PX
+    (tmp_path / "summary.json").write_text(json.dumps({"outlier_threshold_px": 1.0}))
+    assert _outlier_threshold_px(tmp_path) == 1.0
+    (tmp_path / "summary.json").write_text("not json")
+    assert _outlier_threshold_px(tmp_path) == OUTLIER_RESIDUAL_PX

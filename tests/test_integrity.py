@@ -147,9 +147,10 @@ def test_sigma_covers_the_true_error(coverage_cases, n_cams):
 
 
 def test_corrupted_frame_rejected_and_left_out_of_minima(tmp_path):
-    """Two cameras; in one frame every head target in cam_1 is moved by 1.5 px in a random direction
-    (below the 3 px outlier gate: no observation is dropped as an outlier): the chi-square test rejects it, its
-    distance row is kept with status rejected and the summary's minimum leaves it out."""
+    """Two cameras; in one frame every head target in cam_1 is moved by 0.9 px in a random direction
+    (below the outlier gate, OUTLIER_FLOOR_PX = 1 px on these 0.08 px residuals: no observation is
+    dropped as an outlier): the chi-square test rejects it, its distance row is kept with status
+    rejected and the summary's minimum leaves it out."""
     from mdh_core.distance.stage import distance_case
     from mdh_core.pipeline.outputs import stored_poses
     from mdh_core.pipeline.summary import bodies_summary, objects_summary
@@ -161,9 +162,10 @@ def test_corrupted_frame_rejected_and_left_out_of_minima(tmp_path):
     m = (tr.frame == bad_frame) & (tr.camera == "cam_1") & np.array([t.startswith("H") for t in tr.target])
     uv = tr.uv_px.copy()
     ang = np.random.default_rng(0).uniform(0, 2 * np.pi, m.sum())
-    uv[m] += 1.5 * np.column_stack([np.cos(ang), np.sin(ang)])
+    uv[m] += 0.9 * np.column_stack([np.cos(ang), np.sin(ang)])
     tracks = Tracks(tr.frame, tr.camera, tr.target, uv, tr.quality, tr.source)
     res = solve(case_path, tracks)
+    assert res.n_outliers == 0 and res.outlier_px == 1.0        # below the gate, as the docstring says
     b = res.bodies[0]
     st = status_of(b)
     assert st[b.frame == bad_frame][0] == "rejected"

@@ -193,7 +193,8 @@ def qc_panels(case, qc):
         targets, frames, res, state = residual_grid(qc, cam)
         if targets:
             panels.append({"camera": cam, "targets": targets, "frames": frames,
-                           "time_ms": np.asarray(case.time_ms(frames), float), "residual_px": res, "state": state})
+                           "time_ms": np.asarray(case.time_ms(frames), float), "residual_px": res, "state": state,
+                           "outlier_px": qc.outlier_px})
     return panels
 
 

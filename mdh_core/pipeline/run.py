@@ -172,6 +172,7 @@ def _run(case, out, from_tracks, tracks, cfc, smooth, progress, pictures, log, i
         summary.update(_kinematics(case, solution, rows, out, cfc, isomme_test, log))
     summary["integrity"] = solution.integrity
     summary["outlier_observations"] = solution.n_outliers
+    summary["outlier_threshold_px"] = solution.outlier_px
     summary["warnings"] = solution.warnings
 
     if pictures and not from_tracks:

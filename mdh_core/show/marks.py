@@ -19,6 +19,7 @@ it from the solution in memory.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
@@ -100,6 +101,18 @@ def marks_from_qc(qc, camera):
     return TargetMarks(str(camera), frame, target, kind, uv, pred, residual, rgb)
 
 
+def _outlier_threshold_px(res):
+    """The solver's rejection threshold of a results folder, px (``summary.json``'s
+    ``outlier_threshold_px``; :data:`~mdh_core.solve.pose.OUTLIER_RESIDUAL_PX` without it)."""
+    from mdh_core.solve.pose import OUTLIER_RESIDUAL_PX
+
+    try:
+        v = json.loads((res / "summary.json").read_text(encoding="utf-8")).get("outlier_threshold_px")
+    except (OSError, ValueError, AttributeError):
+        v = None
+    return float(v) if isinstance(v, (int, float)) and v > 0 else OUTLIER_RESIDUAL_PX
+
+
 def results_tracking_qc(case, results_dir):
     """:func:`mdh_core.show.qc.tracking_qc` of a results folder of ``mdh run`` (its files, not the run's memory).
 
@@ -128,7 +141,8 @@ def results_tracking_qc(case, results_dir):
             raise MdhInputError(f"{res / name}: not found (the target marks need the tracks and the solved poses)")
     report = read_tracking_report(res / "tracking_report.json") if (res / "tracking_report.json").is_file() else None
     solution = SimpleNamespace(bodies=list(read_poses(res / "poses.csv").values()),
-                               cameras=list(read_camera_poses(res / "cameras.csv").values()))
+                               cameras=list(read_camera_poses(res / "cameras.csv").values()),
+                               outlier_px=_outlier_threshold_px(res))
     return tracking_qc(case, read_tracks(res / "tracks.csv"), solution, report)
 
 

@@ -302,7 +302,7 @@ def _draw_marks(img, qc, idx, lost, s, legend=True):
                  bool(qc.outlier[i])) for i in idx]
     draw_target_marks(img, measured, [(t, _scaled_uv(uv, s)) for t, uv in lost])
     if legend:
-        draw_marks_legend(img)
+        draw_marks_legend(img, qc.outlier_px)
 
 
 def scaled_K(K, s):

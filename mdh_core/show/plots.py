@@ -191,7 +191,8 @@ def qc_residuals_figure(panels, title=None):
     panels : list of dict
         One per camera: ``camera`` (str), ``targets`` (list of ``(owner, target)``), ``frames``
         (F,) case frames, ``time_ms`` (F,), ``residual_px`` (T, F), ``state`` (T, F) as
-        :func:`mdh_core.show.qc.residual_grid` gives them.
+        :func:`mdh_core.show.qc.residual_grid` gives them, and optionally ``outlier_px`` (the
+        solver's rejection threshold, px, for the key; the first panel's counts).
     title : str, optional
 
     Returns
@@ -206,6 +207,7 @@ def qc_residuals_figure(panels, title=None):
     from mdh_core.solve.pose import OUTLIER_RESIDUAL_PX
 
     panels = [p for p in panels if len(p["targets"])] or panels[:1]
+    outlier_px = float(panels[0].get("outlier_px", OUTLIER_RESIDUAL_PX)) if panels else OUTLIER_RESIDUAL_PX
     heights = [max(len(p["targets"]), 2) * QC_ROW_IN + QC_PANEL_EXTRA_IN for p in panels]
     fig = Figure(figsize=(QC_WIDTH_IN, sum(heights) + 1.0), dpi=DPI)
     FigureCanvasAgg(fig)
@@ -230,7 +232,7 @@ def qc_residuals_figure(panels, title=None):
               Patch(color=np.asarray(qc.FAIR_RGB) / 255, label=f"< {qc.RESIDUAL_FAIR_PX:g} px"),
               Patch(color=np.asarray(qc.BAD_RGB) / 255, label=f"\u2265 {qc.RESIDUAL_FAIR_PX:g} px"),
               Patch(color=np.asarray(qc.OUTLIER_RGB) / 255,
-                    label=f"outlier (> {OUTLIER_RESIDUAL_PX:g} px or pose rejected)"),
+                    label=f"outlier (> {outlier_px:.2g} px or pose rejected)"),
               Patch(color=np.asarray(qc.UNSOLVED_RGB) / 255, label="tracked, pose not solved / filled"),
               Patch(color=np.asarray(qc.LOST_RGB) / 255, label="lost"),
               Patch(facecolor=QC_EMPTY_RGB, edgecolor="0.6", label="no row (not in view)")]

@@ -79,7 +79,7 @@ class TrackingQC:
     residual_px : ndarray (M,)
         ``|uv - uv_pred|``; NaN where the owner's pose is missing, ``filled`` or ``rejected``.
     outlier : ndarray of bool (M,)
-        Residual above ``OUTLIER_RESIDUAL_PX`` or the owner's pose ``rejected`` in that frame.
+        Residual above ``outlier_px`` or the owner's pose ``rejected`` in that frame.
     quality : ndarray (M,)
     lost : dict (camera, target) -> ndarray of int
         Case frames the target had no row in: the tracker's report ranges and the gaps
@@ -87,6 +87,9 @@ class TrackingQC:
     lost_reasons : dict (camera, target) -> dict reason -> number of frames
     lost_pred : dict (camera, case frame) -> list of (target, uv_pred_px (2,))
         Where the solution puts the lost targets (frames with usable poses only).
+    outlier_px : float
+        The solver's rejection threshold of this solution, px (``SolveResult.outlier_px``;
+        :data:`~mdh_core.solve.pose.OUTLIER_RESIDUAL_PX` for a solution without one).
     """
 
     frame: np.ndarray
@@ -101,6 +104,7 @@ class TrackingQC:
     lost: dict = field(default_factory=dict)
     lost_reasons: dict = field(default_factory=dict)
     lost_pred: dict = field(default_factory=dict)
+    outlier_px: float = OUTLIER_RESIDUAL_PX
 
     def __len__(self):
         return len(self.frame)
@@ -239,7 +243,8 @@ def tracking_qc(case, tracks, solution, report=None, n_frames=None):
             pred[m], status[m] = _predict(case, cam, own, pts[m], frame[m], cam_tracks, body_tracks)
     residual = np.linalg.norm(uv - pred, axis=1)
     with np.errstate(invalid="ignore"):
-        outlier = (residual > OUTLIER_RESIDUAL_PX) | (status == "rejected")
+        outlier_px = float(getattr(solution, "outlier_px", OUTLIER_RESIDUAL_PX))
+        outlier = (residual > outlier_px) | (status == "rejected")
 
     lost, reasons, lost_pred = {}, {}, {}
     for (cam, tgt), d in lost_video.items():
@@ -256,7 +261,8 @@ def tracking_qc(case, tracks, solution, report=None, n_frames=None):
                 if np.isfinite(u).all():
                     lost_pred.setdefault((cam, int(f)), []).append((tgt, u))
     q = np.asarray(tracks.quality, float) if tracks.quality is not None else np.full(M, np.nan)
-    return TrackingQC(frame, camera, target, owner, uv, pred, residual, outlier, q, lost, reasons, lost_pred)
+    return TrackingQC(frame, camera, target, owner, uv, pred, residual, outlier, q, lost, reasons, lost_pred,
+                      outlier_px)
 
 
 def qc_table(qc, case=None):

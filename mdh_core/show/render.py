@@ -499,8 +499,9 @@ def draw_target_marks(img, measured, lost=(), label=True):
                         MARK_TEXT_SCALE, colour, 1, cv2.LINE_AA)
 
 
-def draw_marks_legend(img):
-    """The key of :func:`draw_target_marks` in the tile's lower left corner, in place."""
+def draw_marks_legend(img, outlier_px=None):
+    """The key of :func:`draw_target_marks` in the tile's lower left corner, in place (``outlier_px``:
+    the solver's rejection threshold, px; None: :data:`~mdh_core.solve.pose.OUTLIER_RESIDUAL_PX`)."""
     from mdh_core.show.qc import (BAD_RGB, FAIR_RGB, GOOD_RGB, LOST_MARK_RGB, OUTLIER_RGB, RESIDUAL_FAIR_PX,
                                   RESIDUAL_GOOD_PX, UNSOLVED_RGB)
     from mdh_core.solve.pose import OUTLIER_RESIDUAL_PX
@@ -508,7 +509,8 @@ def draw_marks_legend(img):
     items = [("ring", GOOD_RGB, f"residual < {RESIDUAL_GOOD_PX:g} px"),
              ("ring", FAIR_RGB, f"< {RESIDUAL_FAIR_PX:g} px"),
              ("ring", BAD_RGB, f">= {RESIDUAL_FAIR_PX:g} px"),
-             ("square", OUTLIER_RGB, f"outlier (> {OUTLIER_RESIDUAL_PX:g} px / rejected)"),
+             ("square", OUTLIER_RGB, f"outlier (> {OUTLIER_RESIDUAL_PX if outlier_px is None else outlier_px:.2g} px"
+                                     " / rejected)"),
              ("dash", LOST_MARK_RGB, "lost (at prediction)"),
              ("ring", UNSOLVED_RGB, "no pose"),
              ("cross", MARK_CROSS_BGR[::-1], "solution")]

@@ -41,8 +41,40 @@ from mdh_core.solve.joint_lm import (  # noqa: F401  (re-exported: the solver's 
 from mdh_core.tolerances import MIN_POINTS_6DOF, MIN_POINTS_PNP, MIN_POINTS_RIGID_FIT
 
 # --- named tolerances, with their units ---
-#: Observations with a reprojection residual above this are rejected as mis-tracked (px).
+#: Observations with a reprojection residual above this are rejected as mis-tracked (px) ...
 OUTLIER_RESIDUAL_PX = 3.0
+#: ... and, where the batch's residuals are small, already above this many times their median
+#: (dimensionless; a 2-D Gaussian's residual norms have their median at 1.18 sigma, so 10 medians
+#: are ~12 sigma: no good observation reaches it) ...
+OUTLIER_MEDIANS = 10.0
+#: ... but never below this (px). On the Blender far_side render a car target half under another's
+#: card was seeded 2.9 px off at quality 0.99: under 3 px it was kept and moved the camera's
+#: orientation in that frame by 0.6 mm (camera RMS 0.77 px against 0.05 px); the residuals of every
+#: shipped scenario's runs stay below 0.3 px, so the floor leaves them as they were.
+OUTLIER_FLOOR_PX = 1.0
+
+
+def outlier_threshold_px(residual_norm_px, cap_px=OUTLIER_RESIDUAL_PX):
+    """The rejection threshold for a batch's residuals, px.
+
+    Parameters
+    ----------
+    residual_norm_px : ndarray, shape (M,)
+        Reprojection residual norms after the robust stage, px.
+    cap_px : float
+        The largest threshold (:data:`OUTLIER_RESIDUAL_PX`), px.
+
+    Returns
+    -------
+    float
+        ``min(cap_px, max(OUTLIER_FLOOR_PX, OUTLIER_MEDIANS * median))``; ``cap_px`` without
+        finite residuals.
+    """
+    r = np.asarray(residual_norm_px, dtype=float)
+    r = r[np.isfinite(r)]
+    if not r.size:
+        return float(cap_px)
+    return float(min(cap_px, max(OUTLIER_FLOOR_PX, OUTLIER_MEDIANS * float(np.median(r)))))
 
 
 @dataclass
@@ -68,6 +100,8 @@ class JointResult:
         The robust stage's consensus check (:mod:`mdh_core.solve.consensus`) found two or more
         different observation sets of the body equally consistent in that frame: the outlier
         cannot be told, the solver marks the pose ``suspect``. None: not checked.
+    outlier_px : float
+        The rejection threshold used (px, :func:`outlier_threshold_px` or the one given).
     """
 
     T_cam_from_car: np.ndarray
@@ -80,10 +114,11 @@ class JointResult:
     inlier: np.ndarray
     sigma_px: float
     body_ambiguous: np.ndarray = None
+    outlier_px: float = OUTLIER_RESIDUAL_PX
 
 
 def solve_joint(obs, T_cam_from_car0, T_car_from_body0, cam_free, cam_ok, body_ok, K, dist,
-                n_iter=LM_MAX_ITER, outlier_px=OUTLIER_RESIDUAL_PX):
+                n_iter=LM_MAX_ITER, outlier_px=None):
     """Estimate all camera and body poses of a batch of frames.
 
     Parameters
@@ -102,8 +137,9 @@ def solve_joint(obs, T_cam_from_car0, T_car_from_body0, cam_free, cam_ok, body_o
     K : sequence of C ndarrays (3, 3)
     dist : sequence of C ndarrays
     n_iter : int
-    outlier_px : float
-        Observations whose residual exceeds this after the robust stage are rejected (px).
+    outlier_px : float, optional
+        Observations whose residual exceeds this after the robust stage are rejected (px); None:
+        :func:`outlier_threshold_px` of the robust stage's residuals.
 
     Returns
     -------
@@ -122,7 +158,10 @@ def solve_joint(obs, T_cam_from_car0, T_car_from_body0, cam_free, cam_ok, body_o
         Tc, Tb, r, Jc, Jb, w = _lm(prob, Tc, Tb, K, dist, active,
                                    robust=(stage == "robust"), n_iter=n_iter)
         if stage == "robust":
-            bad = np.linalg.norm(r, axis=1) > outlier_px
+            r_norm = np.linalg.norm(r, axis=1)
+            if outlier_px is None:
+                outlier_px = outlier_threshold_px(r_norm)
+            bad = r_norm > outlier_px
             if B and np.any(bad & (sub.body >= 0)):
                 # the compromise may have kept an outlier and dropped good ones: largest consensus
                 from mdh_core.solve.consensus import consensus_bodies
@@ -174,7 +213,8 @@ def solve_joint(obs, T_cam_from_car0, T_car_from_body0, cam_free, cam_ok, body_o
     body_rms = rms(lambda b: sub.body == b, B)
     cam_rms = rms(lambda c: (sub.camera == c) & (sub.body < 0), C)
     return JointResult(Tc, Tb, cam_ok.copy(), body_ok.copy(), body_cov, body_rms, cam_rms,
-                       inlier, np.sqrt(sigma2), ambiguous & body_ok)
+                       inlier, np.sqrt(sigma2), ambiguous & body_ok,
+                       OUTLIER_RESIDUAL_PX if outlier_px is None else float(outlier_px))
 
 
 def enough_observations(obs, n_frames, n_cams, n_bodies, min_cam=MIN_POINTS_PNP,

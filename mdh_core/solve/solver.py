@@ -16,7 +16,13 @@ import cv2
 import numpy as np
 
 from mdh_core.errors import MdhGeometryError, MdhInputError
-from mdh_core.solve.pose import Observations, enough_observations, sigma_from_cov, solve_joint
+from mdh_core.solve.pose import (
+    OUTLIER_RESIDUAL_PX,
+    Observations,
+    enough_observations,
+    sigma_from_cov,
+    solve_joint,
+)
 from mdh_core.io.tables import PoseTrack
 from mdh_core.tolerances import MIN_POINTS_6DOF, MIN_POINTS_PNP, MIN_STEREO_ANGLE_DEG
 from mdh_core.geometry.transforms import check_not_collinear, invert_transform, rigid_fit, transform_from
@@ -46,6 +52,9 @@ class SolveResult:
     integrity : dict or None
         What :mod:`mdh_core.solve.integrity` found (``sigma_px``, ``n_checked``, ``switched``
         frames per body) and ``filled`` (rows bridged per body, :mod:`mdh_core.solve.gaps`).
+    outlier_px : float
+        The threshold above which observations were rejected as mis-tracked, px
+        (:func:`mdh_core.solve.pose.outlier_threshold_px`; the QC pictures mark the same).
     """
 
     bodies: list
@@ -55,6 +64,7 @@ class SolveResult:
     covariances: dict
     corrections: dict | None = None
     integrity: dict | None = None
+    outlier_px: float = OUTLIER_RESIDUAL_PX
 
 
 def _pnp(pts_mm, uv_px, K, dist, name):
@@ -364,7 +374,8 @@ def solve_case(case, tracks, method=None, estimator="joint", static_frames=None,
     for m in msgs:
         warnings.warn(m, stacklevel=2)
     n_out = int((~res.inlier).sum() - (~(cam_ok[obs.frame, obs.camera])).sum()) if len(res.inlier) == len(obs) else 0
-    return SolveResult(bodies_out, cameras_out, msgs, max(n_out, 0), covariances, corrections, integrity)
+    return SolveResult(bodies_out, cameras_out, msgs, max(n_out, 0), covariances, corrections, integrity,
+                       res.outlier_px)
 
 
 def _frame_camera_groups(obs, n_cams):
@@ -419,4 +430,5 @@ def _two_step(obs, cam_res, body_ok, K, dist, B, C, F, prog):
             except MdhGeometryError:
                 ok[f, b] = False
     return JointResult(cam_res.T_cam_from_car, Tb, cam_res.cam_ok, ok, np.full((F, B, 6, 6), np.nan), rms,
-                       cam_res.cam_rms_px, np.ones(len(obs), dtype=bool), cam_res.sigma_px)
+                       cam_res.cam_rms_px, np.ones(len(obs), dtype=bool), cam_res.sigma_px,
+                       outlier_px=cam_res.outlier_px)
