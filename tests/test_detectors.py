@@ -373,6 +373,27 @@ def test_template_inside_but_search_window_past_the_border_is_measured(algorithm
     assert math.hypot(d.u - c[0], d.v - c[1]) < tol
 
 
+@pytest.mark.parametrize("side", ["left", "right", "top", "bottom"])
+def test_quadrant_symmetry_fits_from_the_guess_where_the_coarse_window_leaves_the_image(side):
+    # Blender far_side cam_side C11: radius 10.9 px, ~23 px from the border; the coarse search's
+    # window (disc + twice the search radius) leaves the image, the fit's own window does not
+    # (before: None, the target lost from frame 2 on)
+    r, gap, search = 10.9, 22.4, 3.0
+    c = {"left": (gap, 40.4), "right": (SIZE - 1 - gap, 40.4), "top": (40.4, gap), "bottom": (40.4, SIZE - 1 - gap)}[side]
+    img = render_target("quadrant", (SIZE, SIZE), c, r, angle_deg=10.0, blur_sigma_px=0.7, black=30, white=220,
+                        dtype=np.float32)
+    d = detect(img, (c[0] + 0.8, c[1] - 0.6), TargetModel("quadrant", r, angle_deg=10.0), "quadrant_symmetry",
+               search_radius_px=search)
+    assert d is not None
+    assert math.hypot(d.u - c[0], d.v - c[1]) < NEAR_BORDER_TOL_PX
+    # closer still, the fit's own window leaves the image too: None
+    c2 = (SIZE - 1 - 15.0, 40.4)
+    img2 = render_target("quadrant", (SIZE, SIZE), c2, r, angle_deg=10.0, blur_sigma_px=0.7, black=30, white=220,
+                         dtype=np.float32)
+    assert detect(img2, c2, TargetModel("quadrant", r, angle_deg=10.0), "quadrant_symmetry",
+                  search_radius_px=search) is None
+
+
 def test_bilinear_flat_matches_scipy_linear_interpolation():
     """The fit's hand-written bilinear sampler (one gather from the raveled window) against
     scipy.ndimage.map_coordinates(order=1) at random subpixel positions: equal to 1e-9 DN."""

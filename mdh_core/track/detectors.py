@@ -96,6 +96,9 @@ COG_WINDOW_FACTOR = 1.3
 COG_WINDOW_MARGIN_PX = 1.5
 SYM_WINDOW_FACTOR = 1.25
 SYM_WINDOW_MARGIN_PX = 1.0
+#: quadrant_symmetry near the image border, without the coarse search: the window reaches this far
+#: beyond the fit's disc and the search radius, px (the fit's interpolation and centre bounds).
+SYM_FIT_SLACK_PX = 4
 #: quadrant_symmetry: a target foreshortened below this ratio of its affine's singular values
 #: (a tilt beyond ~26 deg) is fitted over an elliptic window, the disc seen through the affine,
 #: instead of a disc: the disc reaches past the narrow axis onto what surrounds the target (the
@@ -782,13 +785,21 @@ def detect_quadrant_symmetry(image, uv_guess_px, model, search_radius_px=DEFAULT
     half = math.ceil(radius_s + 2.0 * search_radius_px + 2)
     iu, iv = int(round(u)), int(round(v))
     win = _cut(img, iu, iv, half)
+    coarse = search_radius_px >= COARSE_SEARCH_MIN_RADIUS_PX
     if win is None:
-        return None
+        # Near the border the coarse search's slack (twice the search radius) leaves the image: the
+        # fit alone, from the guess, in the window it needs (Blender far_side cam_side C11, radius
+        # 10.9 px, 23 px from the border, was lost from frame 2 on).
+        half = math.ceil(radius_s + search_radius_px) + SYM_FIT_SLACK_PX
+        win = _cut(img, iu, iv, half)
+        coarse = False
+        if win is None:
+            return None
     if float(win.max() - win.min()) < MIN_CONTRAST_DN:
         return None
     cu, cv = u - iu + half, v - iv + half          # window coordinates
     shape = _symmetry_window_shape(_check_affine(prev_affine))
-    if search_radius_px >= COARSE_SEARCH_MIN_RADIUS_PX:
+    if coarse:
         rs = math.ceil(radius_s)
         inner = np.ascontiguousarray(win[half - rs:half + rs + 1, half - rs:half + rs + 1][::-1, ::-1])
         if shape is None:
