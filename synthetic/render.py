@@ -13,6 +13,8 @@ quantised by :mod:`synthetic.postprocess`.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import os
 import sys
@@ -61,19 +63,21 @@ def import_bpy():
     sys.stdout.flush()
     sys.stderr.flush()
     saved = {fd: os.dup(fd) for fd in (1, 2)}
-    with tempfile.TemporaryFile(mode="w+b") as cap:
+    # Python-level writes too: the mdh CLI points sys.stderr at a duplicate of fd 2
+    # (cli.main._own_stderr), which the fd redirection below does not reach
+    py_out = io.StringIO()
+    with tempfile.TemporaryFile(mode="w+b") as cap, \
+            contextlib.redirect_stdout(py_out), contextlib.redirect_stderr(py_out):
         for fd in saved:
             os.dup2(cap.fileno(), fd)
         try:
             import bpy  # noqa: PLC0415
         finally:
-            sys.stdout.flush()
-            sys.stderr.flush()
             for fd, keep in saved.items():
                 os.dup2(keep, fd)
                 os.close(keep)
             cap.seek(0)
-            text = cap.read().decode("utf-8", "replace")
+            text = cap.read().decode("utf-8", "replace") + py_out.getvalue()
     if "numpy" not in text and "audio" not in text and text.strip():
         sys.stderr.write(text)
     return bpy
