@@ -169,20 +169,10 @@ def consensus_bodies(sub, r, bad, T_cam_from_car, T_car_from_body, K, dist, outl
     unit_rows_keep = [~bad[rows] for rows in unit_rows]
     scores = []
     if H:
-        Tc_h = np.stack(Tc_h)
-        Tb_h = np.stack(Tb_h)[:, None]
-        fr, fh = np.concatenate(fit_rows), np.concatenate(fit_h)
-        hyp = Observations(fh, sub.camera[fr], np.zeros(len(fr), dtype=int), sub.pts_mm[fr], sub.uv_px[fr],
-                           sub.target[fr])
-        prob = JointProblem(hyp, H, C, 1, np.zeros(C, dtype=bool))
-        active = np.ones((H, prob.P), dtype=bool)
-        _, Tb_h, _, _, _, _ = _lm(prob, Tc_h, Tb_h, K, dist, active, robust=False,
-                                  n_iter=min(n_iter, CONSENSUS_LM_ITER))
-        sr, sh = np.concatenate(score_rows), np.concatenate(score_h)
-        every = Observations(sh, sub.camera[sr], np.zeros(len(sr), dtype=int), sub.pts_mm[sr], sub.uv_px[sr],
-                             sub.target[sr])
-        r_h, _, _ = residuals_jacobians(JointProblem(every, H, C, 1, np.zeros(C, dtype=bool)), Tc_h, Tb_h, K, dist)
-        scores = _scores(r_h, sh, score_rows, H, outlier_px)
+        _, Tb_h, scores = _polish_and_score(sub, np.zeros(len(sub), dtype=int), np.zeros(C, dtype=bool),
+                                            (fit_rows, fit_h), (score_rows, score_h), np.stack(Tc_h),
+                                            np.stack(Tb_h)[:, None], np.ones((H, C), dtype=bool), K, dist,
+                                            n_iter, outlier_px)
     h_unit = np.array(h_unit, dtype=int)
     e0 = np.linalg.norm(r, axis=1)
     for u, (f, b) in enumerate(units):
@@ -193,6 +183,49 @@ def consensus_bodies(sub, r, bad, T_cam_from_car, T_car_from_body, K, dist, outl
             bad[rows] = ~scores[hs[best]][0]
             Tb_out[f, b] = Tb_h[hs[best], 0]
     return bad, Tb_out, ambiguous
+
+
+def _polish_and_score(sub, body, cam_free, fit, score, Tc_h, Tb_h, cam_ok_h, K, dist, n_iter, outlier_px):
+    """Polish H hypotheses on their own observations (plain Levenberg-Marquardt from their starts)
+    and score each on the observations it is judged on (:func:`_scores`).
+
+    Parameters
+    ----------
+    sub : Observations
+        The robust stage's observations.
+    body : ndarray of int, shape (M,)
+        Body index of each row in the hypotheses' problems (0: the one body; ``sub.body``: car rows).
+    cam_free : ndarray of bool, shape (C,)
+        Cameras estimated per hypothesis (none for a body's hypotheses).
+    fit, score : (list of ndarray, list of ndarray)
+        Rows of ``sub`` and their hypothesis index, per hypothesis: fitted on / scored on.
+    Tc_h : ndarray, shape (H, C, 4, 4)
+    Tb_h : ndarray, shape (H, B, 4, 4)
+        Starts (B = 1 for a body's hypotheses, 0 for a camera's).
+    cam_ok_h : ndarray of bool, shape (H, C)
+        The free camera each hypothesis estimates.
+    K, dist, n_iter, outlier_px
+        As :func:`consensus_bodies`.
+
+    Returns
+    -------
+    (ndarray (H, C, 4, 4), ndarray (H, B, 4, 4), list)
+        The polished poses and the scores.
+    """
+    H, C, B = len(Tc_h), len(cam_free), Tb_h.shape[1]
+
+    def observations(rows, hyps):
+        r, h = np.concatenate(rows), np.concatenate(hyps)
+        return Observations(h, sub.camera[r], body[r], sub.pts_mm[r], sub.uv_px[r], sub.target[r]), h
+
+    hyp, _ = observations(*fit)
+    prob = JointProblem(hyp, H, C, B, cam_free)
+    active = _active_slot_mask(prob, cam_ok_h, np.ones((H, B), dtype=bool))
+    Tc_h, Tb_h, _, _, _, _ = _lm(prob, Tc_h, Tb_h, K, dist, active, robust=False,
+                                 n_iter=min(n_iter, CONSENSUS_LM_ITER))
+    every, sh = observations(*score)
+    r_h, _, _ = residuals_jacobians(JointProblem(every, H, C, B, cam_free), Tc_h, Tb_h, K, dist)
+    return Tc_h, Tb_h, _scores(r_h, sh, score[0], H, outlier_px)
 
 
 def _scores(r_h, sh, score_rows, n_hyp, outlier_px):
@@ -314,18 +347,9 @@ def consensus_cameras(sub, r, bad, T_cam_from_car, cam_free, K, dist, outlier_px
     H = len(h_unit)
     scores = []
     if H:
-        Tc_h, ok_h = np.stack(Tc_h), np.stack(ok_h)
-        no_body = np.zeros((H, 0, 4, 4))
-        fr, fh = np.concatenate(fit_rows), np.concatenate(fit_h)
-        hyp = Observations(fh, sub.camera[fr], sub.body[fr], sub.pts_mm[fr], sub.uv_px[fr], sub.target[fr])
-        prob = JointProblem(hyp, H, C, 0, cam_free)
-        active = _active_slot_mask(prob, ok_h, np.zeros((H, 0), dtype=bool))
-        Tc_h, _, _, _, _, _ = _lm(prob, Tc_h, no_body, K, dist, active, robust=False,
-                                  n_iter=min(n_iter, CONSENSUS_LM_ITER))
-        sr, sh = np.concatenate(score_rows), np.concatenate(score_h)
-        every = Observations(sh, sub.camera[sr], sub.body[sr], sub.pts_mm[sr], sub.uv_px[sr], sub.target[sr])
-        r_h, _, _ = residuals_jacobians(JointProblem(every, H, C, 0, cam_free), Tc_h, no_body, K, dist)
-        scores = _scores(r_h, sh, score_rows, H, outlier_px)
+        Tc_h, _, scores = _polish_and_score(sub, sub.body, cam_free, (fit_rows, fit_h), (score_rows, score_h),
+                                            np.stack(Tc_h), np.zeros((H, 0, 4, 4)), np.stack(ok_h), K, dist,
+                                            n_iter, outlier_px)
     h_unit = np.array(h_unit, dtype=int)
     e0 = np.linalg.norm(r, axis=1)
     for u, (f, c) in enumerate(units):
