@@ -18,7 +18,8 @@ from mdh_core.geometry.camera import Camera, project_points, save_camera_json
 from mdh_core.geometry.transforms import apply_transform, transform_from
 from mdh_core.io.case import load_case
 from mdh_core.io.tables import read_camera_poses, read_poses, read_tracks
-from mdh_core.track.identify import measure_x_corner, robust_pose
+from mdh_core.track.identify import robust_pose
+from mdh_core.track.measure_predicted import measure_x_corner
 from mdh_core.track.seed_outputs import seed_command, update_case_text
 from synthetic.fastcase import SynthSpec, make_case
 

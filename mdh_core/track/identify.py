@@ -10,7 +10,8 @@ For each camera of a case, in one frame (default 0):
 2. Every target of the car (body) is projected with that pose; the targets whose projection lies
    in the image are measured near the prediction (:func:`mdh_core.track.seeding.seed_target`: kind,
    polarity and radius measured unless the case gives them, then the centre with the case's
-   algorithm); measurements of quality below :data:`CONFIDENT_QUALITY` are dropped.
+   algorithm); measurements of quality below
+   :data:`mdh_core.track.measure_predicted.CONFIDENT_QUALITY` are dropped.
 3. The pose is re-solved from all measured targets, robustly (the worst reprojection residual
    above :data:`OUTLIER_PX` is dropped and the pose solved again, until none is left), and
    steps 2-3 are repeated once with the tighter prediction (:data:`ROUNDS`).
@@ -43,16 +44,11 @@ from mdh_core.geometry.symmetry import rigid_symmetries
 from mdh_core.geometry.transforms import invert_transform, rotation_angle_deg, transform_from
 from mdh_core.io.tables import _read_rows, _floats, _strings
 from mdh_core.track.candidates import find_candidates
-from mdh_core.track.measure_predicted import (  # noqa: F401  (measure_x_corner: also this module's API)
+from mdh_core.track.measure_predicted import (
     BORDER_MARGIN_PX,
-    CONFIDENT_QUALITY,
     DUPLICATE_PX,
-    Measured,
-    MeasuredPoint,
-    MeasuredShape,
     drop_duplicates,
     measure_predicted,
-    measure_x_corner,
     project_owner,
 )
 from mdh_core.track.options import resolve_options
@@ -419,8 +415,9 @@ def identify_camera(case, cam_id, image, frame=0, hints=None, options=None, algo
     algorithm : str, optional
         Default: the case's tracking algorithm.
     corner_half_window_px : int, optional
-        Measure every target as a chessboard X-corner (:func:`measure_x_corner`, OpenCV
-        ``cornerSubPix`` with this half window, px) instead of the tracker's detector: a
+        Measure every target as a chessboard X-corner
+        (:func:`mdh_core.track.measure_predicted.measure_x_corner`, OpenCV ``cornerSubPix`` with this
+        half window, px) instead of the tracker's detector: a
         chessboard corner is not a quadrant target on a light carrier (the squares continue
         past its disc), the tracker's detectors miss or bias it.
 

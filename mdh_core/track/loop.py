@@ -547,7 +547,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                     tries.pop(t, None)
                     continue
                 if acq.is_covered((pu, pv), radius, ((hists[m][-1][1], hists[m][-1][2], models[m].radius_px)
-                                                     for m in active if hists[m][-1][0] == i)):
+                                                     for m in now.values())):
                     continue
                 if k is None:
                     n_tried, last = tries.get(t, (0, -math.inf))
