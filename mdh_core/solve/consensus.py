@@ -173,16 +173,51 @@ def consensus_bodies(sub, r, bad, T_cam_from_car, T_car_from_body, K, dist, outl
                                             (fit_rows, fit_h), (score_rows, score_h), np.stack(Tc_h),
                                             np.stack(Tb_h)[:, None], np.ones((H, C), dtype=bool), K, dist,
                                             n_iter, outlier_px)
+    for (f, b), h in zip(units, _winners(units, unit_rows, unit_rows_keep, h_unit, r, scores, bad, ambiguous)):
+        if h is not None:
+            Tb_out[f, b] = Tb_h[h, 0]
+    return bad, Tb_out, ambiguous
+
+
+def _winners(units, unit_rows, keep, h_unit, r, scores, bad, ambiguous):
+    """Per unit (a frame's body or camera), the hypothesis that replaces the robust result (:func:`_choose`).
+
+    Parameters
+    ----------
+    units : list of (frame, slot)
+    unit_rows : list of ndarray of int
+        Each unit's observation rows (disjoint).
+    keep : list of ndarray of bool
+        The robust stage's inliers among each unit's rows.
+    h_unit : list of int
+        The unit of each hypothesis.
+    r : ndarray, shape (M, 2)
+        Residuals at the robust-stage poses, px.
+    scores : list
+        Each hypothesis's :func:`_scores` entry.
+    bad : ndarray of bool, shape (M,)
+        Rejections; a winner's rows are set to its outliers, in place.
+    ambiguous : ndarray of bool, shape (F, S)
+        Set per unit, in place.
+
+    Returns
+    -------
+    list of int or None
+        Per unit, the winning hypothesis's index, None to keep the robust result.
+    """
     h_unit = np.array(h_unit, dtype=int)
     e0 = np.linalg.norm(r, axis=1)
-    for u, (f, b) in enumerate(units):
+    out = []
+    for u, (f, x) in enumerate(units):
         rows = unit_rows[u]
         hs = np.flatnonzero(h_unit == u)
-        best, ambiguous[f, b] = _choose(unit_rows_keep[u], e0[rows], [scores[h] for h in hs])
-        if best is not None:
-            bad[rows] = ~scores[hs[best]][0]
-            Tb_out[f, b] = Tb_h[hs[best], 0]
-    return bad, Tb_out, ambiguous
+        best, ambiguous[f, x] = _choose(keep[u], e0[rows], [scores[h] for h in hs])
+        if best is None:
+            out.append(None)
+            continue
+        bad[rows] = ~scores[hs[best]][0]
+        out.append(int(hs[best]))
+    return out
 
 
 def _polish_and_score(sub, body, cam_free, fit, score, Tc_h, Tb_h, cam_ok_h, K, dist, n_iter, outlier_px):
@@ -350,13 +385,8 @@ def consensus_cameras(sub, r, bad, T_cam_from_car, cam_free, K, dist, outlier_px
         Tc_h, _, scores = _polish_and_score(sub, sub.body, cam_free, (fit_rows, fit_h), (score_rows, score_h),
                                             np.stack(Tc_h), np.zeros((H, 0, 4, 4)), np.stack(ok_h), K, dist,
                                             n_iter, outlier_px)
-    h_unit = np.array(h_unit, dtype=int)
-    e0 = np.linalg.norm(r, axis=1)
-    for u, (f, c) in enumerate(units):
-        rows = unit_rows[u]
-        hs = np.flatnonzero(h_unit == u)
-        best, ambiguous[f, c] = _choose(~bad[rows], e0[rows], [scores[h] for h in hs])
-        if best is not None:
-            bad[rows] = ~scores[hs[best]][0]
-            Tc_out[f, c] = Tc_h[hs[best], c]
+    keep = [~bad[rows] for rows in unit_rows]
+    for (f, c), h in zip(units, _winners(units, unit_rows, keep, h_unit, r, scores, bad, ambiguous)):
+        if h is not None:
+            Tc_out[f, c] = Tc_h[h, c]
     return bad, Tc_out, ambiguous
