@@ -40,7 +40,7 @@ TRACKING_OPTIONS = {"target_kind": "quadrant", "target_radius_px": 8.0, "polarit
                     "min_quality": 0.55, "quality_drop": 0.04, "search_radius_px": 3.5, "seed_search_radius_px": 4.5,
                     "lost_search_radius_px": 6.5, "coast_frames": 20, "prediction": "acceleration", "workers": 1,
                     "on_seed_failure": "error", "shutter_fraction": 0.25, "quality_lost_frames": 2,
-                    "scale_tracking": True}
+                    "scale_tracking": True, "model_fit": False}
 PER_TARGET = {"target_kind": "dot", "target_radius_px": 6.5, "polarity": "bright", "template": "rendered",
               "min_quality": 0.5, "quality_drop": 0.05, "search_radius_px": 4.0, "seed_search_radius_px": 5.0,
               "lost_search_radius_px": 8.0}

@@ -468,9 +468,9 @@ def test_correlation_advanced_many_in_place_equals_cut_windows(monkeypatch, max_
     monkeypatch.setattr(D, "LK_MAX_ITER", max_iter)
     paths = []                  # (sample source dtype, fits) of each batch
 
-    def spy(src, running, out, width=None, _run=D._lk_iterate):
+    def spy(src, running, out, srcs, width=None, _run=D._lk_iterate):
         paths.append((src.dtype, len(running)))
-        return _run(src, running, out, width)
+        return _run(src, running, out, srcs, width)
     monkeypatch.setattr(D, "_lk_iterate", spy)
     rng = np.random.default_rng(5)
     size = (300, 120)

@@ -53,9 +53,10 @@ def shrinking_sequence(radius0_px=RADIUS0_PX, shrink=SHRINK, n_frames=N_FRAMES, 
     return InMemoryFrames(frames), uv, radius
 
 
-def _track(reader, uv, radius_px, scale_tracking):
+def _track(reader, uv, radius_px, scale_tracking, model_fit=True):
     tr = track_camera(reader, {"T": (0, uv[0] + [0.4, -0.3])}, "correlation_advanced",
-                      {"workers": 1, "target_radius_px": radius_px, "scale_tracking": scale_tracking})
+                      {"workers": 1, "target_radius_px": radius_px, "scale_tracking": scale_tracking,
+                       "model_fit": model_fit})
     assert list(tr.frame) == list(range(len(uv)))
     return tr.uv_px
 
@@ -128,25 +129,35 @@ def test_shrinking_target_model_follows_and_tracks(shrinking, monkeypatch):
 
 def test_two_starting_radii_give_the_same_tracks(shrinking):
     """Radii 8 % apart (6.0 and 6.48 px, three rungs): with the ladder both runs move to the same rung
-    at the seed and follow the same rungs after; the tracks then differ only by what the affine fit
-    carries from its different start, which it stops refining at steps of 1e-3 px / 1e-3
-    (``detectors.LK_STEP_TOL_PX``, ``LK_STEP_TOL_AFFINE``): hence the 2e-3 px bound (measured max
-    1e-4 px); a fixed model's tracks differ by up to 0.0146 px (median 0.0045 px). Runs that reach
-    neighbouring rungs (a size at a rung boundary) differ by about a fixed model's 2.5 %."""
+    at the seed and follow the same rungs after; the tracks then differ only by what the fits carry
+    from their different starts: hence the 2e-3 px bound (measured max 1e-4 px). A fixed model's
+    tracks differ by up to 0.004 px since the forward model fit (``[tracking] model_fit``,
+    mdh_core.track.model_fit), and by more than 0.005 px without it (measured 0.0146 px): the case
+    does tell."""
     reader, uv, _ = shrinking
     d_adapt = np.hypot(*(_track(reader, uv, RADIUS0_PX, True) - _track(reader, uv, 1.08 * RADIUS0_PX, True)).T)
     d_fixed = np.hypot(*(_track(reader, uv, RADIUS0_PX, False) - _track(reader, uv, 1.08 * RADIUS0_PX, False)).T)
     assert d_adapt.max() < 2e-3, d_adapt.max()
-    assert d_fixed.max() > 5e-3            # the case does tell: a fixed model follows its start
+    assert d_fixed.max() < 5e-3, d_fixed.max()
+    d_ic = np.hypot(*(_track(reader, uv, RADIUS0_PX, False, False)
+                      - _track(reader, uv, 1.08 * RADIUS0_PX, False, False)).T)
+    assert d_ic.max() > 5e-3 and d_ic.max() > 2.0 * d_fixed.max(), (d_ic.max(), d_fixed.max())
 
 
 def test_auto_follows_large_changes_only(shrinking):
     """``scale_tracking = "auto"`` (the default) keeps the seed's model through the 20 % shrink (tracks
     equal to a fixed model's, bit for bit), and on a target growing 3x (4 -> 12 px over 80 frames)
-    follows it and tracks better than the fixed model (measured RMS 0.0089 against 0.0125 px)."""
+    follows it. With the forward model fit a fixed model tracks that growth as well (measured RMS
+    0.0067 px both); without it the fixed model is worse (0.0125 against 0.0089 px), which is what
+    ``AUTO_SWITCH_RATIO`` was set for."""
     reader, uv, _ = shrinking
     np.testing.assert_array_equal(_track(reader, uv, RADIUS0_PX, "auto"), _track(reader, uv, RADIUS0_PX, False))
     reader, uv, radius = shrinking_sequence(4.0, -2.0, 80, 160)
-    rms = {mode: math.sqrt(np.mean(np.sum((_track(reader, uv, 4.0, mode) - uv) ** 2, axis=1)))
-           for mode in ("auto", False)}
-    assert rms["auto"] < 0.85 * rms[False], rms
+
+    def rms(mode, model_fit=True):
+        return math.sqrt(np.mean(np.sum((_track(reader, uv, 4.0, mode, model_fit) - uv) ** 2, axis=1)))
+    fitted = {mode: rms(mode) for mode in ("auto", False)}
+    assert fitted["auto"] < 0.0085 and fitted[False] < 0.0085, fitted
+    ic = {mode: rms(mode, False) for mode in ("auto", False)}
+    assert ic["auto"] < 0.85 * ic[False], ic
+    assert fitted[False] < 0.85 * ic[False], (fitted, ic)

@@ -47,6 +47,12 @@ CHI2_P_SUSPECT = 1e-3
 REJECT_RESIDUAL_FACTOR = 5.0
 #: Tracking noise per image coordinate (px) when the car targets give too few degrees of freedom.
 DEFAULT_SIGMA_PX = 0.1
+#: The tracking noise the tests assume is at least this, px per coordinate. Below it a residual
+#: measures what the projection model leaves out (a target's thickness and flatness, the lens model,
+#: the head scan), not a wrong pose: with the model fit of ``correlation_advanced``
+#: (:mod:`mdh_core.track.model_fit`) the static car targets of the fastcase crash gave 0.0037 px
+#: and the head, moving 80 px/frame, 0.007 px RMS, so 7 of its 10 right poses failed the test.
+SIGMA_FLOOR_PX = 0.01
 #: Degrees of freedom the car targets must leave for their ``sigma_px`` to be used.
 MIN_SIGMA_DOF = 30
 #: An alternative pose is a different pose when it is this far from the chosen one (mm, deg).
@@ -94,15 +100,15 @@ def sigma_px_from_car(cam_rms_px, n_car_obs, n_free_cam_frames):
     Returns
     -------
     float
-        ``sqrt(sum |r|^2 / (2 N - 6 n))``, or ``DEFAULT_SIGMA_PX`` with fewer than
-        ``MIN_SIGMA_DOF`` degrees of freedom.
+        ``sqrt(sum |r|^2 / (2 N - 6 n))``, at least ``SIGMA_FLOOR_PX``, or ``DEFAULT_SIGMA_PX``
+        with fewer than ``MIN_SIGMA_DOF`` degrees of freedom.
     """
     ok = np.isfinite(cam_rms_px) & (n_car_obs > 0)
     ss = float(np.sum(cam_rms_px[ok] ** 2 * n_car_obs[ok]))
     dof = 2 * int(n_car_obs[ok].sum()) - 6 * int(n_free_cam_frames)
     if dof < MIN_SIGMA_DOF or ss <= 0:
         return DEFAULT_SIGMA_PX
-    return float(np.sqrt(ss / dof))
+    return max(float(np.sqrt(ss / dof)), SIGMA_FLOOR_PX)
 
 
 def chi_square_status(rms_px, n_obs, sigma_px):

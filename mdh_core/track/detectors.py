@@ -51,6 +51,7 @@ from __future__ import annotations
 import math
 from functools import lru_cache
 from collections import OrderedDict
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import cv2
@@ -58,6 +59,7 @@ import numpy as np
 
 from mdh_core.errors import MdhInputError
 from mdh_core.io.regions import window_access
+from mdh_core.track import model_fit
 from mdh_core.track.targets import KINDS, render_target
 
 ALGORITHMS = ("correlation", "centre_of_gravity", "quadrant_symmetry", "correlation_advanced")
@@ -391,7 +393,7 @@ def motion_blur_template(model: TargetModel, blur_tpl_px) -> np.ndarray:
              & ((xx + 0.5 * bu) ** 2 + (yy + 0.5 * bv) ** 2 <= ground))
     valid.setflags(write=False)
     length = math.hypot(bu, bv)
-    _BLURRED_VALID[id(out)] = (valid, length >= MOTION_BLUR_FREEZE_RADII * model.radius_px)
+    _BLURRED_VALID[id(out)] = (valid, length >= MOTION_BLUR_FREEZE_RADII * model.radius_px, (bu, bv))
     _BLURRED_TEMPLATES[key] = (out, model.template)
     while len(_BLURRED_TEMPLATES) > TEMPLATE_CACHE_SIZE:
         old = _BLURRED_TEMPLATES.popitem(last=False)[1][0]
@@ -1005,15 +1007,17 @@ def detect_correlation_advanced(image, uv_guess_px, model, search_radius_px=DEFA
             return None
         if done:
             break
-    return st.finish(iw)
+    st.model = model
+    st.base = 0
+    return _polished([st.finish(iw)], [st], [st.flat])[0]
 
 
 class _LkState:
     """One inverse-compositional fit in progress (:func:`detect_correlation_advanced`): the warp
     (2x2 ``m``, centre ``pu, pv`` in window px) and its window. Plain Python floats: numpy's
     per-call overhead dominates the 2x2 algebra at this size."""
-    __slots__ = ("base", "flat", "g_sum", "g_t", "half", "iu", "iv", "m00", "m01", "m10", "m11", "prep", "pu", "pv",
-                 "radius", "s0_max", "s0_min", "u", "v", "width")
+    __slots__ = ("base", "flat", "g_sum", "g_t", "half", "iu", "iv", "m00", "m01", "m10", "m11", "model", "prep",
+                 "pu", "pv", "radius", "s0_max", "s0_min", "u", "v", "width")
 
     def inside(self) -> bool:
         """Whether every sample position lies in the window ([0, 2 half - 1) along each axis):
@@ -1076,6 +1080,80 @@ class _LkState:
         return Detection(fu, fv, q, affine=np.array([[m00, m01], [m10, m11]]))
 
 
+#: correlation_advanced: the inverse-compositional fit of a rendered model is followed by the
+#: forward fit of the model over the image's own pixels (:mod:`mdh_core.track.model_fit`), which
+#: removes its interpolation bias. False: the inverse-compositional fit alone (studies, tests).
+MODEL_FIT = True
+
+
+@contextmanager
+def model_fit_enabled(flag: bool):
+    """:data:`MODEL_FIT` set to ``flag`` within the block (the case's ``[tracking] model_fit``)."""
+    global MODEL_FIT
+    previous, MODEL_FIT = MODEL_FIT, bool(flag)
+    try:
+        yield
+    finally:
+        MODEL_FIT = previous
+
+
+def _polished(dets: list, states: list, srcs: list) -> list:
+    """The inverse-compositional detections ``dets`` of the fits ``states`` refined by the forward
+    fit of their models over the image's own pixels (:func:`mdh_core.track.model_fit.polish_many`),
+    for rendered models; a detection stays as it is for a template cut from an image, or where that
+    fit cannot be made. ``srcs[i]`` (1-D) holds the window of ``states[i]`` from its ``base``."""
+    jobs, where = [], []
+    for i, (det, st) in enumerate(zip(dets, states)):
+        model = st.model
+        if det is None or model.template is not None or not MODEL_FIT:
+            continue
+        tmpl = st.prep.template
+        info = _BLURRED_VALID.get(id(tmpl))
+        if info is not None and (info[2][0] or info[2][1]):
+            # A smeared target keeps its inverse-compositional fit: the model of the smear (a uniform
+            # motion during the exposure) differs from the image more than the interpolation bias
+            # the forward fit removes (tests/test_motion_blur.py's sequence, 4-7 px smears: 0.020 px
+            # RMS as it is, 0.024 px with the forward fit of the smeared model).
+            continue
+        # (a template of the smear's trusted pixels with a zero smear: its ground mask applies)
+        blur = None if info is None else info[2]
+        half_t = tmpl.shape[0] // 2
+        (a00, a01), (a10, a11) = det.affine.tolist()
+        fine = model_fit.fine_model(model.kind, model.radius_px, model.polarity, model.angle_deg,
+                                    model_fit.PSF_PX, half_t,
+                                    model_fit.scale_bin(math.sqrt(abs(a00 * a11 - a01 * a10))))
+        jobs.append(model_fit.Job(
+            src=srcs[i], base=st.base, width=st.width, size=2 * st.half + 1,
+            centre_uv=(det.u - st.iu + st.half, det.v - st.iv + st.half), affine=det.affine, fine=fine,
+            half_px=half_t, blur_tpl_px=blur,
+            ground_radius=None if info is None else MOTION_BLUR_GROUND_RADII * model.radius_px))
+        where.append(i)
+    if not jobs:
+        return dets
+    out = list(dets)
+    for i, res in zip(where, model_fit.polish_many(jobs, LK_GRADIENT_FRACTION)):
+        if res is not None:
+            st, (fu, fv) = states[i], res
+            # The quality and the affine stay the inverse-compositional fit's (the forward fit holds
+            # the affine). The quality: its correlation over the template's pixels drops where a
+            # target is partly covered (the forward fit's, weighted by the model's gradient, sees
+            # less of the cover: the fastcase crash's cam_0 C01, half under another card, was taken
+            # at the re-acquisition quality, 2.8 px off).
+            out[i] = Detection(fu - st.half + st.iu, fv - st.half + st.iv, dets[i].quality, affine=dets[i].affine)
+    return out
+
+
+def _fit_inside_px(prep, a0, iu, iv, cu, cv, m=None) -> float:
+    """How far inside the image the window centre ``(iu, iv)`` must lie for the fit started at
+    ``(cu, cv)`` with 2x2 ``a0`` (or ``m``, 4 floats) to read image pixels only, px: the template's
+    used pixels (``prep.extent``) seen through the warp, + 1 px (bilinear taps), + the centre's
+    offset from the window centre, + :data:`BORDER_TEMPLATE_MARGIN_PX` for the fit's travel. The
+    rest of the window (its slack for the affine) may be the edge repeated."""
+    (a, b), (c, d) = a0.tolist() if m is None else (m[:2], m[2:])
+    reach = prep.extent * max(abs(a) + abs(b), abs(c) + abs(d)) + 1.0
+    return reach + max(abs(cu - iu), abs(cv - iv)) + BORDER_TEMPLATE_MARGIN_PX
+
+
 def _lk_half(prep, s0_max) -> int:
     """Half size of the window of a fit (:func:`_lk_start`), px."""
     return math.ceil(prep.extent * math.sqrt(2.0) * s0_max + 4.0)
@@ -1096,7 +1174,7 @@ def _lk_start(img, u, v, cu, cv, a0, prep, inside, search_radius_px) -> _LkState
     """The fit of :func:`detect_correlation_advanced` started at centre (cu, cv) and 2x2 ``a0``,
     with its window cut from ``img`` (None when the window leaves the image)."""
     st = _lk_state(u, v, cu, cv, a0.ravel().tolist(), prep, search_radius_px)
-    win = _cut(img, st.iu, st.iv, st.half, inside)
+    win = _cut(img, st.iu, st.iv, st.half, min(inside, _fit_inside_px(prep, a0, st.iu, st.iv, cu, cv)))
     if win is None:
         return None
     st.flat = win.astype(np.float64).ravel()     # float64: no mixed-type arithmetic later
@@ -1182,7 +1260,9 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
         s0 = _singular_values(*m)
         # = _template_inside_px(model, a0), its scale computed once here
         inside = template_size_px(model.radius_px * s0[0]) // 2 + BORDER_TEMPLATE_MARGIN_PX
-        todo.append((k, _lk_state(u, v, u, v, m, prep, search_radius_px, s0), inside))
+        st = _lk_state(u, v, u, v, m, prep, search_radius_px, s0)
+        st.model = model
+        todo.append((k, st, inside))
     if before_cut is not None and todo:     # the windows' boxes (= _lk_box)
         before_cut([(st.iu - st.half, st.iv - st.half, st.iu + st.half + 1, st.iv + st.half + 1)
                     for _, st, _ in todo])
@@ -1199,17 +1279,23 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
             st.base, st.width = (iv - half) * w_img + iu - half, w_img
             on_frame.append((k, st))
             continue
-        win = _cut(img, iu, iv, half, inside)
+        win = _cut(img, iu, iv, half, min(inside, _fit_inside_px(st.prep, None, iu, iv, u, v, m)))
         if win is not None:
             st.flat, st.width = win.astype(np.float64).ravel(), win.shape[1]
             cut.append((k, st))
+    srcs = [None] * n_targets
     if on_frame:
-        _lk_iterate(img.reshape(-1), on_frame, out, w_img)
+        _lk_iterate(img.reshape(-1), on_frame, out, srcs, w_img)
     if cut:
         sizes = np.array([st.flat.size for _, st in cut], np.intp)
         for (_, st), b in zip(cut, (np.cumsum(sizes) - sizes).tolist()):
             st.base = b
-        _lk_iterate(np.concatenate([st.flat for _, st in cut]), cut, out)
+        _lk_iterate(np.concatenate([st.flat for _, st in cut]), cut, out, srcs)
+    done = [k for k in range(n_targets) if out[k] is not None]
+    if done:
+        states = {k: st for k, st, _ in todo}
+        for k, det in zip(done, _polished([out[k] for k in done], [states[k] for k in done], [srcs[k] for k in done])):
+            out[k] = det
     return out
 
 
@@ -1217,7 +1303,7 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
 _DIRECT_DTYPES = tuple(np.dtype(t) for t in (np.uint8, np.int8, np.uint16, np.int16, np.float16, np.float32))
 
 
-def _lk_iterate(src, running, out, width=None) -> None:
+def _lk_iterate(src, running, out, srcs, width=None) -> None:
     """The Gauss-Newton iterations of the fits ``running`` ((index, state) pairs) of
     :func:`detect_correlation_advanced_many`, run together; ``out[index]`` receives each result.
 
@@ -1225,6 +1311,7 @@ def _lk_iterate(src, running, out, width=None) -> None:
     ``st.width`` apart (``width``: the same for all, the frame's). The per-sample data of all
     fits (template offsets, projections, window offsets) is stacked once; when fits finish,
     the rest is selected from it (one boolean mask) rather than rebuilt from the templates.
+    ``srcs[index]`` receives ``src`` for each finished fit (its window, for the model fit).
     """
     states = [st for _, st in running]
     counts_all = np.array([st.prep.xs.size for st in states], np.intp)
@@ -1281,6 +1368,7 @@ def _lk_iterate(src, running, out, width=None) -> None:
             if done or last:
                 s0 = starts_l[j]
                 out[r[0]] = st.finish(iw[s0:s0 + counts_l[j]])
+                srcs[r[0]] = src
             elif st.inside():           # else None, as one call (its next iteration's check)
                 still.append(r)
         running = still

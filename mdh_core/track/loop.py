@@ -75,6 +75,7 @@ from mdh_core.track.detectors import (
     MOTION_BLUR_FREEZE_RADII,
     detect,
     detect_correlation_advanced_many,
+    model_fit_enabled,
     template_size_px,
 )
 from mdh_core.track.group_search import GROUP_MIN_TARGETS, group_shift
@@ -91,6 +92,7 @@ from mdh_core.track.predict import (
 from mdh_core.track.prefetch import prefetch_track_frames
 from mdh_core.track.scale import (
     AFFINE_ALGORITHM,
+    apparent_radius_px,
     SCALE_CHECK_FRAMES,
     SEED_REMEASURE_RADIUS_PX,
     follow_scale,
@@ -255,6 +257,14 @@ def motion_blur_px(hist, frame, uv_pred_px, shutter_fraction):
 
 def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress=None, last_frame=None,
                  report=None, shutter_report=None, geometry=None):
+    opts = resolve_options(options)
+    with model_fit_enabled(opts.model_fit):
+        return _track_seeded(reader, seeded, algorithm, opts, camera_id, progress, last_frame, report,
+                             shutter_report, geometry)
+
+
+def _track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress=None, last_frame=None,
+                  report=None, shutter_report=None, geometry=None):
     """Track already-seeded targets through a video (the measurement loop).
 
     Parameters
@@ -379,6 +389,12 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         if i is not None:
             note(k, i, kind, value, limit)
 
+    def size_px(k):
+        """Target k's apparent radius, px (its model's radius seen through its last affine): what
+        the tracker's geometric decisions (clearance, separation, the smear's freeze) go by, so
+        that they follow the target's size in the image, not the radius its model started from."""
+        return apparent_radius_px(models[k].radius_px, affines[k])
+
     def give_up(k, i, img, measured, pu, pv, q_min, det, blur=None, rejected=False):
         """Target k was not found around its prediction (pu, pv) in frame i: searched wider
         (coarse to fine); True when a row was written. Else the frame is noted as occluded (no
@@ -391,7 +407,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             return False
         ratio = spread / spreads[k] if spreads[k] > 0 else 1.0
         best_q = det.quality if det is not None else None
-        sep = MIN_SEPARATION_RADII * models[k].radius_px
+        sep = MIN_SEPARATION_RADII * size_px(k)
         wide_r = min(WIDE_SEARCH_RADIUS_PX + WIDE_GROWTH_PX_PER_FRAME * lost[k], WIDE_MAX_RADIUS_PX)
         cands = wide_search(img, (pu, pv), models[k], algorithm, affines[k], measured, wide_r, blur) \
             if not (use_neighbours and owner_count.get(owners[k], 0) > 1) else []
@@ -540,13 +556,13 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                 if k is not None and k not in active:
                     k = None
                 topts = opts.for_target(t)
-                radius = models[k].radius_px if k is not None else topts.target_radius_px
+                radius = size_px(k) if k is not None else topts.target_radius_px
                 margin = acq.ACQUIRE_DEFAULT_MARGIN_PX if radius is None else template_size_px(radius) // 2 + 1.0
                 inside = margin <= pu <= w - 1 - margin and margin <= pv <= h - 1 - margin
                 if not inside:
                     tries.pop(t, None)
                     continue
-                if acq.is_covered((pu, pv), radius, ((hists[m][-1][1], hists[m][-1][2], models[m].radius_px)
+                if acq.is_covered((pu, pv), radius, ((hists[m][-1][1], hists[m][-1][2], size_px(m))
                                                      for m in now.values())):
                     continue
                 if k is None:
@@ -574,7 +590,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                         continue
                 elif det.quality < quality_floor(k, True, None) or offset > acq.ACQUIRE_MAX_OFFSET_PX:
                     continue
-                sep = MIN_SEPARATION_RADII * (models[k].radius_px if k is not None else sd.model.radius_px)
+                sep = MIN_SEPARATION_RADII * (size_px(k) if k is not None else sd.model.radius_px)
                 if not all(math.hypot(det.u - mu, det.v - mv) >= sep for mu, mv in measured):
                     continue
                 if k is None:
@@ -617,7 +633,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
                     continue
                 if det.quality < quality_floor(k, lost[k] > 0 or dips[k] > 0, None):
                     continue
-                sep = MIN_SEPARATION_RADII * models[k].radius_px
+                sep = MIN_SEPARATION_RADII * size_px(k)
                 if not all(math.hypot(det.u - mu, det.v - mv) >= sep for mu, mv in measured):
                     continue
                 accept(k, i, det, qu, qv, measured)
@@ -709,7 +725,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
             if spread is not None and spread / spreads[k] < MIN_CONTRAST_RATIO:
                 return give_up(k, i, img, measured, pu, pv, q_min, None, blur)
         near = None                    # a smeared fit at the prediction, already made (fast path)
-        if blur is not None and fast_ok and math.hypot(*blur) >= MOTION_BLUR_FREEZE_RADII * model.radius_px:
+        if blur is not None and fast_ok and math.hypot(*blur) >= MOTION_BLUR_FREEZE_RADII * size_px(k):
             # smeared: the fit keeps the affine it starts from, so it is refitted with the
             # unsmeared template first; the smeared fits from the old and the refitted affine
             # are compared and the better one's affine kept (BLUR_AFFINE_REFRESH_RADIUS_PX)
@@ -752,7 +768,7 @@ def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress
         if ok and not fast:
             # Not on the fast path (a larger search): it may have latched onto another target
             # or onto the background; check it against the targets measured in this frame.
-            sep = MIN_SEPARATION_RADII * model.radius_px
+            sep = MIN_SEPARATION_RADII * size_px(k)
             ok = all(math.hypot(det.u - mu, det.v - mv) >= sep for mu, mv in measured)
             if ok and is_lost:
                 ok = math.hypot(det.u - pu, det.v - pv) <= radius
@@ -944,8 +960,12 @@ def track_camera(reader, seeds, algorithm, options=None, camera_id="", progress=
     """
     opts = resolve_options(options)
     where = f"camera {camera_id!r}: " if camera_id else ""
-    seeded = seed_targets(reader, seeds, algorithm, opts, where, owners)
+    with model_fit_enabled(opts.model_fit):
+        seeded = seed_targets(reader, seeds, algorithm, opts, where, owners)
     return track_seeded(reader, seeded, algorithm, opts, camera_id, progress)
+
+
+track_seeded.__doc__ = _track_seeded.__doc__
 
 
 def concat_tracks(parts):

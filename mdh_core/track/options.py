@@ -46,6 +46,12 @@ Options (case file ``[tracking]`` table, all optional)
                           ``true``: it follows every 2.5 % step of a fixed ladder of radii, from
                           the seed on; ``false``: the seed's model radius is kept for the whole
                           track. A given or measured radius is the starting value.
+``model_fit``             ``true`` (default): ``correlation_advanced`` finishes every fit of a rendered
+                          model (not of a smeared target) with a least-squares fit of the model over
+                          the image's own pixels (:mod:`mdh_core.track.model_fit`): no interpolation
+                          bias, and a centre that does not depend on the model radius (10x less on
+                          isolated targets). ``false``: the inverse-compositional fit alone, about
+                          twice as fast to track.
 ``on_seed_failure``       ``"skip"`` (default: a seed that cannot be measured leaves that target
                           untracked in that camera, with a one-line warning) or ``"error"``.
 ``[tracking.targets.<id>]`` Per-target overrides of ``target_kind``, ``target_radius_px``,
@@ -107,6 +113,8 @@ class TrackOptions:
     scale_tracking : bool or "auto"
         The model radius follows the target's apparent size (:mod:`mdh_core.track.scale`): ``True``
         every ladder step, ``"auto"`` changes beyond ``scale.AUTO_SWITCH_RATIO``, ``False`` never.
+    model_fit : bool
+        correlation_advanced's forward model fit (``detectors.MODEL_FIT``) on or off.
     """
 
     default: TargetOptions = TargetOptions()
@@ -118,6 +126,7 @@ class TrackOptions:
     shutter_fraction: float | str = 0.0
     quality_lost_frames: int = 3
     scale_tracking: bool | str = "auto"
+    model_fit: bool = True
 
     def for_target(self, target_id: str) -> TargetOptions:
         """The options of target ``target_id``: its overrides, else the defaults."""
@@ -126,7 +135,7 @@ class TrackOptions:
 
 _TARGET_KEYS = {f.name for f in fields(TargetOptions)}
 _JOB_KEYS = {"coast_frames", "quality_lost_frames", "prediction", "workers", "on_seed_failure", "shutter_fraction",
-             "scale_tracking"}
+             "scale_tracking", "model_fit"}
 #: Keys of ``[tracking.targets.<id>]`` and of ``[tracking]`` besides ``algorithm`` and ``seeds``
 #: (read by ``load_case``); ``docs/case-reference.md`` documents them, its test checks that.
 PER_TARGET_KEYS = frozenset(_TARGET_KEYS)
@@ -222,5 +231,8 @@ def resolve_options(raw=None, where="[tracking]") -> TrackOptions:
     scale = raw.get("scale_tracking", "auto")
     if not (isinstance(scale, bool) or scale == "auto"):
         raise MdhInputError(f"{where}: scale_tracking = {scale!r}; \"auto\", true or false is needed")
+    model_fit = raw.get("model_fit", True)
+    if not isinstance(model_fit, bool):
+        raise MdhInputError(f"{where}: model_fit = {model_fit!r}; true or false is needed")
     return TrackOptions(default, per_target, coast, prediction, workers, on_fail,
-                        shutter if shutter == "auto" else float(shutter), q_lost, scale)
+                        shutter if shutter == "auto" else float(shutter), q_lost, scale, model_fit)
