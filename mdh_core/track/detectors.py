@@ -1009,7 +1009,7 @@ def detect_correlation_advanced(image, uv_guess_px, model, search_radius_px=DEFA
             break
     st.model = model
     st.base = 0
-    return _polished([st.finish(iw)], [st], [st.flat])[0]
+    return _polished([st.finish(iw)], [st], [st.flat], img.shape)[0]
 
 
 class _LkState:
@@ -1097,11 +1097,13 @@ def model_fit_enabled(flag: bool):
         MODEL_FIT = previous
 
 
-def _polished(dets: list, states: list, srcs: list) -> list:
+def _polished(dets: list, states: list, srcs: list, image_shape) -> list:
     """The inverse-compositional detections ``dets`` of the fits ``states`` refined by the forward
     fit of their models over the image's own pixels (:func:`mdh_core.track.model_fit.polish_many`),
     for rendered models; a detection stays as it is for a template cut from an image, or where that
-    fit cannot be made. ``srcs[i]`` (1-D) holds the window of ``states[i]`` from its ``base``."""
+    fit cannot be made. ``srcs[i]`` (1-D) holds the window of ``states[i]`` from its ``base``; a
+    window padded over the border of the image (``image_shape``: h, w) is fitted over its image
+    pixels only."""
     jobs, where = [], []
     for i, (det, st) in enumerate(zip(dets, states)):
         model = st.model
@@ -1122,8 +1124,11 @@ def _polished(dets: list, states: list, srcs: list) -> list:
         fine = model_fit.fine_model(model.kind, model.radius_px, model.polarity, model.angle_deg,
                                     model_fit.PSF_PX, half_t,
                                     model_fit.scale_bin(math.sqrt(abs(a00 * a11 - a01 * a10))))
+        h_img, w_img = image_shape[:2]
         jobs.append(model_fit.Job(
             src=srcs[i], base=st.base, width=st.width, size=2 * st.half + 1,
+            inside=(max(0, st.half - st.iu), max(0, st.half - st.iv),
+                    min(2 * st.half, w_img - 1 - st.iu + st.half), min(2 * st.half, h_img - 1 - st.iv + st.half)),
             centre_uv=(det.u - st.iu + st.half, det.v - st.iv + st.half), affine=det.affine, fine=fine,
             half_px=half_t, blur_tpl_px=blur,
             ground_radius=None if info is None else MOTION_BLUR_GROUND_RADII * model.radius_px))
@@ -1141,17 +1146,6 @@ def _polished(dets: list, states: list, srcs: list) -> list:
             # at the re-acquisition quality, 2.8 px off).
             out[i] = Detection(fu - st.half + st.iu, fv - st.half + st.iv, dets[i].quality, affine=dets[i].affine)
     return out
-
-
-def _fit_inside_px(prep, a0, iu, iv, cu, cv, m=None) -> float:
-    """How far inside the image the window centre ``(iu, iv)`` must lie for the fit started at
-    ``(cu, cv)`` with 2x2 ``a0`` (or ``m``, 4 floats) to read image pixels only, px: the template's
-    used pixels (``prep.extent``) seen through the warp, + 1 px (bilinear taps), + the centre's
-    offset from the window centre, + :data:`BORDER_TEMPLATE_MARGIN_PX` for the fit's travel. The
-    rest of the window (its slack for the affine) may be the edge repeated."""
-    (a, b), (c, d) = a0.tolist() if m is None else (m[:2], m[2:])
-    reach = prep.extent * max(abs(a) + abs(b), abs(c) + abs(d)) + 1.0
-    return reach + max(abs(cu - iu), abs(cv - iv)) + BORDER_TEMPLATE_MARGIN_PX
 
 
 def _lk_half(prep, s0_max) -> int:
@@ -1174,7 +1168,7 @@ def _lk_start(img, u, v, cu, cv, a0, prep, inside, search_radius_px) -> _LkState
     """The fit of :func:`detect_correlation_advanced` started at centre (cu, cv) and 2x2 ``a0``,
     with its window cut from ``img`` (None when the window leaves the image)."""
     st = _lk_state(u, v, cu, cv, a0.ravel().tolist(), prep, search_radius_px)
-    win = _cut(img, st.iu, st.iv, st.half, min(inside, _fit_inside_px(prep, a0, st.iu, st.iv, cu, cv)))
+    win = _cut(img, st.iu, st.iv, st.half, inside)
     if win is None:
         return None
     st.flat = win.astype(np.float64).ravel()     # float64: no mixed-type arithmetic later
@@ -1279,7 +1273,7 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
             st.base, st.width = (iv - half) * w_img + iu - half, w_img
             on_frame.append((k, st))
             continue
-        win = _cut(img, iu, iv, half, min(inside, _fit_inside_px(st.prep, None, iu, iv, u, v, m)))
+        win = _cut(img, iu, iv, half, inside)
         if win is not None:
             st.flat, st.width = win.astype(np.float64).ravel(), win.shape[1]
             cut.append((k, st))
@@ -1294,7 +1288,8 @@ def detect_correlation_advanced_many(image, uv_guesses_px, models, search_radius
     done = [k for k in range(n_targets) if out[k] is not None]
     if done:
         states = {k: st for k, st, _ in todo}
-        for k, det in zip(done, _polished([out[k] for k in done], [states[k] for k in done], [srcs[k] for k in done])):
+        for k, det in zip(done, _polished([out[k] for k in done], [states[k] for k in done], [srcs[k] for k in done],
+                                          img.shape)):
             out[k] = det
     return out
 

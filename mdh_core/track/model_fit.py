@@ -259,6 +259,9 @@ class Job:
     base, width : int
     size : int
         The window is ``size`` x ``size`` px.
+    inside : (int, int, int, int)
+        ``(u0, v0, u1, v1)``, window px (ends included): the window's pixels that are image pixels
+        (a window over the image border repeats its edge beyond them).
     centre_uv : (float, float)
         Start centre, window px.
     affine : ndarray, shape (2, 2)
@@ -282,6 +285,7 @@ class Job:
     affine: np.ndarray
     fine: tuple
     half_px: int
+    inside: tuple | None = None
     ground_radius: float | None = None
     blur_tpl_px: tuple | None = None
 
@@ -355,13 +359,13 @@ def polish_many(jobs, grad_fraction):
     # with a model gradient (at the nearest fine sample) above grad_fraction of the largest; the
     # candidates are each target's box of the template seen through the start warp, concatenated
     half = np.array([j.half_px for j in js], np.float64)
-    last = np.array([j.size - 1 for j in js], np.float64)
+    box = np.array([j.inside if j.inside is not None else (0, 0, j.size - 1, j.size - 1) for j in js], np.float64)
     reach_u = (np.abs(aff[:, 0, 0]) + np.abs(aff[:, 0, 1])) * half
     reach_v = (np.abs(aff[:, 1, 0]) + np.abs(aff[:, 1, 1])) * half
-    u0 = np.maximum(0.0, np.floor(cu - reach_u)).astype(np.intp)
-    u1 = np.minimum(last, np.ceil(cu + reach_u)).astype(np.intp)
-    v0 = np.maximum(0.0, np.floor(cv - reach_v)).astype(np.intp)
-    v1 = np.minimum(last, np.ceil(cv + reach_v)).astype(np.intp)
+    u0 = np.maximum(box[:, 0], np.floor(cu - reach_u)).astype(np.intp)
+    u1 = np.minimum(box[:, 2], np.ceil(cu + reach_u)).astype(np.intp)
+    v0 = np.maximum(box[:, 1], np.floor(cv - reach_v)).astype(np.intp)
+    v1 = np.minimum(box[:, 3], np.ceil(cv + reach_v)).astype(np.intp)
     nu = np.maximum(u1 - u0 + 1, 0)
     n_box = nu * np.maximum(v1 - v0 + 1, 0)
     owner = np.repeat(np.arange(nj), n_box)
