@@ -298,13 +298,14 @@ POLISH_ITERATIONS = 2
 POLISH_CONVERGED_PX = 1e-3
 
 
-def _inv2(a):
-    """Inverse of a 2x2 (nested lists or ndarray) as a (2, 2) ndarray, closed form; None if det <= 0."""
-    (a00, a01), (a10, a11) = (a.tolist() if isinstance(a, np.ndarray) else a)
-    det = a00 * a11 - a01 * a10
-    if not det > 0:
-        return None
-    return np.array([[a11 / det, -a01 / det], [-a10 / det, a00 / det]])
+def _groups(js, array_of):
+    """``[(array, sel)]``: the distinct arrays ``array_of(job)`` of the jobs ``js`` (by identity) and
+    which jobs hold each (a list of job indices)."""
+    groups = {}
+    for j, job in enumerate(js):
+        arr = array_of(job)
+        groups.setdefault(id(arr), (arr, []))[1].append(j)
+    return list(groups.values())
 
 
 _TRI_I, _TRI_J = np.triu_indices(5)
@@ -341,7 +342,7 @@ def polish_many(jobs, grad_fraction):
     out = [None] * len(jobs)
     aff_all = np.array([job.affine for job in jobs], np.float64).reshape(-1, 2, 2)
     det_all = aff_all[:, 0, 0] * aff_all[:, 1, 1] - aff_all[:, 0, 1] * aff_all[:, 1, 0]
-    live = [k for k in np.flatnonzero(det_all > 0).tolist() if job_ok(jobs[k])]
+    live = [k for k in np.flatnonzero(det_all > 0).tolist() if jobs[k].size > 2]
     if not live:
         return out
     js = [jobs[k] for k in live]
@@ -382,13 +383,11 @@ def polish_many(jobs, grad_fraction):
     y = i10 * du + i11 * dv
     h_o = half[owner]
     keep = (np.abs(x) <= h_o) & (np.abs(y) <= h_o)
-    for j, job in enumerate(js):
-        if job.ground_radius is not None and job.blur_tpl_px is not None:
-            sel = owner == j
-            bx, by = 0.5 * job.blur_tpl_px[0], 0.5 * job.blur_tpl_px[1]
-            g2 = job.ground_radius ** 2
-            xs, ys = x[sel], y[sel]
-            keep[sel] &= ((xs - bx) ** 2 + (ys - by) ** 2 <= g2) & ((xs + bx) ** 2 + (ys + by) ** 2 <= g2)
+    ground = [(j.ground_radius ** 2, 0.5 * j.blur_tpl_px[0], 0.5 * j.blur_tpl_px[1])
+              if j.ground_radius is not None and j.blur_tpl_px is not None else (math.inf, 0.0, 0.0) for j in js]
+    if any(g[0] < math.inf for g in ground):
+        g2, bx, by = (np.array(col).take(owner) for col in zip(*ground))
+        keep &= ((x - bx) ** 2 + (y - by) ** 2 <= g2) & ((x + bx) ** 2 + (y + by) ** 2 <= g2)
     owner, u, v, x, y = owner[keep], u[keep], v[keep], x[keep], y[keep]
     ss = float(FINE_SUPERSAMPLE)
     offset_j = np.array([j.fine[5] for j in js], np.intp)
@@ -399,11 +398,9 @@ def polish_many(jobs, grad_fraction):
     fx = np.rint(x * ss + centre_j[owner]).astype(np.intp)
     fy = np.rint(y * ss + centre_j[owner]).astype(np.intp)
     near = offset_j[owner] + fy * nrow_o + fx
-    arenas = {}
-    for j, job in enumerate(js):
-        arenas.setdefault(id(job.fine[4]), (job.fine[4], []))[1].append(j)
+    arenas = _groups(js, lambda job: job.fine[4])
     grad_o = np.empty(owner.size, np.float32)
-    for arr, members in arenas.values():
+    for arr, members in arenas:
         sel = np.isin(owner, members) if len(arenas) > 1 else slice(None)
         grad_o[sel] = arr[3].take(near[sel])
     rel = grad_o / gmax_j[owner] - grad_fraction
@@ -425,10 +422,8 @@ def polish_many(jobs, grad_fraction):
     width = np.array([j.width for j in js], np.intp)
     flat = base[owner] + v.astype(np.intp) * width[owner] + u.astype(np.intp)
     img = np.empty(npx)
-    groups = {}
-    for j, job in enumerate(js):
-        groups.setdefault(id(job.src), (job.src, []))[1].append(j)
-    for src, members in groups.values():
+    groups = _groups(js, lambda job: job.src)
+    for src, members in groups:
         sel = np.isin(owner, members) if len(groups) > 1 else slice(None)
         img[sel] = src.take(flat[sel])
     # --- the fine tables: one take per arena
@@ -436,8 +431,8 @@ def polish_many(jobs, grad_fraction):
     nrow = nrow_j[owner]
     centre = centre_j[owner]
     corner_offsets = np.stack([np.zeros_like(nrow), np.ones_like(nrow), nrow, nrow + 1])   # (4, N)
-    arena_of = None if len(arenas) == 1 else [(arr, np.isin(owner, m)) for arr, m in arenas.values()]
-    arena0 = next(iter(arenas.values()))[0]
+    arena_of = None if len(arenas) == 1 else [(arr, np.isin(owner, m)) for arr, m in arenas]
+    arena0 = arenas[0][0]
     count = np.zeros(nj)
     count[nonempty] = np.add.reduceat(wts, red_starts)
     count = np.maximum(count, 1e-12)
@@ -517,7 +512,3 @@ def polish_many(jobs, grad_fraction):
         out[live[j]] = (float(cu[j]), float(cv[j]))
     return out
 
-
-def job_ok(job) -> bool:
-    """Whether ``job`` can be fitted by :func:`polish_many`."""
-    return job.size > 2
