@@ -103,8 +103,9 @@ def test_fine_model_is_the_template_between_its_pixels():
         assert np.abs(v - v[::-1, ::-1]).max() < 1e-6
 
 
-def _jobs(monkeypatch):
-    """Fits of quadrants and dots (tilted, model radii off) as correlation_advanced hands them over."""
+def _jobs(monkeypatch, smeared=False):
+    """Fits of quadrants and dots (tilted, model radii off) as correlation_advanced hands them over;
+    ``smeared``: quadrants smeared by 2-5 px (their fits also fit the scale, over the trusted ground)."""
     jobs = []
     real = MF.polish_many
 
@@ -114,6 +115,12 @@ def _jobs(monkeypatch):
     monkeypatch.setattr(MF, "polish_many", spy)
     rng = np.random.default_rng(7)
     for k in range(8):
+        if smeared:
+            b = (2.0 + 3.0 * rng.random(), 2.0 * rng.random() - 1.0)
+            c = (30 + rng.random(), 31 + rng.random())
+            model = TargetModel("quadrant", 5.0 * (0.95 + 0.1 * rng.random()), angle_deg=20)
+            D.detect(_smeared(c, 5.0, b), (c[0] + 0.2, c[1] - 0.1), model, "correlation_advanced", 2.0, None, blur_px=b)
+            continue
         kind = "dot" if k % 3 == 2 else "quadrant"
         r = 4.0 + 4.0 * rng.random()
         aff = tilt_affine(35 * rng.random(), 180 * rng.random())
@@ -126,10 +133,12 @@ def _jobs(monkeypatch):
     return jobs
 
 
-def test_batched_fit_equals_the_reference(monkeypatch):
+@pytest.mark.parametrize("smeared", [False, True])
+def test_batched_fit_equals_the_reference(smeared, monkeypatch):
     """polish_many (all targets together) against polish_reference (one target, written plainly,
-    iterated to 1e-8 px) on the same pixels: within 1e-6 px."""
-    jobs = _jobs(monkeypatch)
+    iterated to 1e-8 px) on the same pixels: within 1e-6 px; smeared targets with their scale."""
+    jobs = _jobs(monkeypatch, smeared)
+    assert len(jobs) == 8 and all(job.fit_scale == smeared for job in jobs)
     monkeypatch.setattr(MF, "POLISH_STEP_TOL_PX", 1e-8)
     monkeypatch.setattr(MF, "POLISH_MAX_ITER", 40)
     fast = MF.polish_many(jobs, D.LK_GRADIENT_FRACTION)
@@ -140,16 +149,17 @@ def test_batched_fit_equals_the_reference(monkeypatch):
 
         def values(qu, qv, job=job):
             return job.src[job.base + qv * job.width + qu].astype(np.float64)
+        ground = None if job.ground_radius is None else (job.ground_radius, job.blur_tpl_px)
         ref = MF.polish_reference(values, (pu.ravel(), pv.ravel()), job.centre_uv, job.affine, job.fine,
-                                  job.half_px, D.LK_GRADIENT_FRACTION)
+                                  job.half_px, D.LK_GRADIENT_FRACTION, ground, job.fit_scale)
         assert ref is not None
         assert math.hypot(got[0] - ref[0], got[1] - ref[1]) < 1e-6
 
 
 def test_a_fit_does_not_depend_on_its_batch(monkeypatch):
-    """A target's fit is the same bit for bit alone and among others (parallel jobs split targets
-    differently: tests/test_tracker.py::test_parallel_jobs_equal_serial)."""
-    jobs = _jobs(monkeypatch)
+    """A target's fit is the same bit for bit alone and among others, smeared (scale fitted) or not
+    (parallel jobs split targets differently: tests/test_tracker.py::test_parallel_jobs_equal_serial)."""
+    jobs = _jobs(monkeypatch) + _jobs(monkeypatch, smeared=True)
     together = MF.polish_many(jobs, D.LK_GRADIENT_FRACTION)
     for job, got in zip(jobs, together):
         alone = MF.polish_many([job], D.LK_GRADIENT_FRACTION)[0]
@@ -192,3 +202,88 @@ def test_model_fit_option_checked_and_used():
         err[fit] = np.abs(tr.uv_px - truth).max()
     assert D.MODEL_FIT is True                  # restored after the run
     assert err[True] < 0.002 < err[False], err
+
+
+def _smeared(c, r, b, seed_angle=20.0, card=1.35, n_sub=32, psf=0.7, size=64):
+    """A quadrant of radius ``r`` on a white card of ``card`` radii on a grey ground, moving uniformly
+    by ``b`` px during the exposure centred on ``c``: the mean of ``n_sub`` exact renders along the
+    path (``render_coverage``, independent of the blur model under test), then the PSF ``psf`` px."""
+    import cv2
+    from mdh_core.track.targets import render_coverage
+
+    img = np.zeros((size, size))
+    for k in range(n_sub):
+        f = (k + 0.5) / n_sub - 0.5
+        at = (c[0] + f * b[0], c[1] + f * b[1])
+        card_cov = render_coverage("dot", (size, size), at, card * r, supersample=4)
+        pattern = render_coverage("quadrant", (size, size), at, r, angle_deg=seed_angle, supersample=4)
+        img += (0.45 + 0.45 * card_cov - 0.85 * pattern) / n_sub
+    return cv2.GaussianBlur(img, (0, 0), psf)
+
+
+def test_smeared_fine_model_is_the_moving_pattern_averaged():
+    """The fine model smeared by ``b`` (template px) equals the mean of the unsmeared model rendered
+    at 64 positions along the segment (an exact average, not the kernel): within 3e-3 of the
+    contrast inside the table (measured 1.9e-3), and point-symmetric about its centre to 1e-6."""
+    from mdh_core.track.targets import render_coverage
+
+    r, h, b = 5.0, 12, (3.2, -1.1)
+    table, n, c = MF.fine_model("quadrant", r, "dark", 20.0, MF.PSF_PX, h, smear_tpl_px=b)[:3]
+    ss = MF.FINE_SUPERSAMPLE
+    sigma = math.sqrt(MF.PSF_PX ** 2 + 1.0 / 12.0 - 1.0 / (12.0 * ss * ss))
+    mean = np.zeros((n, n))
+    for k in range(64):
+        f = (k + 0.5) / 64 - 0.5
+        mean += render_coverage("quadrant", (n, n), (c + f * b[0] * ss, c + f * b[1] * ss), r * ss, angle_deg=20.0,
+                                supersample=1, blur_sigma_px=sigma * ss) / 64
+    inner = np.s_[3 * ss:-3 * ss, 3 * ss:-3 * ss]
+    v = table[0].reshape(n, n)
+    assert np.abs((1.0 - mean)[inner] - v[inner]).max() < 3e-3
+    assert np.abs(v - v[::-1, ::-1]).max() < 1e-6
+
+
+#: A target smeared by up to 0.8 radii (below detectors.SMEAR_FIT_MAX_RADII), its warp held at the
+#: model's size (the tracker's frozen warp, MOTION_BLUR_FREEZE_RADII) with model radii 6 % below to
+#: 6 % above the target's: the centre is within this of the truth, RMS over 3 positions and 5 radii
+#: (noiseless; measured 0.0042 / 0.0091 px for smears of 2.1 / 4.1 px), where the
+#: inverse-compositional fit alone is at least SMEAR_IC_RATIO_MIN times as far off (measured
+#: 0.0132 / 0.0182 px).
+SMEAR_RMS_PX = 0.012
+SMEAR_IC_RATIO_MIN = 1.5
+
+
+@pytest.mark.parametrize("b", [(2.0, 0.5), (4.0, 1.0)])
+def test_smeared_target_fitted_with_its_smear_and_scale(b, monkeypatch):
+    rng = np.random.default_rng(3)
+    err = {True: [], False: []}
+    for _ in range(3):
+        c = (30 + rng.random(), 31 + rng.random())
+        img = _smeared(c, 5.0, b)
+        for fit in (True, False):
+            monkeypatch.setattr(D, "MODEL_FIT", fit)
+            for f in np.linspace(0.94, 1.06, 5):
+                d = D.detect(img, (c[0] + 0.2, c[1] - 0.2), TargetModel("quadrant", 5.0 * f, angle_deg=20),
+                             "correlation_advanced", 2.0, None, blur_px=b)
+                assert d is not None
+                err[fit].append((d.u - c[0], d.v - c[1]))
+    rms = {fit: math.sqrt(np.mean(np.sum(np.square(e), axis=1))) for fit, e in err.items()}
+    assert rms[True] < SMEAR_RMS_PX, rms
+    assert rms[False] > SMEAR_IC_RATIO_MIN * rms[True], rms
+
+
+def test_long_smear_keeps_the_first_fit(monkeypatch):
+    """A smear of SMEAR_FIT_MAX_RADII model radii or more is not model-fitted: the same centre with
+    and without the model fit; just below it, a different one."""
+    c, r = (30.4, 31.7), 5.0
+    got = {}
+    for length in (1.05 * D.SMEAR_FIT_MAX_RADII * r, 0.9 * D.SMEAR_FIT_MAX_RADII * r):
+        b = (length, 0.0)
+        img = _smeared(c, r, b)
+        for fit in (True, False):
+            monkeypatch.setattr(D, "MODEL_FIT", fit)
+            d = D.detect(img, (c[0] + 0.2, c[1] - 0.2), TargetModel("quadrant", r, angle_deg=20),
+                         "correlation_advanced", 2.0, None, blur_px=b)
+            got[length, fit] = (d.u, d.v)
+    long_, short = 1.05 * D.SMEAR_FIT_MAX_RADII * r, 0.9 * D.SMEAR_FIT_MAX_RADII * r
+    assert got[long_, True] == got[long_, False]
+    assert got[short, True] != got[short, False]

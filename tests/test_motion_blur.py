@@ -32,8 +32,9 @@ N_FRAMES = 25
 WHITE_DN, BLACK_DN, GROUND_DN = 220.0, 25.0, 120.0
 NOISE_DN = 1.5
 #: Tracked with the blur model: largest RMS and largest single error against the truth, px
-#: (measured: 0.027 RMS, 0.12 max; without the blur model 42 of the 100 target-frames are
-#: measured, 0.020 px RMS).
+#: (measured 2026-12-18: 0.019 RMS, 0.05 max with the model fit of the smeared model below one
+#: radius of smear, 0.020 / 0.05 with the inverse-compositional fit alone; without the blur model
+#: 42 of the 100 target-frames are measured).
 BLUR_RMS_TOL_PX, BLUR_MAX_TOL_PX = 0.05, 0.2
 
 

@@ -60,7 +60,7 @@ import numpy as np
 from mdh_core.errors import MdhInputError
 from mdh_core.io.regions import window_access
 from mdh_core.track import model_fit
-from mdh_core.track.targets import KINDS, render_target
+from mdh_core.track.targets import KINDS, motion_blur_kernel, render_target  # noqa: F401 (re-exported)
 
 ALGORITHMS = ("correlation", "centre_of_gravity", "quadrant_symmetry", "correlation_advanced")
 POLARITIES = ("dark", "bright")
@@ -128,8 +128,6 @@ TEMPLATE_BLUR_PX = 0.7
 BORDER_TEMPLATE_MARGIN_PX = 2
 #: Number of prepared templates kept in memory.
 TEMPLATE_CACHE_SIZE = 256
-#: The blur line is integrated by this many samples per px (midpoint rule, >= 2 samples).
-MOTION_BLUR_SAMPLES_PER_PX = 4
 #: Blur vectors (template px) are rounded to this step for the template cache, px. The kernel
 #: stays point-symmetric, so the rounding cannot move the centre; it changes the quality by
 #: < 1e-3 for a quadrant of radius 4.5 px.
@@ -312,42 +310,6 @@ def model_template(model: TargetModel, blur_sigma_px: float = TEMPLATE_BLUR_PX,
 
 _BLURRED_TEMPLATES: "OrderedDict[tuple, tuple]" = OrderedDict()
 _BLURRED_VALID: dict = {}
-
-
-def motion_blur_kernel(blur_px) -> np.ndarray:
-    """Point-symmetric kernel of a uniform motion along the segment ``[-blur_px / 2, blur_px / 2]``.
-
-    The segment is integrated by the midpoint rule (:data:`MOTION_BLUR_SAMPLES_PER_PX`), each
-    sample splatted bilinearly; samples come in pairs ``+s, -s``, so the kernel is exactly
-    point-symmetric about its centre pixel and blurring a point-symmetric pattern with it
-    cannot move the pattern's centre.
-
-    Parameters
-    ----------
-    blur_px : (float, float)
-        Displacement (u, v) of the pattern during the exposure, px.
-
-    Returns
-    -------
-    kernel : ndarray, shape (2 m + 1, 2 m + 1), float32
-        Sums to 1; centre pixel ``(m, m)``.
-    """
-    bu, bv = float(blur_px[0]), float(blur_px[1])
-    length = math.hypot(bu, bv)
-    m = math.ceil(0.5 * length) + 1
-    k = np.zeros((2 * m + 1, 2 * m + 1), np.float64)
-    n = max(2, math.ceil(MOTION_BLUR_SAMPLES_PER_PX * length))
-    for j in range(n):
-        f = (j + 0.5) / n - 0.5
-        x, y = m + f * bu, m + f * bv
-        x0, y0 = math.floor(x), math.floor(y)
-        fx, fy = x - x0, y - y0
-        k[y0, x0] += (1 - fx) * (1 - fy)
-        k[y0, x0 + 1] += fx * (1 - fy)
-        k[y0 + 1, x0] += (1 - fx) * fy
-        k[y0 + 1, x0 + 1] += fx * fy
-    k = 0.5 * (k + k[::-1, ::-1])          # exact symmetry against rounding of the splats
-    return (k / k.sum()).astype(np.float32)
 
 
 def motion_blur_template(model: TargetModel, blur_tpl_px) -> np.ndarray:
@@ -1084,6 +1046,17 @@ class _LkState:
 #: forward fit of the model over the image's own pixels (:mod:`mdh_core.track.model_fit`), which
 #: removes its interpolation bias. False: the inverse-compositional fit alone (studies, tests).
 MODEL_FIT = True
+#: ... also for a motion-smeared target (its model smeared too, the scale of its warp fitted), while
+#: its smear is shorter than this many model radii (template px); a longer smear keeps the first
+#: fit. Measured on the Blender renders against the truth (onboard, onboard_hard, crash_hard,
+#: crash_hard_raw, far_side head targets, binned by smear): below 0.5 radii 0.074-0.089 -> 0.067-0.088
+#: px RMS; 0.5-1 radii 0.076-0.127 -> 0.078-0.121 px; beyond 1 radius (onboard) 0.148 -> 0.153 px,
+#: 4 of 48 target-frames lost and one re-acquired 0.6 px off (few trusted pixels: the fit wanders).
+SMEAR_FIT_MAX_RADII = 1.0
+#: The smear of a model-fitted target's fine model is rounded to this step (template px), so that
+#: frames of similar smear share one (the kernel stays point-symmetric: the rounding cannot move
+#: the centre); a new fine model costs ~1.5 ms, a new smear each frame of a target.
+SMEAR_FIT_STEP_PX = 0.25
 
 
 @contextmanager
@@ -1095,6 +1068,15 @@ def model_fit_enabled(flag: bool):
         yield
     finally:
         MODEL_FIT = previous
+
+
+def _rounded(vec, step):
+    """``vec`` (a pair) rounded to multiples of ``step``, with ``-vec`` rounded to the same pair (a
+    symmetric kernel's direction is only defined up to its sign)."""
+    iu, iv = round(vec[0] / step), round(vec[1] / step)
+    if iv < 0 or (iv == 0 and iu < 0):
+        iu, iv = -iu, -iv
+    return (iu * step, iv * step)
 
 
 def _polished(dets: list, states: list, srcs: list, image_shape) -> list:
@@ -1111,26 +1093,27 @@ def _polished(dets: list, states: list, srcs: list, image_shape) -> list:
             continue
         tmpl = st.prep.template
         info = _BLURRED_VALID.get(id(tmpl))
-        if info is not None and (info[2][0] or info[2][1]):
-            # A smeared target keeps its inverse-compositional fit: the model of the smear (a uniform
-            # motion during the exposure) differs from the image more than the interpolation bias
-            # the forward fit removes (tests/test_motion_blur.py's sequence, 4-7 px smears: 0.020 px
-            # RMS as it is, 0.024 px with the forward fit of the smeared model).
+        # A smeared target's model is smeared too, and its warp's scale is fitted with the centre:
+        # its warp is held from before the smear (MOTION_BLUR_FREEZE_RADII), and on the onboard
+        # Blender renders it was up to 20 % off the target's size. A template of the smear's trusted
+        # pixels, smeared or not, keeps its ground mask.
+        smeared = info is not None and bool(info[2][0] or info[2][1])
+        if smeared and math.hypot(*info[2]) >= SMEAR_FIT_MAX_RADII * model.radius_px:
             continue
-        # (a template of the smear's trusted pixels with a zero smear: its ground mask applies)
         blur = None if info is None else info[2]
         half_t = tmpl.shape[0] // 2
         (a00, a01), (a10, a11) = det.affine.tolist()
         fine = model_fit.fine_model(model.kind, model.radius_px, model.polarity, model.angle_deg,
                                     model_fit.PSF_PX, half_t,
-                                    model_fit.scale_bin(math.sqrt(abs(a00 * a11 - a01 * a10))))
+                                    model_fit.scale_bin(math.sqrt(abs(a00 * a11 - a01 * a10))),
+                                    smear_tpl_px=_rounded(blur, SMEAR_FIT_STEP_PX) if smeared else None)
         h_img, w_img = image_shape[:2]
         jobs.append(model_fit.Job(
             src=srcs[i], base=st.base, width=st.width, size=2 * st.half + 1,
             inside=(max(0, st.half - st.iu), max(0, st.half - st.iv),
                     min(2 * st.half, w_img - 1 - st.iu + st.half), min(2 * st.half, h_img - 1 - st.iv + st.half)),
             centre_uv=(det.u - st.iu + st.half, det.v - st.iv + st.half), affine=det.affine, fine=fine,
-            half_px=half_t, blur_tpl_px=blur,
+            half_px=half_t, blur_tpl_px=blur, fit_scale=smeared,
             ground_radius=None if info is None else MOTION_BLUR_GROUND_RADII * model.radius_px))
         where.append(i)
     if not jobs:

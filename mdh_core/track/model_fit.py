@@ -25,10 +25,19 @@ scale), so the model compared with the image does not depend on the radius the m
 from. The pixels fitted are fixed at the start: those whose position in template coordinates lies
 on the template with a model gradient above ``LK_GRADIENT_FRACTION`` of its largest (all of them,
 no holes), weighted from 0 at that threshold up (:data:`POLISH_WEIGHT_RAMP`) so that a pixel
-enters the fit smoothly. Motion-blurred targets keep the inverse-compositional fit
-(``detectors._polished``). Hand-written: OpenCV's ``findTransformECC`` fits a warp the same way but
-samples the image (``remap``, positions quantised to 1/32 px), and no library fits a model over
-image pixels.
+enters the fit smoothly.
+
+A motion-smeared target (``detectors.motion_blur_template``) is fitted with its model smeared the
+same way (:func:`fine_model`'s ``smear_tpl_px``), over the template pixels that saw its ground all
+through the exposure, and with the scale of its warp fitted too (:attr:`Job.fit_scale`): the
+tracker holds a strongly smeared target's warp from before the smear, and on the onboard Blender
+renders that warp was up to 20 % off the target's size. On an isolated quadrant smeared by 2-4 px,
+with model radii 6 % off and the warp held at the model's size, the error falls from 0.013-0.018
+to 0.004-0.009 px RMS (tests/test_model_fit.py); on the onboard renders the minima's error
+against the truth fell by up to 0.66 mm (docs/validation.md).
+
+Hand-written: OpenCV's ``findTransformECC`` fits a warp the same way but samples the image
+(``remap``, positions quantised to 1/32 px), and no library fits a model over image pixels.
 """
 
 from __future__ import annotations
@@ -37,9 +46,10 @@ import math
 from collections import OrderedDict
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
-from mdh_core.track.targets import render_coverage
+from mdh_core.track.targets import motion_blur_kernel, render_coverage
 
 #: The fine model has this many samples per template px along each axis (odd: a template pixel's
 #: footprint is a whole number of fine samples centred on it).
@@ -68,7 +78,12 @@ POLISH_MIN_PIXELS = 12
 #: the tables of every target of a frame: this many samples (float32, 4 rows: 64 MB).
 ARENA_SAMPLES = 4_000_000
 
+#: The unsmeared fine coverages are kept (up to this many bytes) for the smeared models built from
+#: them: a smeared target's smear changes every frame, and rendering the pattern is 3/4 of the cost.
+COVERAGE_CACHE_BYTES = 32_000_000
+
 _FINE: "OrderedDict[tuple, tuple]" = OrderedDict()
+_COVERAGE: "OrderedDict[tuple, np.ndarray]" = OrderedDict()
 _ARENA = {"array": None, "used": 0}
 
 
@@ -93,7 +108,7 @@ def scale_bin(scale: float) -> float:
     return SCALE_STEP ** round(math.log(max(float(scale), 1e-6)) / math.log(SCALE_STEP))
 
 
-def fine_model(kind, radius_px, polarity, angle_deg, psf_px, half_px, scale=1.0):
+def fine_model(kind, radius_px, polarity, angle_deg, psf_px, half_px, scale=1.0, smear_tpl_px=None):
     """The model of a target seen at ``scale`` image px per template px, sampled
     :data:`FINE_SUPERSAMPLE` times finer than the template (cached).
 
@@ -114,6 +129,9 @@ def fine_model(kind, radius_px, polarity, angle_deg, psf_px, half_px, scale=1.0)
         Half size of the template, template px: the fine grid covers ``[-half_px - 1, half_px + 1]``.
     scale : float
         Image px per template px (:func:`scale_bin` of the fit's ``sqrt(det A)``).
+    smear_tpl_px : (float, float), optional
+        The target's displacement during the exposure, template px: the pattern is smeared along
+        it (``targets.motion_blur_kernel``, sampled on the fine grid) after its PSF.
 
     Returns
     -------
@@ -130,7 +148,8 @@ def fine_model(kind, radius_px, polarity, angle_deg, psf_px, half_px, scale=1.0)
     arena, offset
         ``table`` is ``arena[:, offset:offset + n * n]`` (:func:`_place`).
     """
-    key = (kind, float(radius_px), polarity, float(angle_deg), float(psf_px), int(half_px), float(scale))
+    smear = (0.0, 0.0) if smear_tpl_px is None else (float(smear_tpl_px[0]), float(smear_tpl_px[1]))
+    key = (kind, float(radius_px), polarity, float(angle_deg), float(psf_px), int(half_px), float(scale), smear)
     hit = _FINE.get(key)
     if hit is not None:
         _FINE.move_to_end(key)
@@ -141,8 +160,10 @@ def fine_model(kind, radius_px, polarity, angle_deg, psf_px, half_px, scale=1.0)
     c = reach * ss
     # PSF and pixel footprint in template px, less the box of the fine cells render_coverage integrates
     sigma_tpl = math.sqrt(max((psf_px ** 2 + 1.0 / 12.0) / scale ** 2 - 1.0 / (12.0 * ss * ss), 1e-6))
-    cov = render_coverage(kind, (n, n), (c, c), radius_px * ss, angle_deg=angle_deg, supersample=1,
-                          blur_sigma_px=sigma_tpl * ss).astype(np.float64)
+    cov = _coverage(kind, float(radius_px), float(angle_deg), n, sigma_tpl * ss)
+    if smear != (0.0, 0.0):
+        kernel = motion_blur_kernel((smear[0] * ss, smear[1] * ss))
+        cov = cv2.filter2D(cov, -1, kernel.astype(np.float64), borderType=cv2.BORDER_REPLICATE)
     val = 1.0 - cov if polarity == "dark" else cov
     gy, gx = np.gradient(val)
     gx *= ss
@@ -156,6 +177,25 @@ def fine_model(kind, radius_px, polarity, angle_deg, psf_px, half_px, scale=1.0)
     out = (table, n, float(c), float(table[3].max()), arena, offset)
     _FINE[key] = out
     return out
+
+
+def _coverage(kind, radius_px, angle_deg, n, sigma_fine):
+    """The pattern's coverage on the fine grid (n x n, centred), blurred by ``sigma_fine`` fine
+    samples (float64, read-only; cached within :data:`COVERAGE_CACHE_BYTES`)."""
+    key = (kind, radius_px, angle_deg, n, sigma_fine)
+    cov = _COVERAGE.get(key)
+    if cov is not None:
+        _COVERAGE.move_to_end(key)
+        return cov
+    c = (n - 1) / 2
+    cov = render_coverage(kind, (n, n), (c, c), radius_px * FINE_SUPERSAMPLE, angle_deg=angle_deg, supersample=1,
+                          blur_sigma_px=sigma_fine).astype(np.float64)
+    cov.setflags(write=False)
+    _COVERAGE[key] = cov
+    total = sum(a.nbytes for a in _COVERAGE.values())
+    while total > COVERAGE_CACHE_BYTES and len(_COVERAGE) > 1:
+        total -= _COVERAGE.popitem(last=False)[1].nbytes
+    return cov
 
 
 def _sample(table, n, centre, x, y):
@@ -188,7 +228,8 @@ def _offsets(n):
     return off
 
 
-def polish_reference(values, pix_uv, centre_uv, affine, fine, half_px, grad_fraction):
+def polish_reference(values, pix_uv, centre_uv, affine, fine, half_px, grad_fraction, ground=None,
+                     fit_scale=False):
     """The fit of :func:`polish_many` for one target, written plainly and iterated to
     :data:`POLISH_STEP_TOL_PX`: its reference (tests).
 
@@ -210,6 +251,11 @@ def polish_reference(values, pix_uv, centre_uv, affine, fine, half_px, grad_frac
     grad_fraction : float
         Pixels whose model gradient (nearest fine sample) lies below this fraction of the largest are
         not used; above it they are weighted as in :func:`polish_many`.
+    ground : (float, (float, float)), optional
+        ``(ground_radius, blur_tpl_px)`` of :class:`Job`: only pixels ``y`` with ``|y +- b / 2| <=
+        ground_radius`` (template px) are used.
+    fit_scale : bool
+        Fit the warp's scale too (:attr:`Job.fit_scale`).
 
     Returns
     -------
@@ -222,6 +268,9 @@ def polish_reference(values, pix_uv, centre_uv, affine, fine, half_px, grad_frac
     ai = np.linalg.inv(np.asarray(affine, np.float64))
     y = ai @ np.vstack([pu - cu, pv - cv])
     keep = (np.abs(y[0]) <= half_px) & (np.abs(y[1]) <= half_px)
+    if ground is not None:
+        g, (bx, by) = ground[0], (0.5 * ground[1][0], 0.5 * ground[1][1])
+        keep &= (np.hypot(y[0] - bx, y[1] - by) <= g) & (np.hypot(y[0] + bx, y[1] + by) <= g)
     fx = np.rint(y[0, keep] * FINE_SUPERSAMPLE + c_f).astype(np.intp)
     fy = np.rint(y[1, keep] * FINE_SUPERSAMPLE + c_f).astype(np.intp)
     rel = table[3].take(fy * n + fx) / gmax - grad_fraction
@@ -230,18 +279,24 @@ def polish_reference(values, pix_uv, centre_uv, affine, fine, half_px, grad_frac
     pu_u, pv_u = pu[keep][use], pv[keep][use]
     img = values(pu_u, pv_u)
     gain = bias = None
+    scale = 1.0                           # the warp is affine * scale
     for _ in range(POLISH_MAX_ITER * 5):
-        y = ai @ np.vstack([pu_u - cu, pv_u - cv])
+        y = ai @ np.vstack([pu_u - cu, pv_u - cv]) / scale
         m, mx, my = (np.asarray(t, np.float64) for t in _sample(table, n, c_f, y[0], y[1]))
         if gain is None:
             a = np.stack([m, np.ones_like(m)], axis=1)
             gain, bias = np.linalg.lstsq(a * np.sqrt(w)[:, None], img * np.sqrt(w), rcond=None)[0]
         r = img - gain * m - bias
-        jac = np.stack([-gain * (mx * ai[0, 0] + my * ai[1, 0]), -gain * (mx * ai[0, 1] + my * ai[1, 1]),
-                        m, np.ones_like(m)], axis=1)
+        cols = [-gain * (mx * ai[0, 0] + my * ai[1, 0]) / scale, -gain * (mx * ai[0, 1] + my * ai[1, 1]) / scale,
+                m, np.ones_like(m)]
+        if fit_scale:                     # d/d(log scale) of M(A^-1 (p - c) / scale)
+            cols.append(-gain * (mx * y[0] + my * y[1]))
+        jac = np.stack(cols, axis=1)
         step = np.linalg.solve(jac.T @ (jac * w[:, None]), jac.T @ (r * w))
         cu, cv = cu + step[0], cv + step[1]
         gain, bias = gain + step[2], bias + step[3]
+        if fit_scale:
+            scale *= math.exp(step[4])
         if max(abs(step[0]), abs(step[1])) < POLISH_STEP_TOL_PX:
             return cu, cv
     return None
@@ -275,6 +330,9 @@ class Job:
         px, ``b`` = ``blur_tpl_px``) are used (``detectors.MOTION_BLUR_GROUND_RADII``).
     blur_tpl_px : (float, float), optional
         The template's motion blur, template px.
+    fit_scale : bool
+        Fit a scale of the warp too (:data:`POLISH_SCALE_RANGE`): a smeared target's warp is held
+        from before its smear (``detectors.MOTION_BLUR_FREEZE_RADII``), up to ~20 % off its size.
     """
 
     src: np.ndarray
@@ -288,6 +346,7 @@ class Job:
     inside: tuple | None = None
     ground_radius: float | None = None
     blur_tpl_px: tuple | None = None
+    fit_scale: bool = False
 
 
 #: :func:`polish_many` runs at least this many Gauss-Newton iterations (from the inverse-compositional
@@ -308,7 +367,16 @@ def _groups(js, array_of):
     return list(groups.values())
 
 
-_TRI_I, _TRI_J = np.triu_indices(5)
+#: A fitted scale (:attr:`Job.fit_scale`) stays within this factor of the start warp's, and within
+#: the fine table (which reaches 2 template px beyond the template): else the fit is discarded.
+POLISH_SCALE_RANGE = 1.25
+_TRI = {n: np.triu_indices(n) for n in (5, 6)}
+
+
+def _scale_bounds(half):
+    """Lowest and highest scale factors (arrays like ``half``) a fit of a template of half size
+    ``half`` may reach: its pixels (within ``half`` template px at the start) stay on the table."""
+    return np.maximum(half / (half + 1.8), 1.0 / POLISH_SCALE_RANGE), np.full_like(half, POLISH_SCALE_RANGE)
 
 
 def polish_many(jobs, grad_fraction):
@@ -445,11 +513,24 @@ def polish_many(jobs, grad_fraction):
                           ai[:, 1, 1].take(owner))
     gain = bias = None
     ones = np.ones(npx)
+    # the scale of the warps that fit one (Job.fit_scale): parameter 4, the log of the factor
+    fit_s = np.array([j.fit_scale for j in js], bool)
+    n_par = 5 if fit_s.any() else 4
+    tri_i, tri_j = _TRI[n_par + 1]
+    scale = np.ones(nj)
+    s_lo, s_hi = _scale_bounds(half)
+    fit_o = fit_s.take(owner).astype(np.float64) if n_par == 5 else None
     for it in range(POLISH_MAX_ITER):
         du = u - cu.take(owner)
         dv = v - cv.take(owner)
-        fx = (i00 * du + i01 * dv) * ss + centre
-        fy = (i10 * du + i11 * dv) * ss + centre
+        if n_par == 5:
+            inv_o = (1.0 / scale).take(owner)
+            du *= inv_o
+            dv *= inv_o
+        tx = i00 * du + i01 * dv                  # template px
+        ty = i10 * du + i11 * dv
+        fx = tx * ss + centre
+        fy = ty * ss + centre
         # on the table: the pixels lie within the template (|y| <= half), the table reaches 2 template
         # px further, and no step moves a centre by more than POLISH_MAX_SHIFT_PX (below)
         ix = np.floor(fx)
@@ -478,29 +559,39 @@ def polish_many(jobs, grad_fraction):
         go = gain.take(owner)
         r = img - go * m - bias.take(owner)
         gmx, gmy = go * mx, go * my
-        # rows: the Jacobian of (cu, cv, gain, bias) and the residual, weighted (sqrt w)
-        jr = np.stack([-(gmx * i00 + gmy * i10), -(gmx * i01 + gmy * i11), m, ones, r])
+        # rows: the Jacobian of (cu, cv, gain, bias[, log scale]) and the residual, weighted (sqrt w)
+        if n_par == 4:
+            jr = np.stack([-(gmx * i00 + gmy * i10), -(gmx * i01 + gmy * i11), m, ones, r])
+        else:
+            jr = np.stack([-(gmx * i00 + gmy * i10) * inv_o, -(gmx * i01 + gmy * i11) * inv_o, m, ones,
+                           -(gmx * tx + gmy * ty) * fit_o, r])
         jr *= sw
-        red = np.zeros((nj, 15))
-        red[nonempty] = np.add.reduceat(jr[_TRI_I] * jr[_TRI_J], red_starts, axis=1).T
-        normal = np.empty((nj, 5, 5))
-        normal[:, _TRI_I, _TRI_J] = red
-        normal[:, _TRI_J, _TRI_I] = red
-        hess = normal[:, :4, :4]
+        red = np.zeros((nj, tri_i.size))
+        red[nonempty] = np.add.reduceat(jr[tri_i] * jr[tri_j], red_starts, axis=1).T
+        normal = np.empty((nj, n_par + 1, n_par + 1))
+        normal[:, tri_i, tri_j] = red
+        normal[:, tri_j, tri_i] = red
+        hess = normal[:, :n_par, :n_par]
         diag = np.einsum("jii->ji", hess)
-        diag += np.where(diag > 0, POLISH_DAMPING * diag, 1.0)
-        step = np.linalg.solve(hess, normal[:, :4, 4:])[:, :, 0]
+        diag += np.where(diag > 0, POLISH_DAMPING * diag, 1.0)       # (a held scale: a zero row, step 0)
+        step = np.linalg.solve(hess, normal[:, :n_par, n_par:])[:, :, 0]
         # diverging (or NaN): stopped at its start, so that its pixels stay on the table
         far = ~(np.hypot(cu + step[:, 0] - u_start, cv + step[:, 1] - v_start) <= POLISH_MAX_SHIFT_PX)
+        if n_par == 5:
+            new_scale = scale * np.exp(step[:, 4])
+            far |= ~((new_scale >= s_lo) & (new_scale <= s_hi))
         if far.any():
             ok &= ~far
             running &= ~far
             cu[far], cv[far] = u_start[far], v_start[far]
+            scale[far] = 1.0
         step[~running] = 0.0      # a converged fit stays where it is: its result does not depend on its batch
         cu += step[:, 0]
         cv += step[:, 1]
         gain = gain + step[:, 2]
         bias = bias + step[:, 3]
+        if n_par == 5:
+            scale *= np.exp(step[:, 4])
         last_step = np.where(running, np.hypot(step[:, 0], step[:, 1]), last_step)
         if it + 1 >= POLISH_ITERATIONS:
             running &= np.abs(step[:, :2]).max(axis=1) >= POLISH_STEP_TOL_PX

@@ -303,3 +303,44 @@ def render_target(kind, size_wh, centre_uv_px, radius_px, angle_deg=0.0, affine=
     cov = render_coverage(kind, size_wh, centre_uv_px, radius_px, angle_deg, affine, supersample, blur_sigma_px)
     signal = white + (black - white) * cov.astype(np.float64)
     return add_sensor_noise(signal, noise_sigma, photon_e_per_dn, dt, rng)
+
+
+#: The blur line of :func:`motion_blur_kernel` is integrated by this many samples per px (midpoint
+#: rule, >= 2 samples).
+MOTION_BLUR_SAMPLES_PER_PX = 4
+
+
+def motion_blur_kernel(blur_px) -> np.ndarray:
+    """Point-symmetric kernel of a uniform motion along the segment ``[-blur_px / 2, blur_px / 2]``.
+
+    The segment is integrated by the midpoint rule (:data:`MOTION_BLUR_SAMPLES_PER_PX`), each
+    sample splatted bilinearly; samples come in pairs ``+s, -s``, so the kernel is exactly
+    point-symmetric about its centre pixel and blurring a point-symmetric pattern with it
+    cannot move the pattern's centre.
+
+    Parameters
+    ----------
+    blur_px : (float, float)
+        Displacement (u, v) of the pattern during the exposure, px.
+
+    Returns
+    -------
+    kernel : ndarray, shape (2 m + 1, 2 m + 1), float32
+        Sums to 1; centre pixel ``(m, m)``.
+    """
+    bu, bv = float(blur_px[0]), float(blur_px[1])
+    length = math.hypot(bu, bv)
+    m = math.ceil(0.5 * length) + 1
+    k = np.zeros((2 * m + 1, 2 * m + 1), np.float64)
+    n = max(2, math.ceil(MOTION_BLUR_SAMPLES_PER_PX * length))
+    for j in range(n):
+        f = (j + 0.5) / n - 0.5
+        x, y = m + f * bu, m + f * bv
+        x0, y0 = math.floor(x), math.floor(y)
+        fx, fy = x - x0, y - y0
+        k[y0, x0] += (1 - fx) * (1 - fy)
+        k[y0, x0 + 1] += fx * (1 - fy)
+        k[y0 + 1, x0] += (1 - fx) * fy
+        k[y0 + 1, x0 + 1] += fx * fy
+    k = 0.5 * (k + k[::-1, ::-1])          # exact symmetry against rounding of the splats
+    return (k / k.sum()).astype(np.float32)
