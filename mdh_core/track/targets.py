@@ -333,14 +333,15 @@ def motion_blur_kernel(blur_px) -> np.ndarray:
     m = math.ceil(0.5 * length) + 1
     k = np.zeros((2 * m + 1, 2 * m + 1), np.float64)
     n = max(2, math.ceil(MOTION_BLUR_SAMPLES_PER_PX * length))
-    for j in range(n):
-        f = (j + 0.5) / n - 0.5
-        x, y = m + f * bu, m + f * bv
-        x0, y0 = math.floor(x), math.floor(y)
-        fx, fy = x - x0, y - y0
-        k[y0, x0] += (1 - fx) * (1 - fy)
-        k[y0, x0 + 1] += fx * (1 - fy)
-        k[y0 + 1, x0] += (1 - fx) * fy
-        k[y0 + 1, x0 + 1] += fx * fy
+    f = (np.arange(n) + 0.5) / n - 0.5
+    x, y = m + f * bu, m + f * bv
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = x - x0, y - y0
+    x0, y0 = x0.astype(np.intp), y0.astype(np.intp)
+    # the four bilinear splats of each sample, in the order of the samples (np.add.at sums in order)
+    rows = np.stack([y0, y0, y0 + 1, y0 + 1], axis=1).ravel()
+    cols = np.stack([x0, x0 + 1, x0, x0 + 1], axis=1).ravel()
+    wts = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], axis=1).ravel()
+    np.add.at(k, (rows, cols), wts)
     k = 0.5 * (k + k[::-1, ::-1])          # exact symmetry against rounding of the splats
     return (k / k.sum()).astype(np.float32)
