@@ -70,6 +70,7 @@ from mdh_core.errors import MdhInputError
 from mdh_core.io.regions import window_access
 from mdh_core.io.tables import Tracks
 from mdh_core.track import acquire as acq
+from mdh_core.track import detectors
 from mdh_core.track import predict
 from mdh_core.track.detectors import (
     MOTION_BLUR_FREEZE_RADII,
@@ -729,12 +730,18 @@ def _track_seeded(reader, seeded, algorithm, options=None, camera_id="", progres
             # smeared: the fit keeps the affine it starts from, so it is refitted with the
             # unsmeared template first; the smeared fits from the old and the refitted affine
             # are compared and the better one's affine kept (BLUR_AFFINE_REFRESH_RADIUS_PX)
-            ref = detect(img, (pu, pv), model, algorithm, BLUR_AFFINE_REFRESH_RADIUS_PX, guess_affine, None)
-            if ref is not None and ref.affine is not None:
+            # (the three fits without the model fit, which moves neither a quality nor an affine:
+            # only the one kept is model-fitted, fitted again with it, the same fit)
+            polish = detectors.MODEL_FIT
+            with model_fit_enabled(False):
+                ref = detect(img, (pu, pv), model, algorithm, BLUR_AFFINE_REFRESH_RADIUS_PX, guess_affine, None)
+                if ref is not None and ref.affine is not None:
+                    near = detect(img, (pu, pv), model, algorithm, BLUR_AFFINE_REFRESH_RADIUS_PX, guess_affine, blur)
+                    fresh = detect(img, (pu, pv), model, algorithm, BLUR_AFFINE_REFRESH_RADIUS_PX, ref.affine, blur)
+                    if fresh is not None and (near is None or fresh.quality > near.quality):
+                        guess_affine, near = ref.affine, fresh
+            if near is not None and polish:
                 near = detect(img, (pu, pv), model, algorithm, BLUR_AFFINE_REFRESH_RADIUS_PX, guess_affine, blur)
-                fresh = detect(img, (pu, pv), model, algorithm, BLUR_AFFINE_REFRESH_RADIUS_PX, ref.affine, blur)
-                if fresh is not None and (near is None or fresh.quality > near.quality):
-                    guess_affine, near = ref.affine, fresh
         det = None
         fast = False
         wide = False                   # searched beyond a steady target's search radius
