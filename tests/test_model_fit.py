@@ -287,3 +287,42 @@ def test_long_smear_keeps_the_first_fit(monkeypatch):
     long_, short = 1.05 * D.SMEAR_FIT_MAX_RADII * r, 0.9 * D.SMEAR_FIT_MAX_RADII * r
     assert got[long_, True] == got[long_, False]
     assert got[short, True] != got[short, False]
+
+
+def _smeared_dot(c, r, b, polarity, n_sub=32, psf=0.7, size=64):
+    """A dot of radius ``r`` (dark on a white card of 2 radii, or bright on a dark one) moving by ``b``
+    px during the exposure: the mean of exact renders along the path, then the PSF."""
+    import cv2
+    from mdh_core.track.targets import render_coverage
+
+    img = np.zeros((size, size))
+    for k in range(n_sub):
+        f = (k + 0.5) / n_sub - 0.5
+        at = (c[0] + f * b[0], c[1] + f * b[1])
+        card = render_coverage("dot", (size, size), at, 2.0 * r, supersample=4)
+        dot = render_coverage("dot", (size, size), at, r, supersample=4)
+        img += ((0.45 + 0.45 * card - 0.85 * dot) if polarity == "dark" else (0.2 + 0.1 * card + 0.6 * dot)) / n_sub
+    return cv2.GaussianBlur(img, (0, 0), psf)
+
+
+@pytest.mark.parametrize("polarity, r, b", [("dark", 5.0, (3.0, 1.0)), ("bright", 5.0, (1.5, 0.5)),
+                                             ("dark", 9.0, (5.4, 2.7))])
+def test_smeared_dot_fitted_with_its_smear(polarity, r, b, monkeypatch):
+    """Dots smeared by 0.3-0.7 radii, model radii 5 % off, no warp given: within 0.004 px RMS of the
+    truth with the model fit (measured 0.0007-0.0020), the first fit alone at least twice as far
+    (measured 0.0047-0.0075)."""
+    rng = np.random.default_rng(3)
+    err = {True: [], False: []}
+    for _ in range(3):
+        c = (30 + rng.random(), 31 + rng.random())
+        img = _smeared_dot(c, r, b, polarity)
+        for fit in (True, False):
+            monkeypatch.setattr(D, "MODEL_FIT", fit)
+            for f in (0.95, 1.0, 1.05):
+                d = D.detect(img, (c[0] + 0.2, c[1] - 0.2), TargetModel("dot", r * f, polarity=polarity),
+                             "correlation_advanced", 2.0, None, blur_px=b)
+                assert d is not None
+                err[fit].append((d.u - c[0], d.v - c[1]))
+    rms = {fit: math.sqrt(np.mean(np.sum(np.square(e), axis=1))) for fit, e in err.items()}
+    assert rms[True] < 0.004, rms
+    assert rms[False] > 2.0 * rms[True], rms
