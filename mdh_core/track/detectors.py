@@ -312,6 +312,15 @@ _BLURRED_TEMPLATES: "OrderedDict[tuple, tuple]" = OrderedDict()
 _BLURRED_VALID: dict = {}
 
 
+def _rounded(vec, step):
+    """``vec`` (a pair) rounded to multiples of ``step``, with ``-vec`` rounded to the same pair (a
+    symmetric kernel's direction is only defined up to its sign)."""
+    iu, iv = round(vec[0] / step), round(vec[1] / step)
+    if iv < 0 or (iv == 0 and iu < 0):
+        iu, iv = -iu, -iv
+    return (iu * step, iv * step)
+
+
 def motion_blur_template(model: TargetModel, blur_tpl_px) -> np.ndarray:
     """The model's template smeared by the target's own motion during the exposure (cached).
 
@@ -333,17 +342,12 @@ def motion_blur_template(model: TargetModel, blur_tpl_px) -> np.ndarray:
     """
     if blur_tpl_px is None:
         return model_template(model)
-    bu, bv = float(blur_tpl_px[0]), float(blur_tpl_px[1])
-    q = MOTION_BLUR_CACHE_STEP_PX
-    iu, iv = round(bu / q), round(bv / q)
-    if iv < 0 or (iv == 0 and iu < 0):     # b and -b give the same kernel
-        iu, iv = -iu, -iv
-    key = (id(model.template), model.kind, float(model.radius_px), model.polarity, float(model.angle_deg), iu, iv)
+    bu, bv = _rounded((float(blur_tpl_px[0]), float(blur_tpl_px[1])), MOTION_BLUR_CACHE_STEP_PX)
+    key = (id(model.template), model.kind, float(model.radius_px), model.polarity, float(model.angle_deg), bu, bv)
     t = _BLURRED_TEMPLATES.get(key)
     if t is not None and (model.template is None or t[1] is model.template):
         _BLURRED_TEMPLATES.move_to_end(key)
         return t[0]
-    bu, bv = iu * q, iv * q
     size = template_size_px(model.radius_px + 0.5 * math.hypot(bu, bv))
     base = model_template(model, size_px=size)
     out = cv2.filter2D(np.asarray(base, np.float32), -1, motion_blur_kernel((bu, bv)), borderType=cv2.BORDER_REPLICATE)
@@ -1068,15 +1072,6 @@ def model_fit_enabled(flag: bool):
         yield
     finally:
         MODEL_FIT = previous
-
-
-def _rounded(vec, step):
-    """``vec`` (a pair) rounded to multiples of ``step``, with ``-vec`` rounded to the same pair (a
-    symmetric kernel's direction is only defined up to its sign)."""
-    iu, iv = round(vec[0] / step), round(vec[1] / step)
-    if iv < 0 or (iv == 0 and iu < 0):
-        iu, iv = -iu, -iv
-    return (iu * step, iv * step)
 
 
 def _polished(dets: list, states: list, srcs: list, image_shape) -> list:

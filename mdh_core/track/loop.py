@@ -258,14 +258,6 @@ def motion_blur_px(hist, frame, uv_pred_px, shutter_fraction):
 
 def track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress=None, last_frame=None,
                  report=None, shutter_report=None, geometry=None):
-    opts = resolve_options(options)
-    with model_fit_enabled(opts.model_fit):
-        return _track_seeded(reader, seeded, algorithm, opts, camera_id, progress, last_frame, report,
-                             shutter_report, geometry)
-
-
-def _track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress=None, last_frame=None,
-                  report=None, shutter_report=None, geometry=None):
     """Track already-seeded targets through a video (the measurement loop).
 
     Parameters
@@ -306,6 +298,15 @@ def _track_seeded(reader, seeded, algorithm, options=None, camera_id="", progres
         One row per target and frame in which it was measured (seed frames included), with
         ``quality``.
     """
+    opts = resolve_options(options)
+    with model_fit_enabled(opts.model_fit):
+        return _track_seeded(reader, seeded, algorithm, opts, camera_id, progress, last_frame, report,
+                             shutter_report, geometry)
+
+
+def _track_seeded(reader, seeded, algorithm, options=None, camera_id="", progress=None, last_frame=None,
+                  report=None, shutter_report=None, geometry=None):
+    """The loop of :func:`track_seeded`, the model fit already set from its options."""
     opts = resolve_options(options)
     n_frames = len(reader) if last_frame is None else min(len(reader), last_frame + 1)
     w, h = reader.image_size
